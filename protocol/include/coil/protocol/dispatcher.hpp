@@ -1,0 +1,54 @@
+/// Dispatcher: the method table the application hands to the server.
+#pragma once
+
+#include <functional>
+#include <map>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <boost/asio/awaitable.hpp>
+#include <nlohmann/json.hpp>
+
+#include "coil/protocol/jsonrpc.hpp"
+#include "coil/protocol/session.hpp"
+
+namespace coil::protocol {
+
+namespace asio = boost::asio;
+
+/// Maps method names to handlers. Handlers run on the calling session's executor (the server's
+/// io thread); they return the `result` value or throw `RpcError` (any other exception becomes
+/// -32603 and is logged). Requests of one session are handled one at a time and answered in
+/// order; other sessions are unaffected while a handler co_awaits.
+///
+/// Register all methods before `Server::start()`; the table is then read concurrently and must
+/// not change. The dispatcher (and whatever its handlers capture) must outlive the io_context's
+/// run, because a handler coroutine may still be suspended when the server stops.
+class Dispatcher {
+ public:
+  /// A handler that answers at once. `params` is an object, an array or null (absent).
+  using SyncHandler = std::function<nlohmann::json(SessionContext&, const nlohmann::json& params)>;
+  /// A handler that may wait without blocking the io thread: co_await a timer, a channel, or
+  /// work posted to another executor (`co_await asio::co_spawn(ex, ..., asio::use_awaitable)`).
+  /// `params` stays valid until the coroutine completes.
+  using AsyncHandler =
+      std::function<asio::awaitable<nlohmann::json>(SessionContext&, const nlohmann::json& params)>;
+
+  /// Registers a synchronous method; replaces an existing one of that name.
+  void add(std::string method, SyncHandler handler);
+  /// Registers an asynchronous method; replaces an existing one of that name.
+  void add_async(std::string method, AsyncHandler handler);
+
+  bool has(std::string_view method) const;
+  /// Registered method names, sorted (for introspection).
+  std::vector<std::string> methods() const;
+
+  /// Runs the handler for `request`; throws RpcError -32601 if there is none.
+  asio::awaitable<nlohmann::json> call(SessionContext& session, const Request& request) const;
+
+ private:
+  std::map<std::string, AsyncHandler, std::less<>> handlers_;
+};
+
+}  // namespace coil::protocol

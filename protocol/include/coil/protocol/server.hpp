@@ -1,0 +1,130 @@
+/// Server: the JSON-RPC 2.0 over NDJSON/TCP listener and its sessions.
+#pragma once
+
+#include <chrono>
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <string_view>
+
+#include <boost/asio/io_context.hpp>
+#include <nlohmann/json.hpp>
+
+#include "coil/protocol/dispatcher.hpp"
+#include "coil/protocol/jsonrpc.hpp"
+#include "coil/protocol/session.hpp"
+
+namespace coil::protocol {
+
+namespace detail {
+struct ServerState;
+}  // namespace detail
+
+/// True for "localhost", 127.0.0.0/8, ::1 and IPv4-mapped 127.x; false for anything else,
+/// including unparsable hosts.
+bool is_loopback(const std::string& host);
+
+/// Server settings. Durations are wall-clock; every limit is per session unless stated.
+struct ServerConfig {
+  /// Numeric IPv4/IPv6 address or "localhost".
+  std::string host = "127.0.0.1";
+  /// 0 binds an ephemeral port; read it back with `Server::port()`.
+  std::uint16_t port = 7700;
+
+  /// Sessions beyond this are accepted, sent one -32011 "busy" error (id null) and closed.
+  std::size_t max_clients = 32;
+  /// A line longer than this (without '\n') gets -32600 reason "request too large", then close.
+  std::size_t max_line_bytes = 64 * 1024;
+  /// A line started but not finished within this time gets -32600 reason "timeout", then close
+  /// (a client that sends half a line and stalls). Counted from the line's first byte.
+  std::chrono::milliseconds partial_line_timeout{30'000};
+  /// Close sessions that send nothing at all for this long; 0 disables it, the default, since
+  /// subscribers legitimately stay silent for hours.
+  std::chrono::milliseconds idle_timeout{0};
+  /// A write to a client that makes no progress for this long closes the session.
+  std::chrono::milliseconds write_timeout{30'000};
+  /// Outgoing messages queued per session. When full, notifications are dropped and counted
+  /// (`SessionContext::dropped_notifications`); responses are never dropped: the session
+  /// instead stops reading requests until the client reads, so memory stays bounded and a slow
+  /// reader never blocks other sessions.
+  std::size_t max_queued_messages = 256;
+  /// Complete request lines buffered ahead of the one being handled (pipelining depth).
+  std::size_t max_pending_requests = 64;
+  /// Limits for parsing each line.
+  ParseLimits parse_limits{};
+
+  /// If non-empty, every method but `auth {token}` fails with reason "unauthorized" until the
+  /// session authenticates. The server refuses non-loopback hosts when this is empty.
+  std::string token;
+  /// Each wrong token is answered only after this delay (slows guessing).
+  std::chrono::milliseconds auth_failure_delay{250};
+  /// The session is closed after this many wrong tokens.
+  int max_auth_failures = 3;
+
+  /// Params of the `hello` notification sent on connect (api version, server version, ...);
+  /// the server adds `auth_required` and `session` (the session id) unless present.
+  nlohmann::json hello = nlohmann::json::object();
+};
+
+/// Listens on one TCP endpoint; each connection is a session that reads '\n'-terminated JSON-RPC
+/// messages, dispatches them through the Dispatcher and writes one reply line per request line
+/// (batches answered as arrays, notifications not at all), interleaved with notifications.
+///
+/// Runs on the given io_context (one thread is the intended setup; several work, each session
+/// has its own strand). The server never throws or crashes because of client input.
+///
+/// Built-in method: `auth {token}` -> `{"authenticated": true}`; wrong token -> -32001.
+class Server {
+ public:
+  /// Called on the session's strand right after `hello` is queued / right after it closed (for
+  /// any reason: client EOF, timeout, error, `stop()`). Exceptions thrown are logged and dropped.
+  using SessionCallback = std::function<void(const SessionInfo&)>;
+
+  /// `dispatcher` is borrowed and must outlive the io_context's run.
+  Server(asio::io_context& io, ServerConfig config, const Dispatcher& dispatcher);
+  /// Calls `stop()`.
+  ~Server();
+  Server(const Server&) = delete;
+  Server& operator=(const Server&) = delete;
+
+  /// Set before `start()`.
+  void on_session_open(SessionCallback callback);
+  void on_session_close(SessionCallback callback);
+
+  /// Binds and listens synchronously (so `port()` is valid on return), then accepts on the
+  /// io_context. Throws boost::system::system_error if the bind fails, std::invalid_argument for
+  /// an unparsable host or a non-loopback host without a token.
+  void start();
+
+  /// Closes the listener and every session (pending replies are discarded). Thread-safe,
+  /// idempotent; close callbacks run on the io_context afterwards.
+  void stop();
+
+  /// The bound port (the ephemeral one when configured with 0); 0 before `start()`.
+  std::uint16_t port() const noexcept;
+
+  /// Queues a notification to one session. Thread-safe (e.g. from a publisher thread); the send
+  /// itself happens on the session's strand. Returns false if no such session is open.
+  bool notify(std::uint64_t session_id, std::string_view method, const nlohmann::json& params);
+
+  /// Queues a notification to every session subscribed to `topic` (serialised once). Thread-safe.
+  /// Returns the number of sessions it was queued for.
+  std::size_t publish(std::string_view topic, std::string_view method,
+                      const nlohmann::json& params);
+
+  /// Queues a notification to every open session. Thread-safe. Returns the number of sessions.
+  std::size_t broadcast(std::string_view method, const nlohmann::json& params);
+
+  /// Open sessions right now. Thread-safe.
+  std::size_t session_count() const;
+  /// Notifications dropped across all sessions since start (slow readers). Thread-safe.
+  std::uint64_t dropped_notifications() const noexcept;
+
+ private:
+  // Shared with the sessions and the accept loop, which may outlive this object briefly.
+  std::shared_ptr<detail::ServerState> state_;
+};
+
+}  // namespace coil::protocol
