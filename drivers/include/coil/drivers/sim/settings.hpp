@@ -55,6 +55,9 @@ struct SimSourceSettings {
   double resolution_A = 0.0;   ///< set-point quantisation step (0: none)
   double noise_A = 0.0;        ///< σ of the delivered current
   double compliance_V = 0.0;   ///< informational
+  /// How long an in-process `simulated` driver waits for a stalled device before it reports
+  /// Errc::timeout (a stall shorter than this only delays the reply), s.
+  double response_timeout_s = 0.5;
 };
 
 /// The true coil, when it differs from the calibration coild believes.
