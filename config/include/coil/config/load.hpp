@@ -1,0 +1,49 @@
+// Reading a facility config: from a file, from text, or the built-in simulated facility.
+#pragma once
+
+#include <cstdint>
+#include <filesystem>
+#include <optional>
+#include <string>
+#include <string_view>
+
+#include <nlohmann/json.hpp>
+
+#include "coil/config/config_error.hpp"
+#include "coil/config/facility_config.hpp"
+
+namespace coil::config {
+
+/// Parses and validates the file at `path` (JSON; comments allowed). The source name in
+/// messages is the path as given. Throws ConfigError with every problem found, including an
+/// unreadable file (path "").
+FacilityConfig load_file(const std::filesystem::path& path);
+
+/// Parses and validates `text`; `source_name` prefixes every message. Throws ConfigError with
+/// every problem found (a syntax error is one problem, with its line and column).
+FacilityConfig parse(std::string_view text, std::string_view source_name);
+
+/// The built-in simulated facility: the content of config/sim.json, embedded at build time.
+std::string_view builtin_sim_json() noexcept;
+
+/// parse(builtin_sim_json(), "builtin sim.json"). What coild runs with no --config.
+FacilityConfig builtin_sim();
+
+/// The derived description printed by `coild --check-config`: the coil triad (γ, ξ, U, U⁻¹,
+/// inter-axis deviations in arcsec, every convention), scales, background, limits, which
+/// source channel drives which axis, the magnetometers, the policy and the config hash.
+nlohmann::json describe(const FacilityConfig& config);
+
+/// A parsed "HOST:PORT" (IPv6 hosts in brackets, returned without them).
+struct HostPort {
+  std::string host;
+  std::uint16_t port = 0;
+};
+
+/// Parses "HOST:PORT" as `api.listen` and `--listen` take it; nullopt if malformed.
+std::optional<HostPort> parse_host_port(std::string_view text);
+
+/// True for "localhost", 127.0.0.0/8 and ::1: addresses that need no api.token.
+bool is_loopback_host(std::string_view host);
+
+}  // namespace coil::config
