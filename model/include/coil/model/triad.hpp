@@ -13,6 +13,10 @@ struct SkewAngles {
   double xi2 = 0.0;
 };
 
+/// The smallest volume det[a1 a2 a3] (and |â1 × â2|) a triad may have; below it the axes
+/// are treated as coplanar (or parallel) and rejected.
+inline constexpr double kMinTriadVolume = 1e-9;
+
 /// The orthogonal frame {i, j, k} of eq. 3 built from two axes given in any frame:
 /// i = a1, k = (a1 × a2)/|a1 × a2|, j = k × i. Returns the matrix whose columns are i, j, k
 /// in the input frame, so Fᵀ·v expresses v in {i, j, k}. Throws ModelError if a1 or a2 is
@@ -39,8 +43,13 @@ class Triad {
   static Triad from_deviations(double d12_rad, double d13_rad, double d23_rad);
 
   /// From the free skew terms γ1, ξ1, ξ2 of U⁻¹; γ2 and ξ3 follow from unit columns (eq. 4).
-  /// Every finite value is valid. Throws ModelError for non-finite input.
+  /// Throws ModelError for non-finite input or a volume 1/(γ2 ξ3) below kMinTriadVolume.
   static Triad from_skew(const SkewAngles& skew);
+
+  /// From the three off-diagonal elements of U (Table 3's n12, n13, n23): u12 = U(0,1) = a1·a2,
+  /// u13 = U(0,2) = a1·a3, u23 = U(1,2) (not the cosine a2·a3). The diagonal follows from unit
+  /// columns. Throws ModelError for non-finite input or degenerate axes.
+  static Triad from_axes_elements(double u12, double u13, double u23);
 
   /// From an upper-triangular matrix whose columns are the unit axes (as axes() returns).
   /// Entries below the diagonal must be zero, columns unit to 1e-9 and the diagonal
@@ -76,7 +85,7 @@ class Triad {
   double volume() const { return u_(0, 0) * u_(1, 1) * u_(2, 2); }
 
  private:
-  explicit Triad(const Mat3& upper_unit_columns);
+  Triad(const Mat3& u, const Mat3& u_inv) : u_(u), u_inv_(u_inv) {}
 
   Mat3 u_;
   Mat3 u_inv_;

@@ -1,0 +1,13 @@
+# coil_model: the pure mathematics of the facility (Eigen and std only).
+add_library(coil_model STATIC
+  src/coil_system.cpp
+  src/conventions.cpp
+  src/decompose.cpp
+  src/sensor.cpp
+  src/triad.cpp
+  src/types.cpp
+)
+add_library(coil::model ALIAS coil_model)
+target_include_directories(coil_model PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
+target_link_libraries(coil_model PUBLIC Eigen3::Eigen)
+set_target_properties(coil_model PROPERTIES POSITION_INDEPENDENT_CODE ON)
