@@ -96,6 +96,9 @@ struct StreamColumns {
   std::optional<int> temperature;
   std::array<double, 3> scale{1.0, 1.0, 1.0};
   double temperature_scale = 1.0;
+  /// Fields a well-formed line has; a line with any other count is invalid. Unset: the highest
+  /// mapped column + 1 (so two lines run together, or a truncated one, never parse).
+  std::optional<int> column_count;
 };
 
 /// ASCII line magnetometer: streaming (`query` empty) or SCPI query mode (`query` sent per sample).

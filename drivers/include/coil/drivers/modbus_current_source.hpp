@@ -1,0 +1,61 @@
+// ModbusCurrentSource: a current source behind a Modbus TCP or RTU register map.
+#pragma once
+
+#include <chrono>
+#include <string>
+
+#include "coil/drivers/current_source.hpp"
+#include "coil/drivers/modbus_link.hpp"
+#include "coil/drivers/reconnect_backoff.hpp"
+#include "coil/drivers/settings.hpp"
+
+namespace coil::drivers {
+
+/// Drivers `modbus-tcp` and `modbus-rtu`: one ModbusChannel register map per channel.
+///
+/// Set-points: 32-bit values are written with one FC16 transaction, 16-bit ones with FC6; an
+/// output coil with FC5, an output holding register with FC6/FC16. Reads use FC3 (holding), FC4
+/// (input) or FC1 (coil) per the map. A timeout is retried `retries` times; an I/O error drops
+/// the link, after which calls fail fast with Errc::not_connected until the back-off allows one
+/// reconnect attempt. Nothing is re-sent after a reconnect. Status bits in `status_fault_mask`
+/// become ChannelState::fault.
+/// \note All methods but stats() on one device thread; stats() from any thread.
+class ModbusCurrentSource final : public CurrentSource {
+ public:
+  /// No I/O. \throws std::invalid_argument for a register map the driver cannot use (no
+  ///         channels, a set-point outside the holding table, an output in the input table).
+  ModbusCurrentSource(std::string name, ModbusSettings settings);
+
+  const std::string& name() const override { return name_; }
+  std::size_t channel_count() const override { return settings_.channels.size(); }
+
+  /// Open the link and read one register to prove the device answers. Writes nothing.
+  Result<void> connect() override;
+  void disconnect() noexcept override;
+
+  Result<void> set_current(std::size_t channel, double amps) override;
+  Result<ChannelState> read_channel(std::size_t channel) override;
+  Result<void> set_output(std::size_t channel, bool on) override;
+
+  IoStats stats() const override { return stats_.snapshot(); }
+
+ private:
+  Result<void> open_and_probe();
+  Result<void> ensure_link();
+  void lose_link();
+  Result<void> check_channel(std::size_t channel) const;
+  Result<void> write_value(const RegisterSpec& spec, double value);
+  Result<double> read_value(const RegisterSpec& spec);
+  Result<std::uint32_t> read_raw(const RegisterSpec& spec);
+  /// One Modbus transaction with timing, statistics, retry on timeout and link-loss handling.
+  template <class Op>
+  Result<void> transact(Op&& op);
+
+  std::string name_;
+  ModbusSettings settings_;
+  ModbusLink link_;
+  ReconnectBackoff backoff_;
+  IoStatsRecorder stats_;
+};
+
+}  // namespace coil::drivers

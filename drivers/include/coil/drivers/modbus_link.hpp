@@ -1,0 +1,66 @@
+// ModbusLink: one libmodbus context (TCP or RTU) with errors mapped onto Errc.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <span>
+#include <string>
+
+#include "coil/drivers/result.hpp"
+#include "coil/drivers/settings.hpp"
+
+struct _modbus;  // libmodbus's modbus_t; kept opaque so only modbus_link.cpp includes <modbus.h>
+
+namespace coil::drivers {
+
+/// A Modbus master link to one device: `TcpEndpoint` → Modbus TCP, `SerialLine` → Modbus RTU.
+///
+/// Error recovery of libmodbus is off: a failed call returns an Error and the owner decides when
+/// to reconnect. Errors name the device, the table, the register and (for exceptions) the code:
+/// Errc::device_exception for Modbus exception replies, Errc::timeout for no reply within the
+/// response timeout, Errc::protocol_error for a malformed reply, Errc::io_error for a broken link.
+/// \note Not thread-safe: a link belongs to its device's thread (libmodbus contexts are not
+///       thread-safe).
+class ModbusLink {
+ public:
+  /// No I/O. \throws std::invalid_argument if libmodbus refuses the parameters.
+  ModbusLink(std::string device_name, const ModbusSettings& settings);
+  ~ModbusLink();
+  ModbusLink(const ModbusLink&) = delete;
+  ModbusLink& operator=(const ModbusLink&) = delete;
+
+  /// Open the TCP connection or the serial port (bounded by the response timeout for TCP).
+  Result<void> open();
+  void close() noexcept;
+  bool is_open() const noexcept { return open_; }
+
+  /// Read `out.size()` words (FC3 holding, FC4 input) or bits (FC1 coil, 0/1 per word).
+  Result<void> read(RegisterTable table, int address, std::span<std::uint16_t> out);
+  /// FC16: all words in one transaction (atomic for 32-bit values).
+  Result<void> write_registers(int address, std::span<const std::uint16_t> words);
+  /// FC6.
+  Result<void> write_register(int address, std::uint16_t word);
+  /// FC5.
+  Result<void> write_coil(int address, bool on);
+
+  /// Drop any bytes still in flight (a late reply after a timeout) before the next request.
+  void flush() noexcept;
+
+  const std::string& device_name() const noexcept { return name_; }
+
+ private:
+  Error error_from_errno(int err, const char* what, RegisterTable table, int address) const;
+
+  struct Free {
+    void operator()(_modbus* ctx) const noexcept;
+  };
+  std::string name_;
+  std::unique_ptr<_modbus, Free> ctx_;
+  bool open_ = false;
+};
+
+/// Text of a Modbus exception code (1 "illegal function" … 11 "gateway target failed").
+/// \note Thread-safe.
+std::string modbus_exception_text(int code);
+
+}  // namespace coil::drivers

@@ -1,0 +1,253 @@
+// ModbusCurrentSource (see modbus_current_source.hpp).
+#include "coil/drivers/modbus_current_source.hpp"
+
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <stdexcept>
+
+#include "coil/drivers/modbus_codec.hpp"
+
+namespace coil::drivers {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+void validate(const std::string& name, const ModbusSettings& s) {
+  if (s.channels.empty()) throw std::invalid_argument(name + ": no channels in the register map");
+  for (std::size_t c = 0; c < s.channels.size(); ++c) {
+    const auto& ch = s.channels[c];
+    const std::string where = name + ": channel " + std::to_string(c) + ": ";
+    if (ch.setpoint.table != RegisterTable::holding) {
+      throw std::invalid_argument(where + "setpoint must be a holding register");
+    }
+    if (ch.output && ch.output->table == RegisterTable::input) {
+      throw std::invalid_argument(where + "output cannot be an input register (read-only)");
+    }
+    for (const auto* spec : {&ch.setpoint, ch.readback ? &*ch.readback : nullptr,
+                             ch.measured ? &*ch.measured : nullptr}) {
+      if (spec == nullptr) continue;
+      if (spec->table == RegisterTable::coil) {
+        throw std::invalid_argument(where + "a current cannot live in a coil");
+      }
+      if (spec->scale == 0.0 || !std::isfinite(spec->scale) || !std::isfinite(spec->offset)) {
+        throw std::invalid_argument(where + "register " + std::to_string(spec->address) +
+                                    " needs a finite non-zero scale and a finite offset");
+      }
+    }
+    for (const auto* spec : {&ch.setpoint, ch.readback ? &*ch.readback : nullptr,
+                             ch.measured ? &*ch.measured : nullptr,
+                             ch.output ? &*ch.output : nullptr, ch.status ? &*ch.status : nullptr}) {
+      if (spec != nullptr && (spec->address < 0 || spec->address > 0xFFFF)) {
+        throw std::invalid_argument(where + "register address " + std::to_string(spec->address) +
+                                    " outside 0..65535");
+      }
+    }
+  }
+}
+
+// "status 0x0005: fault bits 0, 2"
+std::string fault_text(std::uint32_t status, std::uint32_t mask) {
+  const std::uint32_t bits = status & mask;
+  if (bits == 0) return {};
+  char head[40];
+  std::snprintf(head, sizeof head, "status 0x%04X: fault bit%s ", static_cast<unsigned>(status),
+                (bits & (bits - 1)) != 0 ? "s" : "");
+  std::string text = head;
+  bool first = true;
+  for (int b = 0; b < 32; ++b) {
+    if ((bits >> b) & 1u) {
+      if (!first) text += ", ";
+      text += std::to_string(b);
+      first = false;
+    }
+  }
+  return text;
+}
+
+}  // namespace
+
+ModbusCurrentSource::ModbusCurrentSource(std::string name, ModbusSettings settings)
+    : name_((validate(name, settings), std::move(name))),
+      settings_(std::move(settings)),
+      link_(name_, settings_),
+      backoff_(settings_.reconnect_min_s, settings_.reconnect_max_s) {}
+
+Result<void> ModbusCurrentSource::open_and_probe() {
+  const auto t0 = Clock::now();
+  if (auto r = link_.open(); !r) {
+    stats_.record_error(Clock::now() - t0, r.error().message);
+    return r;
+  }
+  // A TCP connect or an opened serial port proves nothing about the device; one harmless read
+  // does. An exception reply still means a live device, so only silence or a broken link fail.
+  const auto& ch = settings_.channels.front();
+  const RegisterSpec& probe = ch.readback ? *ch.readback : ch.setpoint;
+  std::array<std::uint16_t, 2> words{};
+  auto r = link_.read(probe.table, probe.address,
+                      std::span(words.data(), register_word_count(probe)));
+  const auto dt = Clock::now() - t0;
+  if (!r && r.error().code != Errc::device_exception) {
+    stats_.record_error(dt, r.error().message);
+    link_.close();
+    return r;
+  }
+  stats_.record_ok(dt);
+  return {};
+}
+
+Result<void> ModbusCurrentSource::connect() {
+  backoff_.enable();
+  auto r = open_and_probe();
+  stats_.set_connected(r.ok());
+  if (r) {
+    backoff_.connected();
+  } else {
+    backoff_.lost();
+  }
+  return r;
+}
+
+void ModbusCurrentSource::disconnect() noexcept {
+  backoff_.disable();
+  link_.close();
+  stats_.set_connected(false);
+}
+
+void ModbusCurrentSource::lose_link() {
+  link_.close();
+  backoff_.lost();
+  stats_.set_connected(false);
+}
+
+Result<void> ModbusCurrentSource::ensure_link() {
+  if (link_.is_open()) return {};
+  if (!backoff_.enabled()) return make_error(Errc::not_connected, name_ + ": not connected");
+  if (!backoff_.due()) {
+    char wait[32];
+    std::snprintf(wait, sizeof wait, "%.2f", backoff_.wait_s());
+    return make_error(Errc::not_connected,
+                      name_ + ": not connected (next reconnect attempt in " + wait + " s)");
+  }
+  if (auto r = open_and_probe(); !r) {
+    backoff_.attempt_failed();
+    return make_error(Errc::not_connected, name_ + ": reconnect failed: " + r.error().message);
+  }
+  backoff_.connected();
+  stats_.record_reconnect();
+  stats_.set_connected(true);
+  return {};
+}
+
+template <class Op>
+Result<void> ModbusCurrentSource::transact(Op&& op) {
+  if (auto r = ensure_link(); !r) return r;
+  for (int attempt = 0;; ++attempt) {
+    const auto t0 = Clock::now();
+    Result<void> r = op();
+    const auto dt = Clock::now() - t0;
+    if (r) {
+      stats_.record_ok(dt);
+      return r;
+    }
+    stats_.record_error(dt, r.error().message);
+    switch (r.error().code) {
+      case Errc::timeout:
+      case Errc::protocol_error:
+        // A late or garbled reply must not be taken as the answer to the next request.
+        link_.flush();
+        if (r.error().code == Errc::timeout && attempt < settings_.retries) continue;
+        return r;
+      case Errc::io_error:
+        lose_link();
+        return r;
+      default:
+        return r;
+    }
+  }
+}
+
+Result<void> ModbusCurrentSource::check_channel(std::size_t channel) const {
+  if (channel < settings_.channels.size()) return {};
+  return make_error(Errc::invalid_argument, name_ + ": no channel " + std::to_string(channel) +
+                                                " (has " +
+                                                std::to_string(settings_.channels.size()) + ")");
+}
+
+Result<void> ModbusCurrentSource::write_value(const RegisterSpec& spec, double value) {
+  auto encoded = encode_register(spec, value);
+  if (!encoded) return Error{encoded.error().code, name_ + ": " + encoded.error().message};
+  const RegisterWords w = encoded.value();
+  return transact([&]() -> Result<void> {
+    if (spec.table == RegisterTable::coil) return link_.write_coil(spec.address, w.words[0] != 0);
+    if (w.count == 1) return link_.write_register(spec.address, w.words[0]);
+    return link_.write_registers(spec.address, w.span());
+  });
+}
+
+Result<std::uint32_t> ModbusCurrentSource::read_raw(const RegisterSpec& spec) {
+  std::array<std::uint16_t, 2> words{};
+  const std::size_t n = register_word_count(spec);
+  auto r = transact([&] { return link_.read(spec.table, spec.address, std::span(words.data(), n)); });
+  if (!r) return r.error();
+  if (n == 1) return std::uint32_t{words[0]};
+  return spec.word_order == WordOrder::big ? (std::uint32_t{words[0]} << 16) | words[1]
+                                           : (std::uint32_t{words[1]} << 16) | words[0];
+}
+
+Result<double> ModbusCurrentSource::read_value(const RegisterSpec& spec) {
+  std::array<std::uint16_t, 2> words{};
+  const std::size_t n = register_word_count(spec);
+  auto r = transact([&] { return link_.read(spec.table, spec.address, std::span(words.data(), n)); });
+  if (!r) return r.error();
+  auto v = decode_register(spec, std::span<const std::uint16_t>(words.data(), n));
+  if (!v) return Error{v.error().code, name_ + ": " + v.error().message};
+  return v;
+}
+
+Result<void> ModbusCurrentSource::set_current(std::size_t channel, double amps) {
+  if (auto r = check_channel(channel); !r) return r;
+  return write_value(settings_.channels[channel].setpoint, amps);
+}
+
+Result<void> ModbusCurrentSource::set_output(std::size_t channel, bool on) {
+  if (auto r = check_channel(channel); !r) return r;
+  const auto& ch = settings_.channels[channel];
+  if (!ch.output) {
+    return make_error(Errc::invalid_argument,
+                      name_ + ": channel " + std::to_string(channel) + " has no output register");
+  }
+  RegisterSpec spec = *ch.output;
+  // The output register holds a 0/1 state, not a current: write the raw count.
+  spec.scale = 1.0;
+  spec.offset = 0.0;
+  return write_value(spec, on ? 1.0 : 0.0);
+}
+
+Result<ChannelState> ModbusCurrentSource::read_channel(std::size_t channel) {
+  if (auto r = check_channel(channel); !r) return r.error();
+  const auto& ch = settings_.channels[channel];
+  ChannelState state;
+  auto sp = read_value(ch.readback ? *ch.readback : ch.setpoint);
+  if (!sp) return sp.error();
+  state.setpoint_A = sp.value();
+  if (ch.measured) {
+    auto m = read_value(*ch.measured);
+    if (!m) return m.error();
+    state.measured_A = m.value();
+  }
+  if (ch.output) {
+    auto o = read_raw(*ch.output);
+    if (!o) return o.error();
+    state.output_on = o.value() != 0;
+  }
+  if (ch.status) {
+    auto s = read_raw(*ch.status);
+    if (!s) return s.error();
+    state.status = s.value();
+    state.fault = fault_text(state.status, ch.status_fault_mask);
+  }
+  return state;
+}
+
+}  // namespace coil::drivers

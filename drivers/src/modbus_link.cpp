@@ -1,0 +1,175 @@
+// ModbusLink over libmodbus 3.1.x (see modbus_link.hpp). One of the two files that touch devices.
+#include "coil/drivers/modbus_link.hpp"
+
+#include <algorithm>
+#include <cerrno>
+#include <cmath>
+#include <cstring>
+#include <stdexcept>
+#include <variant>
+
+#include <modbus.h>
+
+namespace coil::drivers {
+namespace {
+
+const char* table_name(RegisterTable t) noexcept {
+  switch (t) {
+    case RegisterTable::holding: return "holding register";
+    case RegisterTable::input: return "input register";
+    case RegisterTable::coil: return "coil";
+  }
+  return "register";
+}
+
+// modbus_strerror() wraps strerror(), which is not thread-safe; the GNU strerror_r is.
+std::string os_error_text(int err) {
+  char buf[128];
+  return ::strerror_r(err, buf, sizeof buf);
+}
+
+void set_timeout(modbus_t* ctx, double seconds) {
+  const double s = std::max(seconds, 0.001);
+  const auto sec = static_cast<std::uint32_t>(s);
+  const auto usec = static_cast<std::uint32_t>(std::lround((s - sec) * 1e6)) % 1000000u;
+  modbus_set_response_timeout(ctx, sec, usec);
+  // Byte timeout 0/0: the response timeout then bounds the whole reply, not just its first byte.
+  modbus_set_byte_timeout(ctx, 0, 0);
+}
+
+}  // namespace
+
+std::string modbus_exception_text(int code) {
+  switch (code) {
+    case 1: return "illegal function";
+    case 2: return "illegal data address";
+    case 3: return "illegal data value";
+    case 4: return "server device failure";
+    case 5: return "acknowledge";
+    case 6: return "server device busy";
+    case 7: return "negative acknowledge";
+    case 8: return "memory parity error";
+    case 10: return "gateway path unavailable";
+    case 11: return "gateway target device failed to respond";
+    default: return "unknown exception";
+  }
+}
+
+void ModbusLink::Free::operator()(_modbus* ctx) const noexcept {
+  modbus_close(ctx);
+  modbus_free(ctx);
+}
+
+ModbusLink::ModbusLink(std::string device_name, const ModbusSettings& settings)
+    : name_(std::move(device_name)) {
+  modbus_t* ctx = nullptr;
+  if (const auto* tcp = std::get_if<TcpEndpoint>(&settings.link)) {
+    ctx = modbus_new_tcp_pi(tcp->host.c_str(), std::to_string(tcp->port).c_str());
+  } else {
+    const auto& line = std::get<SerialLine>(settings.link);
+    ctx = modbus_new_rtu(line.device.c_str(), static_cast<int>(line.baud), line.parity,
+                         line.data_bits, line.stop_bits);
+  }
+  if (ctx == nullptr) {
+    throw std::invalid_argument(name_ + ": libmodbus rejected the link settings: " +
+                                os_error_text(errno));
+  }
+  ctx_.reset(ctx);
+  if (modbus_set_slave(ctx, settings.unit) != 0) {
+    throw std::invalid_argument(name_ + ": invalid Modbus unit id " +
+                                std::to_string(settings.unit));
+  }
+  modbus_set_error_recovery(ctx, MODBUS_ERROR_RECOVERY_NONE);
+  set_timeout(ctx, settings.response_timeout_s);
+}
+
+ModbusLink::~ModbusLink() = default;
+
+Result<void> ModbusLink::open() {
+  close();
+  if (modbus_connect(ctx_.get()) != 0) {
+    const int err = errno;
+    return make_error(err == ETIMEDOUT ? Errc::timeout : Errc::io_error,
+                      name_ + ": cannot connect: " + os_error_text(err));
+  }
+  open_ = true;
+  return {};
+}
+
+void ModbusLink::close() noexcept {
+  if (open_) modbus_close(ctx_.get());
+  open_ = false;
+}
+
+void ModbusLink::flush() noexcept {
+  if (open_) modbus_flush(ctx_.get());
+}
+
+Error ModbusLink::error_from_errno(int err, const char* what, RegisterTable table,
+                                   int address) const {
+  const std::string where = name_ + ": " + what + " " + table_name(table) + " " +
+                            std::to_string(address) + ": ";
+  if (err > MODBUS_ENOBASE && err <= MODBUS_ENOBASE + MODBUS_EXCEPTION_GATEWAY_TARGET) {
+    const int code = err - MODBUS_ENOBASE;
+    return make_error(Errc::device_exception, where + "Modbus exception " + std::to_string(code) +
+                                                  " (" + modbus_exception_text(code) + ")");
+  }
+  switch (err) {
+    case ETIMEDOUT: return make_error(Errc::timeout, where + "no reply within the response timeout");
+    case EMBBADCRC: return make_error(Errc::protocol_error, where + "bad CRC in reply");
+    case EMBBADDATA: return make_error(Errc::protocol_error, where + "malformed reply");
+    case EMBBADEXC: return make_error(Errc::protocol_error, where + "invalid exception code");
+    case EMBUNKEXC: return make_error(Errc::protocol_error, where + "unknown exception code");
+    case EMBMDATA: return make_error(Errc::protocol_error, where + "too many data");
+    case EMBBADSLAVE: return make_error(Errc::protocol_error, where + "reply from the wrong unit");
+    default: return make_error(Errc::io_error, where + os_error_text(err));
+  }
+}
+
+Result<void> ModbusLink::read(RegisterTable table, int address, std::span<std::uint16_t> out) {
+  if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  const int n = static_cast<int>(out.size());
+  int rc = -1;
+  switch (table) {
+    case RegisterTable::holding:
+      rc = modbus_read_registers(ctx_.get(), address, n, out.data());
+      break;
+    case RegisterTable::input:
+      rc = modbus_read_input_registers(ctx_.get(), address, n, out.data());
+      break;
+    case RegisterTable::coil: {
+      std::uint8_t bits[MODBUS_MAX_READ_BITS];
+      if (n > MODBUS_MAX_READ_BITS) return make_error(Errc::invalid_argument, name_ + ": too many bits");
+      rc = modbus_read_bits(ctx_.get(), address, n, bits);
+      for (int i = 0; i < n && rc == n; ++i) out[static_cast<std::size_t>(i)] = bits[i];
+      break;
+    }
+  }
+  if (rc == n) return {};
+  if (rc >= 0) {
+    return make_error(Errc::protocol_error, name_ + ": read " + table_name(table) + " " +
+                                                std::to_string(address) + ": short reply");
+  }
+  return error_from_errno(errno, "read", table, address);
+}
+
+Result<void> ModbusLink::write_registers(int address, std::span<const std::uint16_t> words) {
+  if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  const int n = static_cast<int>(words.size());
+  if (modbus_write_registers(ctx_.get(), address, n, words.data()) == n) return {};
+  return error_from_errno(errno, "write", RegisterTable::holding, address);
+}
+
+Result<void> ModbusLink::write_register(int address, std::uint16_t word) {
+  if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  if (modbus_write_register(ctx_.get(), address, word) == 1) return {};
+  return error_from_errno(errno, "write", RegisterTable::holding, address);
+}
+
+Result<void> ModbusLink::write_coil(int address, bool on) {
+  if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  if (modbus_write_bit(ctx_.get(), address, on ? 1 : 0) == 1) return {};
+  return error_from_errno(errno, "write", RegisterTable::coil, address);
+}
+
+}  // namespace coil::drivers
