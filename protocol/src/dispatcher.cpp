@@ -1,0 +1,40 @@
+// Dispatcher: method table.
+#include "coil/protocol/dispatcher.hpp"
+
+#include <utility>
+
+#include "coil/protocol/errors.hpp"
+
+namespace coil::protocol {
+
+void Dispatcher::add(std::string method, SyncHandler handler) {
+  // The coroutine lambda lives in handlers_, so its capture outlives every call it starts.
+  handlers_.insert_or_assign(
+      std::move(method),
+      [h = std::move(handler)](SessionContext& session,
+                               const nlohmann::json& params) -> asio::awaitable<nlohmann::json> {
+        co_return h(session, params);
+      });
+}
+
+void Dispatcher::add_async(std::string method, AsyncHandler handler) {
+  handlers_.insert_or_assign(std::move(method), std::move(handler));
+}
+
+bool Dispatcher::has(std::string_view method) const { return handlers_.contains(method); }
+
+std::vector<std::string> Dispatcher::methods() const {
+  std::vector<std::string> names;
+  names.reserve(handlers_.size());
+  for (const auto& [name, handler] : handlers_) names.push_back(name);
+  return names;
+}
+
+asio::awaitable<nlohmann::json> Dispatcher::call(SessionContext& session,
+                                                 const Request& request) const {
+  const auto it = handlers_.find(request.method);
+  if (it == handlers_.end()) throw RpcError::method_not_found(request.method);
+  co_return co_await it->second(session, request.params);
+}
+
+}  // namespace coil::protocol

@@ -1,0 +1,748 @@
+// Server: accept loop, session registry and the per-session reader / processor / writer.
+//
+// Each session runs three coroutines on its own strand:
+//
+//   socket --read_loop--> requests_ (bounded channel) --process_loop--> out_ --write_loop--> socket
+//                                                                        ^
+//                                       notify/publish (any thread, via post) -+
+//
+// The reader frames lines and enforces size and time limits; the processor handles one request
+// line at a time, so replies stay in order while other sessions run; the writer drains the
+// bounded outgoing queue. A framing violation travels through the channel as a final entry, so
+// it is answered after the requests before it, then the session drains and closes.
+#include "coil/protocol/server.hpp"
+
+#include <algorithm>
+#include <cstdio>
+#include <atomic>
+#include <deque>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <stdexcept>
+#include <utility>
+#include <vector>
+
+#include <boost/asio/as_tuple.hpp>
+#include <boost/asio/co_spawn.hpp>
+#include <boost/asio/experimental/awaitable_operators.hpp>
+#include <boost/asio/experimental/channel.hpp>
+#include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/post.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/asio/strand.hpp>
+#include <boost/asio/this_coro.hpp>
+#include <boost/asio/use_awaitable.hpp>
+#include <boost/asio/write.hpp>
+#include <spdlog/spdlog.h>
+
+#include "coil/protocol/errors.hpp"
+#include "coil/protocol/params.hpp"
+
+namespace coil::protocol {
+
+using nlohmann::json;
+using boost::system::error_code;
+using tcp = asio::ip::tcp;
+using namespace asio::experimental::awaitable_operators;
+
+namespace {
+
+constexpr auto kUseTuple = asio::as_tuple(asio::use_awaitable);
+/// How long a closing session waits for the client to close its side after our last byte, so
+/// that unread input does not turn our final error line into a connection reset.
+constexpr std::chrono::milliseconds kLinger{1000};
+/// Back-off after a failed accept (e.g. EMFILE), so a full fd table does not spin the io thread.
+constexpr std::chrono::milliseconds kAcceptBackoff{100};
+constexpr std::size_t kReadChunk = 16 * 1024;
+constexpr std::size_t kMaxWriteBatch = 64;
+
+bool constant_time_equal(std::string_view a, std::string_view b) {
+  // Runs over the longer input whatever the content, so the time reveals no matching prefix.
+  volatile unsigned char diff = a.size() == b.size() ? 0 : 1;
+  const std::size_t n = std::max(a.size(), b.size());
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto x = static_cast<unsigned char>(i < a.size() ? a[i] : 0);
+    const auto y = static_cast<unsigned char>(i < b.size() ? b[i] : 0);
+    diff = diff | static_cast<unsigned char>(x ^ y);
+  }
+  return diff == 0;
+}
+
+std::string peer_string(const tcp::socket& socket) {
+  error_code ec;
+  const auto ep = socket.remote_endpoint(ec);
+  if (ec) return "unknown";
+  const auto address = ep.address();
+  if (address.is_v6()) return "[" + address.to_string() + "]:" + std::to_string(ep.port());
+  return address.to_string() + ":" + std::to_string(ep.port());
+}
+
+std::string fatal_line(ErrorCode code, std::string message, std::string_view reason,
+                       json extra = json::object()) {
+  extra["reason"] = reason;
+  return to_line(make_error(nullptr, RpcError(code, std::move(message), std::move(extra))));
+}
+
+std::string seconds_text(std::chrono::milliseconds ms) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%g s", static_cast<double>(ms.count()) / 1000.0);
+  return buf;
+}
+
+std::string timeout_line(bool partial, std::chrono::milliseconds limit) {
+  return fatal_line(ErrorCode::invalid_request,
+                    std::string(partial ? "incomplete line not finished within "
+                                        : "no request within ") +
+                        seconds_text(limit),
+                    "timeout");
+}
+
+std::string too_large_line(std::size_t max_line_bytes) {
+  return fatal_line(ErrorCode::invalid_request,
+                    "Invalid Request: line longer than " + std::to_string(max_line_bytes) +
+                        " bytes",
+                    "request too large", json{{"max_line_bytes", max_line_bytes}});
+}
+
+void log_exception(std::string_view where, std::exception_ptr e) {
+  if (!e) return;
+  try {
+    std::rethrow_exception(e);
+  } catch (const std::exception& x) {
+    spdlog::error("protocol: {}: {}", where, x.what());
+  } catch (...) {
+    spdlog::error("protocol: {}: unknown exception", where);
+  }
+}
+
+}  // namespace
+
+namespace detail {
+
+class Session;
+
+struct ServerState : std::enable_shared_from_this<ServerState> {
+  ServerState(asio::io_context& io_context, ServerConfig cfg, const Dispatcher& d)
+      : io(io_context), config(std::move(cfg)), dispatcher(d), acceptor(asio::make_strand(io)) {}
+
+  void admit(tcp::socket socket);
+
+  asio::io_context& io;
+  const ServerConfig config;
+  const Dispatcher& dispatcher;
+  Server::SessionCallback on_open;
+  Server::SessionCallback on_close;
+  tcp::acceptor acceptor;
+  std::atomic<std::uint16_t> port{0};
+  std::atomic<std::uint64_t> dropped{0};
+
+  mutable std::mutex mutex;
+  bool stopped = false;            // guarded by mutex
+  std::uint64_t next_id = 1;       // guarded by mutex
+  // Weak: sessions are kept alive by their own coroutines, never by the registry.
+  std::map<std::uint64_t, std::weak_ptr<Session>> sessions;  // guarded by mutex
+};
+
+/// One connection. All members except the topic set and the counters are touched only on the
+/// socket's strand.
+class Session final : public SessionContext, public std::enable_shared_from_this<Session> {
+ public:
+  Session(tcp::socket socket, std::shared_ptr<ServerState> server, SessionInfo info)
+      : socket_(std::move(socket)),
+        server_(std::move(server)),
+        config_(server_->config),
+        info_(std::move(info)),
+        requests_(socket_.get_executor(), config_.max_pending_requests),
+        write_signal_(socket_.get_executor()),
+        space_signal_(socket_.get_executor()),
+        authenticated_(config_.token.empty()) {}
+
+  /// Thread-safe.
+  void start() {
+    asio::post(socket_.get_executor(), [self = shared_from_this()] { self->begin(); });
+  }
+
+  /// Thread-safe: closes at once, discarding queued output.
+  void stop() {
+    asio::post(socket_.get_executor(), [self = shared_from_this()] { self->close(); });
+  }
+
+  /// Thread-safe: queues an already serialised notification.
+  void deliver(std::shared_ptr<const std::string> line) {
+    asio::post(socket_.get_executor(), [self = shared_from_this(), line = std::move(line)] {
+      self->enqueue_notification(line);
+    });
+  }
+
+  const SessionInfo& info() const noexcept override { return info_; }
+  bool authenticated() const noexcept override { return authenticated_; }
+
+  void subscribe(std::string topic) override {
+    std::lock_guard lock(topics_mutex_);
+    topics_.insert(std::move(topic));
+  }
+  void unsubscribe(std::string_view topic) override {
+    std::lock_guard lock(topics_mutex_);
+    if (auto it = topics_.find(topic); it != topics_.end()) topics_.erase(it);
+  }
+  bool subscribed(std::string_view topic) const override {
+    std::lock_guard lock(topics_mutex_);
+    return topics_.find(topic) != topics_.end();
+  }
+  std::vector<std::string> topics() const override {
+    std::lock_guard lock(topics_mutex_);
+    return {topics_.begin(), topics_.end()};
+  }
+  void notify(std::string_view method, json params) override {
+    deliver(std::make_shared<const std::string>(to_line(make_notification(method, std::move(params)))));
+  }
+  std::uint64_t dropped_notifications() const noexcept override { return dropped_; }
+
+ private:
+  /// A line for the processor; `final` marks the end of input, with `line` holding the error
+  /// reply owed (or empty after a clean EOF).
+  struct Inbound {
+    std::string line;
+    bool final = false;
+  };
+  using Channel = asio::experimental::channel<void(error_code, Inbound)>;
+
+  void begin() {
+    json hello = config_.hello.is_object() ? config_.hello : json::object();
+    if (!hello.contains("auth_required")) hello["auth_required"] = !config_.token.empty();
+    if (!hello.contains("session")) hello["session"] = info_.id;
+    enqueue_response(to_line(make_notification("hello", std::move(hello))));
+
+    spawn("read", [](std::shared_ptr<Session> s) { return s->read_loop(); });
+    spawn("process", [](std::shared_ptr<Session> s) { return s->process_loop(); });
+    spawn("write", [](std::shared_ptr<Session> s) { return s->write_loop(); });
+    spdlog::info("session {} ({}): open", info_.id, info_.peer);
+    invoke(server_->on_open, "open callback");
+  }
+
+  template <class Loop>
+  void spawn(const char* name, Loop loop) {
+    auto self = shared_from_this();
+    asio::co_spawn(socket_.get_executor(), loop(self),
+                   [self, name](std::exception_ptr e) {
+                     if (!e) return;
+                     log_exception(std::string("session ") + std::to_string(self->info_.id) +
+                                       " " + name,
+                                   e);
+                     self->close();
+                   });
+  }
+
+  void invoke(const Server::SessionCallback& callback, const char* what) {
+    if (!callback) return;
+    try {
+      callback(info_);
+    } catch (const std::exception& e) {
+      spdlog::error("session {}: {} threw: {}", info_.id, what, e.what());
+    } catch (...) {
+      spdlog::error("session {}: {} threw", info_.id, what);
+    }
+  }
+
+  asio::awaitable<void> read_loop() {
+    std::string buf;
+    std::size_t begin = 0;    // start of the unconsumed part of buf
+    std::size_t scanned = 0;  // bytes of the partial line already searched for '\n'
+    auto line_started = std::chrono::steady_clock::now();
+    bool discarding = false;  // after the final entry: read only to see the client's EOF
+    std::vector<char> chunk(kReadChunk);
+    asio::steady_timer deadline(socket_.get_executor());
+
+    for (;;) {
+      if (closed_) co_return;
+      if (!discarding && draining_) discarding = true;
+
+      std::optional<std::chrono::steady_clock::time_point> expiry;
+      const bool partial = begin < buf.size();
+      if (!discarding) {
+        if (partial) {
+          expiry = line_started + config_.partial_line_timeout;
+        } else if (config_.idle_timeout.count() > 0) {
+          expiry = std::chrono::steady_clock::now() + config_.idle_timeout;
+        }
+      }
+
+      error_code ec;
+      std::size_t n = 0;
+      if (expiry) {
+        deadline.expires_at(*expiry);
+        auto result = co_await (socket_.async_read_some(asio::buffer(chunk), kUseTuple) ||
+                                deadline.async_wait(kUseTuple));
+        if (result.index() == 1) {
+          const auto limit = partial ? config_.partial_line_timeout : config_.idle_timeout;
+          spdlog::info("session {} ({}): {} timeout", info_.id, info_.peer,
+                       partial ? "partial-line" : "idle");
+          // Built outside the co_await: g++ 12 miscompiles string literals inside one.
+          std::string line = timeout_line(partial, limit);
+          discarding = co_await send_final(std::move(line));
+          if (!discarding) co_return;
+          continue;
+        }
+        std::tie(ec, n) = std::get<0>(result);
+      } else {
+        std::tie(ec, n) = co_await socket_.async_read_some(asio::buffer(chunk), kUseTuple);
+      }
+
+      if (ec) {
+        if (ec == asio::error::eof && !discarding && !closed_) {
+          co_await send_final({});
+        } else if (ec != asio::error::eof && ec != asio::error::operation_aborted) {
+          spdlog::debug("session {}: read: {}", info_.id, ec.message());
+          close();
+        }
+        reader_done_ = true;
+        write_signal_.cancel();
+        co_return;
+      }
+      if (discarding) continue;
+
+      const bool was_partial = partial;
+      buf.append(chunk.data(), n);
+      bool completed_line = false;
+      for (;;) {
+        const auto pos = buf.find('\n', begin + scanned);
+        if (pos == std::string::npos) {
+          scanned = buf.size() - begin;
+          break;
+        }
+        completed_line = true;
+        const std::size_t length = pos - begin;
+        if (length > config_.max_line_bytes) break;  // reported below
+        std::string_view view(buf.data() + begin, length);
+        begin = pos + 1;
+        scanned = 0;
+        if (!view.empty() && view.back() == '\r') view.remove_suffix(1);
+        if (view.find_first_not_of(" \t\r") == std::string_view::npos) continue;
+        auto [send_ec] =
+            co_await requests_.async_send(error_code{}, Inbound{std::string(view), false}, kUseTuple);
+        if (send_ec) {
+          if (closed_) co_return;
+          discarding = true;
+          break;
+        }
+      }
+      if (discarding) continue;
+
+      if (buf.size() - begin > config_.max_line_bytes) {
+        spdlog::info("session {} ({}): line over {} bytes", info_.id, info_.peer,
+                     config_.max_line_bytes);
+        std::string line = too_large_line(config_.max_line_bytes);
+        discarding = co_await send_final(std::move(line));
+        if (!discarding) co_return;
+        buf.clear();
+        begin = 0;
+        scanned = 0;
+        continue;
+      }
+      buf.erase(0, begin);
+      begin = 0;
+      // The partial line in buf is a new one if this read completed the previous line or the
+      // buffer was empty before it.
+      if (begin < buf.size() && (completed_line || !was_partial)) {
+        line_started = std::chrono::steady_clock::now();
+      }
+    }
+  }
+
+  /// Hands the final entry to the processor. Returns true if the reader should keep reading
+  /// (and discarding) until the client closes, false if the session is already gone.
+  asio::awaitable<bool> send_final(std::string line) {
+    auto [ec] = co_await requests_.async_send(error_code{}, Inbound{std::move(line), true},
+                                              kUseTuple);
+    co_return !ec && !closed_;
+  }
+
+  asio::awaitable<void> process_loop() {
+    for (;;) {
+      auto [ec, inbound] = co_await requests_.async_receive(kUseTuple);
+      if (ec || closed_) co_return;
+      if (inbound.final) {
+        if (!inbound.line.empty()) enqueue_response(std::move(inbound.line));
+        begin_drain();
+        co_return;
+      }
+      co_await process_line(inbound.line);
+      if (closed_) co_return;
+      if (drain_after_reply_) {
+        begin_drain();
+        co_return;
+      }
+      // Backpressure: a client that does not read its replies stops being read.
+      while (!closed_ && out_.size() > config_.max_queued_messages) {
+        space_signal_.expires_at(asio::steady_timer::time_point::max());
+        co_await space_signal_.async_wait(kUseTuple);
+      }
+    }
+  }
+
+  asio::awaitable<void> process_line(const std::string& line) {
+    Message message = parse_message(line, config_.parse_limits);
+    if (!message.batch) {
+      auto reply = co_await handle_entry(message.entries.front());
+      if (reply) enqueue_response(to_line(*reply));
+      co_return;
+    }
+    json replies = json::array();
+    for (auto& entry : message.entries) {
+      auto reply = co_await handle_entry(entry);
+      if (reply) replies.push_back(std::move(*reply));
+    }
+    if (!replies.empty()) enqueue_response(to_line(replies));
+  }
+
+  asio::awaitable<std::optional<json>> handle_entry(Entry& entry) {
+    if (auto* error = std::get_if<json>(&entry)) co_return std::move(*error);
+    co_return co_await handle_request(std::get<Request>(entry));
+  }
+
+  asio::awaitable<std::optional<json>> handle_request(const Request& request) {
+    std::optional<RpcError> error;
+    json result;
+    bool auth_failed = false;
+    try {
+      if (request.method == "auth") {
+        result = authenticate(request.params, auth_failed);
+      } else if (!authenticated_) {
+        throw RpcError(ErrorCode::unauthorized,
+                       "authentication required: call 'auth' with the token first");
+      } else {
+        result = co_await server_->dispatcher.call(*this, request);
+      }
+    } catch (const RpcError& e) {
+      error = e;
+    } catch (const std::exception& e) {
+      spdlog::error("session {} ({}): method {} failed: {}", info_.id, info_.peer,
+                    quote_bounded(request.method), e.what());
+      error = RpcError(ErrorCode::internal_error, "Internal error");
+    } catch (...) {
+      spdlog::error("session {} ({}): method {} failed with a non-standard exception", info_.id,
+                    info_.peer, quote_bounded(request.method));
+      error = RpcError(ErrorCode::internal_error, "Internal error");
+    }
+    if (auth_failed && config_.auth_failure_delay.count() > 0) {
+      asio::steady_timer delay(socket_.get_executor(), config_.auth_failure_delay);
+      co_await delay.async_wait(kUseTuple);
+    }
+    if (request.is_notification()) co_return std::nullopt;
+    if (error) co_return make_error(*request.id, *error);
+    co_return make_result(*request.id, std::move(result));
+  }
+
+  json authenticate(const json& params, bool& failed) {
+    Params p(params);
+    const std::string token = p.require_string("token", 1024, true);
+    p.finish();
+    if (config_.token.empty() || constant_time_equal(token, config_.token)) {
+      authenticated_ = true;
+      auth_failures_ = 0;
+      return json{{"authenticated", true}};
+    }
+    failed = true;
+    ++auth_failures_;
+    const int left = std::max(0, config_.max_auth_failures - auth_failures_);
+    spdlog::warn("session {} ({}): wrong token ({} attempts left)", info_.id, info_.peer, left);
+    if (left == 0) drain_after_reply_ = true;
+    throw RpcError(ErrorCode::unauthorized,
+                   left == 0 ? "invalid token; closing the connection" : "invalid token",
+                   json{{"attempts_left", left}});
+  }
+
+  asio::awaitable<void> write_loop() {
+    std::vector<asio::const_buffer> buffers;
+    asio::steady_timer deadline(socket_.get_executor());
+    while (!closed_) {
+      if (out_.empty()) {
+        if (draining_) {
+          co_await linger();
+          co_return;
+        }
+        write_signal_.expires_at(asio::steady_timer::time_point::max());
+        co_await write_signal_.async_wait(kUseTuple);
+        continue;
+      }
+      const std::size_t count = std::min(out_.size(), kMaxWriteBatch);
+      buffers.clear();
+      for (std::size_t i = 0; i < count; ++i) buffers.push_back(asio::buffer(*out_[i]));
+      deadline.expires_after(config_.write_timeout);
+      auto result = co_await (asio::async_write(socket_, buffers, kUseTuple) ||
+                              deadline.async_wait(kUseTuple));
+      if (result.index() == 1) {
+        spdlog::warn("session {} ({}): write stalled for {}, closing", info_.id, info_.peer,
+                     seconds_text(config_.write_timeout));
+        close();
+        co_return;
+      }
+      if (auto [ec, n] = std::get<0>(result); ec) {
+        spdlog::debug("session {}: write: {}", info_.id, ec.message());
+        close();
+        co_return;
+      }
+      // close() may have run while the completed write was waiting to resume; out_ is gone.
+      if (closed_) co_return;
+      out_.erase(out_.begin(), out_.begin() + static_cast<std::ptrdiff_t>(count));
+      space_signal_.cancel();
+    }
+  }
+
+  /// Everything is sent: half-close, then give the client a moment to close its side.
+  asio::awaitable<void> linger() {
+    error_code ignored;
+    socket_.shutdown(tcp::socket::shutdown_send, ignored);
+    if (!reader_done_) {
+      write_signal_.expires_after(kLinger);
+      co_await write_signal_.async_wait(kUseTuple);
+    }
+    close();
+  }
+
+  void begin_drain() {
+    draining_ = true;
+    requests_.cancel();
+    write_signal_.cancel();
+  }
+
+  void enqueue_response(std::string line) {
+    if (closed_) return;
+    out_.push_back(std::make_shared<const std::string>(std::move(line)));
+    write_signal_.cancel();
+  }
+
+  void enqueue_notification(const std::shared_ptr<const std::string>& line) {
+    if (closed_ || draining_) return;
+    if (out_.size() >= config_.max_queued_messages) {
+      const std::uint64_t dropped = ++dropped_;
+      ++server_->dropped;
+      // Logged at 1, 2, 4, 8, ... drops: visible without flooding the log at 1 kHz.
+      if ((dropped & (dropped - 1)) == 0) {
+        spdlog::warn("session {} ({}): slow reader, {} notifications dropped", info_.id,
+                     info_.peer, dropped);
+      }
+      return;
+    }
+    out_.push_back(line);
+    write_signal_.cancel();
+  }
+
+  void close() {
+    if (closed_) return;
+    closed_ = true;
+    error_code ignored;
+    socket_.shutdown(tcp::socket::shutdown_both, ignored);
+    socket_.close(ignored);
+    write_signal_.cancel();
+    space_signal_.cancel();
+    requests_.cancel();
+    requests_.close();
+    out_.clear();
+    {
+      std::lock_guard lock(server_->mutex);
+      server_->sessions.erase(info_.id);
+    }
+    spdlog::info("session {} ({}): closed", info_.id, info_.peer);
+    invoke(server_->on_close, "close callback");
+  }
+
+  tcp::socket socket_;
+  std::shared_ptr<ServerState> server_;
+  const ServerConfig& config_;
+  const SessionInfo info_;
+  Channel requests_;
+  asio::steady_timer write_signal_;  // wakes the writer: output queued, drain started, EOF
+  asio::steady_timer space_signal_;  // wakes the processor when the writer made room
+  std::deque<std::shared_ptr<const std::string>> out_;
+  bool closed_ = false;
+  bool draining_ = false;
+  bool drain_after_reply_ = false;
+  bool reader_done_ = false;
+  int auth_failures_ = 0;
+  std::atomic<bool> authenticated_;
+  std::atomic<std::uint64_t> dropped_{0};
+  mutable std::mutex topics_mutex_;
+  std::set<std::string, std::less<>> topics_;  // guarded by topics_mutex_
+};
+
+namespace {
+
+/// A client over max_clients: one error line, half-close, brief linger, close.
+asio::awaitable<void> reject(tcp::socket socket, std::string line) {
+  asio::steady_timer timer(socket.get_executor(), kLinger);
+  co_await (asio::async_write(socket, asio::buffer(line), kUseTuple) || timer.async_wait(kUseTuple));
+  error_code ignored;
+  socket.shutdown(tcp::socket::shutdown_send, ignored);
+  char sink[512];
+  timer.expires_after(kLinger);
+  for (;;) {
+    auto result = co_await (socket.async_read_some(asio::buffer(sink), kUseTuple) ||
+                            timer.async_wait(kUseTuple));
+    if (result.index() == 1 || std::get<0>(std::get<0>(result))) break;
+  }
+  socket.close(ignored);
+}
+
+asio::awaitable<void> accept_loop(std::shared_ptr<ServerState> state) {
+  for (;;) {
+    tcp::socket socket(asio::make_strand(state->io));
+    auto [ec] = co_await state->acceptor.async_accept(socket, kUseTuple);
+    if (ec) {
+      if (ec == asio::error::operation_aborted || !state->acceptor.is_open()) co_return;
+      spdlog::warn("protocol: accept failed: {}", ec.message());
+      asio::steady_timer backoff(state->acceptor.get_executor(), kAcceptBackoff);
+      co_await backoff.async_wait(kUseTuple);
+      continue;
+    }
+    state->admit(std::move(socket));
+  }
+}
+
+}  // namespace
+
+void ServerState::admit(tcp::socket socket) {
+  error_code ignored;
+  socket.set_option(tcp::no_delay(true), ignored);
+  SessionInfo info{0, peer_string(socket)};
+  std::shared_ptr<Session> session;
+  {
+    std::lock_guard lock(mutex);
+    if (stopped) return;  // the socket closes as it goes out of scope
+    if (sessions.size() >= config.max_clients) {
+      spdlog::warn("protocol: rejecting {}: {} clients connected", info.peer, sessions.size());
+    } else {
+      info.id = next_id++;
+      session = std::make_shared<Session>(std::move(socket), shared_from_this(), info);
+      sessions.emplace(info.id, session);
+    }
+  }
+  if (session) {
+    session->start();
+    return;
+  }
+  auto executor = socket.get_executor();
+  asio::co_spawn(executor,
+                 reject(std::move(socket),
+                        fatal_line(ErrorCode::busy,
+                                   "too many clients (limit " +
+                                       std::to_string(config.max_clients) + ")",
+                                   to_string(ErrorCode::busy))),
+                 [](std::exception_ptr e) { log_exception("reject", e); });
+}
+
+}  // namespace detail
+
+bool is_loopback(const std::string& host) {
+  if (host == "localhost") return true;
+  error_code ec;
+  const auto address = asio::ip::make_address(host, ec);
+  if (ec) return false;
+  if (address.is_v4()) return address.to_v4().is_loopback();
+  const auto v6 = address.to_v6();
+  if (v6.is_loopback()) return true;
+  return v6.is_v4_mapped() && asio::ip::make_address_v4(asio::ip::v4_mapped, v6).is_loopback();
+}
+
+Server::Server(asio::io_context& io, ServerConfig config, const Dispatcher& dispatcher)
+    : state_(std::make_shared<detail::ServerState>(io, std::move(config), dispatcher)) {}
+
+Server::~Server() { stop(); }
+
+void Server::on_session_open(SessionCallback callback) { state_->on_open = std::move(callback); }
+
+void Server::on_session_close(SessionCallback callback) { state_->on_close = std::move(callback); }
+
+void Server::start() {
+  const auto& config = state_->config;
+  if (!is_loopback(config.host) && config.token.empty()) {
+    throw std::invalid_argument("refusing to listen on non-loopback address '" + config.host +
+                                "' without an API token");
+  }
+  error_code ec;
+  const auto address = config.host == "localhost" ? asio::ip::make_address("127.0.0.1")
+                                                  : asio::ip::make_address(config.host, ec);
+  if (ec) throw std::invalid_argument("invalid listen address '" + config.host + "'");
+  const tcp::endpoint endpoint(address, config.port);
+  auto& acceptor = state_->acceptor;
+  acceptor.open(endpoint.protocol());
+  acceptor.set_option(tcp::acceptor::reuse_address(true));
+  acceptor.bind(endpoint);
+  acceptor.listen(asio::socket_base::max_listen_connections);
+  state_->port = acceptor.local_endpoint().port();
+  spdlog::info("protocol: listening on {}:{}", config.host, state_->port.load());
+  asio::co_spawn(acceptor.get_executor(), detail::accept_loop(state_),
+                 [](std::exception_ptr e) { log_exception("accept loop", e); });
+}
+
+void Server::stop() {
+  std::vector<std::shared_ptr<detail::Session>> sessions;
+  {
+    std::lock_guard lock(state_->mutex);
+    if (state_->stopped) return;
+    state_->stopped = true;
+    for (const auto& [id, weak] : state_->sessions) {
+      if (auto session = weak.lock()) sessions.push_back(std::move(session));
+    }
+  }
+  // The acceptor belongs to its strand; closing it there also ends the accept loop.
+  asio::post(state_->acceptor.get_executor(), [state = state_] {
+    error_code ignored;
+    state->acceptor.close(ignored);
+  });
+  for (const auto& session : sessions) session->stop();
+}
+
+std::uint16_t Server::port() const noexcept { return state_->port; }
+
+bool Server::notify(std::uint64_t session_id, std::string_view method, const json& params) {
+  std::shared_ptr<detail::Session> session;
+  {
+    std::lock_guard lock(state_->mutex);
+    const auto it = state_->sessions.find(session_id);
+    if (it != state_->sessions.end()) session = it->second.lock();
+  }
+  if (!session) return false;
+  session->deliver(std::make_shared<const std::string>(to_line(make_notification(method, params))));
+  return true;
+}
+
+std::size_t Server::publish(std::string_view topic, std::string_view method, const json& params) {
+  std::vector<std::shared_ptr<detail::Session>> targets;
+  {
+    std::lock_guard lock(state_->mutex);
+    for (const auto& [id, weak] : state_->sessions) {
+      auto session = weak.lock();
+      if (session && session->subscribed(topic)) targets.push_back(std::move(session));
+    }
+  }
+  if (targets.empty()) return 0;
+  auto line = std::make_shared<const std::string>(to_line(make_notification(method, params)));
+  for (const auto& session : targets) session->deliver(line);
+  return targets.size();
+}
+
+std::size_t Server::broadcast(std::string_view method, const json& params) {
+  std::vector<std::shared_ptr<detail::Session>> targets;
+  {
+    std::lock_guard lock(state_->mutex);
+    for (const auto& [id, weak] : state_->sessions) {
+      if (auto session = weak.lock()) targets.push_back(std::move(session));
+    }
+  }
+  if (targets.empty()) return 0;
+  auto line = std::make_shared<const std::string>(to_line(make_notification(method, params)));
+  for (const auto& session : targets) session->deliver(line);
+  return targets.size();
+}
+
+std::size_t Server::session_count() const {
+  std::lock_guard lock(state_->mutex);
+  return state_->sessions.size();
+}
+
+std::uint64_t Server::dropped_notifications() const noexcept { return state_->dropped; }
+
+}  // namespace coil::protocol
