@@ -107,7 +107,8 @@ class SimulatedFacility {
   /// The configured simulated magnetometer names (keys of settings().magnetometers).
   std::vector<std::string> magnetometer_names() const;
   bool has_magnetometer(const std::string& name) const;
-  /// The settings of magnetometer `name`; std::out_of_range if unknown.
+  /// The configured settings of magnetometer `name` (its `faults` are those configured at
+  /// start; magnetometer_faults() gives the live ones); std::out_of_range if unknown.
   const SimMagnetometerSettings& magnetometer_settings(const std::string& name) const;
   /// Sample magnetometer `name` now; std::out_of_range if unknown.
   MagnetometerReading sample_magnetometer(const std::string& name);

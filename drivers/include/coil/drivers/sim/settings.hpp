@@ -58,6 +58,9 @@ struct SimSourceSettings {
   /// How long an in-process `simulated` driver waits for a stalled device before it reports
   /// Errc::timeout (a stall shorter than this only delays the reply), s.
   double response_timeout_s = 0.5;
+  /// Whether the outputs are on when the facility starts (a supply powered up with its output
+  /// enabled), so that set-points drive the coils without an explicit output-on.
+  bool output_on_at_start = true;
 };
 
 /// The true coil, when it differs from the calibration coild believes.
