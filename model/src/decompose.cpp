@@ -73,11 +73,14 @@ TriangularDecomposition decompose_lower(const Mat3& response) {
   const QrPositive f = qr_positive(response * j);
   const Mat3 rotation = f.q * j;
   const Mat3 lower = j * f.r * j;
-  // T = L·diag(p) with L = (U⁻¹)ᵀ: T⁻ᵀ = U·diag(1/p), so 1/p_i is the norm of column i of T⁻ᵀ.
-  const Mat3 t_inv_t =
-      lower.transpose().triangularView<Eigen::Upper>().solve(Mat3::Identity());
-  const Vec3 p = t_inv_t.colwise().norm().cwiseInverse().transpose();
-  const Triad triad = Triad::from_axes_matrix(t_inv_t * p.asDiagonal());
+  // T = L·diag(p) with L = [[1,0,0],[γ1,γ2,0],[ξ1,ξ2,ξ3]]: read p and the skew terms off T
+  // row by row (γ2 and ξ3 follow from γ1, ξ1, ξ2, MATH.md §1); no inverse is needed.
+  Vec3 p;
+  p[0] = lower(0, 0);
+  const double gamma1 = lower(1, 0) / p[0];
+  p[1] = lower(1, 1) / std::hypot(1.0, gamma1);
+  const Triad triad = Triad::from_skew({gamma1, lower(2, 0) / p[0], lower(2, 1) / p[1]});
+  p[2] = lower(2, 2) / triad.xi3();
   return finish(rotation, lower, p, triad);
 }
 

@@ -5,6 +5,8 @@
 #include <numbers>
 #include <string>
 
+#include <Eigen/Geometry>
+
 #include "checks.hpp"
 
 namespace coil::model {

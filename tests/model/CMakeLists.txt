@@ -1,0 +1,17 @@
+# Tests and benchmark of coil_model.
+add_executable(test_model
+  test_coil_system.cpp
+  test_conventions.cpp
+  test_decompose.cpp
+  test_paper.cpp
+  test_sensor.cpp
+  test_triad.cpp
+  test_types.cpp
+)
+target_link_libraries(test_model PRIVATE coil::model GTest::gmock GTest::gtest_main)
+gtest_discover_tests(test_model DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 20)
+
+if(COIL_BUILD_BENCHMARKS)
+  add_executable(bench_model bench_model.cpp)
+  target_link_libraries(bench_model PRIVATE coil::model benchmark::benchmark)
+endif()
