@@ -1,0 +1,159 @@
+// Test peers for the driver tests: child processes (pymodbus, socat), an in-process libmodbus
+// TCP server, ptys and a line-based fake instrument. Real I/O, no mocks.
+#pragma once
+
+#include <array>
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <sys/types.h>
+
+#include <modbus.h>
+
+namespace coil::drivers::test {
+
+/// A child process with its stdin and stdout on pipes. Killed (SIGKILL) and reaped on destruction.
+class ChildProcess {
+ public:
+  /// \throws std::runtime_error if argv[0] is not executable (a missing peer fails the test).
+  explicit ChildProcess(std::vector<std::string> argv);
+  ~ChildProcess();
+  ChildProcess(const ChildProcess&) = delete;
+  ChildProcess& operator=(const ChildProcess&) = delete;
+
+  std::optional<std::string> read_line(std::chrono::milliseconds timeout);
+  void write_line(const std::string& line);
+  void kill() noexcept;
+
+ private:
+  pid_t pid_ = -1;
+  int in_ = -1;
+  int out_ = -1;
+  std::string buffer_;
+};
+
+/// tests/drivers/peers/pymodbus_server.py under /usr/bin/python3 (python3-pymodbus 3.0).
+class PymodbusServer {
+ public:
+  /// Modbus TCP on 127.0.0.1:`port` (0: any free port).
+  static PymodbusServer tcp(std::uint16_t port = 0);
+  /// Modbus RTU on a serial device (one end of a socat pty pair).
+  static PymodbusServer rtu(const std::string& device, unsigned baud);
+
+  std::uint16_t port() const { return port_; }
+  /// Read from the server's own datastore: table 'h', 'i' or 'c'.
+  std::vector<std::uint16_t> get(char table, int address, int count);
+  void set(char table, int address, const std::vector<std::uint16_t>& values);
+  void kill() { child_->kill(); }
+
+ private:
+  explicit PymodbusServer(std::vector<std::string> argv);
+  std::unique_ptr<ChildProcess> child_;
+  std::uint16_t port_ = 0;
+};
+
+/// `socat -d -d pty,raw,echo=0,link=A pty,raw,echo=0,link=B`: two linked serial devices.
+class SocatPtyPair {
+ public:
+  SocatPtyPair();
+  const std::string& a() const { return a_; }
+  const std::string& b() const { return b_; }
+
+ private:
+  std::string a_, b_;
+  std::unique_ptr<ChildProcess> child_;
+};
+
+/// A libmodbus Modbus TCP server on 127.0.0.1 in its own thread, serving several clients,
+/// counting function codes and able to inject exceptions and stalls.
+class LibmodbusTcpServer {
+ public:
+  explicit LibmodbusTcpServer(std::uint16_t port = 0);
+  ~LibmodbusTcpServer();
+
+  std::uint16_t port() const { return port_; }
+  int function_count(int fc) const { return fc_count_[static_cast<std::size_t>(fc)].load(); }
+  void reset_counts();
+  /// Requests whose start address is `address` get exception `code` (0 clears).
+  void set_exception(int address, int code);
+  /// While set, requests are read but never answered.
+  void set_stall(bool on) { stall_ = on; }
+  std::uint16_t holding(int address);
+  void set_holding(int address, std::uint16_t value);
+  std::uint64_t requests() const { return requests_.load(); }
+
+ private:
+  void run();
+
+  modbus_t* ctx_ = nullptr;
+  modbus_mapping_t* map_ = nullptr;
+  int listen_fd_ = -1;
+  std::uint16_t port_ = 0;
+  std::mutex mutex_;
+  std::map<int, int> exceptions_;
+  std::array<std::atomic<int>, 256> fc_count_{};
+  std::atomic<std::uint64_t> requests_{0};
+  std::atomic<bool> stall_{false};
+  std::atomic<bool> stop_{false};
+  std::thread thread_;
+};
+
+/// openpty() in raw mode: the driver opens slave_path(), the test uses master_fd().
+class PtyPair {
+ public:
+  PtyPair();
+  ~PtyPair();
+  int master_fd() const { return master_; }
+  const std::string& slave_path() const { return path_; }
+  void close_master();
+
+ private:
+  int master_ = -1;
+  int slave_ = -1;
+  std::string path_;
+};
+
+/// A line-oriented fake instrument: each received line (terminator "\n", '\r' dropped) is given to
+/// `handler`; a returned string is sent back followed by "\n". Serves a pty master fd or TCP
+/// connections on 127.0.0.1 (one at a time, accepting again after a disconnect).
+class LineServer {
+ public:
+  using Handler = std::function<std::optional<std::string>(const std::string&)>;
+
+  /// TCP on 127.0.0.1:0.
+  explicit LineServer(Handler handler);
+  /// On an existing fd (a pty master, or a file opened on a socat pty); the fd is not closed.
+  LineServer(int fd, Handler handler);
+  ~LineServer();
+
+  std::uint16_t port() const { return port_; }
+  /// Send raw bytes to the current peer (stream instruments).
+  void send(const std::string& bytes);
+  /// Every line received so far.
+  std::vector<std::string> received();
+  bool has_peer() const { return peer_fd_.load() >= 0; }
+
+ private:
+  void run();
+  void serve(int fd);
+
+  Handler handler_;
+  int listen_fd_ = -1;
+  int fixed_fd_ = -1;
+  std::uint16_t port_ = 0;
+  std::atomic<int> peer_fd_{-1};
+  std::mutex mutex_;
+  std::vector<std::string> received_;
+  std::atomic<bool> stop_{false};
+  std::thread thread_;
+};
+
+}  // namespace coil::drivers::test

@@ -1,0 +1,321 @@
+// ModbusCurrentSource against real peers: a pymodbus server (TCP and RTU over a socat pty pair)
+// read back from the server side, and an in-process libmodbus server for function codes,
+// exceptions, stalls and thread isolation.
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <thread>
+
+#include <gtest/gtest.h>
+#include <modbus.h>
+
+#include "coil/drivers/modbus_codec.hpp"
+#include "coil/drivers/modbus_current_source.hpp"
+#include "peers.hpp"
+
+namespace coil::drivers {
+namespace {
+
+using namespace std::chrono_literals;
+using test::LibmodbusTcpServer;
+using test::PymodbusServer;
+using Clock = std::chrono::steady_clock;
+
+RegisterSpec reg(int address, RegisterType type = RegisterType::int16,
+                 WordOrder order = WordOrder::big, double scale = 0.001, double offset = 0.0,
+                 RegisterTable table = RegisterTable::holding) {
+  RegisterSpec s;
+  s.table = table;
+  s.address = address;
+  s.type = type;
+  s.word_order = order;
+  s.scale = scale;
+  s.offset = offset;
+  return s;
+}
+
+ModbusSettings tcp_settings(std::uint16_t port, std::vector<ModbusChannel> channels) {
+  ModbusSettings s;
+  s.link = TcpEndpoint{"127.0.0.1", port};
+  s.response_timeout_s = 0.1;
+  s.retries = 1;
+  s.reconnect_min_s = 0.2;
+  s.reconnect_max_s = 1.0;
+  s.channels = std::move(channels);
+  return s;
+}
+
+ModbusChannel channel(RegisterSpec setpoint) {
+  ModbusChannel c;
+  c.setpoint = setpoint;
+  return c;
+}
+
+double seconds_since(Clock::time_point t0) {
+  return std::chrono::duration<double>(Clock::now() - t0).count();
+}
+
+// What the words of `value` must be, computed without the codec under test.
+std::vector<std::uint16_t> expected_words(RegisterType type, WordOrder order, double counts) {
+  std::uint32_t raw = 0;
+  switch (type) {
+    case RegisterType::int16: return {static_cast<std::uint16_t>(static_cast<std::int16_t>(counts))};
+    case RegisterType::uint16: return {static_cast<std::uint16_t>(counts)};
+    case RegisterType::int32: raw = static_cast<std::uint32_t>(static_cast<std::int32_t>(counts)); break;
+    case RegisterType::uint32: raw = static_cast<std::uint32_t>(counts); break;
+    case RegisterType::float32: {
+      const float f = static_cast<float>(counts);
+      std::memcpy(&raw, &f, 4);
+      break;
+    }
+  }
+  const auto hi = static_cast<std::uint16_t>(raw >> 16), lo = static_cast<std::uint16_t>(raw);
+  return order == WordOrder::big ? std::vector<std::uint16_t>{hi, lo}
+                                 : std::vector<std::uint16_t>{lo, hi};
+}
+
+TEST(ModbusPymodbus, EveryTypeAndWordOrderReadBackOnTheServer) {
+  auto server = PymodbusServer::tcp();
+  const RegisterType types[] = {RegisterType::int16, RegisterType::uint16, RegisterType::int32,
+                                RegisterType::uint32, RegisterType::float32};
+  std::vector<ModbusChannel> channels;
+  int address = 100;
+  for (auto t : types) {
+    for (auto o : {WordOrder::big, WordOrder::little}) {
+      channels.push_back(channel(reg(address, t, o, 0.001, 1.0)));
+      address += 4;
+    }
+  }
+  ModbusCurrentSource source("psu_all", tcp_settings(server.port(), channels));
+  ASSERT_TRUE(source.connect());
+  for (std::size_t c = 0; c < channels.size(); ++c) {
+    const auto& sp = channels[c].setpoint;
+    const double amps = 3.217;  // (3.217 − 1) / 0.001 = 2217 counts
+    auto w = source.set_current(c, amps);
+    ASSERT_TRUE(w) << w.error().message;
+    const auto n = static_cast<int>(register_word_count(sp));
+    EXPECT_EQ(server.get('h', sp.address, n), expected_words(sp.type, sp.word_order, 2217.0))
+        << "channel " << c;
+    auto st = source.read_channel(c);
+    ASSERT_TRUE(st) << st.error().message;
+    EXPECT_NEAR(st.value().setpoint_A, amps, 1e-9);
+  }
+  EXPECT_GE(source.stats().ok, 2 * channels.size());
+  EXPECT_EQ(source.stats().errors, 0u);
+}
+
+TEST(ModbusPymodbus, ReadsWhatTheServerSetsAndNamesFaultBits) {
+  auto server = PymodbusServer::tcp();
+  ModbusChannel ch = channel(reg(0, RegisterType::float32, WordOrder::little, 1.0));
+  ch.readback = reg(2, RegisterType::float32, WordOrder::little, 1.0);
+  ch.measured = reg(10, RegisterType::int32, WordOrder::big, 0.0001, 0.0, RegisterTable::input);
+  ch.output = reg(5, RegisterType::uint16, WordOrder::big, 1.0, 0.0, RegisterTable::coil);
+  ch.status = reg(20, RegisterType::uint16, WordOrder::big, 1.0, 0.0, RegisterTable::input);
+  ch.status_fault_mask = 0x0005;
+  ModbusCurrentSource source("psu_x", tcp_settings(server.port(), {ch}));
+  ASSERT_TRUE(source.connect());
+
+  server.set('h', 2, expected_words(RegisterType::float32, WordOrder::little, -1.25));
+  server.set('i', 10, expected_words(RegisterType::int32, WordOrder::big, -12345.0));
+  server.set('i', 20, {0x0006});
+  auto st = source.read_channel(0);
+  ASSERT_TRUE(st) << st.error().message;
+  EXPECT_EQ(st.value().setpoint_A, -1.25);
+  EXPECT_NEAR(*st.value().measured_A, -1.2345, 1e-12);
+  EXPECT_FALSE(*st.value().output_on);
+  EXPECT_EQ(st.value().status, 6u);
+  EXPECT_EQ(st.value().fault, "status 0x0006: fault bit 2");
+
+  ASSERT_TRUE(source.set_output(0, true));
+  EXPECT_EQ(server.get('c', 5, 1), std::vector<std::uint16_t>{1});
+  server.set('i', 20, {0x0002});  // not a fault bit under the mask
+  st = source.read_channel(0);
+  ASSERT_TRUE(st);
+  EXPECT_TRUE(*st.value().output_on);
+  EXPECT_TRUE(st.value().fault.empty());
+}
+
+TEST(ModbusPymodbus, RtuOverSocatPtyPair) {
+  test::SocatPtyPair pty;
+  auto server = PymodbusServer::rtu(pty.a(), 115200);
+  ModbusSettings s;
+  s.link = SerialLine{pty.b(), 115200, 'N', 8, 1};
+  s.response_timeout_s = 0.3;
+  s.channels = {channel(reg(7, RegisterType::int32, WordOrder::little, 0.001))};
+  ModbusCurrentSource source("psu_rtu", s);
+  auto c = source.connect();
+  ASSERT_TRUE(c) << c.error().message;
+  ASSERT_TRUE(source.set_current(0, -2.5));
+  EXPECT_EQ(server.get('h', 7, 2), expected_words(RegisterType::int32, WordOrder::little, -2500.0));
+  auto st = source.read_channel(0);
+  ASSERT_TRUE(st) << st.error().message;
+  EXPECT_DOUBLE_EQ(st.value().setpoint_A, -2.5);
+}
+
+TEST(ModbusPymodbus, ServerKilledMidRunThenBackOffReconnectWithoutResend) {
+  auto server = std::make_unique<PymodbusServer>(PymodbusServer::tcp());
+  const std::uint16_t port = server->port();
+  ModbusCurrentSource source("psu_k", tcp_settings(port, {channel(reg(0))}));
+  ASSERT_TRUE(source.connect());
+  ASSERT_TRUE(source.set_current(0, 1.5));
+  EXPECT_EQ(server->get('h', 0, 1), std::vector<std::uint16_t>{1500});
+
+  server->kill();
+  auto t0 = Clock::now();
+  auto r = source.read_channel(0);
+  ASSERT_FALSE(r);
+  EXPECT_LT(seconds_since(t0), 0.25) << "fault must be reported within the response timeout";
+  EXPECT_TRUE(r.error().code == Errc::io_error || r.error().code == Errc::timeout)
+      << r.error().message;
+  EXPECT_FALSE(source.stats().connected);
+
+  // Inside the back-off: fail fast, never block.
+  t0 = Clock::now();
+  r = source.read_channel(0);
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::not_connected);
+  EXPECT_LT(seconds_since(t0), 0.02);
+
+  // The device comes back holding its own value; the driver must read it, not overwrite it.
+  server = std::make_unique<PymodbusServer>(PymodbusServer::tcp(port));
+  server->set('h', 0, {250});
+  std::this_thread::sleep_for(250ms);
+  r = source.read_channel(0);
+  ASSERT_TRUE(r) << r.error().message;
+  EXPECT_DOUBLE_EQ(r.value().setpoint_A, 0.25);
+  EXPECT_EQ(source.stats().reconnects, 1u);
+  EXPECT_TRUE(source.stats().connected);
+  EXPECT_EQ(server->get('h', 0, 1), std::vector<std::uint16_t>{250}) << "stale set-point re-sent";
+}
+
+TEST(ModbusPymodbus, BackOffGrowsWhileTheServerStaysDown) {
+  std::uint16_t port = 0;
+  {
+    auto server = PymodbusServer::tcp();
+    port = server.port();
+  }
+  ModbusCurrentSource source("psu_down", tcp_settings(port, {channel(reg(0))}));
+  auto c = source.connect();
+  ASSERT_FALSE(c);
+  // Attempts are due at 0.2 s, then +0.4 s, then +0.8 s: polling for 0.9 s makes 2 attempts.
+  int attempts = 0;
+  const auto t0 = Clock::now();
+  while (seconds_since(t0) < 0.9) {
+    auto r = source.read_channel(0);
+    ASSERT_FALSE(r);
+    ASSERT_EQ(r.error().code, Errc::not_connected);
+    if (r.error().message.find("reconnect failed") != std::string::npos) ++attempts;
+    std::this_thread::sleep_for(10ms);
+  }
+  EXPECT_EQ(attempts, 2);
+  EXPECT_EQ(source.stats().reconnects, 0u);
+}
+
+TEST(ModbusLibmodbus, ThirtyTwoBitWritesAreOneFc16SixteenBitFc6CoilFc5) {
+  LibmodbusTcpServer server;
+  ModbusChannel a = channel(reg(10, RegisterType::float32, WordOrder::big, 1.0));
+  ModbusChannel b = channel(reg(20, RegisterType::int32, WordOrder::little, 0.001));
+  ModbusChannel c = channel(reg(30, RegisterType::int16));
+  c.output = reg(3, RegisterType::uint16, WordOrder::big, 1.0, 0.0, RegisterTable::coil);
+  ModbusCurrentSource source("psu_fc", tcp_settings(server.port(), {a, b, c}));
+  ASSERT_TRUE(source.connect());
+  server.reset_counts();
+  ASSERT_TRUE(source.set_current(0, 2.5));
+  ASSERT_TRUE(source.set_current(1, -1.0));
+  EXPECT_EQ(server.function_count(MODBUS_FC_WRITE_MULTIPLE_REGISTERS), 2);
+  EXPECT_EQ(server.function_count(MODBUS_FC_WRITE_SINGLE_REGISTER), 0);
+  const std::uint16_t fw[2] = {server.holding(10), server.holding(11)};
+  EXPECT_EQ(modbus_get_float_abcd(fw), 2.5f);
+  EXPECT_EQ(server.holding(20), static_cast<std::uint16_t>(-1000));
+  EXPECT_EQ(server.holding(21), 0xFFFF);
+  ASSERT_TRUE(source.set_current(2, 0.5));
+  EXPECT_EQ(server.function_count(MODBUS_FC_WRITE_SINGLE_REGISTER), 1);
+  EXPECT_EQ(server.holding(30), 500);
+  ASSERT_TRUE(source.set_output(2, true));
+  EXPECT_EQ(server.function_count(MODBUS_FC_WRITE_SINGLE_COIL), 1);
+  server.reset_counts();
+  ASSERT_TRUE(source.read_channel(2));
+  EXPECT_EQ(server.function_count(MODBUS_FC_READ_HOLDING_REGISTERS), 1);
+  EXPECT_EQ(server.function_count(MODBUS_FC_READ_COILS), 1);
+}
+
+TEST(ModbusLibmodbus, ExceptionNamesDeviceRegisterAndCode) {
+  LibmodbusTcpServer server;
+  ModbusCurrentSource source("psu_exc", tcp_settings(server.port(), {channel(reg(40))}));
+  ASSERT_TRUE(source.connect());
+  server.set_exception(40, MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS);
+  auto r = source.set_current(0, 1.0);
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::device_exception);
+  const std::string& m = r.error().message;
+  EXPECT_NE(m.find("psu_exc"), std::string::npos) << m;
+  EXPECT_NE(m.find("register 40"), std::string::npos) << m;
+  EXPECT_NE(m.find("exception 2"), std::string::npos) << m;
+  EXPECT_NE(m.find("illegal data address"), std::string::npos) << m;
+  // An exception is an answer: the link stays up and the next call works.
+  server.set_exception(40, 0);
+  EXPECT_TRUE(source.set_current(0, 1.0));
+  EXPECT_EQ(source.stats().reconnects, 0u);
+}
+
+TEST(ModbusLibmodbus, TimeoutIsRetriedThenReported) {
+  LibmodbusTcpServer server;
+  ModbusCurrentSource source("psu_slow", tcp_settings(server.port(), {channel(reg(0))}));
+  ASSERT_TRUE(source.connect());
+  server.set_stall(true);
+  const auto before = server.requests();
+  const auto t0 = Clock::now();
+  auto r = source.set_current(0, 1.0);
+  const double took = seconds_since(t0);
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::timeout);
+  EXPECT_NE(r.error().message.find("psu_slow"), std::string::npos);
+  EXPECT_EQ(server.requests() - before, 2u) << "one try plus retries=1";
+  EXPECT_GT(took, 0.18);
+  EXPECT_LT(took, 0.4);
+  EXPECT_EQ(source.stats().errors, 2u);
+  server.set_stall(false);
+  EXPECT_TRUE(source.set_current(0, 1.0));
+}
+
+TEST(ModbusLibmodbus, ATimingOutDeviceDoesNotBlockAnother) {
+  LibmodbusTcpServer slow_server, fast_server;
+  ModbusCurrentSource slow("psu_slow", tcp_settings(slow_server.port(), {channel(reg(0))}));
+  ModbusCurrentSource fast("psu_fast", tcp_settings(fast_server.port(), {channel(reg(0))}));
+  ASSERT_TRUE(slow.connect());
+  ASSERT_TRUE(fast.connect());
+  slow_server.set_stall(true);
+  std::atomic<bool> done{false};
+  std::thread slow_thread([&] {
+    for (int i = 0; i < 3; ++i) (void)slow.set_current(0, 1.0);
+    done = true;
+  });
+  double worst = 0.0;
+  int writes = 0;
+  while (!done) {
+    const auto t0 = Clock::now();
+    ASSERT_TRUE(fast.set_current(0, 0.001 * (writes % 100)));
+    worst = std::max(worst, seconds_since(t0));
+    ++writes;
+  }
+  slow_thread.join();
+  EXPECT_GT(writes, 50);
+  EXPECT_LT(worst, 0.05) << "the fast device waited on the slow one";
+  EXPECT_EQ(slow.stats().errors, 6u);
+  EXPECT_EQ(fast.stats().errors, 0u);
+}
+
+TEST(ModbusCurrentSource, RejectsUnusableMapsAndChannels) {
+  ModbusChannel bad = channel(reg(0));
+  bad.setpoint.table = RegisterTable::input;
+  EXPECT_THROW(ModbusCurrentSource("p", tcp_settings(1, {bad})), std::invalid_argument);
+  EXPECT_THROW(ModbusCurrentSource("p", tcp_settings(1, {})), std::invalid_argument);
+  ModbusCurrentSource source("p", tcp_settings(1, {channel(reg(0))}));
+  auto r = source.set_current(0, 1.0);
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::not_connected);  // connect() never called
+  EXPECT_EQ(source.set_current(3, 1.0).error().code, Errc::invalid_argument);
+}
+
+}  // namespace
+}  // namespace coil::drivers
