@@ -32,7 +32,7 @@ double checked_sqrt(double x, const char* convention) {
   if (!(x >= 0.0)) {
     throw ModelError(std::string(convention) +
                      ": parameters outside the convention's domain (square root of " +
-                     std::to_string(x) + ")");
+                     detail::str(x) + ")");
   }
   return std::sqrt(x);
 }

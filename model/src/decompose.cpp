@@ -18,7 +18,7 @@ void check_response(const Mat3& m) {
   const double det = m.determinant();
   constexpr double kMinRelativeDet = 1e-12;
   if (!(scale > 0.0) || std::abs(det) < kMinRelativeDet * scale) {
-    throw ModelError("response matrix is singular (det " + std::to_string(det) +
+    throw ModelError("response matrix is singular (det " + detail::str(det) +
                      "): it cannot be factored into calibration parameters");
   }
   if (det < 0.0) {

@@ -53,8 +53,8 @@ Triad Triad::from_axes_elements(double u12, double u13, double u23) {
   const double d2 = 1.0 - u12 * u12;
   const double d3 = 1.0 - u13 * u13 - u23 * u23;
   if (!(d2 > 0.0) || !(d3 > 0.0) || std::sqrt(d2) * std::sqrt(d3) < kMinTriadVolume) {
-    throw ModelError("axes elements (" + std::to_string(u12) + ", " + std::to_string(u13) + ", " +
-                     std::to_string(u23) +
+    throw ModelError("axes elements (" + detail::str(u12) + ", " + detail::str(u13) + ", " +
+                     detail::str(u23) +
                      ") describe coplanar or parallel axes (a unit column would need a diagonal "
                      "of zero or an imaginary one)");
   }
@@ -70,7 +70,7 @@ Triad Triad::from_cosines(double n12, double n13, double n23) {
   require_finite(n13, "cosine n13");
   require_finite(n23, "cosine n23");
   if (!(std::abs(n12) < 1.0)) {
-    throw ModelError("cosine n12 = " + std::to_string(n12) + ": axes 1 and 2 are parallel");
+    throw ModelError("cosine n12 = " + detail::str(n12) + ": axes 1 and 2 are parallel");
   }
   const double s12 = std::sqrt(1.0 - n12 * n12);
   return from_axes_elements(n12, n13, (n23 - n12 * n13) / s12);
@@ -80,7 +80,7 @@ Triad Triad::from_deviations(double d12_rad, double d13_rad, double d23_rad) {
   for (double d : {d12_rad, d13_rad, d23_rad}) {
     require_finite(d, "deviation");
     if (!(std::abs(d) < std::numbers::pi / 2)) {
-      throw ModelError("deviation " + std::to_string(d) +
+      throw ModelError("deviation " + detail::str(d) +
                        " rad from 90° is not below π/2: the axes would be parallel or reversed");
     }
   }
@@ -97,8 +97,8 @@ Triad Triad::from_skew(const SkewAngles& skew) {
   const double xi3 = std::sqrt(1.0 + skew.xi1 * skew.xi1 + skew.xi2 * skew.xi2 +
                                2.0 * skew.xi1 * skew.xi2 * n12);
   if (1.0 / (gamma2 * xi3) < kMinTriadVolume) {
-    throw ModelError("skew terms (" + std::to_string(skew.gamma1) + ", " +
-                     std::to_string(skew.xi1) + ", " + std::to_string(skew.xi2) +
+    throw ModelError("skew terms (" + detail::str(skew.gamma1) + ", " +
+                     detail::str(skew.xi1) + ", " + detail::str(skew.xi2) +
                      ") describe nearly coplanar axes (volume 1/(γ2 ξ3) below 1e-9)");
   }
   Mat3 u_inv;
@@ -122,7 +122,7 @@ Triad Triad::from_axes_matrix(const Mat3& upper) {
     }
     if (std::abs(upper.col(c).norm() - 1.0) > kUnitTolerance) {
       throw ModelError("axes matrix column " + std::to_string(c + 1) +
-                       " is not a unit vector (norm " + std::to_string(upper.col(c).norm()) + ")");
+                       " is not a unit vector (norm " + detail::str(upper.col(c).norm()) + ")");
     }
   }
   return from_axes_elements(upper(0, 1) / upper.col(1).norm(), upper(0, 2) / upper.col(2).norm(),
@@ -138,7 +138,7 @@ Triad Triad::from_unit_vectors(const Vec3& a1, const Vec3& a2, const Vec3& a3) {
   }
   const double volume = u1.dot(u2.cross(u3));
   if (std::abs(volume) < kMinTriadVolume) {
-    throw ModelError("axes a1, a2, a3 are coplanar (volume " + std::to_string(volume) + ")");
+    throw ModelError("axes a1, a2, a3 are coplanar (volume " + detail::str(volume) + ")");
   }
   if (volume < 0.0) {
     throw ModelError(

@@ -15,3 +15,13 @@ if(COIL_BUILD_BENCHMARKS)
   add_executable(bench_model bench_model.cpp)
   target_link_libraries(bench_model PRIVATE coil::model benchmark::benchmark)
 endif()
+
+# coilctl convert, run as a program: the Table 1 numbers must come out of its JSON.
+if(TARGET coilctl)
+  add_executable(test_coilctl test_coilctl_convert.cpp)
+  target_link_libraries(test_coilctl PRIVATE nlohmann_json::nlohmann_json GTest::gmock
+                                             GTest::gtest_main)
+  target_compile_definitions(test_coilctl PRIVATE COILCTL_PATH="$<TARGET_FILE:coilctl>")
+  add_dependencies(test_coilctl coilctl)
+  gtest_discover_tests(test_coilctl DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 30)
+endif()
