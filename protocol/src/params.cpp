@@ -3,6 +3,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <limits>
 #include <string>
 
 #include "coil/protocol/errors.hpp"
@@ -116,19 +117,13 @@ std::optional<std::int64_t> Params::optional_int(std::string_view name, std::int
   const std::string label(name);
   if (value->is_number_integer()) {
     // Compared in the integer domain: doubles cannot represent every int64 bound.
-    if (value->is_number_unsigned()) {
-      const auto u = value->get<std::uint64_t>();
-      if (max < 0 || u > static_cast<std::uint64_t>(max)) {
-        fail("'" + label + "' = " + std::to_string(u) + " is outside [" + std::to_string(min) +
-                 ", " + std::to_string(max) + "]",
-             path);
-      }
-      return static_cast<std::int64_t>(u);
-    }
-    const auto i = value->get<std::int64_t>();
-    if (i < min || i > max) {
-      fail("'" + label + "' = " + std::to_string(i) + " is outside [" + std::to_string(min) +
-               ", " + std::to_string(max) + "]",
+    const bool too_big = value->is_number_unsigned() &&
+                         value->get<std::uint64_t>() >
+                             static_cast<std::uint64_t>(std::numeric_limits<std::int64_t>::max());
+    const auto i = too_big ? std::int64_t{0} : value->get<std::int64_t>();
+    if (too_big || i < min || i > max) {
+      fail("'" + label + "' = " + value->dump() + " is outside [" + std::to_string(min) + ", " +
+               std::to_string(max) + "]",
            path);
     }
     return i;

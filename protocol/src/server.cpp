@@ -292,7 +292,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
 
       if (ec) {
         if (ec == asio::error::eof && !discarding && !closed_) {
-          co_await send_final({});
+          co_await send_final(std::string());
         } else if (ec != asio::error::eof && ec != asio::error::operation_aborted) {
           spdlog::debug("session {}: read: {}", info_.id, ec.message());
           close();
@@ -320,9 +320,10 @@ class Session final : public SessionContext, public std::enable_shared_from_this
         scanned = 0;
         if (!view.empty() && view.back() == '\r') view.remove_suffix(1);
         if (view.find_first_not_of(" \t\r") == std::string_view::npos) continue;
-        auto [send_ec] =
-            co_await requests_.async_send(error_code{}, Inbound{std::string(view), false}, kUseTuple);
-        if (send_ec) {
+        // Named, not a temporary in the co_await: g++ 12 destroys such temporaries twice.
+        Inbound inbound{std::string(view), false};
+        const auto sent = co_await requests_.async_send(error_code{}, std::move(inbound), kUseTuple);
+        if (std::get<0>(sent)) {
           if (closed_) co_return;
           discarding = true;
           break;
@@ -354,15 +355,16 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   /// Hands the final entry to the processor. Returns true if the reader should keep reading
   /// (and discarding) until the client closes, false if the session is already gone.
   asio::awaitable<bool> send_final(std::string line) {
-    auto [ec] = co_await requests_.async_send(error_code{}, Inbound{std::move(line), true},
-                                              kUseTuple);
-    co_return !ec && !closed_;
+    Inbound inbound{std::move(line), true};
+    const auto sent = co_await requests_.async_send(error_code{}, std::move(inbound), kUseTuple);
+    co_return !std::get<0>(sent) && !closed_;
   }
 
   asio::awaitable<void> process_loop() {
     for (;;) {
-      auto [ec, inbound] = co_await requests_.async_receive(kUseTuple);
-      if (ec || closed_) co_return;
+      auto received = co_await requests_.async_receive(kUseTuple);
+      if (std::get<0>(received) || closed_) co_return;
+      Inbound& inbound = std::get<1>(received);
       if (inbound.final) {
         if (!inbound.line.empty()) enqueue_response(std::move(inbound.line));
         begin_drain();
@@ -496,7 +498,8 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     error_code ignored;
     socket_.shutdown(tcp::socket::shutdown_send, ignored);
     if (!reader_done_) {
-      write_signal_.expires_after(kLinger);
+      // A client that stalled mid-line is not waited for longer than it was allowed to stall.
+      write_signal_.expires_after(std::min(kLinger, config_.partial_line_timeout));
       co_await write_signal_.async_wait(kUseTuple);
     }
     close();
@@ -589,8 +592,8 @@ asio::awaitable<void> reject(tcp::socket socket, std::string line) {
 asio::awaitable<void> accept_loop(std::shared_ptr<ServerState> state) {
   for (;;) {
     tcp::socket socket(asio::make_strand(state->io));
-    auto [ec] = co_await state->acceptor.async_accept(socket, kUseTuple);
-    if (ec) {
+    const auto accepted = co_await state->acceptor.async_accept(socket, kUseTuple);
+    if (const error_code ec = std::get<0>(accepted)) {
       if (ec == asio::error::operation_aborted || !state->acceptor.is_open()) co_return;
       spdlog::warn("protocol: accept failed: {}", ec.message());
       asio::steady_timer backoff(state->acceptor.get_executor(), kAcceptBackoff);

@@ -1,0 +1,13 @@
+# test_protocol: codec conformance, params validation and the server over real loopback sockets.
+add_executable(test_protocol
+  test_jsonrpc.cpp
+  test_params.cpp
+  test_server.cpp
+)
+target_link_libraries(test_protocol PRIVATE coil::protocol spdlog::spdlog GTest::gtest_main)
+gtest_discover_tests(test_protocol DISCOVERY_TIMEOUT 30 PROPERTIES LABELS protocol)
+
+if(COIL_BUILD_BENCHMARKS)
+  add_executable(bench_protocol bench_protocol.cpp)
+  target_link_libraries(bench_protocol PRIVATE coil::protocol spdlog::spdlog benchmark::benchmark)
+endif()

@@ -1,0 +1,508 @@
+// Server over real loopback sockets: framing, limits, timeouts, auth, notifications, lifecycle.
+#include <gtest/gtest.h>
+
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <memory>
+#include <mutex>
+#include <stdexcept>
+#include <thread>
+#include <vector>
+
+#include <boost/asio/executor_work_guard.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/asio/this_coro.hpp>
+#include <boost/asio/use_awaitable.hpp>
+#include <nlohmann/json.hpp>
+#include <spdlog/spdlog.h>
+
+#include "coil/protocol/dispatcher.hpp"
+#include "coil/protocol/errors.hpp"
+#include "coil/protocol/params.hpp"
+#include "coil/protocol/server.hpp"
+#include "line_client.hpp"
+
+namespace coil::protocol {
+namespace {
+
+using nlohmann::json;
+using test::LineClient;
+using namespace std::chrono_literals;
+
+json request(const json& id, const std::string& method, json params = nullptr) {
+  json r{{"jsonrpc", "2.0"}, {"id", id}, {"method", method}};
+  if (!params.is_null()) r["params"] = std::move(params);
+  return r;
+}
+
+/// Records session ids (opened or closed) so a test can wait for one without sleeping.
+class SessionLog {
+ public:
+  void add(std::uint64_t id) {
+    std::lock_guard lock(mutex_);
+    closed_.push_back(id);
+    cv_.notify_all();
+  }
+  bool wait_for(std::uint64_t id, std::chrono::milliseconds timeout) {
+    std::unique_lock lock(mutex_);
+    return cv_.wait_for(lock, timeout, [&] {
+      return std::find(closed_.begin(), closed_.end(), id) != closed_.end();
+    });
+  }
+
+ private:
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::vector<std::uint64_t> closed_;
+};
+
+class ServerTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() { spdlog::set_level(spdlog::level::err); }
+
+  ServerTest() {
+    dispatcher_.add("echo", [](SessionContext&, const json& params) { return params; });
+    dispatcher_.add("whoami", [](SessionContext& s, const json&) {
+      return json{{"id", s.info().id}, {"peer", s.info().peer}};
+    });
+    dispatcher_.add("field.set", [](SessionContext&, const json& params) {
+      Params p(params);
+      const auto b = p.require_vec3("B_nT");
+      p.optional_bool("wait");
+      p.finish();
+      return json{{"B_nT", b}};
+    });
+    dispatcher_.add("subscribe", [](SessionContext& s, const json& params) {
+      Params p(params);
+      for (auto& topic : p.require_string_array("topics")) s.subscribe(topic);
+      p.finish();
+      return json{{"topics", s.topics()}};
+    });
+    dispatcher_.add("boom", [](SessionContext&, const json&) -> json {
+      throw std::runtime_error("secret internal detail");
+    });
+    dispatcher_.add("fail", [](SessionContext&, const json&) -> json {
+      throw RpcError(ErrorCode::locked, "control is held by session 3", json{{"holder", 3}});
+    });
+    dispatcher_.add_async(
+        "sleep", [](SessionContext&, const json& params) -> asio::awaitable<json> {
+          Params p(params);
+          const auto ms = p.require_int("ms", 0, 5000);
+          p.finish();
+          asio::steady_timer timer(co_await asio::this_coro::executor,
+                                   std::chrono::milliseconds(ms));
+          co_await timer.async_wait(asio::use_awaitable);
+          co_return json{{"slept_ms", ms}};
+        });
+  }
+
+  ~ServerTest() override {
+    if (server_) server_->stop();
+    work_.reset();
+    io_.stop();
+    if (thread_.joinable()) thread_.join();
+  }
+
+  void start(ServerConfig config = {}) {
+    config.host = "127.0.0.1";
+    config.port = 0;
+    config.hello = json{{"api", "coild"}, {"api_version", "1.0"}, {"server_version", "0.1.0"}};
+    server_ = std::make_unique<Server>(io_, std::move(config), dispatcher_);
+    server_->on_session_open([this](const SessionInfo& info) { opens_.add(info.id); });
+    server_->on_session_close([this](const SessionInfo& info) { closes_.add(info.id); });
+    server_->start();
+    thread_ = std::thread([this] { io_.run(); });
+  }
+
+  /// A connected client whose hello has been read.
+  std::unique_ptr<LineClient> connect(int receive_buffer_bytes = 0) {
+    auto client = std::make_unique<LineClient>(server_->port(), receive_buffer_bytes);
+    const json hello = client->read_json();
+    EXPECT_EQ(hello["method"], "hello");
+    return client;
+  }
+
+  Dispatcher dispatcher_;
+  asio::io_context io_;
+  asio::executor_work_guard<asio::io_context::executor_type> work_{io_.get_executor()};
+  std::unique_ptr<Server> server_;
+  std::thread thread_;
+  SessionLog opens_;
+  SessionLog closes_;
+};
+
+TEST_F(ServerTest, HelloOnConnect) {
+  start();
+  EXPECT_NE(server_->port(), 0);
+  LineClient client(server_->port());
+  const json hello = client.read_json();
+  EXPECT_EQ(hello["jsonrpc"], "2.0");
+  EXPECT_EQ(hello["method"], "hello");
+  EXPECT_FALSE(hello.contains("id"));
+  EXPECT_EQ(hello["params"]["api_version"], "1.0");
+  EXPECT_EQ(hello["params"]["server_version"], "0.1.0");
+  EXPECT_EQ(hello["params"]["auth_required"], false);
+  EXPECT_EQ(hello["params"]["session"], 1);
+}
+
+TEST_F(ServerTest, RoundTripEchoesIdsAndShowsIdentity) {
+  start();
+  auto client = connect();
+  for (const json& id : {json("a-1"), json(17), json(nullptr)}) {
+    const json reply = client->call(request(id, "echo", {{"x", 1}}));
+    EXPECT_EQ(reply, json({{"jsonrpc", "2.0"}, {"id", id}, {"result", {{"x", 1}}}}));
+  }
+  const json me = client->call(request(1, "whoami"))["result"];
+  EXPECT_EQ(me["id"], 1);
+  EXPECT_EQ(me["peer"].get<std::string>().rfind("127.0.0.1:", 0), 0u);
+}
+
+TEST_F(ServerTest, ErrorsOverTheWire) {
+  start();
+  auto client = connect();
+  json r = client->call(request(1, "nope"));
+  EXPECT_EQ(r["error"]["code"], -32601);
+  EXPECT_EQ(r["error"]["message"], "Method not found: 'nope'");
+
+  r = client->call(request(2, "field.set", {{"B_nT", {1, "NaN", 3}}}));
+  EXPECT_EQ(r["error"]["code"], -32602);
+  EXPECT_EQ(r["error"]["data"]["path"], "/params/B_nT/1");
+  EXPECT_EQ(r["id"], 2);
+
+  r = client->call(request(3, "field.set", {{"B_nT", {0, 0, 0}}, {"extra", 1}}));
+  EXPECT_EQ(r["error"]["message"], "unknown parameter 'extra'; allowed: B_nT, wait");
+
+  r = client->call(request(4, "boom"));
+  EXPECT_EQ(r["error"], json({{"code", -32603}, {"message", "Internal error"}}));
+
+  r = client->call(request(5, "fail"));
+  EXPECT_EQ(r["error"]["code"], -32003);
+  EXPECT_EQ(r["error"]["data"]["reason"], "locked");
+  EXPECT_EQ(r["error"]["data"]["holder"], 3);
+
+  client->send("this is not json\n");
+  r = client->read_json();
+  EXPECT_EQ(r["error"]["code"], -32700);
+  EXPECT_TRUE(r["id"].is_null());
+
+  client->send(std::string("\x00\xff\xfe garbage \x80\n", 14));
+  EXPECT_EQ(client->read_json()["error"]["code"], -32700);
+
+  client->send(R"({"jsonrpc":"1.0","id":9,"method":"echo"})" "\n");
+  r = client->read_json();
+  EXPECT_EQ(r["error"]["code"], -32600);
+  EXPECT_EQ(r["id"], 9);
+
+  // None of that closed the connection.
+  EXPECT_EQ(client->call(request(10, "echo"))["id"], 10);
+}
+
+TEST_F(ServerTest, NotificationsGetNoReply) {
+  start();
+  auto client = connect();
+  client->send(R"({"jsonrpc":"2.0","method":"echo"})" "\n"
+               R"({"jsonrpc":"2.0","method":"nope"})" "\n"
+               R"({"jsonrpc":"2.0","method":"boom"})" "\n");
+  EXPECT_EQ(client->call(request(2, "echo"))["id"], 2);
+}
+
+TEST_F(ServerTest, BatchAnsweredAsArrayWithoutNotifications) {
+  start();
+  auto client = connect();
+  client->send(R"([{"jsonrpc":"2.0","id":1,"method":"echo","params":[1]},)"
+               R"({"jsonrpc":"2.0","method":"echo"},)"
+               R"({"jsonrpc":"2.0","id":"b","method":"nope"},)"
+               R"(7])" "\n");
+  const json r = client->read_json();
+  ASSERT_TRUE(r.is_array());
+  ASSERT_EQ(r.size(), 3u);
+  EXPECT_EQ(r[0]["result"], json::array({1}));
+  EXPECT_EQ(r[1]["id"], "b");
+  EXPECT_EQ(r[1]["error"]["code"], -32601);
+  EXPECT_EQ(r[2]["error"]["code"], -32600);
+
+  client->send(R"([{"jsonrpc":"2.0","method":"echo"}])" "\n");  // only notifications: no reply
+  client->send("[]\n");
+  const json empty = client->read_json();
+  EXPECT_TRUE(empty.is_object());
+  EXPECT_EQ(empty["error"]["message"], "Invalid Request: empty batch");
+}
+
+TEST_F(ServerTest, PipelinedRequestsAnsweredInOrderWithCrLfAndBlankLines) {
+  start();
+  auto client = connect();
+  std::string burst;
+  for (int i = 0; i < 200; ++i) {
+    burst += request(i, i % 10 == 0 ? "sleep" : "echo", i % 10 == 0 ? json{{"ms", 1}} : json())
+                 .dump() +
+             (i % 2 ? "\r\n" : "\n\n");
+  }
+  client->send(burst);
+  for (int i = 0; i < 200; ++i) EXPECT_EQ(client->read_json()["id"], i);
+}
+
+TEST_F(ServerTest, OversizedLineGetsErrorThenClose) {
+  ServerConfig config;
+  config.max_line_bytes = 1024;
+  start(config);
+  auto client = connect();
+  client->send(request(1, "echo", {{"s", std::string(900, 'a')}}).dump() + "\n");
+  EXPECT_EQ(client->read_json()["id"], 1);
+  client->send(std::string(5000, 'x'));  // no newline at all
+  const json r = client->read_json();
+  EXPECT_EQ(r["error"]["code"], -32600);
+  EXPECT_EQ(r["error"]["message"], "Invalid Request: line longer than 1024 bytes");
+  EXPECT_EQ(r["error"]["data"]["reason"], "request too large");
+  EXPECT_TRUE(r["id"].is_null());
+  EXPECT_TRUE(client->closed_within(2s));
+}
+
+TEST_F(ServerTest, OversizedCompleteLineIsAlsoRejected) {
+  ServerConfig config;
+  config.max_line_bytes = 1024;
+  start(config);
+  auto client = connect();
+  client->send(request(1, "echo", {{"s", std::string(2000, 'a')}}).dump() + "\n" +
+               request(2, "echo").dump() + "\n");
+  EXPECT_EQ(client->read_json()["error"]["data"]["reason"], "request too large");
+  EXPECT_TRUE(client->closed_within(2s));
+}
+
+TEST_F(ServerTest, StalledClientIsClosedAndOthersAreUnaffected) {
+  ServerConfig config;
+  config.partial_line_timeout = 300ms;
+  start(config);
+  auto stalled = connect();
+  auto healthy = connect();
+  const auto t0 = std::chrono::steady_clock::now();
+  stalled->send(R"({"jsonrpc":"2.0","id":1,"meth)");
+  for (int i = 0; i < 20; ++i) EXPECT_EQ(healthy->call(request(i, "echo"))["id"], i);
+
+  const json r = stalled->read_json(3s);
+  const auto elapsed = std::chrono::steady_clock::now() - t0;
+  EXPECT_EQ(r["error"]["code"], -32600);
+  EXPECT_EQ(r["error"]["message"], "incomplete line not finished within 0.3 s");
+  EXPECT_EQ(r["error"]["data"]["reason"], "timeout");
+  EXPECT_GE(elapsed, 300ms);
+  EXPECT_TRUE(stalled->closed_within(2s));
+  EXPECT_TRUE(closes_.wait_for(1, 2s));
+  EXPECT_EQ(healthy->call(request("after", "echo"))["id"], "after");
+}
+
+TEST_F(ServerTest, TricklingBytesDoNotExtendTheLineDeadline) {
+  ServerConfig config;
+  config.partial_line_timeout = 200ms;
+  start(config);
+  auto client = connect();
+  const auto t0 = std::chrono::steady_clock::now();
+  bool closed = false;
+  for (int i = 0; i < 40 && !closed; ++i) {
+    boost::system::error_code ec;
+    asio::write(client->socket(), asio::buffer("x", 1), ec);
+    if (ec) break;
+    auto line = client->read_line(25ms);
+    if (line) {
+      EXPECT_EQ(json::parse(*line)["error"]["data"]["reason"], "timeout");
+      closed = true;
+    }
+  }
+  EXPECT_TRUE(closed);
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, 900ms);
+}
+
+TEST_F(ServerTest, ConnectionsBeyondMaxClientsAreRejectedCleanly) {
+  ServerConfig config;
+  config.max_clients = 4;
+  start(config);
+  std::vector<std::unique_ptr<LineClient>> admitted;
+  for (int i = 0; i < 4; ++i) admitted.push_back(connect());
+
+  std::vector<std::unique_ptr<LineClient>> extra;
+  for (int i = 0; i < 300; ++i) extra.push_back(std::make_unique<LineClient>(server_->port()));
+  for (auto& client : extra) {
+    const json r = client->read_json(3s);
+    EXPECT_EQ(r["error"]["code"], -32011);
+    EXPECT_EQ(r["error"]["message"], "too many clients (limit 4)");
+    EXPECT_EQ(r["error"]["data"]["reason"], "busy");
+    EXPECT_TRUE(client->closed_within(2s));
+  }
+  EXPECT_EQ(server_->session_count(), 4u);
+  for (std::size_t i = 0; i < admitted.size(); ++i) {
+    EXPECT_EQ(admitted[i]->call(request(static_cast<int>(i), "echo"))["id"], i);
+  }
+  // A freed slot is usable again.
+  admitted.pop_back();
+  EXPECT_TRUE(closes_.wait_for(4, 2s));
+  auto again = connect();
+  EXPECT_EQ(again->call(request(1, "echo"))["id"], 1);
+}
+
+TEST_F(ServerTest, SlowNotificationReaderDoesNotBlockOthers) {
+  ServerConfig config;
+  config.max_queued_messages = 8;
+  start(config);
+  auto slow = connect(4096);  // subscribes, then never reads
+  auto fast = connect();
+  EXPECT_EQ(slow->call(request(1, "subscribe", {{"topics", {"readings"}}}))["id"], 1);
+  EXPECT_EQ(fast->call(request(1, "subscribe", {{"topics", {"readings"}}}))["id"], 1);
+
+  const json payload{{"blob", std::string(100'000, 'r')}};
+  constexpr int kCount = 120;  // 12 MB: far more than the kernel buffers of the slow client
+  std::thread publisher([&] {
+    for (int i = 0; i < kCount; ++i) {
+      json params = payload;
+      params["seq"] = i;
+      server_->publish("readings", "readings", params);
+      // Paced by the fast client's reads below, so only the slow one can fall behind.
+      std::this_thread::sleep_for(1ms);
+    }
+  });
+  int received = 0;
+  int last_seq = -1;
+  while (received < kCount) {
+    const json n = fast->read_json(3s);
+    if (n.is_discarded()) break;
+    EXPECT_EQ(n["method"], "readings");
+    EXPECT_GT(n["params"]["seq"].get<int>(), last_seq);
+    last_seq = n["params"]["seq"];
+    ++received;
+  }
+  publisher.join();
+  EXPECT_EQ(received, kCount);
+  EXPECT_EQ(fast->call(request(2, "echo"))["id"], 2);
+  EXPECT_GT(server_->dropped_notifications(), 0u);
+  EXPECT_EQ(server_->session_count(), 2u);
+}
+
+TEST_F(ServerTest, AsyncHandlerDoesNotBlockOtherSessions) {
+  start();
+  auto waiting = connect();
+  auto other = connect();
+  const auto t0 = std::chrono::steady_clock::now();
+  waiting->send(request(1, "sleep", {{"ms", 400}}).dump() + "\n" + request(2, "echo").dump() +
+                "\n");
+  EXPECT_EQ(other->call(request(7, "echo"))["id"], 7);
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, 300ms);
+  const json first = waiting->read_json();
+  EXPECT_EQ(first["result"]["slept_ms"], 400);
+  EXPECT_GE(std::chrono::steady_clock::now() - t0, 400ms);
+  EXPECT_EQ(waiting->read_json()["id"], 2);  // answered in order
+}
+
+TEST_F(ServerTest, PublishAndNotifyFromAnotherThread) {
+  start();
+  auto subscriber = connect();
+  auto bystander = connect();
+  const json sub = subscriber->call(request(1, "subscribe", {{"topics", {"status", "faults"}}}));
+  EXPECT_EQ(sub["result"]["topics"], json::array({"faults", "status"}));
+
+  std::size_t delivered = 0;
+  std::thread([&] { delivered = server_->publish("status", "status", {{"state", "idle"}}); }).join();
+  EXPECT_EQ(delivered, 1u);
+  EXPECT_EQ(subscriber->read_json(), json::parse(
+      R"({"jsonrpc":"2.0","method":"status","params":{"state":"idle"}})"));
+  // The bystander's next line is its own reply, not the notification.
+  EXPECT_EQ(bystander->call(request(5, "echo"))["id"], 5);
+
+  const auto id = bystander->call(request(6, "whoami"))["result"]["id"].get<std::uint64_t>();
+  EXPECT_TRUE(server_->notify(id, "event.lock", {{"owner", 1}}));
+  EXPECT_EQ(bystander->read_json()["method"], "event.lock");
+  EXPECT_FALSE(server_->notify(9999, "event.lock", {}));
+  EXPECT_EQ(server_->broadcast("bye", nullptr), 2u);
+  EXPECT_EQ(subscriber->read_json()["method"], "bye");
+}
+
+TEST_F(ServerTest, AuthGatesEverythingUntilTheTokenIsGiven) {
+  ServerConfig config;
+  config.token = "s3cret-token";
+  config.auth_failure_delay = 20ms;
+  start(config);
+  LineClient client(server_->port());
+  EXPECT_EQ(client.read_json()["params"]["auth_required"], true);
+
+  json r = client.call(request(1, "echo"));
+  EXPECT_EQ(r["error"]["code"], -32001);
+  EXPECT_EQ(r["error"]["message"], "authentication required: call 'auth' with the token first");
+  EXPECT_EQ(r["error"]["data"]["reason"], "unauthorized");
+  EXPECT_EQ(client.call(request(2, "nope"))["error"]["code"], -32001);  // no method probing
+
+  const auto t0 = std::chrono::steady_clock::now();
+  r = client.call(request(3, "auth", {{"token", "wrong"}}));
+  EXPECT_GE(std::chrono::steady_clock::now() - t0, 20ms);
+  EXPECT_EQ(r["error"]["code"], -32001);
+  EXPECT_EQ(r["error"]["message"], "invalid token");
+  EXPECT_EQ(r["error"]["data"]["attempts_left"], 2);
+
+  EXPECT_EQ(client.call(request(4, "auth", {{"token", 5}}))["error"]["code"], -32602);
+  r = client.call(request(5, "auth", {{"token", "s3cret-token"}}));
+  EXPECT_EQ(r["result"], json({{"authenticated", true}}));
+  EXPECT_EQ(client.call(request(6, "echo", {{"a", 1}}))["result"]["a"], 1);
+}
+
+TEST_F(ServerTest, RepeatedWrongTokensCloseTheSession) {
+  ServerConfig config;
+  config.token = "s3cret-token";
+  config.auth_failure_delay = 1ms;
+  config.max_auth_failures = 2;
+  start(config);
+  LineClient client(server_->port());
+  client.read_json();
+  EXPECT_EQ(client.call(request(1, "auth", {{"token", "a"}}))["error"]["data"]["attempts_left"], 1);
+  const json r = client.call(request(2, "auth", {{"token", "b"}}));
+  EXPECT_EQ(r["error"]["message"], "invalid token; closing the connection");
+  EXPECT_TRUE(client.closed_within(2s));
+}
+
+TEST_F(ServerTest, OpenAndCloseCallbacksFireOnDisconnectAndStop) {
+  start();
+  auto a = connect();
+  auto b = connect();
+  const auto id_a = a->call(request(1, "whoami"))["result"]["id"].get<std::uint64_t>();
+  const auto id_b = b->call(request(1, "whoami"))["result"]["id"].get<std::uint64_t>();
+  EXPECT_TRUE(opens_.wait_for(id_a, 1s));
+  EXPECT_TRUE(opens_.wait_for(id_b, 1s));
+  a.reset();
+  EXPECT_TRUE(closes_.wait_for(id_a, 2s));
+  server_->stop();
+  EXPECT_TRUE(closes_.wait_for(id_b, 2s));
+  EXPECT_TRUE(b->closed_within(2s));
+  EXPECT_EQ(server_->session_count(), 0u);
+}
+
+TEST_F(ServerTest, HalfClosedClientStillGetsItsReplies) {
+  start();
+  auto client = connect();
+  client->send(request(1, "sleep", {{"ms", 50}}).dump() + "\n" + request(2, "echo").dump() + "\n");
+  client->socket().shutdown(asio::ip::tcp::socket::shutdown_send);
+  EXPECT_EQ(client->read_json()["id"], 1);
+  EXPECT_EQ(client->read_json()["id"], 2);
+  EXPECT_TRUE(client->closed_within(2s));
+}
+
+TEST(ServerConfigTest, LoopbackDetection) {
+  for (const char* host : {"localhost", "127.0.0.1", "127.8.9.10", "::1", "::ffff:127.0.0.1"}) {
+    EXPECT_TRUE(is_loopback(host)) << host;
+  }
+  for (const char* host : {"0.0.0.0", "192.168.1.5", "::", "example.org", "", "127.0.0.1x"}) {
+    EXPECT_FALSE(is_loopback(host)) << host;
+  }
+}
+
+TEST(ServerConfigTest, RefusesNonLoopbackWithoutToken) {
+  asio::io_context io;
+  Dispatcher dispatcher;
+  ServerConfig config;
+  config.host = "0.0.0.0";
+  config.port = 0;
+  Server server(io, config, dispatcher);
+  EXPECT_THROW(server.start(), std::invalid_argument);
+
+  config.token = "t";
+  Server with_token(io, config, dispatcher);
+  EXPECT_NO_THROW(with_token.start());
+  EXPECT_NE(with_token.port(), 0);
+}
+
+}  // namespace
+}  // namespace coil::protocol
