@@ -46,16 +46,21 @@ CoilSystem::CoilSystem(Triad triad, Vec3 scale_nT_per_A, Vec3 background_nT)
 
 Vec3 CoilSystem::currents_for(const Vec3& target_nT) const {
   require_finite(target_nT, "target field (nT)");
-  // s ∘ I solves U (s ∘ I) = B − B_bg; U is upper triangular, so back substitution is exact
-  // and needs no general inverse.
-  const Vec3 scaled = triad_.axes().triangularView<Eigen::Upper>().solve(target_nT - background_nT_);
-  return scaled.cwiseQuotient(scale_nT_per_A_);
+  // s ∘ I solves U (s ∘ I) = B − B_bg. U is upper triangular with U(0,0) = 1, so back
+  // substitution is exact and needs no general inverse; written out because Eigen's generic
+  // triangular solver is several times slower at this size.
+  const Mat3& u = triad_.axes();
+  const Vec3 b = target_nT - background_nT_;
+  const double x3 = b[2] / u(2, 2);
+  const double x2 = (b[1] - u(1, 2) * x3) / u(1, 1);
+  const double x1 = b[0] - u(0, 1) * x2 - u(0, 2) * x3;
+  return Vec3(x1, x2, x3).cwiseQuotient(scale_nT_per_A_);
 }
 
 Vec3 CoilSystem::field_from(const Vec3& currents_A) const {
   require_finite(currents_A, "currents (A)");
-  return triad_.axes().triangularView<Eigen::Upper>() * scale_nT_per_A_.cwiseProduct(currents_A) +
-         background_nT_;
+  // A plain fixed-size product: the zeros below U's diagonal cost less than a triangular view.
+  return triad_.axes() * scale_nT_per_A_.cwiseProduct(currents_A) + background_nT_;
 }
 
 Mat3 CoilSystem::field_per_current() const {
