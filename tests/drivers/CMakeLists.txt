@@ -13,7 +13,10 @@ target_compile_definitions(test_drivers PRIVATE
 gtest_discover_tests(test_drivers DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 30)
 
 if(COIL_BUILD_BENCHMARKS)
-  add_executable(bench_drivers ${CMAKE_CURRENT_SOURCE_DIR}/bench_drivers.cpp)
+  add_executable(bench_drivers ${CMAKE_CURRENT_SOURCE_DIR}/bench_drivers.cpp
+                               ${CMAKE_CURRENT_SOURCE_DIR}/peers.cpp)
   target_link_libraries(bench_drivers PRIVATE coil::drivers PkgConfig::MODBUS Threads::Threads
                                               benchmark::benchmark)
+  target_compile_definitions(bench_drivers PRIVATE
+    COIL_DRIVER_PEERS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/peers")
 endif()
