@@ -349,27 +349,33 @@ TEST_F(ServerTest, SlowNotificationReaderDoesNotBlockOthers) {
 
   const json payload{{"blob", std::string(100'000, 'r')}};
   constexpr int kCount = 120;  // 12 MB: far more than the kernel buffers of the slow client
+  // Lock-step with the fast client, so only the slow one can fall behind.
+  std::atomic<int> received{0};
   std::thread publisher([&] {
     for (int i = 0; i < kCount; ++i) {
       json params = payload;
       params["seq"] = i;
       server_->publish("readings", "readings", params);
-      // Paced by the fast client's reads below, so only the slow one can fall behind.
-      std::this_thread::sleep_for(1ms);
+      while (received.load() <= i) received.wait(received.load());
     }
   });
-  int received = 0;
   int last_seq = -1;
   while (received < kCount) {
     const json n = fast->read_json(3s);
-    if (n.is_discarded()) break;
+    if (n.is_discarded()) {
+      received = kCount + 1;  // releases the publisher; the count check below fails
+      received.notify_all();
+      break;
+    }
     EXPECT_EQ(n["method"], "readings");
-    EXPECT_GT(n["params"]["seq"].get<int>(), last_seq);
+    EXPECT_EQ(n["params"]["seq"].get<int>(), last_seq + 1);
     last_seq = n["params"]["seq"];
     ++received;
+    received.notify_all();
   }
   publisher.join();
   EXPECT_EQ(received, kCount);
+  EXPECT_EQ(last_seq, kCount - 1);
   EXPECT_EQ(fast->call(request(2, "echo"))["id"], 2);
   EXPECT_GT(server_->dropped_notifications(), 0u);
   EXPECT_EQ(server_->session_count(), 2u);
