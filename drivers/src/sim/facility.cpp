@@ -189,6 +189,13 @@ SourceReading SimulatedFacility::read_source(int axis) {
           a.faults.status_bits};
 }
 
+SourceReading SimulatedFacility::source_state(int axis) const {
+  check_axis(axis);
+  std::lock_guard lock(mutex_);
+  const Axis& a = *axes_[static_cast<std::size_t>(axis)];
+  return {a.setpoint_A, delivered_locked(a, clock_->now()), a.output_on, a.faults.status_bits};
+}
+
 double SimulatedFacility::delivered_current(int axis) const {
   check_axis(axis);
   std::lock_guard lock(mutex_);

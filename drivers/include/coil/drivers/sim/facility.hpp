@@ -91,6 +91,8 @@ class SimulatedFacility {
   void set_output(int axis, bool on);
   /// Set-point, measured (noisy) current, output and status of `axis` now.
   SourceReading read_source(int axis);
+  /// As read_source() with measured_A noise-free (draws nothing from the axis' noise stream).
+  SourceReading source_state(int axis) const;
   /// The noise-free delivered current of `axis` now, A.
   double delivered_current(int axis) const;
   /// The noise-free delivered currents of all axes now, A.

@@ -1,0 +1,392 @@
+// coil-sim's line-oriented TCP servers: a Kepco-like SCPI source and a magnetometer stream.
+#include <poll.h>
+#include <sys/socket.h>
+
+#include <algorithm>
+#include <cctype>
+#include <charconv>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <deque>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include <spdlog/spdlog.h>
+
+#include "coil/drivers/sim/facility.hpp"
+#include "coil/drivers/sim/servers.hpp"
+#include "net.hpp"
+
+namespace coil::drivers::sim {
+namespace {
+
+using SteadyTime = std::chrono::steady_clock;
+
+constexpr std::size_t kMaxLineBytes = 4096;
+
+std::string_view trim(std::string_view s) {
+  while (!s.empty() && std::isspace(static_cast<unsigned char>(s.front()))) s.remove_prefix(1);
+  while (!s.empty() && std::isspace(static_cast<unsigned char>(s.back()))) s.remove_suffix(1);
+  return s;
+}
+
+/// Upper case, trimmed, inner blank runs collapsed: SCPI headers are case-insensitive.
+std::string normalise(std::string_view s) {
+  std::string out;
+  bool blank = false;
+  for (char c : trim(s)) {
+    if (std::isspace(static_cast<unsigned char>(c))) {
+      blank = true;
+      continue;
+    }
+    if (blank) out += ' ';
+    blank = false;
+    out += static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
+  }
+  return out;
+}
+
+std::optional<double> parse_number(std::string_view t) {
+  t = trim(t);
+  if (!t.empty() && t.front() == '+') t.remove_prefix(1);
+  double v = 0.0;
+  const auto [end, ec] = std::from_chars(t.data(), t.data() + t.size(), v);
+  if (t.empty() || ec != std::errc() || end != t.data() + t.size()) return std::nullopt;
+  return v;
+}
+
+std::string format(const char* fmt, double v) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, fmt, v);
+  return buf;
+}
+
+/// Accepts clients on a TCP endpoint, splits what they send into lines and answers each line;
+/// optionally pushes a line to every client at a fixed period. Subclasses provide the hooks
+/// and call start() at the end of their constructor and stop() in their destructor, so the
+/// thread never sees a half-built or half-destroyed object.
+class LineServer : public Server {
+ public:
+  void stop() noexcept override { thread_.stop(); }
+  std::uint16_t port() const override { return port_; }
+
+ protected:
+  LineServer(std::string name, const Link& link, std::string terminator, const char* kind)
+      : name_(std::move(name)), terminator_(terminator.empty() ? "\n" : std::move(terminator)) {
+    const auto* tcp = std::get_if<TcpEndpoint>(&link);
+    if (tcp == nullptr)
+      throw std::invalid_argument(name_ + ": " + kind + " is served over TCP only");
+    host_ = tcp->host.empty() ? "127.0.0.1" : tcp->host;
+    listen_ = net::listen_tcp(host_, tcp->port);
+    port_ = net::local_port(listen_.get());
+  }
+
+  void start() {
+    thread_.start([this] { run(); });
+  }
+
+  const std::string& name() const { return name_; }
+  std::string endpoint() const { return host_ + ":" + std::to_string(port_); }
+
+  virtual InjectedFaults faults() const = 0;
+  /// The reply to one received line (without terminator), or nothing.
+  virtual std::optional<std::string> on_line(std::string_view line) = 0;
+  /// The stream period in s, when the server pushes lines by itself.
+  virtual std::optional<double> stream_period_s() const { return std::nullopt; }
+  /// The next streamed line (without terminator).
+  virtual std::string stream_line() { return {}; }
+
+ private:
+  struct Client {
+    net::Fd fd;
+    std::string buffer;
+  };
+
+  void run() {
+    const auto period = stream_period_s();
+    auto next_tick = SteadyTime::now();
+    while (!thread_.stopping()) {
+      const InjectedFaults f = faults();
+      if (f.disconnected) {
+        if (listen_.valid()) spdlog::info("{}: simulated disconnect, closing", name_);
+        clients_.clear();
+        listen_.reset();
+        thread_.sleep_s(0.02);
+        continue;
+      }
+      if (!listen_.valid()) {
+        try {
+          listen_ = net::listen_tcp(host_, port_);
+          spdlog::info("{}: listening again on {}", name_, endpoint());
+        } catch (const std::exception& e) {
+          spdlog::warn("{}", e.what());
+          thread_.sleep_s(0.1);
+          continue;
+        }
+      }
+
+      int timeout_ms = 50;
+      if (period) {
+        const auto until = std::chrono::duration_cast<std::chrono::milliseconds>(
+            next_tick - SteadyTime::now());
+        timeout_ms = static_cast<int>(std::clamp<long long>(until.count(), 0, 50));
+      }
+      std::vector<pollfd> fds{{thread_.wake_fd(), POLLIN, 0}, {listen_.get(), POLLIN, 0}};
+      for (const Client& c : clients_) fds.push_back({c.fd.get(), POLLIN, 0});
+      ::poll(fds.data(), fds.size(), timeout_ms);
+      if (thread_.stopping()) break;
+
+      if (fds[1].revents & POLLIN) {
+        net::Fd c = net::accept_client(listen_.get());
+        if (c.valid()) clients_.push_back({std::move(c), {}});
+      }
+      // fds[2 + i] is clients_[i] as it was when polled; new clients are at the end.
+      std::vector<bool> closed(clients_.size(), false);
+      for (std::size_t i = 2; i < fds.size(); ++i) {
+        if (fds[i].revents & (POLLIN | POLLHUP | POLLERR)) closed[i - 2] = !receive(clients_[i - 2], f);
+      }
+      if (period && SteadyTime::now() >= next_tick) {
+        // A stalled instrument stops streaming; one that was late does not burst to catch up.
+        if (f.stall_s <= 0.0 && !clients_.empty()) {
+          const std::string line = stream_line() + terminator_;
+          for (std::size_t i = 0; i < clients_.size(); ++i) {
+            if (!net::send_all(clients_[i].fd.get(), line)) closed[i] = true;
+          }
+        }
+        next_tick += std::chrono::duration_cast<SteadyTime::duration>(
+            std::chrono::duration<double>(*period));
+        if (next_tick < SteadyTime::now()) next_tick = SteadyTime::now();
+      }
+      for (std::size_t i = clients_.size(); i-- > 0;) {
+        if (i < closed.size() && closed[i]) clients_.erase(clients_.begin() + static_cast<long>(i));
+      }
+    }
+    clients_.clear();
+  }
+
+  /// Reads what a client sent and answers every complete line; false when it has gone.
+  bool receive(Client& c, const InjectedFaults& f) {
+    char buf[1024];
+    const ssize_t n = ::recv(c.fd.get(), buf, sizeof buf, MSG_DONTWAIT);
+    if (n == 0) return false;
+    if (n < 0) return errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR;
+    c.buffer.append(buf, static_cast<std::size_t>(n));
+    const char end = terminator_.back();
+    std::size_t pos;
+    while ((pos = c.buffer.find(end)) != std::string::npos) {
+      const std::string line(trim(std::string_view(c.buffer).substr(0, pos)));
+      c.buffer.erase(0, pos + 1);
+      if (line.empty()) continue;
+      if (f.stall_s > 0.0 && !thread_.sleep_s(f.stall_s)) return false;
+      if (auto reply = on_line(line)) {
+        if (!net::send_all(c.fd.get(), *reply + terminator_)) return false;
+      }
+    }
+    if (c.buffer.size() > kMaxLineBytes) c.buffer.clear();  // garbage without a terminator
+    return true;
+  }
+
+  std::string name_;
+  std::string terminator_;
+  std::string host_;
+  std::uint16_t port_ = 0;
+  net::Fd listen_;
+  std::vector<Client> clients_;
+  net::ServerThread thread_;
+};
+
+// ---- SCPI current source ----------------------------------------------------------------------
+
+class ScpiServer final : public LineServer {
+ public:
+  ScpiServer(const std::string& name, const ScpiSettings& settings, int axis,
+             SimulatedFacility& facility)
+      : LineServer(name, settings.link, settings.terminator, "scpi"),
+        commands_(settings.commands),
+        axis_(axis),
+        facility_(facility) {
+    if (axis < 0 || axis > 2) throw std::invalid_argument(name + ": axis not in 0..2");
+    const std::string set = normalise(commands_.set_current);
+    const auto at = set.find("{A}");
+    if (at == std::string::npos)
+      throw std::invalid_argument(name + ": set_current template has no {A}");
+    set_prefix_ = set.substr(0, at);
+    set_suffix_ = set.substr(at + 3);
+    start();
+  }
+  ~ScpiServer() override { stop(); }
+
+  std::string describe() const override {
+    return name() + ": scpi-tcp on " + endpoint() + " (axis " + std::to_string(axis_) + ")";
+  }
+
+ private:
+  InjectedFaults faults() const override { return facility_.source_faults(axis_); }
+
+  bool is(const std::string& line, const std::string& command) const {
+    return !command.empty() && line == normalise(command);
+  }
+
+  void push_error(int code, const char* text) {
+    if (errors_.size() >= 16) errors_.pop_front();  // a real queue overflows and drops too
+    errors_.push_back(std::to_string(code) + ",\"" + text + "\"");
+  }
+
+  /// A write while a device exception is injected: refused into the error queue.
+  bool refused() {
+    if (facility_.source_faults(axis_).modbus_exception == 0) return false;
+    push_error(-300, "Device-specific error");
+    return true;
+  }
+
+  std::optional<std::string> on_line(std::string_view raw) override {
+    const std::string line = normalise(raw);
+    if (is(line, commands_.query_error)) {
+      if (errors_.empty()) return "0,\"No error\"";
+      std::string e = errors_.front();
+      errors_.pop_front();
+      return e;
+    }
+    if (is(line, commands_.identify) || line == "*IDN?")
+      return "COIL-SIM,BOP-SIM " + name() + ",0,1.0";
+    if (is(line, commands_.query_setpoint))
+      return format("%+.9E", facility_.read_source(axis_).setpoint_A);
+    if (is(line, commands_.query_measured))
+      return format("%+.9E", facility_.read_source(axis_).measured_A);
+    if (is(line, commands_.query_output)) return facility_.read_source(axis_).output_on ? "1" : "0";
+    if (is(line, commands_.output_on) || is(line, commands_.output_off)) {
+      if (!refused()) facility_.set_output(axis_, is(line, commands_.output_on));
+      return std::nullopt;
+    }
+    if (is(line, commands_.on_connect)) {
+      (void)refused();
+      return std::nullopt;
+    }
+    if (line == "*CLS") {
+      errors_.clear();
+      return std::nullopt;
+    }
+    if (line == "*RST") {
+      if (!refused()) {
+        (void)facility_.set_setpoint(axis_, 0.0);
+        facility_.set_output(axis_, false);
+      }
+      return std::nullopt;
+    }
+    if (line.size() > set_prefix_.size() + set_suffix_.size() && line.starts_with(set_prefix_) &&
+        line.ends_with(set_suffix_)) {
+      const auto v = parse_number(std::string_view(line).substr(
+          set_prefix_.size(), line.size() - set_prefix_.size() - set_suffix_.size()));
+      if (!v || !std::isfinite(*v)) {
+        push_error(-104, "Data type error");
+      } else if (!refused() && facility_.set_setpoint(axis_, *v) == SetpointOutcome::out_of_range) {
+        push_error(-222, "Data out of range");
+      }
+      return std::nullopt;
+    }
+    // An unknown query gets no reply at all, as on a real instrument: the client times out.
+    push_error(-113, "Undefined header");
+    return std::nullopt;
+  }
+
+  ScpiCommands commands_;
+  int axis_;
+  SimulatedFacility& facility_;
+  std::string set_prefix_;
+  std::string set_suffix_;
+  std::deque<std::string> errors_;
+};
+
+// ---- Magnetometer line stream -----------------------------------------------------------------
+
+class StreamServer final : public LineServer {
+ public:
+  StreamServer(const std::string& name, const LineMagnetometerSettings& settings,
+               const std::string& sensor, SimulatedFacility& facility)
+      : LineServer(name, settings.link, settings.terminator, "a magnetometer stream"),
+        settings_(settings),
+        sensor_(sensor),
+        facility_(facility) {
+    if (!facility.has_magnetometer(sensor))
+      throw std::invalid_argument(name + ": simulation.magnetometers has no '" + sensor + "'");
+    const StreamColumns& c = settings_.columns;
+    int highest = std::max({c.xyz[0], c.xyz[1], c.xyz[2], c.temperature.value_or(0)});
+    columns_ = c.column_count.value_or(highest + 1);
+    if (std::min({c.xyz[0], c.xyz[1], c.xyz[2], c.temperature.value_or(0)}) < 0 ||
+        highest >= columns_)
+      throw std::invalid_argument(name + ": stream columns outside the line");
+    start();
+  }
+  ~StreamServer() override { stop(); }
+
+  std::string describe() const override {
+    return name() + ": " + (settings_.query.empty() ? "stream-tcp" : "scpi-tcp") +
+           " magnetometer on " + endpoint() + " (simulated sensor " + sensor_ + ", " +
+           format("%g", facility_.magnetometer_settings(sensor_).rate_hz) + " Hz)";
+  }
+
+ private:
+  InjectedFaults faults() const override { return facility_.magnetometer_faults(sensor_); }
+
+  std::optional<double> stream_period_s() const override {
+    if (!settings_.query.empty()) return std::nullopt;
+    return 1.0 / facility_.magnetometer_settings(sensor_).rate_hz;
+  }
+
+  std::string stream_line() override {
+    const MagnetometerReading r = facility_.sample_magnetometer(sensor_);
+    const double range = facility_.magnetometer_settings(sensor_).range_nT;
+    const bool railed = faults().overload;
+    std::vector<std::string> fields(static_cast<std::size_t>(columns_), "0");
+    for (std::size_t i = 0; i < 3; ++i) {
+      const double eu = railed ? std::copysign(2.0 * range, r.eu[i]) : r.eu[i];
+      const double scale = settings_.columns.scale[i];
+      fields[static_cast<std::size_t>(settings_.columns.xyz[i])] =
+          format("%.6f", scale != 0.0 ? eu / scale : eu);
+    }
+    if (settings_.columns.temperature) {
+      const double s = settings_.columns.temperature_scale;
+      fields[static_cast<std::size_t>(*settings_.columns.temperature)] =
+          format("%.3f", s != 0.0 ? r.temperature_C / s : r.temperature_C);
+    }
+    std::string line;
+    for (std::size_t i = 0; i < fields.size(); ++i) {
+      if (i > 0) line += settings_.separator;
+      line += fields[i];
+    }
+    return line;
+  }
+
+  std::optional<std::string> on_line(std::string_view raw) override {
+    if (settings_.query.empty()) return std::nullopt;  // a streaming instrument ignores input
+    const std::string line = normalise(raw);
+    if (!settings_.identify.empty() && line == normalise(settings_.identify))
+      return "COIL-SIM,MAG-SIM " + sensor_ + ",0,1.0";
+    if (line == normalise(settings_.query)) return stream_line();
+    return std::nullopt;
+  }
+
+  LineMagnetometerSettings settings_;
+  std::string sensor_;
+  SimulatedFacility& facility_;
+  int columns_ = 3;
+};
+
+}  // namespace
+
+std::unique_ptr<Server> make_scpi_server(const std::string& name, const ScpiSettings& settings,
+                                         int axis, SimulatedFacility& facility) {
+  return std::make_unique<ScpiServer>(name, settings, axis, facility);
+}
+
+std::unique_ptr<Server> make_stream_server(const std::string& name,
+                                           const LineMagnetometerSettings& settings,
+                                           const std::string& sensor, SimulatedFacility& facility) {
+  return std::make_unique<StreamServer>(name, settings, sensor, facility);
+}
+
+}  // namespace coil::drivers::sim
