@@ -5,7 +5,7 @@ add_executable(test_protocol
   test_server.cpp
 )
 target_link_libraries(test_protocol PRIVATE coil::protocol spdlog::spdlog GTest::gtest_main)
-gtest_discover_tests(test_protocol DISCOVERY_TIMEOUT 30 PROPERTIES LABELS protocol)
+gtest_discover_tests(test_protocol TEST_PREFIX protocol. DISCOVERY_TIMEOUT 30 PROPERTIES LABELS protocol)
 
 if(COIL_BUILD_BENCHMARKS)
   add_executable(bench_protocol bench_protocol.cpp)
