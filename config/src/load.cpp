@@ -1,0 +1,197 @@
+// Parsing a facility config: syntax, the top-level object, the cross-section checks, the hash.
+#include "coil/config/load.hpp"
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <iterator>
+#include <set>
+#include <sstream>
+
+#include "node.hpp"
+#include "sections.hpp"
+
+namespace coil::config {
+
+namespace {
+
+using detail::Issues;
+using detail::json;
+using detail::Node;
+using detail::Object;
+
+std::string what_of(const std::string& source_name, const std::vector<ConfigIssue>& issues) {
+  std::string text;
+  for (const auto& issue : issues) {
+    if (!text.empty()) text += '\n';
+    text += source_name;
+    text += ": ";
+    if (!issue.path.empty()) {
+      text += issue.path;
+      text += ": ";
+    }
+    text += issue.message;
+  }
+  return text;
+}
+
+/// FNV-1a, 64 bit, as 16 lower-case hex digits.
+std::string fnv1a_hex(std::string_view bytes) {
+  std::uint64_t hash = 0xcbf29ce484222325ull;
+  for (char c : bytes) {
+    hash ^= static_cast<unsigned char>(c);
+    hash *= 0x100000001b3ull;
+  }
+  char text[17];
+  std::snprintf(text, sizeof text, "%016llx", static_cast<unsigned long long>(hash));
+  return text;
+}
+
+/// Parses the text, recording duplicate keys (which nlohmann::json would silently collapse to
+/// the last one) with their paths. Throws ConfigError on a syntax error.
+json parse_document(std::string_view text, const std::string& source_name, Issues& issues) {
+  struct Frame {
+    bool array = false;
+    std::string path;
+    std::size_t next_index = 0;
+    std::string last_key;
+    std::set<std::string> keys;
+  };
+  std::vector<Frame> stack;
+  auto container_path = [&stack]() -> std::string {
+    if (stack.empty()) return "";
+    Frame& top = stack.back();
+    if (top.array) return top.path + "/" + std::to_string(top.next_index++);
+    return top.path + "/" + detail::pointer_token(top.last_key);
+  };
+  json::parser_callback_t callback = [&](int, json::parse_event_t event, json& parsed) {
+    switch (event) {
+      case json::parse_event_t::object_start:
+      case json::parse_event_t::array_start: {
+        Frame frame;
+        frame.array = event == json::parse_event_t::array_start;
+        frame.path = container_path();
+        stack.push_back(std::move(frame));
+        break;
+      }
+      case json::parse_event_t::object_end:
+      case json::parse_event_t::array_end:
+        if (!stack.empty()) stack.pop_back();
+        break;
+      case json::parse_event_t::key:
+        if (!stack.empty()) {
+          Frame& top = stack.back();
+          top.last_key = parsed.get<std::string>();
+          if (!top.keys.insert(top.last_key).second) {
+            issues.add(top.path + "/" + detail::pointer_token(top.last_key),
+                       "duplicate key; allowed: each key once per object");
+          }
+        }
+        break;
+      case json::parse_event_t::value:
+        if (!stack.empty() && stack.back().array) ++stack.back().next_index;
+        break;
+    }
+    return true;
+  };
+  try {
+    return json::parse(text.begin(), text.end(), callback, /*allow_exceptions=*/true,
+                       /*ignore_comments=*/true);
+  } catch (const json::parse_error& e) {
+    // Drop nlohmann's "[json.exception.parse_error.101] " prefix; keep "… at line L, column C".
+    std::string message = e.what();
+    if (const auto end = message.find("] "); message.starts_with("[json.") &&
+                                             end != std::string::npos) {
+      message.erase(0, end + 2);
+    }
+    throw ConfigError(source_name, {{"", message}});
+  }
+}
+
+}  // namespace
+
+ConfigError::ConfigError(std::string source_name, std::vector<ConfigIssue> issues)
+    : std::runtime_error(what_of(source_name, issues)),
+      source_name_(std::move(source_name)),
+      issues_(std::move(issues)) {}
+
+std::string_view to_string(MagnetometerRole role) {
+  return role == MagnetometerRole::dut ? "dut" : "reference";
+}
+
+std::string_view to_string(StartPolicy policy) {
+  return policy == StartPolicy::adopt ? "adopt" : "ramp_to_zero";
+}
+
+std::string_view to_string(SafePolicy policy) {
+  return policy == SafePolicy::hold ? "hold" : "ramp_to_zero";
+}
+
+FacilityConfig parse(std::string_view text, std::string_view source_name) {
+  const std::string source(source_name);
+  Issues issues;
+  const json document = parse_document(text, source, issues);
+  Node root(document, "", issues);
+  Object obj(root, "an object { api, data_dir, coil, control, current_sources, magnetometers, "
+                   "policy, simulation }");
+  if (!obj.valid()) throw ConfigError(source, issues.take());
+
+  FacilityConfig config;
+  config.source_name = source;
+  if (auto n = obj.get("api")) detail::read_api(*n, config.api);
+  detail::read(obj, "data_dir", config.data_dir);
+  if (auto n = obj.require("coil", "an object { scale_nT_per_A, axes, background_nT, limits }")) {
+    detail::read_coil(*n, config.coil);
+  }
+  if (auto n = obj.get("control")) detail::read_control(*n, config.control);
+  detail::DeviceRefs refs;
+  if (auto n = obj.require("current_sources",
+                           "an array of current sources driving axes x, y, z")) {
+    detail::read_current_sources(*n, config, refs);
+  }
+  if (auto n = obj.get("magnetometers")) detail::read_magnetometers(*n, config, refs);
+  if (auto n = obj.get("policy")) detail::read_policy(*n, config.policy);
+  if (auto n = obj.get("simulation")) {
+    detail::read_simulation(*n, config.coil, config.simulation.emplace());
+  }
+  obj.finish();
+
+  if (refs.first_simulated && !obj.has("simulation")) {
+    issues.add("/simulation", "missing; required by " + *refs.first_simulated +
+                                  " (driver simulated): an object { seed, coil, "
+                                  "background_nT, sources, magnetometers, … }");
+  }
+  if (config.simulation) {
+    std::vector<std::string> models;
+    for (const auto& [name, settings] : config.simulation->magnetometers) models.push_back(name);
+    for (const auto& [path, model] : refs.simulated_models) {
+      if (!config.simulation->magnetometers.contains(model)) {
+        issues.add(path, detail::show(json(model)) +
+                             " is not a model in /simulation/magnetometers; allowed: " +
+                             (models.empty() ? std::string("a name defined there")
+                                             : detail::join(models)));
+      }
+    }
+  }
+  if (!issues.empty()) throw ConfigError(source, issues.take());
+  config.hash = fnv1a_hex(document.dump());
+  return config;
+}
+
+FacilityConfig load_file(const std::filesystem::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) {
+    throw ConfigError(path.string(), {{"", std::string("cannot open: ") + std::strerror(errno)}});
+  }
+  std::ostringstream text;
+  text << in.rdbuf();
+  if (in.bad()) {
+    throw ConfigError(path.string(), {{"", std::string("cannot read: ") + std::strerror(errno)}});
+  }
+  return parse(text.str(), path.string());
+}
+
+FacilityConfig builtin_sim() { return parse(builtin_sim_json(), "builtin sim.json"); }
+
+}  // namespace coil::config

@@ -1,0 +1,22 @@
+# Tests of coil_config: every section valid and invalid, one defect per tests/config/data/bad_*.json,
+# the built-in sim.json and every example config.
+set(COIL_CONFIG_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../../config)
+cmake_path(NORMAL_PATH COIL_CONFIG_DIR)
+
+add_executable(test_config test_config.cpp)
+target_link_libraries(test_config PRIVATE coil::config GTest::gmock GTest::gtest_main)
+target_compile_definitions(test_config PRIVATE
+  COIL_TEST_CONFIG_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
+  COIL_CONFIG_SOURCE_DIR="${COIL_CONFIG_DIR}")
+gtest_discover_tests(test_config DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 20)
+
+# `config_check FILE…`: validates each file and prints its description (what coild --check-config
+# does); one CTest per shipped config so a broken example fails by name.
+add_executable(config_check config_check.cpp)
+target_link_libraries(config_check PRIVATE coil::config)
+file(GLOB COIL_SHIPPED_CONFIGS CONFIGURE_DEPENDS
+     ${COIL_CONFIG_DIR}/sim.json ${COIL_CONFIG_DIR}/examples/*.json)
+foreach(file ${COIL_SHIPPED_CONFIGS})
+  file(RELATIVE_PATH name ${COIL_CONFIG_DIR} ${file})
+  add_test(NAME "config_parses:config/${name}" COMMAND config_check ${file})
+endforeach()
