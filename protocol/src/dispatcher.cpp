@@ -11,10 +11,8 @@ void Dispatcher::add(std::string method, SyncHandler handler) {
   // The coroutine lambda lives in handlers_, so its capture outlives every call it starts.
   handlers_.insert_or_assign(
       std::move(method),
-      [h = std::move(handler)](SessionContext& session,
-                               const nlohmann::json& params) -> asio::awaitable<nlohmann::json> {
-        co_return h(session, params);
-      });
+      [h = std::move(handler)](SessionContext& session, const nlohmann::json& params)
+          -> asio::awaitable<nlohmann::json> { co_return h(session, params); });
 }
 
 void Dispatcher::add_async(std::string method, AsyncHandler handler) {

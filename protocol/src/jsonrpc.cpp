@@ -104,10 +104,9 @@ Entry to_entry(json& value, const ParseLimits& limits) {
 Message parse_message(std::string_view line, const ParseLimits& limits) {
   Message message;
   if (nesting_depth(line, limits.max_depth) > limits.max_depth) {
-    message.entries.emplace_back(
-        make_error(nullptr, RpcError(ErrorCode::parse_error,
-                                     "Parse error: nesting deeper than " +
-                                         std::to_string(limits.max_depth))));
+    message.entries.emplace_back(make_error(
+        nullptr, RpcError(ErrorCode::parse_error,
+                          "Parse error: nesting deeper than " + std::to_string(limits.max_depth))));
     return message;
   }
 
@@ -121,8 +120,8 @@ Message parse_message(std::string_view line, const ParseLimits& limits) {
                           "Parse error: invalid JSON at byte " + std::to_string(e.byte))));
     return message;
   } catch (const json::exception&) {
-    message.entries.emplace_back(make_error(
-        nullptr, RpcError(ErrorCode::parse_error, "Parse error: number out of range")));
+    message.entries.emplace_back(
+        make_error(nullptr, RpcError(ErrorCode::parse_error, "Parse error: number out of range")));
     return message;
   }
 

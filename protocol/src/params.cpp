@@ -128,7 +128,8 @@ std::optional<std::int64_t> Params::optional_int(std::string_view name, std::int
     }
     return i;
   }
-  if (!value->is_number()) fail("'" + label + "' must be an integer, got " + value->type_name(), path);
+  if (!value->is_number())
+    fail("'" + label + "' must be an integer, got " + value->type_name(), path);
   const double x = value->get<double>();
   if (!std::isfinite(x) || std::trunc(x) != x) {
     fail("'" + label + "' must be an integer, got " + format_number(x), path);
@@ -151,8 +152,7 @@ std::optional<bool> Params::optional_bool(std::string_view name) {
   const json* value = find(name);
   if (value == nullptr) return std::nullopt;
   if (!value->is_boolean()) {
-    fail("'" + std::string(name) + "' must be a boolean, got " + value->type_name(),
-         path_of(name));
+    fail("'" + std::string(name) + "' must be a boolean, got " + value->type_name(), path_of(name));
   }
   return value->get<bool>();
 }
@@ -180,15 +180,13 @@ std::optional<std::string> Params::optional_string(std::string_view name, std::s
   return text;
 }
 
-std::string Params::require_string(std::string_view name, std::size_t max_bytes,
-                                   bool allow_empty) {
+std::string Params::require_string(std::string_view name, std::size_t max_bytes, bool allow_empty) {
   auto value = optional_string(name, max_bytes, allow_empty);
   if (!value) fail("missing required parameter '" + std::string(name) + "'", path_of(name));
   return *value;
 }
 
-std::vector<std::string> Params::require_string_array(std::string_view name,
-                                                      std::size_t max_items,
+std::vector<std::string> Params::require_string_array(std::string_view name, std::size_t max_items,
                                                       std::size_t max_bytes) {
   const json* value = find(name);
   const std::string path = path_of(name);
@@ -207,7 +205,8 @@ std::vector<std::string> Params::require_string_array(std::string_view name,
     const json& item = (*value)[i];
     const std::string label = std::string(name) + "[" + std::to_string(i) + "]";
     const std::string item_path = path + "/" + std::to_string(i);
-    if (!item.is_string()) fail("'" + label + "' must be a string, got " + item.type_name(), item_path);
+    if (!item.is_string())
+      fail("'" + label + "' must be a string, got " + item.type_name(), item_path);
     const auto& text = item.get_ref<const std::string&>();
     if (text.empty() || text.size() > max_bytes) {
       fail("'" + label + "' must be 1 to " + std::to_string(max_bytes) + " bytes", item_path);
@@ -227,8 +226,8 @@ void Params::finish() const {
       allowed += name;
     }
     const std::string shown = key.size() > 64 ? key.substr(0, 64) : key;
-    fail("unknown parameter " + quote_bounded(key) + "; allowed: " +
-             (allowed.empty() ? std::string("none") : allowed),
+    fail("unknown parameter " + quote_bounded(key) +
+             "; allowed: " + (allowed.empty() ? std::string("none") : allowed),
          path_of(shown));
   }
 }

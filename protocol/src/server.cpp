@@ -42,8 +42,8 @@
 
 namespace coil::protocol {
 
-using nlohmann::json;
 using boost::system::error_code;
+using nlohmann::json;
 using tcp = asio::ip::tcp;
 using namespace asio::experimental::awaitable_operators;
 
@@ -92,18 +92,18 @@ std::string seconds_text(std::chrono::milliseconds ms) {
 }
 
 std::string timeout_line(bool partial, std::chrono::milliseconds limit) {
-  return fatal_line(ErrorCode::invalid_request,
-                    std::string(partial ? "incomplete line not finished within "
-                                        : "no request within ") +
-                        seconds_text(limit),
-                    "timeout");
+  return fatal_line(
+      ErrorCode::invalid_request,
+      std::string(partial ? "incomplete line not finished within " : "no request within ") +
+          seconds_text(limit),
+      "timeout");
 }
 
 std::string too_large_line(std::size_t max_line_bytes) {
-  return fatal_line(ErrorCode::invalid_request,
-                    "Invalid Request: line longer than " + std::to_string(max_line_bytes) +
-                        " bytes",
-                    "request too large", json{{"max_line_bytes", max_line_bytes}});
+  return fatal_line(
+      ErrorCode::invalid_request,
+      "Invalid Request: line longer than " + std::to_string(max_line_bytes) + " bytes",
+      "request too large", json{{"max_line_bytes", max_line_bytes}});
 }
 
 void log_exception(std::string_view where, std::exception_ptr e) {
@@ -139,8 +139,8 @@ struct ServerState : std::enable_shared_from_this<ServerState> {
   std::atomic<std::uint64_t> dropped{0};
 
   mutable std::mutex mutex;
-  bool stopped = false;            // guarded by mutex
-  std::uint64_t next_id = 1;       // guarded by mutex
+  bool stopped = false;       // guarded by mutex
+  std::uint64_t next_id = 1;  // guarded by mutex
   // Weak: sessions are kept alive by their own coroutines, never by the registry.
   std::map<std::uint64_t, std::weak_ptr<Session>> sessions;  // guarded by mutex
 };
@@ -196,7 +196,8 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     return {topics_.begin(), topics_.end()};
   }
   void notify(std::string_view method, json params) override {
-    deliver(std::make_shared<const std::string>(to_line(make_notification(method, std::move(params)))));
+    deliver(
+        std::make_shared<const std::string>(to_line(make_notification(method, std::move(params)))));
   }
   std::uint64_t dropped_notifications() const noexcept override { return dropped_; }
 
@@ -225,14 +226,11 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   template <class Loop>
   void spawn(const char* name, Loop loop) {
     auto self = shared_from_this();
-    asio::co_spawn(socket_.get_executor(), loop(self),
-                   [self, name](std::exception_ptr e) {
-                     if (!e) return;
-                     log_exception(std::string("session ") + std::to_string(self->info_.id) +
-                                       " " + name,
-                                   e);
-                     self->close();
-                   });
+    asio::co_spawn(socket_.get_executor(), loop(self), [self, name](std::exception_ptr e) {
+      if (!e) return;
+      log_exception(std::string("session ") + std::to_string(self->info_.id) + " " + name, e);
+      self->close();
+    });
   }
 
   void invoke(const Server::SessionCallback& callback, const char* what) {
@@ -322,7 +320,8 @@ class Session final : public SessionContext, public std::enable_shared_from_this
         if (view.find_first_not_of(" \t\r") == std::string_view::npos) continue;
         // Named, not a temporary in the co_await: g++ 12 destroys such temporaries twice.
         Inbound inbound{std::string(view), false};
-        const auto sent = co_await requests_.async_send(error_code{}, std::move(inbound), kUseTuple);
+        const auto sent =
+            co_await requests_.async_send(error_code{}, std::move(inbound), kUseTuple);
         if (std::get<0>(sent)) {
           if (closed_) co_return;
           discarding = true;
@@ -524,8 +523,8 @@ class Session final : public SessionContext, public std::enable_shared_from_this
       ++server_->dropped;
       // Logged at 1, 2, 4, 8, ... drops: visible without flooding the log at 1 kHz.
       if ((dropped & (dropped - 1)) == 0) {
-        spdlog::warn("session {} ({}): slow reader, {} notifications dropped", info_.id,
-                     info_.peer, dropped);
+        spdlog::warn("session {} ({}): slow reader, {} notifications dropped", info_.id, info_.peer,
+                     dropped);
       }
       return;
     }
@@ -576,7 +575,8 @@ namespace {
 /// A client over max_clients: one error line, half-close, brief linger, close.
 asio::awaitable<void> reject(tcp::socket socket, std::string line) {
   asio::steady_timer timer(socket.get_executor(), kLinger);
-  co_await (asio::async_write(socket, asio::buffer(line), kUseTuple) || timer.async_wait(kUseTuple));
+  co_await (asio::async_write(socket, asio::buffer(line), kUseTuple) ||
+            timer.async_wait(kUseTuple));
   error_code ignored;
   socket.shutdown(tcp::socket::shutdown_send, ignored);
   char sink[512];
@@ -628,11 +628,10 @@ void ServerState::admit(tcp::socket socket) {
   }
   auto executor = socket.get_executor();
   asio::co_spawn(executor,
-                 reject(std::move(socket),
-                        fatal_line(ErrorCode::busy,
-                                   "too many clients (limit " +
-                                       std::to_string(config.max_clients) + ")",
-                                   to_string(ErrorCode::busy))),
+                 reject(std::move(socket), fatal_line(ErrorCode::busy,
+                                                      "too many clients (limit " +
+                                                          std::to_string(config.max_clients) + ")",
+                                                      to_string(ErrorCode::busy))),
                  [](std::exception_ptr e) { log_exception("reject", e); });
 }
 

@@ -32,7 +32,8 @@ using coil::protocol::Server;
 using coil::protocol::ServerConfig;
 using coil::protocol::SessionContext;
 
-const std::string kRequest = R"({"jsonrpc":"2.0","id":1,"method":"ping"})" "\n";
+const std::string kRequest = R"({"jsonrpc":"2.0","id":1,"method":"ping"})"
+                             "\n";
 
 asio::awaitable<void> echo_session(tcp::socket socket) {
   std::string buf;
@@ -60,9 +61,8 @@ asio::awaitable<void> echo_accept(tcp::acceptor& acceptor) {
 struct Fixture {
   Fixture() {
     spdlog::set_level(spdlog::level::warn);
-    dispatcher.add("ping", [](SessionContext&, const nlohmann::json&) {
-      return nlohmann::json::object();
-    });
+    dispatcher.add("ping",
+                   [](SessionContext&, const nlohmann::json&) { return nlohmann::json::object(); });
     ServerConfig config;
     config.port = 0;
     config.max_queued_messages = 4096;
@@ -133,8 +133,8 @@ void round_trip(benchmark::State& state, std::uint16_t port, bool coil) {
     const auto t0 = std::chrono::steady_clock::now();
     asio::write(client.socket, asio::buffer(kRequest));
     client.read_line();
-    ns.push_back(std::chrono::duration<double, std::nano>(std::chrono::steady_clock::now() - t0)
-                     .count());
+    ns.push_back(
+        std::chrono::duration<double, std::nano>(std::chrono::steady_clock::now() - t0).count());
   }
   report_percentiles(state, ns);
 }

@@ -32,7 +32,8 @@ json error_of(std::string_view line) {
 }
 
 TEST(JsonRpcParse, RequestWithObjectParams) {
-  const Message m = parse_message(R"({"jsonrpc":"2.0","id":7,"method":"field.set","params":{"B_nT":[1,2,3]}})");
+  const Message m =
+      parse_message(R"({"jsonrpc":"2.0","id":7,"method":"field.set","params":{"B_nT":[1,2,3]}})");
   const auto& r = std::get<Request>(only(m));
   EXPECT_EQ(r.method, "field.set");
   ASSERT_TRUE(r.id.has_value());
@@ -73,7 +74,8 @@ TEST(JsonRpcParse, MalformedJsonIsParseError) {
   const json e = error_of(R"({"jsonrpc":"2.0","method":)");
   EXPECT_EQ(e["error"]["code"], -32700);
   EXPECT_TRUE(e["id"].is_null());
-  EXPECT_EQ(e["error"]["message"].get<std::string>().rfind("Parse error: invalid JSON at byte", 0), 0u);
+  EXPECT_EQ(e["error"]["message"].get<std::string>().rfind("Parse error: invalid JSON at byte", 0),
+            0u);
 }
 
 TEST(JsonRpcParse, BinaryGarbageIsParseError) {
@@ -85,7 +87,8 @@ TEST(JsonRpcParse, BinaryGarbageIsParseError) {
 }
 
 TEST(JsonRpcParse, InvalidUtf8InStringIsParseError) {
-  EXPECT_EQ(error_of("{\"jsonrpc\":\"2.0\",\"id\":1,\"method\":\"a\xff\xfe\"}")["error"]["code"], -32700);
+  EXPECT_EQ(error_of("{\"jsonrpc\":\"2.0\",\"id\":1,\"method\":\"a\xff\xfe\"}")["error"]["code"],
+            -32700);
 }
 
 TEST(JsonRpcParse, ParseErrorDoesNotEchoInput) {
@@ -140,14 +143,16 @@ TEST(JsonRpcValidate, BadIdTypeIsInvalidRequestWithNullId) {
 }
 
 TEST(JsonRpcValidate, OverlongStringIdIsRejected) {
-  const json e = error_of(R"({"jsonrpc":"2.0","method":"m","id":")" + std::string(300, 'i') + "\"}");
+  const json e =
+      error_of(R"({"jsonrpc":"2.0","method":"m","id":")" + std::string(300, 'i') + "\"}");
   EXPECT_EQ(e["error"]["code"], -32600);
   EXPECT_EQ(e["error"]["message"], "Invalid Request: 'id' longer than 256 bytes");
 }
 
 TEST(JsonRpcValidate, NonStructuredParamsAreInvalidRequest) {
   for (const char* p : {"3", R"("x")", "null", "true"}) {
-    const json e = error_of(std::string(R"({"jsonrpc":"2.0","id":1,"method":"m","params":)") + p + "}");
+    const json e =
+        error_of(std::string(R"({"jsonrpc":"2.0","id":1,"method":"m","params":)") + p + "}");
     EXPECT_EQ(e["error"]["code"], -32600) << p;
     EXPECT_EQ(e["error"]["message"], "Invalid Request: 'params' must be an object or an array");
   }

@@ -140,7 +140,8 @@ TEST(Params, IntegerChecks) {
   EXPECT_EQ(failure(R"({"samples":0})", read).message, "'samples' = 0 is outside [1, 10000]");
   EXPECT_EQ(failure(R"({"samples":18446744073709551615})", read).message,
             "'samples' = 18446744073709551615 is outside [1, 10000]");
-  EXPECT_EQ(failure(R"({"samples":"10"})", read).message, "'samples' must be an integer, got string");
+  EXPECT_EQ(failure(R"({"samples":"10"})", read).message,
+            "'samples' must be an integer, got string");
   const json ok = json::parse(R"({"samples":100.0})");
   Params p(ok);
   EXPECT_EQ(p.require_int("samples", 1, 10000), 100);

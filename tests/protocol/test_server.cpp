@@ -85,16 +85,16 @@ class ServerTest : public ::testing::Test {
     dispatcher_.add("fail", [](SessionContext&, const json&) -> json {
       throw RpcError(ErrorCode::locked, "control is held by session 3", json{{"holder", 3}});
     });
-    dispatcher_.add_async(
-        "sleep", [](SessionContext&, const json& params) -> asio::awaitable<json> {
-          Params p(params);
-          const auto ms = p.require_int("ms", 0, 5000);
-          p.finish();
-          asio::steady_timer timer(co_await asio::this_coro::executor,
-                                   std::chrono::milliseconds(ms));
-          co_await timer.async_wait(asio::use_awaitable);
-          co_return json{{"slept_ms", ms}};
-        });
+    dispatcher_.add_async("sleep",
+                          [](SessionContext&, const json& params) -> asio::awaitable<json> {
+                            Params p(params);
+                            const auto ms = p.require_int("ms", 0, 5000);
+                            p.finish();
+                            asio::steady_timer timer(co_await asio::this_coro::executor,
+                                                     std::chrono::milliseconds(ms));
+                            co_await timer.async_wait(asio::use_awaitable);
+                            co_return json{{"slept_ms", ms}};
+                          });
   }
 
   ~ServerTest() override {
@@ -189,7 +189,8 @@ TEST_F(ServerTest, ErrorsOverTheWire) {
   client->send(std::string("\x00\xff\xfe garbage \x80\n", 14));
   EXPECT_EQ(client->read_json()["error"]["code"], -32700);
 
-  client->send(R"({"jsonrpc":"1.0","id":9,"method":"echo"})" "\n");
+  client->send(R"({"jsonrpc":"1.0","id":9,"method":"echo"})"
+               "\n");
   r = client->read_json();
   EXPECT_EQ(r["error"]["code"], -32600);
   EXPECT_EQ(r["id"], 9);
@@ -201,9 +202,12 @@ TEST_F(ServerTest, ErrorsOverTheWire) {
 TEST_F(ServerTest, NotificationsGetNoReply) {
   start();
   auto client = connect();
-  client->send(R"({"jsonrpc":"2.0","method":"echo"})" "\n"
-               R"({"jsonrpc":"2.0","method":"nope"})" "\n"
-               R"({"jsonrpc":"2.0","method":"boom"})" "\n");
+  client->send(R"({"jsonrpc":"2.0","method":"echo"})"
+               "\n"
+               R"({"jsonrpc":"2.0","method":"nope"})"
+               "\n"
+               R"({"jsonrpc":"2.0","method":"boom"})"
+               "\n");
   EXPECT_EQ(client->call(request(2, "echo"))["id"], 2);
 }
 
@@ -213,7 +217,8 @@ TEST_F(ServerTest, BatchAnsweredAsArrayWithoutNotifications) {
   client->send(R"([{"jsonrpc":"2.0","id":1,"method":"echo","params":[1]},)"
                R"({"jsonrpc":"2.0","method":"echo"},)"
                R"({"jsonrpc":"2.0","id":"b","method":"nope"},)"
-               R"(7])" "\n");
+               R"(7])"
+               "\n");
   const json r = client->read_json();
   ASSERT_TRUE(r.is_array());
   ASSERT_EQ(r.size(), 3u);
@@ -222,7 +227,8 @@ TEST_F(ServerTest, BatchAnsweredAsArrayWithoutNotifications) {
   EXPECT_EQ(r[1]["error"]["code"], -32601);
   EXPECT_EQ(r[2]["error"]["code"], -32600);
 
-  client->send(R"([{"jsonrpc":"2.0","method":"echo"}])" "\n");  // only notifications: no reply
+  client->send(R"([{"jsonrpc":"2.0","method":"echo"}])"
+               "\n");  // only notifications: no reply
   client->send("[]\n");
   const json empty = client->read_json();
   EXPECT_TRUE(empty.is_object());
@@ -234,9 +240,9 @@ TEST_F(ServerTest, PipelinedRequestsAnsweredInOrderWithCrLfAndBlankLines) {
   auto client = connect();
   std::string burst;
   for (int i = 0; i < 200; ++i) {
-    burst += request(i, i % 10 == 0 ? "sleep" : "echo", i % 10 == 0 ? json{{"ms", 1}} : json())
-                 .dump() +
-             (i % 2 ? "\r\n" : "\n\n");
+    burst +=
+        request(i, i % 10 == 0 ? "sleep" : "echo", i % 10 == 0 ? json{{"ms", 1}} : json()).dump() +
+        (i % 2 ? "\r\n" : "\n\n");
   }
   client->send(burst);
   for (int i = 0; i < 200; ++i) EXPECT_EQ(client->read_json()["id"], i);
@@ -309,6 +315,18 @@ TEST_F(ServerTest, TricklingBytesDoNotExtendTheLineDeadline) {
   }
   EXPECT_TRUE(closed);
   EXPECT_LT(std::chrono::steady_clock::now() - t0, 900ms);
+}
+
+TEST_F(ServerTest, IdleTimeoutWhenEnabled) {
+  ServerConfig config;
+  config.idle_timeout = 150ms;
+  start(config);
+  auto client = connect();
+  EXPECT_EQ(client->call(request(1, "echo"))["id"], 1);
+  const json r = client->read_json(2s);
+  EXPECT_EQ(r["error"]["message"], "no request within 0.15 s");
+  EXPECT_EQ(r["error"]["data"]["reason"], "timeout");
+  EXPECT_TRUE(client->closed_within(2s));
 }
 
 TEST_F(ServerTest, ConnectionsBeyondMaxClientsAreRejectedCleanly) {
@@ -404,10 +422,12 @@ TEST_F(ServerTest, PublishAndNotifyFromAnotherThread) {
   EXPECT_EQ(sub["result"]["topics"], json::array({"faults", "status"}));
 
   std::size_t delivered = 0;
-  std::thread([&] { delivered = server_->publish("status", "status", {{"state", "idle"}}); }).join();
+  std::thread([&] {
+    delivered = server_->publish("status", "status", {{"state", "idle"}});
+  }).join();
   EXPECT_EQ(delivered, 1u);
-  EXPECT_EQ(subscriber->read_json(), json::parse(
-      R"({"jsonrpc":"2.0","method":"status","params":{"state":"idle"}})"));
+  EXPECT_EQ(subscriber->read_json(),
+            json::parse(R"({"jsonrpc":"2.0","method":"status","params":{"state":"idle"}})"));
   // The bystander's next line is its own reply, not the notification.
   EXPECT_EQ(bystander->call(request(5, "echo"))["id"], 5);
 

@@ -14,11 +14,11 @@ namespace coil::protocol {
 /// application codes (-32000..-32099) each have exactly one symbolic reason, sent as `data.reason`.
 /// The numbers and reason strings are public contract: never renumber, only add.
 enum class ErrorCode : int {
-  parse_error = -32700,       ///< The line is not valid JSON (includes invalid UTF-8 and binary data).
-  invalid_request = -32600,   ///< Valid JSON but not a JSON-RPC 2.0 request (incl. oversized line).
+  parse_error = -32700,       ///< Not valid JSON (also invalid UTF-8 and binary data).
+  invalid_request = -32600,   ///< Valid JSON but not a JSON-RPC 2.0 request (or line too long).
   method_not_found = -32601,  ///< No such method.
-  invalid_params = -32602,    ///< Wrong, missing, extra or out-of-range params; `data.path` says where.
-  internal_error = -32603,    ///< A handler failed unexpectedly; details are only in the server log.
+  invalid_params = -32602,    ///< Wrong, missing, extra or out-of-range params; see `data.path`.
+  internal_error = -32603,    ///< A handler failed unexpectedly; details only in the server log.
 
   unauthorized = -32001,        ///< reason "unauthorized": `auth` required or the token was wrong.
   locked = -32003,              ///< reason "locked": another session holds control (`data.holder`).
