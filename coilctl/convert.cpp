@@ -1,15 +1,14 @@
 // `coilctl convert`: check a calibration certificate offline. Takes a triad of coil or sensor
 // axes in any form coil_model knows and prints it in every other form.
+#include <CLI/CLI.hpp>
 #include <array>
 #include <cstdio>
 #include <iostream>
 #include <memory>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <CLI/CLI.hpp>
-#include <nlohmann/json.hpp>
 
 #include "coil/model/conventions.hpp"
 #include "coil/model/sensor.hpp"
@@ -74,8 +73,11 @@ constexpr std::array<std::string_view, 3> kCosineNames{"n12", "n13", "n23"};
 Json describe(const Triad& t, AngleUnit out_unit) {
   Json j;
   j["angle_unit"] = std::string(model::to_string(out_unit));
-  j["skew"] = {{"gamma1", t.gamma1()}, {"gamma2", t.gamma2()}, {"xi1", t.xi1()},
-               {"xi2", t.xi2()},       {"xi3", t.xi3()}};
+  j["skew"] = {{"gamma1", t.gamma1()},
+               {"gamma2", t.gamma2()},
+               {"xi1", t.xi1()},
+               {"xi2", t.xi2()},
+               {"xi3", t.xi3()}};
   j["U"] = matrix_json(t.axes());
   j["U_inverse"] = matrix_json(t.u_inverse());
   j["cosines"] = named(kCosineNames, t.cosines());
@@ -87,8 +89,8 @@ Json describe(const Triad& t, AngleUnit out_unit) {
       {"volume", model::magnetic_volume(t)},
       {"normalised_deviations", named(kDeviationNames, angles_in(m_hat.deviations(), out_unit))},
       {"rotation", matrix_json(model::coil_to_magnetic_rotation(t))},
-      {"rotation_angle", model::from_rad(model::rotation_angle(model::coil_to_magnetic_rotation(t)),
-                                         out_unit)},
+      {"rotation_angle",
+       model::from_rad(model::rotation_angle(model::coil_to_magnetic_rotation(t)), out_unit)},
       {"psi", model::from_rad(model::psi(t.skew()), out_unit)},
   };
   Json conventions = Json::object();
@@ -98,8 +100,8 @@ Json describe(const Triad& t, AngleUnit out_unit) {
         {"reference", std::string(info.reference)},
         {"angular", info.angular},
         {"exact", info.exact},
-        {"parameters", named(info.parameters, info.angular ? angles_in(c.parameters, out_unit)
-                                                           : c.parameters)},
+        {"parameters",
+         named(info.parameters, info.angular ? angles_in(c.parameters, out_unit) : c.parameters)},
         {"matrix", matrix_json(c.matrix)},
         {"column_norm_error", c.column_norm_error},
     };
@@ -192,8 +194,10 @@ void run_convert(const ConvertArgs& args) {
     };
     triad = Triad::from_unit_vectors(v(0), v(1), v(2));
     input = {{"form", "unit_vectors"},
-             {"values", {{"c1", args.unit_vectors[0]}, {"c2", args.unit_vectors[1]},
-                         {"c3", args.unit_vectors[2]}}}};
+             {"values",
+              {{"c1", args.unit_vectors[0]},
+               {"c2", args.unit_vectors[1]},
+               {"c3", args.unit_vectors[2]}}}};
   } else {
     const AngleUnit in_unit = *model::parse_angle_unit(args.unit);
     const Vec3 values(args.values[0], args.values[1], args.values[2]);
@@ -228,9 +232,10 @@ void add_convert_command(CLI::App& app) {
   // The form subcommands inherit this, so --json etc. may come after the parameters.
   convert->fallthrough();
   convert->require_subcommand(1);
-  convert->add_option("--unit", args->unit,
-                      "unit of the input angles: rad, deg or arcsec (merayo2000 values are "
-                      "dimensionless and take rad)")
+  convert
+      ->add_option("--unit", args->unit,
+                   "unit of the input angles: rad, deg or arcsec (merayo2000 values are "
+                   "dimensionless and take rad)")
       ->capture_default_str()
       ->check(kUnits);
   convert->add_option("--output-unit", args->output_unit, "unit of printed angles")
@@ -243,7 +248,8 @@ void add_convert_command(CLI::App& app) {
   for (const model::ConventionInfo& c : model::conventions()) {
     add_form(*convert, args, c.name, c.parameters, c.angular, std::string(c.reference));
   }
-  CLI::App* vectors = convert->add_subcommand("unit_vectors", "the three axes as vectors in any frame");
+  CLI::App* vectors =
+      convert->add_subcommand("unit_vectors", "the three axes as vectors in any frame");
   for (std::size_t i = 0; i < 3; ++i) {
     vectors
         ->add_option("--c" + std::to_string(i + 1), args->unit_vectors[i],

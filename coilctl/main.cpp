@@ -1,8 +1,7 @@
 // coilctl: the operator's command-line tool for coild.
+#include <CLI/CLI.hpp>
 #include <exception>
 #include <iostream>
-
-#include <CLI/CLI.hpp>
 
 #include "commands.hpp"
 

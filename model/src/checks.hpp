@@ -25,8 +25,8 @@ inline void require_finite(double value, std::string_view what) {
 
 inline void require_finite(const Vec3& v, std::string_view what) {
   if (!v.allFinite()) {
-    throw ModelError(std::string(what) + " is not finite (" + str(v.x()) + ", " +
-                     str(v.y()) + ", " + str(v.z()) + ")");
+    throw ModelError(std::string(what) + " is not finite (" + str(v.x()) + ", " + str(v.y()) +
+                     ", " + str(v.z()) + ")");
   }
 }
 

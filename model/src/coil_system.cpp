@@ -63,9 +63,7 @@ Vec3 CoilSystem::field_from(const Vec3& currents_A) const {
   return triad_.axes() * scale_nT_per_A_.cwiseProduct(currents_A) + background_nT_;
 }
 
-Mat3 CoilSystem::field_per_current() const {
-  return triad_.axes() * scale_nT_per_A_.asDiagonal();
-}
+Mat3 CoilSystem::field_per_current() const { return triad_.axes() * scale_nT_per_A_.asDiagonal(); }
 
 CoilSystem CoilSystem::with_background(const Vec3& background_nT) const {
   return CoilSystem(triad_, scale_nT_per_A_, background_nT);

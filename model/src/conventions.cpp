@@ -13,16 +13,36 @@ namespace {
 using detail::require_finite;
 
 constexpr std::array<ConventionInfo, 6> kConventions{{
-    {Convention::merayo2000, "merayo2000", {"gamma1", "xi1", "xi2"}, false, true,
+    {Convention::merayo2000,
+     "merayo2000",
+     {"gamma1", "xi1", "xi2"},
+     false,
+     true,
      "Merayo et al. (2000)"},
-    {Convention::goedderz1999, "goedderz1999", {"g12", "g13", "g23"}, true, false,
+    {Convention::goedderz1999,
+     "goedderz1999",
+     {"g12", "g13", "g23"},
+     true,
+     false,
      "Goedderz et al. (1999)"},
     {Convention::luehr1999a, "luehr1999a", {"v12", "v13", "v23"}, true, true, "Luehr (1999A)"},
-    {Convention::luehr1999b, "luehr1999b", {"alpha", "delta", "gamma"}, true, true,
+    {Convention::luehr1999b,
+     "luehr1999b",
+     {"alpha", "delta", "gamma"},
+     true,
+     true,
      "Luehr (1999B), Sabaka et al. (1997) type II"},
-    {Convention::olsen1999, "olsen1999", {"u1", "u2", "u3"}, true, true,
+    {Convention::olsen1999,
+     "olsen1999",
+     {"u1", "u2", "u3"},
+     true,
+     true,
      "Olsen et al. (1999), Risbo & Olsen (1997)"},
-    {Convention::langel1994, "langel1994", {"g1", "g2", "g3"}, true, false,
+    {Convention::langel1994,
+     "langel1994",
+     {"g1", "g2", "g3"},
+     true,
+     false,
      "Sabaka et al. (1997) type I, Langel (1994)"},
 }};
 
@@ -78,17 +98,17 @@ Mat3 convention_matrix(Convention convention, const Vec3& parameters) {
       return upper(1.0, std::cos(a), std::cos(b), std::sin(a), std::sin(b) * std::cos(c),
                    std::sin(b) * std::sin(c));
     case Convention::olsen1999:
-      return upper(1.0, std::cos(a),
-                   checked_sqrt(1.0 - std::sin(b) * std::sin(b) - std::sin(c) * std::sin(c),
-                                "olsen1999"),
-                   -std::sin(a), std::sin(b), std::sin(c));
+      return upper(
+          1.0, std::cos(a),
+          checked_sqrt(1.0 - std::sin(b) * std::sin(b) - std::sin(c) * std::sin(c), "olsen1999"),
+          -std::sin(a), std::sin(b), std::sin(c));
     case Convention::langel1994: {
       // Sabaka type I: g1, g2, g3 are that paper's γ1, γ2, γ3, not MATH.md §1's.
       const double g1 = a, g2 = b, g3 = c;
       const double t = g2 + g1 * g3;
       return upper(1.0, 1.0 - g1 * g1 / 2.0,
-                   checked_sqrt((1.0 - g3 * g3 - t * t) / (1.0 - g1 * g1), "langel1994"), -g1,
-                   -g3, -t / (1.0 - g1 * g1 / 2.0));
+                   checked_sqrt((1.0 - g3 * g3 - t * t) / (1.0 - g1 * g1), "langel1994"), -g1, -g3,
+                   -t / (1.0 - g1 * g1 / 2.0));
     }
   }
   throw ModelError("unknown Convention value");

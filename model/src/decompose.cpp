@@ -1,11 +1,10 @@
 // Rotation × triangular factorisations of a 3×3 response (MATH.md §3 and §5).
 #include "coil/model/decompose.hpp"
 
-#include <cmath>
-#include <string>
-
 #include <Eigen/LU>
 #include <Eigen/QR>
+#include <cmath>
+#include <string>
 
 #include "checks.hpp"
 

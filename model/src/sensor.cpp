@@ -1,11 +1,10 @@
 // Vector magnetometer models, magnetic axes and frame rotations (MATH.md §3).
 #include "coil/model/sensor.hpp"
 
-#include <cmath>
-#include <string>
-
 #include <Eigen/Geometry>
 #include <Eigen/LU>
+#include <cmath>
+#include <string>
 
 #include "checks.hpp"
 
@@ -46,9 +45,7 @@ Vec3 SensorResponse::output_for_field(const Vec3& b_nT) const {
   return lu.solve(b_nT) + offset;
 }
 
-Mat3 lower_matrix(const SkewAngles& skew) {
-  return Triad::from_skew(skew).u_inverse().transpose();
-}
+Mat3 lower_matrix(const SkewAngles& skew) { return Triad::from_skew(skew).u_inverse().transpose(); }
 
 SensorResponse lower_sensor(const Vec3& p, const SkewAngles& skew, const Vec3& offset) {
   check_sensor_input(p, offset);
@@ -63,7 +60,8 @@ SensorResponse upper_sensor(const Vec3& p, const SkewAngles& skew, const Vec3& o
 Mat3 cross_talk_matrix(const Mat3& f) {
   require_finite(f, "cross-talk factors");
   if (f.diagonal() != Vec3::Zero()) {
-    throw ModelError("cross-talk factors f_ii must be zero: a channel does not cross-talk to itself");
+    throw ModelError(
+        "cross-talk factors f_ii must be zero: a channel does not cross-talk to itself");
   }
   return Mat3::Identity() - f;
 }

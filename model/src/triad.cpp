@@ -1,11 +1,10 @@
 // Skew triads and their orthogonal frames (MATH.md §1).
 #include "coil/model/triad.hpp"
 
+#include <Eigen/Geometry>
 #include <cmath>
 #include <numbers>
 #include <string>
-
-#include <Eigen/Geometry>
 
 #include "checks.hpp"
 
@@ -20,7 +19,7 @@ Mat3 inverse_upper(const Mat3& u) {
   const double a = u(0, 1), b = u(0, 2), d = u(1, 1), e = u(1, 2), f = u(2, 2);
   Mat3 inv;
   inv << 1.0, -a / d, (a * e - b * d) / (d * f),  //
-      0.0, 1.0 / d, -e / (d * f),                  //
+      0.0, 1.0 / d, -e / (d * f),                 //
       0.0, 0.0, 1.0 / f;
   return inv;
 }
@@ -59,7 +58,7 @@ Triad Triad::from_axes_elements(double u12, double u13, double u23) {
                      "of zero or an imaginary one)");
   }
   Mat3 u;
-  u << 1.0, u12, u13,  //
+  u << 1.0, u12, u13,           //
       0.0, std::sqrt(d2), u23,  //
       0.0, 0.0, std::sqrt(d3);
   return Triad(u, inverse_upper(u));
@@ -94,16 +93,16 @@ Triad Triad::from_skew(const SkewAngles& skew) {
   // Unit columns fix the diagonal (MATH.md §1): γ2 = √(1 + γ1²), n12 = −γ1/γ2.
   const double gamma2 = std::hypot(1.0, skew.gamma1);
   const double n12 = -skew.gamma1 / gamma2;
-  const double xi3 = std::sqrt(1.0 + skew.xi1 * skew.xi1 + skew.xi2 * skew.xi2 +
-                               2.0 * skew.xi1 * skew.xi2 * n12);
+  const double xi3 =
+      std::sqrt(1.0 + skew.xi1 * skew.xi1 + skew.xi2 * skew.xi2 + 2.0 * skew.xi1 * skew.xi2 * n12);
   if (1.0 / (gamma2 * xi3) < kMinTriadVolume) {
-    throw ModelError("skew terms (" + detail::str(skew.gamma1) + ", " +
-                     detail::str(skew.xi1) + ", " + detail::str(skew.xi2) +
+    throw ModelError("skew terms (" + detail::str(skew.gamma1) + ", " + detail::str(skew.xi1) +
+                     ", " + detail::str(skew.xi2) +
                      ") describe nearly coplanar axes (volume 1/(γ2 ξ3) below 1e-9)");
   }
   Mat3 u_inv;
   u_inv << 1.0, skew.gamma1, skew.xi1,  //
-      0.0, gamma2, skew.xi2,              //
+      0.0, gamma2, skew.xi2,            //
       0.0, 0.0, xi3;
   return Triad(inverse_upper(u_inv), u_inv);
 }
@@ -150,9 +149,7 @@ Triad Triad::from_unit_vectors(const Vec3& a1, const Vec3& a2, const Vec3& a3) {
 
 Triad Triad::orthogonal() { return Triad(Mat3::Identity(), Mat3::Identity()); }
 
-Vec3 Triad::cosines() const {
-  return {u_(0, 1), u_(0, 2), u_.col(1).dot(u_.col(2))};
-}
+Vec3 Triad::cosines() const { return {u_(0, 1), u_(0, 2), u_.col(1).dot(u_.col(2))}; }
 
 Vec3 Triad::deviations() const { return cosines().array().asin(); }
 

@@ -1,13 +1,13 @@
 // Shared helpers for the coil_model tests: random skew triads and matrix comparisons.
 #pragma once
 
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
 #include <cmath>
 #include <numbers>
 #include <random>
 #include <sstream>
-
-#include <Eigen/Geometry>
-#include <gtest/gtest.h>
 
 #include "coil/model/types.hpp"
 

@@ -1,13 +1,11 @@
 // Tests of field ↔ currents for a skew coil system (MATH.md §2, eqs. 7-8).
-#include "coil/model/coil_system.hpp"
-
-#include <limits>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <Eigen/LU>
+#include <limits>
 
+#include "coil/model/coil_system.hpp"
 #include "model_test_util.hpp"
 
 namespace coil::model {

@@ -1,13 +1,12 @@
 // Runs the real `coilctl convert` binary and checks the numbers in its JSON output.
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 #include <sys/wait.h>
 
 #include <array>
 #include <cstdio>
-#include <string>
-
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <string>
 
 namespace {
 
@@ -71,9 +70,9 @@ TEST(CoilctlConvertTest, PaperTable1) {
 TEST(CoilctlConvertTest, OtherFormsGiveTheSameAxes) {
   const nlohmann::json table1 = convert_json(kTable1);
   const auto& d = table1["deviations"];
-  const nlohmann::json from_dev = convert_json(
-      "deviations --d12 " + d["d12"].dump() + " --d13 " + d["d13"].dump() + " --d23 " +
-      d["d23"].dump() + " --unit arcsec");
+  const nlohmann::json from_dev =
+      convert_json("deviations --d12 " + d["d12"].dump() + " --d13 " + d["d13"].dump() + " --d23 " +
+                   d["d23"].dump() + " --unit arcsec");
   EXPECT_NEAR(from_dev["skew"]["gamma1"].get<double>(), -0.00145114, 1e-15);
   EXPECT_NEAR(from_dev["skew"]["xi2"].get<double>(), 0.00041433, 1e-15);
   // Columns of U as unit vectors, in degrees out.
@@ -95,8 +94,9 @@ TEST(CoilctlConvertTest, TableOutputAndErrors) {
   EXPECT_THAT(table.out, ::testing::HasSubstr("d12 +299.319"));
   EXPECT_THAT(table.out, ::testing::HasSubstr("langel1994"));
   // Coplanar axes, a unit on dimensionless values and an unknown form are refused.
-  EXPECT_EQ(run_coilctl("convert unit_vectors --c1 1,0,0 --c2 0,1,0 --c3 1,1,0 2>/dev/null").exit_code,
-            1);
+  EXPECT_EQ(
+      run_coilctl("convert unit_vectors --c1 1,0,0 --c2 0,1,0 --c3 1,1,0 2>/dev/null").exit_code,
+      1);
   EXPECT_EQ(run_coilctl(std::string("convert ") + kTable1 + " --unit arcsec 2>/dev/null").exit_code,
             1);
   EXPECT_NE(run_coilctl("convert olsen2099 --u1 0 --u2 0 --u3 0 2>/dev/null").exit_code, 0);

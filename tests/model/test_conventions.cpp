@@ -1,14 +1,13 @@
 // Tests of the Table 3 parametrizations and the named input forms (MATH.md §4).
-#include "coil/model/conventions.hpp"
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 
 #include <cmath>
 #include <limits>
 #include <set>
 #include <string>
 
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-
+#include "coil/model/conventions.hpp"
 #include "model_test_util.hpp"
 
 namespace coil::model {
@@ -106,12 +105,13 @@ TEST(ConventionsTest, FirstOrderConventionsReportTheirColumnNormError) {
     const Vec3 g = convention_parameters(Convention::goedderz1999, t);
     // Gödderz's unit diagonal: column 2 has norm √(1 + sin²g12), column 3 √(1 + sin²g13 + sin²g23).
     const double col2 = std::sqrt(1 + std::pow(std::sin(g[0]), 2)) - 1;
-    const double col3 = std::sqrt(1 + std::pow(std::sin(g[1]), 2) + std::pow(std::sin(g[2]), 2)) - 1;
+    const double col3 =
+        std::sqrt(1 + std::pow(std::sin(g[1]), 2) + std::pow(std::sin(g[2]), 2)) - 1;
     EXPECT_NEAR(column_norm_error(Convention::goedderz1999, g), std::max(col2, col3), 1e-15);
     EXPECT_GT(column_norm_error(Convention::goedderz1999, g), 0.0);
     // Second order in the skew: below the largest off-diagonal squared.
-    const double eps2 = std::pow(t.axes().cwiseAbs().triangularView<Eigen::StrictlyUpper>()
-                                     .toDenseMatrix().maxCoeff(), 2);
+    const double eps2 = std::pow(
+        t.axes().cwiseAbs().triangularView<Eigen::StrictlyUpper>().toDenseMatrix().maxCoeff(), 2);
     EXPECT_LE(column_norm_error(Convention::goedderz1999, g), eps2);
     const Vec3 l = convention_parameters(Convention::langel1994, t);
     EXPECT_LE(column_norm_error(Convention::langel1994, l), eps2);
@@ -126,7 +126,8 @@ TEST(ConventionsTest, AllConventionsOfATriad) {
   for (std::size_t i = 0; i < all.size(); ++i) {
     EXPECT_EQ(all[i].convention, conventions()[i].convention);
     EXPECT_TRUE(vec_near(all[i].parameters, convention_parameters(all[i].convention, t), 0.0));
-    EXPECT_TRUE(mat_near(all[i].matrix, convention_matrix(all[i].convention, all[i].parameters), 0.0));
+    EXPECT_TRUE(
+        mat_near(all[i].matrix, convention_matrix(all[i].convention, all[i].parameters), 0.0));
     EXPECT_EQ(all[i].column_norm_error, column_norm_error(all[i].convention, all[i].parameters));
   }
   // Lühr 1999A's v12 is the deviation d12 itself (n12 = sin v12), Olsen's u2 is d13.
@@ -140,8 +141,8 @@ TEST(ConventionsTest, LuehrBGammaIsZeroWhenDeltaIsZero) {
   EXPECT_EQ(p[1], 0.0);
   EXPECT_EQ(p[2], 0.0);
   // A negative delta comes back as the canonical (−delta, gamma + π).
-  const Vec3 q = convention_parameters(Convention::luehr1999b,
-                                       triad_from_convention(Convention::luehr1999b, {0, -0.01, 0.5}));
+  const Vec3 q = convention_parameters(
+      Convention::luehr1999b, triad_from_convention(Convention::luehr1999b, {0, -0.01, 0.5}));
   EXPECT_NEAR(q[1], 0.01, 1e-15);
   EXPECT_NEAR(q[2], 0.5 - std::numbers::pi, 1e-13);
 }
@@ -149,14 +150,14 @@ TEST(ConventionsTest, LuehrBGammaIsZeroWhenDeltaIsZero) {
 TEST(ConventionsTest, FormsWithUnits) {
   const double arcsec = std::numbers::pi / 648000.0;
   const Triad t = triad_from_form("deviations", Vec3(299.3, -98.2, -85.6), AngleUnit::arcsec);
-  EXPECT_TRUE(mat_near(t.axes(),
-                       Triad::from_deviations(299.3 * arcsec, -98.2 * arcsec, -85.6 * arcsec).axes(),
-                       1e-16));
+  EXPECT_TRUE(mat_near(
+      t.axes(), Triad::from_deviations(299.3 * arcsec, -98.2 * arcsec, -85.6 * arcsec).axes(),
+      1e-16));
   const Triad o = triad_from_form("olsen1999", Vec3(0.1, -0.2, 0.3), AngleUnit::deg);
   EXPECT_TRUE(vec_near(convention_parameters(Convention::olsen1999, o), Vec3(0.1, -0.2, 0.3) * kDeg,
                        1e-15));
-  const Triad m = triad_from_form("merayo2000", Vec3(-0.00145114, 0.00047535, 0.00041433),
-                                  AngleUnit::rad);
+  const Triad m =
+      triad_from_form("merayo2000", Vec3(-0.00145114, 0.00047535, 0.00041433), AngleUnit::rad);
   EXPECT_EQ(m.gamma1(), -0.00145114);
   EXPECT_THAT([] { triad_from_form("merayo2000", Vec3::Zero(), AngleUnit::arcsec); },
               ::testing::ThrowsMessage<ModelError>(HasSubstr("dimensionless")));
@@ -169,8 +170,11 @@ TEST(ConventionsTest, RejectsParametersOutsideTheDomain) {
   // sin²u2 + sin²u3 > 1: no real n33.
   EXPECT_THROW(triad_from_convention(Convention::olsen1999, {0.0, 1.0, 1.0}), ModelError);
   // cos v12 < 0: axis 2 would point backwards.
-  EXPECT_THAT([] { triad_from_convention(Convention::luehr1999a, {2.0, 0.0, 0.0}); },
-              ::testing::ThrowsMessage<ModelError>(HasSubstr("domain")));
+  EXPECT_THAT(
+      [] {
+        triad_from_convention(Convention::luehr1999a, {2.0, 0.0, 0.0});
+      },
+      ::testing::ThrowsMessage<ModelError>(HasSubstr("domain")));
   EXPECT_THROW(triad_from_convention(Convention::langel1994, {1.0, 0.0, 0.0}), ModelError);
   EXPECT_THROW(triad_from_convention(Convention::goedderz1999, {std::numbers::pi / 2, 0, 0}),
                ModelError);

@@ -1,11 +1,10 @@
 // Tests of the rotation × triangular factorisations.
-#include "coil/model/decompose.hpp"
-
-#include <limits>
-
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <limits>
+
+#include "coil/model/decompose.hpp"
 #include "coil/model/sensor.hpp"
 #include "model_test_util.hpp"
 
@@ -74,8 +73,7 @@ TEST(DecomposeTest, AnyRightHandedMatrixFactors) {
     }
     const TriangularDecomposition lo = decompose_lower(m);
     EXPECT_TRUE(testing::is_lower(lo.triangular));
-    EXPECT_LE((lower_matrix(lo.skew) * lo.p.asDiagonal() - lo.triangular).norm(),
-              1e-13 * m.norm());
+    EXPECT_LE((lower_matrix(lo.skew) * lo.p.asDiagonal() - lo.triangular).norm(), 1e-13 * m.norm());
     const TriangularDecomposition up = decompose_upper(m);
     EXPECT_TRUE(testing::is_upper(up.triangular));
     EXPECT_LE((up.triad().axes() * up.p.asDiagonal() - up.triangular).norm(), 1e-13 * m.norm());

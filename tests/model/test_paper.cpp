@@ -1,9 +1,8 @@
 // The paper's own numbers (MATH.md §6, Table 1: the Ørsted CSC magnetometer).
-#include <cmath>
-
 #include <gtest/gtest.h>
 
 #include <Eigen/LU>
+#include <cmath>
 
 #include "coil/model/conventions.hpp"
 #include "coil/model/decompose.hpp"
@@ -39,8 +38,7 @@ TEST(PaperTable1Test, DeviationsOfTheNormalisedMagneticAxes) {
   // Independently: invert the printed lower form with a general inverse and measure the angles
   // between its (normalised) axes.
   Mat3 u_inv;
-  u_inv << 1.0, kTable1.gamma1, kTable1.xi1, 0.0, 1.0000010529, kTable1.xi2, 0.0, 0.0,
-      1.0000001991;
+  u_inv << 1.0, kTable1.gamma1, kTable1.xi1, 0.0, 1.0000010529, kTable1.xi2, 0.0, 0.0, 1.0000001991;
   const Mat3 a = u_inv.inverse();
   const auto dev = [&](int i, int j) {
     const double cosine = a.col(i).normalized().dot(a.col(j).normalized());

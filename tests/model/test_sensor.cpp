@@ -1,13 +1,12 @@
 // Tests of the sensor models, magnetic axes and frame rotations (MATH.md §3).
-#include "coil/model/sensor.hpp"
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 
 #include <cmath>
 #include <limits>
 
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-
 #include "coil/model/decompose.hpp"
+#include "coil/model/sensor.hpp"
 #include "model_test_util.hpp"
 
 namespace coil::model {
@@ -33,8 +32,8 @@ TEST(SensorTest, LowerAndUpperMatricesByElement) {
   const Vec3 p(1.1, 0.9, 1.05);
   const Mat3 lower = lower_sensor(p, s, Vec3::Zero()).matrix;
   Mat3 expected;
-  expected << p[0], 0, 0,                       //
-      s.gamma1 * p[0], t.gamma2() * p[1], 0,    //
+  expected << p[0], 0, 0,                     //
+      s.gamma1 * p[0], t.gamma2() * p[1], 0,  //
       s.xi1 * p[0], s.xi2 * p[1], t.xi3() * p[2];
   EXPECT_TRUE(mat_near(lower, expected, 1e-16));
   EXPECT_TRUE(mat_near(upper_sensor(p, s, Vec3::Zero()).matrix, t.axes() * p.asDiagonal(), 0.0));
@@ -157,7 +156,7 @@ TEST(SensorTest, CrossTalk) {
   // Eq. 16 to first order: [[1, −f12, −f13], [γ1 − f21 γ2, γ2, −f23 γ2], ...]·diag(p).
   const Triad t = Triad::from_skew(s);
   Mat3 eq16;
-  eq16 << 1, -f(0, 1), -f(0, 2),                                        //
+  eq16 << 1, -f(0, 1), -f(0, 2),                                           //
       s.gamma1 - f(1, 0) * t.gamma2(), t.gamma2(), -f(1, 2) * t.gamma2(),  //
       s.xi1 - f(2, 0) * t.xi3(), s.xi2 - f(2, 1) * t.xi3(), t.xi3();
   EXPECT_TRUE(mat_near(m, eq16 * p.asDiagonal(), 2e-5));

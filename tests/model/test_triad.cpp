@@ -1,13 +1,12 @@
 // Tests of skew triads and their orthogonal frames (MATH.md §1).
-#include "coil/model/triad.hpp"
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
 
 #include <cmath>
 #include <limits>
 #include <numbers>
 
-#include <gmock/gmock.h>
-#include <gtest/gtest.h>
-
+#include "coil/model/triad.hpp"
 #include "model_test_util.hpp"
 
 namespace coil::model {
@@ -100,14 +99,16 @@ TEST(TriadTest, IdentitiesOnRandomTriads) {
     const Vec3 cos_n = t.cosines();
     EXPECT_NEAR(t.gamma2(), std::sqrt(1.0 + t.gamma1() * t.gamma1()), 1e-15);
     EXPECT_NEAR(cos_n[0], -t.gamma1() / t.gamma2(), 1e-15);
-    EXPECT_NEAR(t.xi3(),
-                std::sqrt(1.0 + t.xi1() * t.xi1() + t.xi2() * t.xi2() +
-                          2.0 * t.xi1() * t.xi2() * cos_n[0]),
-                1e-15);
-    EXPECT_NEAR(t.xi3(),
-                std::sqrt((1.0 - cos_n[0] * cos_n[0]) / (1.0 - cos_n.squaredNorm() + 2.0 * cos_n.prod())), 1e-14);
-    EXPECT_TRUE(mat_near(u, u_closed_form(t.gamma1(), t.gamma2(), t.xi1(), t.xi2(), t.xi3()),
-                         1e-15));
+    EXPECT_NEAR(
+        t.xi3(),
+        std::sqrt(1.0 + t.xi1() * t.xi1() + t.xi2() * t.xi2() + 2.0 * t.xi1() * t.xi2() * cos_n[0]),
+        1e-15);
+    EXPECT_NEAR(
+        t.xi3(),
+        std::sqrt((1.0 - cos_n[0] * cos_n[0]) / (1.0 - cos_n.squaredNorm() + 2.0 * cos_n.prod())),
+        1e-14);
+    EXPECT_TRUE(
+        mat_near(u, u_closed_form(t.gamma1(), t.gamma2(), t.xi1(), t.xi2(), t.xi3()), 1e-15));
     EXPECT_NEAR(t.volume(), 1.0 / (t.gamma2() * t.xi3()), 1e-15);
     // Every constructor gives back the same triad.
     EXPECT_TRUE(mat_near(Triad::from_skew(t.skew()).axes(), u, 1e-15));
@@ -164,8 +165,7 @@ TEST(TriadTest, FromAxesMatrixRejectsWhatIsNotAnAxesMatrix) {
   Mat3 lower = Mat3::Identity();
   lower(2, 0) = 0.1;
   EXPECT_THAT(error_of([&] { Triad::from_axes_matrix(lower); }), HasSubstr("upper triangular"));
-  EXPECT_THAT(error_of([] { Triad::from_axes_matrix(2.0 * Mat3::Identity()); }),
-              HasSubstr("unit"));
+  EXPECT_THAT(error_of([] { Triad::from_axes_matrix(2.0 * Mat3::Identity()); }), HasSubstr("unit"));
   Mat3 flipped = Mat3::Identity();
   flipped(2, 2) = -1.0;
   EXPECT_THAT(error_of([&] { Triad::from_axes_matrix(flipped); }), HasSubstr("left-handed"));

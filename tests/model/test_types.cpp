@@ -1,7 +1,7 @@
 // Tests of the angle units.
-#include <numbers>
-
 #include <gtest/gtest.h>
+
+#include <numbers>
 
 #include "coil/model/types.hpp"
 

@@ -25,6 +25,7 @@ enum class Convention {
 
 /// Static description of one convention.
 struct ConventionInfo {
+  /// The convention described.
   Convention convention;
   /// Stable name used in configs and JSON, e.g. "olsen1999".
   std::string_view name;
@@ -70,6 +71,7 @@ Vec3 convention_parameters(Convention convention, const Triad& triad);
 
 /// One convention's view of a triad.
 struct ConventionValues {
+  /// The convention these values are in.
   Convention convention;
   /// Parameters, rad for angular conventions.
   Vec3 parameters;

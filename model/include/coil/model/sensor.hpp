@@ -41,8 +41,8 @@ Mat3 cross_talk_matrix(const Mat3& f);
 /// A CDC sensor with cross-talk (eq. 16, without dropping products of f and skew):
 /// matrix = L·(I − F)·diag(p). The matrix is full; decompose_lower turns it back into a
 /// rotation × lower-triangular form. Throws as lower_sensor and cross_talk_matrix.
-SensorResponse lower_sensor_with_cross_talk(const Vec3& p, const SkewAngles& skew,
-                                            const Mat3& f, const Vec3& offset);
+SensorResponse lower_sensor_with_cross_talk(const Vec3& p, const SkewAngles& skew, const Mat3& f,
+                                            const Vec3& offset);
 
 /// The magnetic axes m_i (eqs. 19, 22) of a coil triad as the columns of the returned matrix,
 /// in the coil frame: m_i = row i of U⁻¹, the reciprocal basis with m_i·c_j = δ_ij.

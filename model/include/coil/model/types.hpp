@@ -1,12 +1,11 @@
 // Basic value types of the coil model: vectors, the model's exception, angle units.
 #pragma once
 
+#include <Eigen/Core>
 #include <optional>
 #include <stdexcept>
 #include <string>
 #include <string_view>
-
-#include <Eigen/Core>
 
 namespace coil::model {
 
