@@ -101,18 +101,18 @@ void read_limits(const Node& node, CoilLimits& limits) {
     }
   }
   if (!short_axes.empty()) {
-    compliance->fail("is below resistance_ohm·current_A + inductance_H·slew_A_per_s (" +
-                         short_axes + ")",
-                     ">= " + show(worst));
+    compliance->fail(
+        "is below resistance_ohm·current_A + inductance_H·slew_A_per_s (" + short_axes + ")",
+        ">= " + show(worst));
   }
 }
 
 }  // namespace
 
 const std::vector<std::string>& axes_convention_names() {
-  static const std::vector<std::string> names{
-      "merayo2000", "deviations",   "unit_vectors", "olsen1999",
-      "luehr1999a", "luehr1999b", "goedderz1999", "langel1994"};
+  static const std::vector<std::string> names{"merayo2000",   "deviations", "unit_vectors",
+                                              "olsen1999",    "luehr1999a", "luehr1999b",
+                                              "goedderz1999", "langel1994"};
   return names;
 }
 
@@ -169,8 +169,8 @@ std::optional<model::Triad> read_axes(const Node& node, std::string* convention)
   model::Vec3 values;
   bool ok = true;
   for (int i = 0; i < 3; ++i) {
-    if (auto v = require_number(obj, (*parameters)[static_cast<std::size_t>(i)],
-                                NumberRule::finite())) {
+    if (auto v =
+            require_number(obj, (*parameters)[static_cast<std::size_t>(i)], NumberRule::finite())) {
       values[i] = *v;
     } else {
       ok = false;
@@ -214,8 +214,7 @@ void read_api(const Node& node, ApiConfig& api) {
   read(obj, "max_line_bytes", max_line_bytes, NumberRule::integer_between(256, 16 << 20));
   api.max_line_bytes = static_cast<std::size_t>(max_line_bytes);
   obj.finish();
-  if (listen && endpoint && !api.token && !obj.has("token") &&
-      !is_loopback_host(endpoint->host)) {
+  if (listen && endpoint && !api.token && !obj.has("token") && !is_loopback_host(endpoint->host)) {
     listen->fail("is not a loopback address and /api/token is not set",
                  "a loopback host (127.0.0.1, ::1, localhost), or set /api/token");
   }
@@ -249,9 +248,9 @@ void read_policy(const Node& node, PolicyConfig& policy) {
   read_enum(obj, "on_start", policy.on_start,
             {std::pair{std::string_view("adopt"), StartPolicy::adopt},
              std::pair{std::string_view("ramp_to_zero"), StartPolicy::ramp_to_zero}});
-  for (auto [key, field] : {std::pair{"on_stop", &policy.on_stop},
-                            std::pair{"on_fault", &policy.on_fault},
-                            std::pair{"on_client_loss", &policy.on_client_loss}}) {
+  for (auto [key, field] :
+       {std::pair{"on_stop", &policy.on_stop}, std::pair{"on_fault", &policy.on_fault},
+        std::pair{"on_client_loss", &policy.on_client_loss}}) {
     read_enum(obj, key, *field,
               {std::pair{std::string_view("hold"), SafePolicy::hold},
                std::pair{std::string_view("ramp_to_zero"), SafePolicy::ramp_to_zero}});

@@ -58,10 +58,9 @@ json describe_triad(const model::Triad& triad) {
             info.angular ? model::from_rad(values.parameters[i], model::AngleUnit::arcsec)
                          : values.parameters[i];
       }
-      conventions[std::string(info.name)] = {
-          {"parameters", parameters},
-          {"unit", info.angular ? "arcsec" : "1"},
-          {"column_norm_error", values.column_norm_error}};
+      conventions[std::string(info.name)] = {{"parameters", parameters},
+                                             {"unit", info.angular ? "arcsec" : "1"},
+                                             {"column_norm_error", values.column_norm_error}};
     }
     out["conventions"] = conventions;
   } catch (const model::ModelError& e) {
@@ -99,8 +98,8 @@ json describe_magnetometer(const MagnetometerEntry& entry) {
   json out{{"name", entry.device.name},
            {"driver", entry.device.driver},
            {"role", std::string(to_string(entry.role))}};
-  if (const auto* sim = std::get_if<drivers::SimulatedMagnetometerSettings>(
-          &entry.device.settings)) {
+  if (const auto* sim =
+          std::get_if<drivers::SimulatedMagnetometerSettings>(&entry.device.settings)) {
     out["model"] = sim->model;
   } else {
     const auto& line = std::get<drivers::LineMagnetometerSettings>(entry.device.settings);
@@ -120,9 +119,9 @@ json describe_simulation(const drivers::sim::SimulationSettings& sim) {
   json out;
   out["seed"] = sim.seed;
   if (sim.coil) {
-    out["coil"] = {{"scale_nT_per_A", vec(sim.coil->scale_nT_per_A)},
-                   {"skew_arcsec",
-                    arcsec(model::Vec3(sim.coil->gamma1, sim.coil->xi1, sim.coil->xi2))}};
+    out["coil"] = {
+        {"scale_nT_per_A", vec(sim.coil->scale_nT_per_A)},
+        {"skew_arcsec", arcsec(model::Vec3(sim.coil->gamma1, sim.coil->xi1, sim.coil->xi2))}};
   }
   out["background_nT"] = vec(sim.background_nT);
   out["background_drift_nT_per_s"] = vec(sim.background_drift_nT_per_s);

@@ -102,19 +102,16 @@ std::optional<drivers::RegisterSpec> read_register(
   std::vector<std::string> allowed_tables;
   for (const auto& [name, table] : tables) allowed_tables.emplace_back(name);
   if (auto table_node = obj.get("table")) {
-    if (auto table = choose(*table_node, {std::pair{std::string_view("holding"),
-                                                    RegisterTable::holding},
-                                          std::pair{std::string_view("input"),
-                                                    RegisterTable::input},
-                                          std::pair{std::string_view("coil"),
-                                                    RegisterTable::coil}})) {
+    if (auto table =
+            choose(*table_node, {std::pair{std::string_view("holding"), RegisterTable::holding},
+                                 std::pair{std::string_view("input"), RegisterTable::input},
+                                 std::pair{std::string_view("coil"), RegisterTable::coil}})) {
       const bool usable = std::any_of(tables.begin(), tables.end(),
                                       [&](const auto& entry) { return entry.second == *table; });
       if (usable) {
         spec.table = *table;
       } else {
-        table_node->fail("cannot hold a " + std::string(role) + " register",
-                         join(allowed_tables));
+        table_node->fail("cannot hold a " + std::string(role) + " register", join(allowed_tables));
       }
     }
   }
@@ -123,12 +120,12 @@ std::optional<drivers::RegisterSpec> read_register(
   if (address) address_value = address->number(NumberRule::integer_between(0, 65535));
   if (spec.table != RegisterTable::coil) {
     if (auto type_node = obj.require("type", "int16, uint16, int32, uint32, float32")) {
-      if (auto type = choose(*type_node,
-                             {std::pair{std::string_view("int16"), RegisterType::int16},
-                              std::pair{std::string_view("uint16"), RegisterType::uint16},
-                              std::pair{std::string_view("int32"), RegisterType::int32},
-                              std::pair{std::string_view("uint32"), RegisterType::uint32},
-                              std::pair{std::string_view("float32"), RegisterType::float32}})) {
+      if (auto type =
+              choose(*type_node, {std::pair{std::string_view("int16"), RegisterType::int16},
+                                  std::pair{std::string_view("uint16"), RegisterType::uint16},
+                                  std::pair{std::string_view("int32"), RegisterType::int32},
+                                  std::pair{std::string_view("uint32"), RegisterType::uint32},
+                                  std::pair{std::string_view("float32"), RegisterType::float32}})) {
         spec.type = *type;
       }
     }
@@ -157,8 +154,10 @@ void read_modbus_registers(Object& obj, drivers::ModbusChannel& channel) {
   if (auto n = obj.require("setpoint", "a register object { table, address, type, … }")) {
     if (auto spec = read_register(*n, "setpoint", {holding})) channel.setpoint = *spec;
   }
-  if (auto n = obj.get("readback")) channel.readback = read_register(*n, "readback", {holding, input});
-  if (auto n = obj.get("measured")) channel.measured = read_register(*n, "measured", {holding, input});
+  if (auto n = obj.get("readback"))
+    channel.readback = read_register(*n, "readback", {holding, input});
+  if (auto n = obj.get("measured"))
+    channel.measured = read_register(*n, "measured", {holding, input});
   if (auto n = obj.get("output")) channel.output = read_register(*n, "output", {holding, coil});
   if (auto n = obj.get("status")) {
     channel.status = read_register(*n, "status", {holding, input, coil});
@@ -272,7 +271,8 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
   std::vector<drivers::ModbusChannel> modbus_channels;
   if (multi) {
     auto list = channels->elements(std::nullopt, "an array of channel objects");
-    if (list && list->empty()) channels->fail("is empty", "one or more channel objects { axis, … }");
+    if (list && list->empty())
+      channels->fail("is empty", "one or more channel objects { axis, … }");
     if (!list) coverage.incomplete = true;
     for (const auto& element : list.value_or(std::vector<Node>{})) {
       Object channel(element, "an object { axis, … }");
@@ -347,8 +347,9 @@ void check_unique(const std::vector<std::pair<std::string, Node>>& names, std::s
 }
 
 std::optional<model::SensorResponse> read_sensor_calibration(const Node& node) {
-  Object obj(node, "an object { representation, p, gamma1, xi1, xi2, unit, offsets } or "
-                   "{ representation: \"matrix\", matrix, offsets }");
+  Object obj(node,
+             "an object { representation, p, gamma1, xi1, xi2, unit, offsets } or "
+             "{ representation: \"matrix\", matrix, offsets }");
   if (!obj.valid()) return std::nullopt;
   const std::size_t before = node.issues().size();
   auto rep_node = obj.require("representation", "lower, upper, matrix");
@@ -421,7 +422,8 @@ void read_stream_settings(Object& obj, const std::string& driver,
     }
     columns.finish();
     const auto& xyz = settings.columns.xyz;
-    const int highest = std::max({xyz[0], xyz[1], xyz[2], settings.columns.temperature.value_or(0)});
+    const int highest =
+        std::max({xyz[0], xyz[1], xyz[2], settings.columns.temperature.value_or(0)});
     if (settings.columns.column_count && *settings.columns.column_count <= highest) {
       columns.get("count")->fail("leaves out mapped column " + std::to_string(highest),
                                  ">= " + std::to_string(highest + 1));
@@ -437,8 +439,7 @@ void read_stream_settings(Object& obj, const std::string& driver,
       settings.columns.scale = {(*v)[0], (*v)[1], (*v)[2]};
     }
   }
-  read(obj, "temperature_scale", settings.columns.temperature_scale,
-       NumberRule::nonzero_finite());
+  read(obj, "temperature_scale", settings.columns.temperature_scale, NumberRule::nonzero_finite());
   read(obj, "terminator", settings.terminator);
   if (scpi) {
     if (auto q = require_string(obj, "query")) settings.query = *q;

@@ -5,7 +5,6 @@
 #include <cstdio>
 #include <cstring>
 #include <fstream>
-#include <iterator>
 #include <set>
 #include <sstream>
 
@@ -101,8 +100,8 @@ json parse_document(std::string_view text, const std::string& source_name, Issue
   } catch (const json::parse_error& e) {
     // Drop nlohmann's "[json.exception.parse_error.101] " prefix; keep "… at line L, column C".
     std::string message = e.what();
-    if (const auto end = message.find("] "); message.starts_with("[json.") &&
-                                             end != std::string::npos) {
+    if (const auto end = message.find("] ");
+        message.starts_with("[json.") && end != std::string::npos) {
       message.erase(0, end + 2);
     }
     throw ConfigError(source_name, {{"", message}});
@@ -133,8 +132,9 @@ FacilityConfig parse(std::string_view text, std::string_view source_name) {
   Issues issues;
   const json document = parse_document(text, source, issues);
   Node root(document, "", issues);
-  Object obj(root, "an object { api, data_dir, coil, control, current_sources, magnetometers, "
-                   "policy, simulation }");
+  Object obj(root,
+             "an object { api, data_dir, coil, control, current_sources, magnetometers, "
+             "policy, simulation }");
   if (!obj.valid()) throw ConfigError(source, issues.take());
 
   FacilityConfig config;
@@ -146,8 +146,7 @@ FacilityConfig parse(std::string_view text, std::string_view source_name) {
   }
   if (auto n = obj.get("control")) detail::read_control(*n, config.control);
   detail::DeviceRefs refs;
-  if (auto n = obj.require("current_sources",
-                           "an array of current sources driving axes x, y, z")) {
+  if (auto n = obj.require("current_sources", "an array of current sources driving axes x, y, z")) {
     detail::read_current_sources(*n, config, refs);
   }
   if (auto n = obj.get("magnetometers")) detail::read_magnetometers(*n, config, refs);
@@ -167,10 +166,10 @@ FacilityConfig parse(std::string_view text, std::string_view source_name) {
     for (const auto& [name, settings] : config.simulation->magnetometers) models.push_back(name);
     for (const auto& [path, model] : refs.simulated_models) {
       if (!config.simulation->magnetometers.contains(model)) {
-        issues.add(path, detail::show(json(model)) +
-                             " is not a model in /simulation/magnetometers; allowed: " +
-                             (models.empty() ? std::string("a name defined there")
-                                             : detail::join(models)));
+        issues.add(
+            path,
+            detail::show(json(model)) + " is not a model in /simulation/magnetometers; allowed: " +
+                (models.empty() ? std::string("a name defined there") : detail::join(models)));
       }
     }
   }

@@ -238,9 +238,7 @@ std::optional<Node> Object::require(std::string_view key, std::string_view what)
   return node;
 }
 
-bool Object::has(std::string_view key) const {
-  return valid_ && node_.value().contains(key);
-}
+bool Object::has(std::string_view key) const { return valid_ && node_.value().contains(key); }
 
 std::string Object::child_path(std::string_view key) const {
   return node_.path() + "/" + pointer_token(key);
@@ -288,12 +286,6 @@ void read(Object& obj, std::string_view key, model::Vec3& out, const NumberRule&
   }
 }
 
-void read(Object& obj, std::string_view key, model::Mat3& out, const NumberRule& rule) {
-  if (auto node = obj.get(key)) {
-    if (auto v = node->mat3(rule)) out = *v;
-  }
-}
-
 std::optional<double> require_number(Object& obj, std::string_view key, const NumberRule& rule) {
   auto node = obj.require(key, rule.allowed());
   return node ? node->number(rule) : std::nullopt;
@@ -304,8 +296,7 @@ std::optional<std::string> require_string(Object& obj, std::string_view key) {
   return node ? node->string() : std::nullopt;
 }
 
-std::optional<model::Vec3> require_vec3(Object& obj, std::string_view key,
-                                        const NumberRule& rule) {
+std::optional<model::Vec3> require_vec3(Object& obj, std::string_view key, const NumberRule& rule) {
   auto node = obj.require(key, "[3 numbers, each " + rule.allowed() + "]");
   return node ? node->vec3(rule) : std::nullopt;
 }

@@ -141,7 +141,6 @@ class Object {
 
   Object(const Object&) = delete;
   Object& operator=(const Object&) = delete;
-  ~Object() = default;
 
  private:
   Node node_;
@@ -162,16 +161,13 @@ void read(Object& obj, std::string_view key, std::string& out, bool allow_empty 
 void read(Object& obj, std::string_view key, bool& out);
 /// Optional array of 3 numbers.
 void read(Object& obj, std::string_view key, model::Vec3& out, const NumberRule& rule);
-/// Optional 3×3.
-void read(Object& obj, std::string_view key, model::Mat3& out, const NumberRule& rule);
 
 /// Required number; nullopt when missing or invalid (recorded).
 std::optional<double> require_number(Object& obj, std::string_view key, const NumberRule& rule);
 /// Required string.
 std::optional<std::string> require_string(Object& obj, std::string_view key);
 /// Required array of 3 numbers.
-std::optional<model::Vec3> require_vec3(Object& obj, std::string_view key,
-                                        const NumberRule& rule);
+std::optional<model::Vec3> require_vec3(Object& obj, std::string_view key, const NumberRule& rule);
 
 /// The value `table` maps this string to; every name in `table` is an allowed one.
 template <typename E>

@@ -17,15 +17,17 @@ using drivers::sim::SensorModel;
 using drivers::sim::SimMagnetometerSettings;
 
 void read_faults(const Node& node, InjectedFaults& faults) {
-  Object obj(node, "an object { disconnected, stall_s, modbus_exception, readback_frozen, "
-                   "overload, status_bits }");
+  Object obj(node,
+             "an object { disconnected, stall_s, modbus_exception, readback_frozen, "
+             "overload, status_bits }");
   read(obj, "disconnected", faults.disconnected);
   read(obj, "stall_s", faults.stall_s, NumberRule::between(0, 3600));
   read(obj, "modbus_exception", faults.modbus_exception, NumberRule::integer_between(0, 255));
   read(obj, "readback_frozen", faults.readback_frozen);
   read(obj, "overload", faults.overload);
   if (auto n = obj.get("status_bits")) {
-    if (auto v = n->unsigned_integer(0xFFFFFFFFu)) faults.status_bits = static_cast<std::uint32_t>(*v);
+    if (auto v = n->unsigned_integer(0xFFFFFFFFu))
+      faults.status_bits = static_cast<std::uint32_t>(*v);
   }
   obj.finish();
 }
@@ -127,11 +129,11 @@ void read_simulation(const Node& node, const CoilConfig& coil,
   read(obj, "background_drift_nT_per_s", simulation.background_drift_nT_per_s,
        NumberRule::finite());
   read(obj, "background_noise_nT", simulation.background_noise_nT, NumberRule::non_negative());
-  read(obj, "coil_time_constant_s", simulation.coil_time_constant_s,
-       NumberRule::between(0, 3600));
+  read(obj, "coil_time_constant_s", simulation.coil_time_constant_s, NumberRule::between(0, 3600));
   if (auto n = obj.get("sources")) {
-    Object sources(*n, "an object { range_A, resolution_A, noise_A, compliance_V, "
-                       "response_timeout_s }");
+    Object sources(*n,
+                   "an object { range_A, resolution_A, noise_A, compliance_V, "
+                   "response_timeout_s }");
     auto& s = simulation.sources;
     read(sources, "range_A", s.range_A, NumberRule::positive());
     read(sources, "resolution_A", s.resolution_A, NumberRule::non_negative());

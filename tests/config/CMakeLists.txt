@@ -8,7 +8,7 @@ target_link_libraries(test_config PRIVATE coil::config GTest::gmock GTest::gtest
 target_compile_definitions(test_config PRIVATE
   COIL_TEST_CONFIG_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
   COIL_CONFIG_SOURCE_DIR="${COIL_CONFIG_DIR}")
-gtest_discover_tests(test_config DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 20)
+gtest_discover_tests(test_config TEST_PREFIX config. DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 20 LABELS config)
 
 # `config_check FILE…`: validates each file and prints its description (what coild --check-config
 # does); one CTest per shipped config so a broken example fails by name.
@@ -18,5 +18,6 @@ file(GLOB COIL_SHIPPED_CONFIGS CONFIGURE_DEPENDS
      ${COIL_CONFIG_DIR}/sim.json ${COIL_CONFIG_DIR}/examples/*.json)
 foreach(file ${COIL_SHIPPED_CONFIGS})
   file(RELATIVE_PATH name ${COIL_CONFIG_DIR} ${file})
-  add_test(NAME "config_parses:config/${name}" COMMAND config_check ${file})
+  add_test(NAME "config.parses:config/${name}" COMMAND config_check ${file})
+  set_tests_properties("config.parses:config/${name}" PROPERTIES LABELS config)
 endforeach()

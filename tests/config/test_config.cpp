@@ -11,9 +11,11 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
 #include <nlohmann/json.hpp>
 
 #include "coil/config/load.hpp"
+#include "coil/drivers/factory.hpp"
 #include "coil/model/conventions.hpp"
 #include "coil/model/sensor.hpp"
 
@@ -57,8 +59,9 @@ std::vector<std::string> paths(const std::vector<ConfigIssue>& issues) {
 }
 
 void expect_near(const model::Mat3& actual, const model::Mat3& expected, double tolerance) {
-  EXPECT_LE((actual - expected).cwiseAbs().maxCoeff(), tolerance)
-      << "actual:\n" << actual << "\nexpected:\n" << expected;
+  EXPECT_LE((actual - expected).cwiseAbs().maxCoeff(), tolerance) << "actual:\n"
+                                                                  << actual << "\nexpected:\n"
+                                                                  << expected;
 }
 
 // ---- one defect per file ----------------------------------------------------------------------
@@ -85,9 +88,11 @@ const BadCase kBadCases[] = {
     {"bad_api_public_without_token", "/api/listen", "is not a loopback address"},
     {"bad_api_token_type", "/api/token", "1234 is not a string"},
     {"bad_api_max_clients", "/api/max_clients", "0 is out of range; allowed: 1..1024"},
-    {"bad_api_max_line_bytes", "/api/max_line_bytes", "100 is out of range; allowed: 256..16777216"},
+    {"bad_api_max_line_bytes", "/api/max_line_bytes",
+     "100 is out of range; allowed: 256..16777216"},
     {"bad_coil_missing", "/coil", "missing; required"},
-    {"bad_coil_scale_zero", "/coil/scale_nT_per_A/1", "0 is zero; allowed: a finite non-zero number"},
+    {"bad_coil_scale_zero", "/coil/scale_nT_per_A/1",
+     "0 is zero; allowed: a finite non-zero number"},
     {"bad_coil_scale_length", "/coil/scale_nT_per_A", "has 2 elements"},
     {"bad_coil_background_type", "/coil/background_nT/1", "\"1500\" is not a number"},
     {"bad_axes_convention", "/coil/axes/convention",
@@ -177,8 +182,7 @@ const BadCase kBadCases[] = {
     {"bad_magnetometer_stream_identify", "/magnetometers/0/identify", "unknown key"},
     {"bad_magnetometer_calibration_representation", "/magnetometers/0/calibration/representation",
      "\"triangular\" unknown; allowed: lower, upper, matrix"},
-    {"bad_magnetometer_calibration_singular", "/magnetometers/0/calibration/matrix",
-     "is singular"},
+    {"bad_magnetometer_calibration_singular", "/magnetometers/0/calibration/matrix", "is singular"},
     {"bad_magnetometer_calibration_unit", "/magnetometers/0/calibration/unit",
      "missing; required: rad, deg, arcsec"},
     {"bad_magnetometer_calibration_p_zero", "/magnetometers/0/calibration/p/1", "0 is zero"},
@@ -248,11 +252,11 @@ TEST(Errors, AllProblemsAreCollectedInOneThrow) {
   doc["current_sources"][1]["driver"] = "modbus";
   doc["simulation"]["magnetometers"]["dut"]["noise_nT"] = -1;
   doc["policy"] = {{"on_stop", "drop"}};
-  EXPECT_THAT(paths(problems(doc)),
-              ::testing::UnorderedElementsAre(
-                  "/api/lisen", "/api/max_clients", "/coil/scale_nT_per_A/2",
-                  "/current_sources/1/driver", "/simulation/magnetometers/dut/noise_nT",
-                  "/policy/on_stop"));
+  EXPECT_THAT(
+      paths(problems(doc)),
+      ::testing::UnorderedElementsAre("/api/lisen", "/api/max_clients", "/coil/scale_nT_per_A/2",
+                                      "/current_sources/1/driver",
+                                      "/simulation/magnetometers/dut/noise_nT", "/policy/on_stop"));
 }
 
 TEST(Errors, WhatNamesSourcePathValueAndAllowedRange) {
@@ -338,7 +342,9 @@ TEST(Defaults, MinimalConfigGetsTheDocumentedDefaults) {
 
 TEST(Api, ExplicitValuesAndPublicListenWithToken) {
   json doc = minimal();
-  doc["api"] = {{"listen", "[::]:7701"}, {"token", "s3cret"}, {"max_clients", 1024},
+  doc["api"] = {{"listen", "[::]:7701"},
+                {"token", "s3cret"},
+                {"max_clients", 1024},
                 {"max_line_bytes", 16 << 20}};
   const auto c = parse_json(doc);
   EXPECT_EQ(c.api.listen, "[::]:7701");
@@ -356,8 +362,8 @@ TEST(Api, HostPortParsing) {
   ASSERT_TRUE(hp);
   EXPECT_EQ(hp->host, "::1");
   EXPECT_EQ(hp->port, 0);
-  for (const char* bad : {"localhost", ":7700", "host:", "host:65536", "::1:7700", "h:7x",
-                          "a b:1", "[::1]:123456"}) {
+  for (const char* bad :
+       {"localhost", ":7700", "host:", "host:65536", "::1:7700", "h:7x", "a b:1", "[::1]:123456"}) {
     EXPECT_FALSE(parse_host_port(bad)) << bad;
   }
   EXPECT_TRUE(is_loopback_host("localhost"));
@@ -418,8 +424,7 @@ TEST(Axes, EveryConventionParsesToTheModelsTriad) {
     const auto unit = *model::parse_angle_unit(c.unit);
     const model::Vec3 rad(model::to_rad(c.values[0], unit), model::to_rad(c.values[1], unit),
                           model::to_rad(c.values[2], unit));
-    const auto expected = model::triad_from_form(
-        c.convention, rad, model::AngleUnit::rad);
+    const auto expected = model::triad_from_form(c.convention, rad, model::AngleUnit::rad);
     EXPECT_EQ(config.coil.convention, c.convention);
     expect_near(config.coil.triad.u_inverse(), expected.u_inverse(), 1e-15);
     expect_near(config.coil.triad.axes(), expected.axes(), 1e-15);
@@ -489,10 +494,11 @@ TEST(Policy, ValuesAreRead) {
 
 TEST(CurrentSources, AxesByNumberOrLetterWithCalibration) {
   json doc = minimal();
-  doc["current_sources"] = json::array(
-      {{{"axis", 2}, {"driver", "simulated"}},
-       {{"axis", "x"}, {"driver", "simulated"}, {"calibration", {{"gain", 1.001}, {"offset_A", -2e-4}}}},
-       {{"axis", 1}, {"driver", "simulated"}}});
+  doc["current_sources"] = json::array({{{"axis", 2}, {"driver", "simulated"}},
+                                        {{"axis", "x"},
+                                         {"driver", "simulated"},
+                                         {"calibration", {{"gain", 1.001}, {"offset_A", -2e-4}}}},
+                                        {{"axis", 1}, {"driver", "simulated"}}});
   const auto c = parse_json(doc);
   ASSERT_EQ(c.current_sources.size(), 3u);
   EXPECT_EQ(c.current_sources[0].name, "source0");
@@ -509,11 +515,12 @@ TEST(CurrentSources, AxesByNumberOrLetterWithCalibration) {
 
 TEST(CurrentSources, SimulatedDeviceWithChannels) {
   json doc = minimal();
-  doc["current_sources"] = json::array(
-      {{{"name", "sim3"},
-        {"driver", "simulated"},
-        {"channels", {{{"axis", "z"}}, {{"axis", "x"}, {"calibration", {{"gain", 0.999}}}},
-                      {{"axis", "y"}}}}}});
+  doc["current_sources"] = json::array({{{"name", "sim3"},
+                                         {"driver", "simulated"},
+                                         {"channels",
+                                          {{{"axis", "z"}},
+                                           {{"axis", "x"}, {"calibration", {{"gain", 0.999}}}},
+                                           {{"axis", "y"}}}}}});
   const auto c = parse_json(doc);
   ASSERT_EQ(c.current_sources.size(), 1u);
   EXPECT_EQ(c.current_sources[0].axes, (std::vector<int>{2, 0, 1}));
@@ -596,6 +603,33 @@ TEST(CurrentSources, ScpiTcpPortDefaultsTo5025) {
   EXPECT_DOUBLE_EQ(s.reply_timeout_s, 1.0);
 }
 
+/// The names listed after "allowed: " in the one problem `doc` has.
+std::set<std::string> allowed_names(const json& doc) {
+  const auto issues = problems(doc);
+  EXPECT_EQ(issues.size(), 1u);
+  std::set<std::string> names;
+  if (issues.empty()) return names;
+  const auto& message = issues[0].message;
+  std::stringstream list(message.substr(message.find("allowed: ") + 9));
+  for (std::string name; std::getline(list, name, ',');) {
+    names.insert(name.substr(name.find_first_not_of(' ')));
+  }
+  return names;
+}
+
+TEST(Drivers, TheConfigAcceptsExactlyTheFactorysDriverNames) {
+  json doc = minimal();
+  doc["current_sources"][0]["driver"] = "nope";
+  const auto factory_sources = drivers::current_source_driver_names();
+  EXPECT_EQ(allowed_names(doc),
+            std::set<std::string>(factory_sources.begin(), factory_sources.end()));
+  doc = minimal();
+  doc["magnetometers"][0]["driver"] = "nope";
+  const auto factory_magnetometers = drivers::magnetometer_driver_names();
+  EXPECT_EQ(allowed_names(doc),
+            std::set<std::string>(factory_magnetometers.begin(), factory_magnetometers.end()));
+}
+
 // ---- magnetometers ----------------------------------------------------------------------------
 
 TEST(Magnetometers, StreamSettings) {
@@ -638,8 +672,8 @@ TEST(Magnetometers, CalibrationRepresentationsMatchTheModel) {
     expect_near(cal->matrix, expected.matrix, 1e-15);
     EXPECT_EQ(cal->offset, offsets);
   }
-  doc["magnetometers"][0]["calibration"] = {
-      {"representation", "matrix"}, {"matrix", {{1, 0.01, 0}, {0, 1, 0}, {0, 0, 2}}}};
+  doc["magnetometers"][0]["calibration"] = {{"representation", "matrix"},
+                                            {"matrix", {{1, 0.01, 0}, {0, 1, 0}, {0, 0, 2}}}};
   const auto cal = parse_json(doc).magnetometers[0].calibration;
   ASSERT_TRUE(cal);
   EXPECT_DOUBLE_EQ(cal->matrix(0, 1), 0.01);
@@ -650,15 +684,15 @@ TEST(Magnetometers, CalibrationRepresentationsMatchTheModel) {
 TEST(Magnetometers, SimulatedModelDefaultsToItsName) {
   json doc = minimal();
   doc["simulation"]["magnetometers"]["other"] = json::object();
-  doc["magnetometers"].push_back({{"name", "ref"}, {"driver", "simulated"}, {"model", "other"},
-                                  {"role", "reference"}});
+  doc["magnetometers"].push_back(
+      {{"name", "ref"}, {"driver", "simulated"}, {"model", "other"}, {"role", "reference"}});
   const auto c = parse_json(doc);
-  EXPECT_EQ(std::get<drivers::SimulatedMagnetometerSettings>(c.magnetometers[0].device.settings)
-                .model,
-            "dut");
-  EXPECT_EQ(std::get<drivers::SimulatedMagnetometerSettings>(c.magnetometers[1].device.settings)
-                .model,
-            "other");
+  EXPECT_EQ(
+      std::get<drivers::SimulatedMagnetometerSettings>(c.magnetometers[0].device.settings).model,
+      "dut");
+  EXPECT_EQ(
+      std::get<drivers::SimulatedMagnetometerSettings>(c.magnetometers[1].device.settings).model,
+      "other");
 }
 
 // ---- simulation -------------------------------------------------------------------------------
@@ -682,22 +716,42 @@ TEST(Simulation, EveryFieldIsReadWithAnglesInRad) {
   for (int k = 0; k < 3; ++k) q.push_back({{1e-9 * k, 0, 0}, {0, 0, 0}, {0, 0, 0}});
   doc["simulation"] = {
       {"seed", 18446744073709551615ull},
-      {"coil", {{"scale_nT_per_A", {9990, 10010, 10000}},
-                {"axes", {{"convention", "merayo2000"}, {"gamma1", 30}, {"xi1", 0}, {"xi2", 0},
-                          {"unit", "arcsec"}}}}},
+      {"coil",
+       {{"scale_nT_per_A", {9990, 10010, 10000}},
+        {"axes",
+         {{"convention", "merayo2000"},
+          {"gamma1", 30},
+          {"xi1", 0},
+          {"xi2", 0},
+          {"unit", "arcsec"}}}}},
       {"background_nT", {10, 20, 30}},
       {"background_drift_nT_per_s", {0.1, 0, -0.1}},
       {"background_noise_nT", 0.5},
       {"coil_time_constant_s", 0.025},
-      {"sources", {{"range_A", 12}, {"resolution_A", 1e-4}, {"noise_A", 1e-5},
-                   {"compliance_V", 30}, {"response_timeout_s", 0.2}}},
+      {"sources",
+       {{"range_A", 12},
+        {"resolution_A", 1e-4},
+        {"noise_A", 1e-5},
+        {"compliance_V", 30},
+        {"response_timeout_s", 0.2}}},
       {"source_faults", {json::object(), {{"readback_frozen", true}}, {{"status_bits", 4}}}},
       {"magnetometers",
-       {{"dut", {{"model", "upper"}, {"p", {1.1, 1, 0.9}}, {"gamma1", 1}, {"xi1", 2}, {"xi2", 3},
-                 {"unit", "deg"}, {"offsets_nT", {5, 6, 7}}, {"rotation_arcsec", {1, 2, 3}},
-                 {"noise_nT", 0.1}, {"rate_hz", 50}, {"range_nT", 65000}, {"quadratic", q},
-                 {"temperature_C", 25}, {"temperature_coeff_ppm_per_C", 10},
-                 {"faults", {{"overload", true}, {"stall_s", 0.5}}}}},
+       {{"dut",
+         {{"model", "upper"},
+          {"p", {1.1, 1, 0.9}},
+          {"gamma1", 1},
+          {"xi1", 2},
+          {"xi2", 3},
+          {"unit", "deg"},
+          {"offsets_nT", {5, 6, 7}},
+          {"rotation_arcsec", {1, 2, 3}},
+          {"noise_nT", 0.1},
+          {"rate_hz", 50},
+          {"range_nT", 65000},
+          {"quadratic", q},
+          {"temperature_C", 25},
+          {"temperature_coeff_ppm_per_C", 10},
+          {"faults", {{"overload", true}, {"stall_s", 0.5}}}}},
         {"mx", {{"model", "matrix"}, {"matrix", {{1, 0.01, 0}, {0, 1, 0}, {0, 0, 1}}}}}}}};
   const auto c = parse_json(doc);
   const auto& s = *c.simulation;
