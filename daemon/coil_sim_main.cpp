@@ -19,6 +19,7 @@
 
 #include <pthread.h>
 
+#include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
 #include "coil/config/config_error.hpp"
@@ -85,6 +86,8 @@ int main(int argc, char** argv) {
     usage(stderr);
     return kExitUsage;
   }
+  // stdout carries the "serving"/"ready" lines a test harness waits for; logs go to stderr.
+  spdlog::set_default_logger(spdlog::stderr_color_mt("coil-sim"));
   spdlog::set_level(options->verbose ? spdlog::level::debug : spdlog::level::info);
 
   std::optional<coil::config::FacilityConfig> loaded;

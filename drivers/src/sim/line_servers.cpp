@@ -3,6 +3,7 @@
 #include <sys/socket.h>
 
 #include <algorithm>
+#include <array>
 #include <cctype>
 #include <charconv>
 #include <chrono>
@@ -147,11 +148,11 @@ class LineServer : public Server {
       // fds[2 + i] is clients_[i] as it was when polled; new clients are at the end.
       std::vector<bool> closed(clients_.size(), false);
       for (std::size_t i = 2; i < fds.size(); ++i) {
-        if (fds[i].revents & (POLLIN | POLLHUP | POLLERR)) closed[i - 2] = !receive(clients_[i - 2], f);
+        if (fds[i].revents & (POLLIN | POLLHUP | POLLERR)) closed[i - 2] = !receive(clients_[i - 2]);
       }
       if (period && SteadyTime::now() >= next_tick) {
         // A stalled instrument stops streaming; one that was late does not burst to catch up.
-        if (f.stall_s <= 0.0 && !clients_.empty()) {
+        if (faults().stall_s <= 0.0 && !clients_.empty()) {
           const std::string line = stream_line() + terminator_;
           for (std::size_t i = 0; i < clients_.size(); ++i) {
             if (!net::send_all(clients_[i].fd.get(), line)) closed[i] = true;
@@ -169,7 +170,7 @@ class LineServer : public Server {
   }
 
   /// Reads what a client sent and answers every complete line; false when it has gone.
-  bool receive(Client& c, const InjectedFaults& f) {
+  bool receive(Client& c) {
     char buf[1024];
     const ssize_t n = ::recv(c.fd.get(), buf, sizeof buf, MSG_DONTWAIT);
     if (n == 0) return false;
@@ -181,7 +182,8 @@ class LineServer : public Server {
       const std::string line(trim(std::string_view(c.buffer).substr(0, pos)));
       c.buffer.erase(0, pos + 1);
       if (line.empty()) continue;
-      if (f.stall_s > 0.0 && !thread_.sleep_s(f.stall_s)) return false;
+      const double stall_s = faults().stall_s;  // now, not when the poll started
+      if (stall_s > 0.0 && !thread_.sleep_s(stall_s)) return false;
       if (auto reply = on_line(line)) {
         if (!net::send_all(c.fd.get(), *reply + terminator_)) return false;
       }
@@ -243,39 +245,75 @@ class ScpiServer final : public LineServer {
     return true;
   }
 
+  /// A program message may hold several units separated by ';' ("FUNC:MODE CURR;:VOLT 20");
+  /// the replies of its queries are joined with ';', as IEEE 488.2 does.
   std::optional<std::string> on_line(std::string_view raw) override {
-    const std::string line = normalise(raw);
-    if (is(line, commands_.query_error)) {
-      if (errors_.empty()) return "0,\"No error\"";
-      std::string e = errors_.front();
-      errors_.pop_front();
-      return e;
+    std::optional<std::string> reply;
+    const std::string whole = normalise(raw);
+    // A configured command may itself contain ';' (an on_connect of two units): it is one.
+    const ScpiCommands& c = commands_;
+    const bool single = whole.find(';') == std::string::npos ||
+                        std::ranges::any_of(std::array{&c.on_connect, &c.output_on, &c.output_off},
+                                            [&](const std::string* cmd) { return is(whole, *cmd); });
+    if (single) {
+      if (!on_unit(whole, reply)) push_error(-113, "Undefined header");
+      return reply;
     }
-    if (is(line, commands_.identify) || line == "*IDN?")
-      return "COIL-SIM,BOP-SIM " + name() + ",0,1.0";
-    if (is(line, commands_.query_setpoint))
-      return format("%+.9E", facility_.read_source(axis_).setpoint_A);
-    if (is(line, commands_.query_measured))
-      return format("%+.9E", facility_.read_source(axis_).measured_A);
-    if (is(line, commands_.query_output)) return facility_.read_source(axis_).output_on ? "1" : "0";
+    std::string_view rest = raw;
+    while (!rest.empty()) {
+      const std::size_t semi = rest.find(';');
+      std::string unit = normalise(rest.substr(0, semi));
+      rest = semi == std::string_view::npos ? std::string_view() : rest.substr(semi + 1);
+      if (unit.starts_with(':')) unit.erase(0, 1);
+      if (unit.empty()) continue;
+      std::optional<std::string> r;
+      if (!on_unit(unit, r)) {
+        push_error(-113, "Undefined header");
+      } else if (r) {
+        reply = reply ? *reply + ";" + *r : *r;
+      }
+    }
+    return reply;
+  }
+
+  /// Executes one normalised message unit; `reply` gets a query's answer. False for a unit it
+  /// does not know (an unknown query gets no reply at all, as on a real instrument).
+  bool on_unit(const std::string& line, std::optional<std::string>& reply) {
+    if (is(line, commands_.query_error)) {
+      if (errors_.empty()) {
+        reply = "0,\"No error\"";
+      } else {
+        reply = errors_.front();
+        errors_.pop_front();
+      }
+    } else if (is(line, commands_.identify) || line == "*IDN?") {
+      reply = "COIL-SIM,BOP-SIM " + name() + ",0,1.0";
+    } else if (is(line, commands_.query_setpoint)) {
+      reply = format("%+.9E", facility_.read_source(axis_).setpoint_A);
+    } else if (is(line, commands_.query_measured)) {
+      reply = format("%+.9E", facility_.read_source(axis_).measured_A);
+    } else if (is(line, commands_.query_output)) {
+      reply = facility_.read_source(axis_).output_on ? "1" : "0";
+    }
+    if (reply) return true;
     if (is(line, commands_.output_on) || is(line, commands_.output_off)) {
       if (!refused()) facility_.set_output(axis_, is(line, commands_.output_on));
-      return std::nullopt;
+      return true;
     }
     if (is(line, commands_.on_connect)) {
       (void)refused();
-      return std::nullopt;
+      return true;
     }
     if (line == "*CLS") {
       errors_.clear();
-      return std::nullopt;
+      return true;
     }
     if (line == "*RST") {
       if (!refused()) {
         (void)facility_.set_setpoint(axis_, 0.0);
         facility_.set_output(axis_, false);
       }
-      return std::nullopt;
+      return true;
     }
     if (line.size() > set_prefix_.size() + set_suffix_.size() && line.starts_with(set_prefix_) &&
         line.ends_with(set_suffix_)) {
@@ -286,11 +324,10 @@ class ScpiServer final : public LineServer {
       } else if (!refused() && facility_.set_setpoint(axis_, *v) == SetpointOutcome::out_of_range) {
         push_error(-222, "Data out of range");
       }
-      return std::nullopt;
+      return true;
     }
-    // An unknown query gets no reply at all, as on a real instrument: the client times out.
-    push_error(-113, "Undefined header");
-    return std::nullopt;
+    // The compliance limit: accepted, the coil load never reaches it.
+    return line.starts_with("VOLT ") && parse_number(std::string_view(line).substr(5));
   }
 
   ScpiCommands commands_;

@@ -249,7 +249,7 @@ class ModbusServer final : public Server {
       if (thread_.stopping()) break;
 
       if (!is_tcp()) {
-        if (fds[1].revents & POLLIN) serve_one(query, f);
+        if (fds[1].revents & POLLIN) serve_one(query);
         continue;
       }
       if (fds[1].revents & POLLIN) {
@@ -259,7 +259,7 @@ class ModbusServer final : public Server {
       for (std::size_t i = 2; i < fds.size(); ++i) {
         if (!(fds[i].revents & (POLLIN | POLLHUP | POLLERR))) continue;
         modbus_set_socket(ctx_.get(), fds[i].fd);
-        if (!serve_one(query, f)) {
+        if (!serve_one(query)) {
           auto it = std::find_if(clients_.begin(), clients_.end(),
                                  [&](const net::Fd& c) { return c.get() == fds[i].fd; });
           if (it != clients_.end()) clients_.erase(it);
@@ -271,8 +271,10 @@ class ModbusServer final : public Server {
   }
 
   /// Receives and answers one request; false when the (TCP) connection is finished.
-  bool serve_one(std::uint8_t* query, const InjectedFaults& f) {
+  bool serve_one(std::uint8_t* query) {
     const int len = modbus_receive(ctx_.get(), query);
+    // The faults as they are now, not as they were when the poll started.
+    const InjectedFaults f = facility_.device_faults(axes_);
     if (len == 0) return true;  // RTU: a frame for another unit
     if (len < 0) {
       if (!is_tcp()) modbus_flush(ctx_.get());  // resynchronise on the next frame
@@ -309,12 +311,13 @@ class ModbusServer final : public Server {
         }
       }
     }
-    if (modbus_reply(ctx_.get(), query, len, mapping_.get()) < 0) return !is_tcp();
+    // Program the facility before acknowledging: a client that reads the facility right after
+    // the reply must see the write, as with a real device.
     for (std::size_t c = 0; c < settings_.channels.size(); ++c) {
       if (setpoints[c]) (void)facility_.set_setpoint(axes_[c], *setpoints[c]);
       if (outputs[c]) facility_.set_output(axes_[c], *outputs[c]);
     }
-    return true;
+    return modbus_reply(ctx_.get(), query, len, mapping_.get()) >= 0 || !is_tcp();
   }
 
   std::uint16_t* words_of(RegisterTable t) {

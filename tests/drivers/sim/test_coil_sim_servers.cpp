@@ -398,6 +398,23 @@ TEST(CoilSimBackdoor, InjectsAndClearsFaultsAtRunTime) {
   EXPECT_FALSE(facility->magnetometer_faults("fgm").overload);
 }
 
+TEST(CoilSimScpi, CompoundMessagesAndTheErrorQueue) {
+  auto facility = realtime_facility();
+  auto server = make_scpi_server("bop", scpi_settings(0), 0, *facility);
+  const auto port = server->port();
+  EXPECT_EQ(exchange(port, "curr 1.5;:OUTP OFF;CURR?;OUTP?"), "+1.500000000E+00;0");
+  EXPECT_FALSE(facility->source_state(0).output_on);
+  EXPECT_EQ(exchange(port, "SYST:ERR?"), "0,\"No error\"");
+  EXPECT_EQ(exchange(port, "CURR abc;BOGUS;SYST:ERR?;SYST:ERR?"),
+            "-104,\"Data type error\";-113,\"Undefined header\"");
+  EXPECT_EQ(exchange(port, "CURR 6;SYST:ERR?"), "-222,\"Data out of range\"");
+  EXPECT_EQ(exchange(port, "*IDN?"), "COIL-SIM,BOP-SIM bop,0,1.0");
+  ScpiSettings compound = scpi_settings(port);
+  compound.commands.on_connect = "FUNC:MODE CURR;:VOLT 20";
+  auto driver = make_current_source({"bop", "scpi-tcp", {0}, compound}, nullptr);
+  EXPECT_TRUE(driver->connect());
+}
+
 TEST(CoilSimServe, ServesEveryNetworkedEntryAndSkipsTheRest) {
   auto facility = realtime_facility();
   const std::vector<CurrentSourceConfig> sources{
