@@ -1,0 +1,26 @@
+configure_file(include/coil/daemon/version.hpp.in ${CMAKE_CURRENT_BINARY_DIR}/include/coil/daemon/version.hpp @ONLY)
+
+add_library(coil_daemon
+  src/api.cpp
+  src/application.cpp
+  src/controller.cpp
+  src/datalog.cpp
+  src/magnetometer_worker.cpp
+  src/notify.cpp
+  src/source_worker.cpp
+)
+add_library(coil::daemon ALIAS coil_daemon)
+target_include_directories(coil_daemon PUBLIC include ${CMAKE_CURRENT_BINARY_DIR}/include)
+target_link_libraries(coil_daemon
+  PUBLIC coil::config coil::drivers coil::model coil::protocol Boost::headers nlohmann_json::nlohmann_json
+  PRIVATE spdlog::spdlog PkgConfig::SYSTEMD Threads::Threads)
+
+add_executable(coild main.cpp)
+target_link_libraries(coild PRIVATE coil::daemon coil::config CLI11::CLI11 spdlog::spdlog)
+
+install(TARGETS coild RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+
+# coil-sim: the simulated facility served over the real protocols (Modbus TCP/RTU, SCPI, streams).
+add_executable(coil-sim coil_sim_main.cpp)
+target_link_libraries(coil-sim PRIVATE coil::config coil::drivers CLI11::CLI11 spdlog::spdlog Threads::Threads)
+install(TARGETS coil-sim RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

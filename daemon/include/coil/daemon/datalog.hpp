@@ -1,0 +1,80 @@
+// The CSV data log: one row per magnetometer sample, written by its own thread.
+#pragma once
+
+#include <array>
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <cstdio>
+#include <deque>
+#include <filesystem>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "coil/drivers/magnetometer.hpp"
+
+namespace coil::daemon {
+
+/// Everything one row records: the sample and the control state when it arrived.
+struct LogRow {
+  std::string magnetometer;
+  drivers::Sample sample;
+  std::optional<std::array<double, 3>> calibrated_nT;
+  std::optional<std::array<double, 3>> target_nT;
+  std::array<double, 3> commanded_A{};
+  std::optional<std::array<double, 3>> readback_A;
+  std::optional<std::array<double, 3>> field_nT;
+  std::optional<std::uint64_t> sweep_point;
+};
+
+struct LogStatus {
+  bool active = false;
+  std::filesystem::path path;
+  std::uint64_t rows = 0;
+  std::uint64_t dropped = 0;  ///< rows refused because the queue was full (never silently)
+};
+
+/// Writes rows to a file under `data_dir`, flushing at least every `flush_interval` so a crash
+/// loses at most that much; stop() (and the destructor) flushes everything queued.
+/// Thread-safe; push() never blocks on the disk.
+class DataLog {
+ public:
+  DataLog(std::filesystem::path data_dir, std::string metadata,
+          std::chrono::milliseconds flush_interval = std::chrono::milliseconds(500));
+  ~DataLog();
+  DataLog(const DataLog&) = delete;
+  DataLog& operator=(const DataLog&) = delete;
+
+  /// Open a new file. `name` (letters, digits, '.', '_', '-'; no path) defaults to a UTC
+  /// timestamp; ".csv" is appended when missing. Throws protocol::RpcError: invalid params for
+  /// a bad name or an existing file, invalid state when a log is already open.
+  std::filesystem::path start(const std::optional<std::string>& name);
+  /// Flush and close; returns the final status. Throws invalid state when no log is open.
+  LogStatus stop();
+  LogStatus status() const;
+  void push(LogRow row);
+
+ private:
+  void run(std::stop_token stop);
+  void write_row(const LogRow& row);
+  void close_file();
+
+  const std::filesystem::path data_dir_;
+  const std::string metadata_;
+  const std::chrono::milliseconds flush_interval_;
+  mutable std::mutex mutex_;
+  std::condition_variable wake_;
+  std::condition_variable drained_;
+  std::deque<LogRow> queue_;
+  bool writing_ = false;  ///< the writer holds rows taken off the queue
+  LogStatus status_;
+  std::FILE* file_ = nullptr;  ///< used by the writer thread and by start/stop under mutex_
+  std::jthread thread_;
+};
+
+/// Checks a client-given log name; returns an error message, or nothing when it is fine.
+std::optional<std::string> check_log_name(const std::string& name);
+
+}  // namespace coil::daemon

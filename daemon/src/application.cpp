@@ -1,0 +1,289 @@
+// Application: builds the facility from the config and serves it until told to stop.
+#include "coil/daemon/application.hpp"
+
+#include <csignal>
+#include <stdexcept>
+
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/signal_set.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include "coil/config/load.hpp"
+#include "coil/daemon/api.hpp"
+#include "coil/daemon/controller.hpp"
+#include "coil/daemon/datalog.hpp"
+#include "coil/daemon/magnetometer_worker.hpp"
+#include "coil/daemon/notify.hpp"
+#include "coil/daemon/source_worker.hpp"
+#include "coil/daemon/version.hpp"
+#include "coil/drivers/factory.hpp"
+#include "coil/drivers/sim/facility.hpp"
+#include "coil/protocol/server.hpp"
+
+namespace coil::daemon {
+
+namespace asio = boost::asio;
+using nlohmann::json;
+
+namespace {
+
+Policy to_policy(config::SafePolicy p) {
+  return p == config::SafePolicy::ramp_to_zero ? Policy::ramp_to_zero : Policy::hold;
+}
+
+ControllerSettings controller_settings(const config::FacilityConfig& c) {
+  ControllerSettings s{c.coil.system(), {}, c.coil.limits.field_nT, {}, {}, c.control.tick_s,
+                       c.control.readback_tolerance_A, c.control.readback_timeout_s,
+                       to_policy(c.policy.on_fault)};
+  for (int a = 0; a < 3; ++a) {
+    const auto& l = c.coil.limits;
+    s.limits[a] = AxisLimits{l.current_A[a], l.slew_A_per_s[a],
+                             l.compliance_V ? (*l.compliance_V)[a] : 0.0, l.inductance_H[a],
+                             l.resistance_ohm[a]};
+    s.calibration[a] = c.axis_channels[a].calibration;
+    s.channels[a] = ChannelRef{c.axis_channels[a].source, c.axis_channels[a].channel};
+  }
+  return s;
+}
+
+std::string log_metadata(const config::FacilityConfig& c) {
+  const auto& t = c.coil.triad;
+  const auto& s = c.coil.scale_nT_per_A;
+  std::string m = fmt::format(
+      "# coild data log\n# coild_version: {}\n# config: {}\n# config_hash: {}\n"
+      "# coil: merayo2000 gamma1={:.10g} xi1={:.10g} xi2={:.10g} (rad), gamma2={:.12g} "
+      "xi3={:.12g}\n# coil: scale_nT_per_A=[{:.10g}, {:.10g}, {:.10g}]\n",
+      kVersion, c.source_name, c.hash, t.gamma1(), t.xi1(), t.xi2(), t.gamma2(), t.xi3(), s[0],
+      s[1], s[2]);
+  for (const auto& mag : c.magnetometers) {
+    if (!mag.calibration) continue;
+    const auto& M = mag.calibration->matrix;
+    const auto& o = mag.calibration->offset;
+    m += fmt::format(
+        "# calibration {}: B = M (EU - O), M = [[{:.10g}, {:.10g}, {:.10g}], [{:.10g}, {:.10g}, "
+        "{:.10g}], [{:.10g}, {:.10g}, {:.10g}]] nT/EU, O = [{:.10g}, {:.10g}, {:.10g}] EU\n",
+        mag.device.name, M(0, 0), M(0, 1), M(0, 2), M(1, 0), M(1, 1), M(1, 2), M(2, 0), M(2, 1),
+        M(2, 2), o[0], o[1], o[2]);
+  }
+  m += "# units: utc_us = microseconds since 1970-01-01T00:00:00Z; mono_s = seconds of the "
+       "monotonic clock; fields in nT in the coil frame; currents in A; temperature in degC; "
+       "eu in the magnetometer's engineering units\n";
+  return m;
+}
+
+json reading_json(const std::string& name, const drivers::Sample& s,
+                  const std::optional<model::Vec3>& calibrated) {
+  json j{{"name", name},
+         {"sequence", s.sequence},
+         {"utc_us", std::chrono::duration_cast<std::chrono::microseconds>(s.utc.time_since_epoch())
+                        .count()},
+         {"eu", s.quality == drivers::SampleQuality::invalid
+                    ? json(nullptr)
+                    : json::array({s.eu[0], s.eu[1], s.eu[2]})},
+         {"quality", drivers::to_string(s.quality)}};
+  if (s.temperature_C) j["temperature_C"] = *s.temperature_C;
+  if (calibrated) j["field_nT"] = vec_json(*calibrated);
+  return j;
+}
+
+}  // namespace
+
+struct Application::Impl {
+  config::FacilityConfig config;
+  ApplicationOptions options;
+  asio::io_context io{1};
+  std::unique_ptr<drivers::sim::SimulatedFacility> sim;
+  std::vector<std::unique_ptr<SourceWorker>> sources;
+  std::unique_ptr<Controller> controller;
+  std::unique_ptr<DataLog> log;
+  std::atomic<protocol::Server*> server_for_sink{nullptr};
+  std::vector<std::unique_ptr<MagnetometerWorker>> magnetometers;
+  protocol::Dispatcher dispatcher;
+  std::unique_ptr<Api> api;
+  std::unique_ptr<protocol::Server> server;
+  SystemdNotifier notifier;
+  asio::signal_set signals{io, SIGINT, SIGTERM};
+  asio::steady_timer watchdog_timer{io};
+  asio::steady_timer status_timer{io};
+  bool stopping = false;
+
+  Impl(config::FacilityConfig c, ApplicationOptions o) : config(std::move(c)), options(std::move(o)) {}
+
+  void build();
+  void on_sample(const std::string& name, const drivers::Sample& sample);
+  void arm_watchdog();
+  void arm_status();
+  void shutdown();
+};
+
+void Application::Impl::build() {
+  if (config.simulation) {
+    sim = std::make_unique<drivers::sim::SimulatedFacility>(
+        *config.simulation,
+        drivers::sim::SimulatedFacility::true_coil(*config.simulation, config.coil.system()));
+  }
+  const auto poll = std::chrono::milliseconds(
+      std::max<long>(1, std::lround(config.control.tick_s * 1000.0)));
+  std::vector<SourceWorker*> workers;
+  for (const auto& sc : config.current_sources) {
+    sources.push_back(
+        std::make_unique<SourceWorker>(drivers::make_current_source(sc, sim.get()), poll));
+    workers.push_back(sources.back().get());
+  }
+  controller = std::make_unique<Controller>(controller_settings(config), workers);
+  log = std::make_unique<DataLog>(config.data_dir, log_metadata(config));
+  for (const auto& m : config.magnetometers) {
+    magnetometers.push_back(std::make_unique<MagnetometerWorker>(
+        drivers::make_magnetometer(m.device, sim.get()),
+        [this](const std::string& name, const drivers::Sample& s) { on_sample(name, s); }));
+  }
+  api = std::make_unique<Api>(Facility{config, *controller, magnetometers, *log}, dispatcher);
+
+  protocol::ServerConfig sc;
+  std::string listen = options.listen.value_or(config.api.listen);
+  auto hp = config::parse_host_port(listen);
+  if (!hp) throw std::invalid_argument(fmt::format("listen address '{}' is not HOST:PORT", listen));
+  sc.host = hp->host;
+  sc.port = hp->port;
+  sc.max_clients = static_cast<std::size_t>(config.api.max_clients);
+  sc.max_line_bytes = config.api.max_line_bytes;
+  sc.token = config.api.token.value_or("");
+  if (sc.token.empty() && !config::is_loopback_host(sc.host)) {
+    throw std::invalid_argument(fmt::format(
+        "refusing to listen on non-loopback address {} without api.token", sc.host));
+  }
+  sc.hello = json{{"api_version", kApiVersion}, {"server", "coild"}, {"version", kVersion}};
+  server = std::make_unique<protocol::Server>(io, sc, dispatcher);
+  server->on_session_close([this](const protocol::SessionInfo& s) { api->session_closed(s); });
+  controller->on_state_change([this](State s) {
+    notifier.status(fmt::format("state: {}", to_string(s)));
+    asio::post(io, [this] {
+      if (server) server->publish("status", "status", api->status_json());
+    });
+  });
+  controller->on_fault([this](const Fault& f) {
+    json j = to_json(f);
+    asio::post(io, [this, j] {
+      if (server) server->publish("faults", "fault", j);
+    });
+  });
+}
+
+void Application::Impl::on_sample(const std::string& name, const drivers::Sample& sample) {
+  std::optional<model::Vec3> calibrated;
+  for (const auto& m : config.magnetometers) {
+    if (m.device.name == name && m.calibration && sample.quality == drivers::SampleQuality::valid) {
+      calibrated = m.calibration->field_from_output({sample.eu[0], sample.eu[1], sample.eu[2]});
+    }
+  }
+  if (log->status().active) {
+    Status s = controller->status();
+    LogRow row;
+    row.magnetometer = name;
+    row.sample = sample;
+    if (calibrated) row.calibrated_nT = std::array<double, 3>{(*calibrated)[0], (*calibrated)[1], (*calibrated)[2]};
+    if (s.target_nT) row.target_nT = std::array<double, 3>{(*s.target_nT)[0], (*s.target_nT)[1], (*s.target_nT)[2]};
+    std::array<double, 3> readback{};
+    bool have_readback = true;
+    for (int a = 0; a < 3; ++a) {
+      row.commanded_A[a] = s.axes[a].commanded_A;
+      auto rb = s.axes[a].measured_A ? s.axes[a].measured_A : s.axes[a].setpoint_readback_A;
+      if (rb) readback[a] = *rb;
+      else have_readback = false;
+    }
+    if (have_readback) row.readback_A = readback;
+    if (s.field_nT) row.field_nT = std::array<double, 3>{(*s.field_nT)[0], (*s.field_nT)[1], (*s.field_nT)[2]};
+    log->push(std::move(row));
+  }
+  if (auto* srv = server_for_sink.load()) {
+    srv->publish("readings", "readings", reading_json(name, sample, calibrated));
+  }
+}
+
+void Application::Impl::arm_watchdog() {
+  auto interval = notifier.watchdog_interval();
+  if (!interval) return;
+  watchdog_timer.expires_after(*interval);
+  watchdog_timer.async_wait([this](boost::system::error_code ec) {
+    if (ec) return;
+    // Only a control loop that is still ticking may keep systemd's watchdog quiet.
+    auto age = std::chrono::steady_clock::now() - controller->heartbeat();
+    if (age < std::chrono::seconds(2)) notifier.watchdog();
+    else spdlog::error("control loop stalled for {:.1f} s: no watchdog ping",
+                       std::chrono::duration<double>(age).count());
+    arm_watchdog();
+  });
+}
+
+void Application::Impl::arm_status() {
+  status_timer.expires_after(std::chrono::seconds(1));
+  status_timer.async_wait([this](boost::system::error_code ec) {
+    if (ec) return;
+    server->publish("status", "status", api->status_json());
+    arm_status();
+  });
+}
+
+void Application::Impl::shutdown() {
+  if (stopping) return;
+  stopping = true;
+  notifier.stopping();
+  spdlog::info("stopping (on_stop: {})", config::to_string(config.policy.on_stop));
+  server_for_sink.store(nullptr);
+  server->stop();
+  watchdog_timer.cancel();
+  status_timer.cancel();
+  controller->begin_stop(to_policy(config.policy.on_stop));
+  if (!controller->wait_stopped(std::chrono::seconds(120))) {
+    spdlog::error("the stop ramp did not finish in time; currents left as they are");
+  }
+  for (auto& m : magnetometers) m->stop();
+  if (log->status().active) log->stop();
+  io.stop();
+}
+
+Application::Application(config::FacilityConfig config, ApplicationOptions options)
+    : impl_(std::make_unique<Impl>(std::move(config), std::move(options))) {
+  impl_->build();
+  bool all = impl_->controller->adopt(std::chrono::milliseconds(
+      std::lround(impl_->options.adopt_timeout_s * 1000.0)));
+  if (!all) spdlog::error("not every current source answered at start-up; see fault.list");
+  if (impl_->config.policy.on_start == config::StartPolicy::ramp_to_zero) {
+    impl_->controller->apply(Policy::ramp_to_zero, "policy.on_start");
+  }
+  impl_->server->start();
+  impl_->server_for_sink.store(impl_->server.get());
+  spdlog::info("coild {} listening on port {} ({})", kVersion, impl_->server->port(),
+               impl_->config.source_name);
+}
+
+Application::~Application() {
+  if (impl_->server) impl_->server->stop();
+  impl_->server_for_sink.store(nullptr);
+  for (auto& m : impl_->magnetometers) m->stop();
+  for (auto& s : impl_->sources) s->stop();
+}
+
+std::uint16_t Application::port() const { return impl_->server->port(); }
+
+void Application::stop() {
+  asio::post(impl_->io, [this] { impl_->shutdown(); });
+}
+
+int Application::run() {
+  impl_->signals.async_wait([this](boost::system::error_code ec, int signal) {
+    if (ec) return;
+    spdlog::info("signal {} received", signal);
+    impl_->shutdown();
+  });
+  impl_->arm_watchdog();
+  impl_->arm_status();
+  impl_->notifier.ready();
+  impl_->notifier.status("state: ready");
+  impl_->io.run();
+  return 0;
+}
+
+}  // namespace coil::daemon

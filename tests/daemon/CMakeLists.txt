@@ -1,0 +1,21 @@
+add_executable(test_daemon test_controller.cpp)
+target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gtest_main)
+gtest_discover_tests(test_daemon DISCOVERY_TIMEOUT 30)
+
+# End to end through the socket, with a client in Python's standard library.
+add_test(NAME coild_api
+  COMMAND /usr/bin/python3 -m unittest -v test_coild
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(coild_api PROPERTIES
+  ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COILCTL=$<TARGET_FILE:coilctl>;COIL_SIM=$<TARGET_FILE:coil-sim>;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 300)
+
+# The unit file as installed, but naming this build's coild so that verify finds it.
+set(CMAKE_INSTALL_FULL_BINDIR_SAVED ${CMAKE_INSTALL_FULL_BINDIR})
+set(CMAKE_INSTALL_FULL_BINDIR $<TARGET_FILE_DIR:coild>)
+configure_file(${PROJECT_SOURCE_DIR}/systemd/coild.service.in ${CMAKE_CURRENT_BINARY_DIR}/coild.service.gen @ONLY)
+set(CMAKE_INSTALL_FULL_BINDIR ${CMAKE_INSTALL_FULL_BINDIR_SAVED})
+file(GENERATE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/verify/coild.service
+     INPUT ${CMAKE_CURRENT_BINARY_DIR}/coild.service.gen)
+add_test(NAME systemd_unit_verify
+  COMMAND systemd-analyze verify ${CMAKE_CURRENT_BINARY_DIR}/verify/coild.service)
