@@ -164,7 +164,9 @@ json describe(const FacilityConfig& config) {
   for (std::size_t axis = 0; axis < 3; ++axis) {
     const auto& channel = config.axis_channels[axis];
     axes[kAxisNames[axis]] = {
-        {"source", config.current_sources.at(channel.source).name},
+        {"source", channel.source < config.current_sources.size()
+                       ? json(config.current_sources[channel.source].name)
+                       : json(nullptr)},
         {"channel", channel.channel},
         {"calibration",
          {{"gain", channel.calibration.gain}, {"offset_A", channel.calibration.offset_A}}}};

@@ -1,9 +1,11 @@
 // The current_sources and magnetometers sections.
 #include <algorithm>
 #include <array>
+#include <span>
 #include <string>
 #include <vector>
 
+#include "coil/drivers/factory.hpp"
 #include "coil/model/sensor.hpp"
 #include "sections.hpp"
 
@@ -208,13 +210,8 @@ ChannelDraft read_channel_common(Object& obj) {
   return draft;
 }
 
-constexpr std::array<std::string_view, 5> kSourceDrivers{"simulated", "modbus-tcp", "modbus-rtu",
-                                                         "scpi-serial", "scpi-tcp"};
-constexpr std::array<std::string_view, 5> kMagnetometerDrivers{
-    "simulated", "stream-serial", "stream-tcp", "scpi-serial", "scpi-tcp"};
-
-template <std::size_t N>
-std::optional<std::string> read_driver(Object& obj, const std::array<std::string_view, N>& names) {
+/// `driver`, one of the factory's `names` (the public contract of issue 3).
+std::optional<std::string> read_driver(Object& obj, std::span<const std::string_view> names) {
   std::vector<std::string> allowed(names.begin(), names.end());
   auto node = obj.require("driver", join(allowed));
   if (!node) return std::nullopt;
@@ -252,7 +249,7 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
       names.emplace_back(*text, *n);
     }
   }
-  auto driver = read_driver(obj, kSourceDrivers);
+  auto driver = read_driver(obj, drivers::current_source_driver_names());
   if (!driver) {
     obj.accept_rest();
     coverage.incomplete = true;
@@ -271,9 +268,10 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
   std::vector<drivers::ModbusChannel> modbus_channels;
   if (multi) {
     auto list = channels->elements(std::nullopt, "an array of channel objects");
-    if (list && list->empty())
+    if (list && list->empty()) {
       channels->fail("is empty", "one or more channel objects { axis, … }");
-    if (!list) coverage.incomplete = true;
+    }
+    if (!list || list->empty()) coverage.incomplete = true;
     for (const auto& element : list.value_or(std::vector<Node>{})) {
       Object channel(element, "an object { axis, … }");
       if (!channel.valid()) {
@@ -467,7 +465,7 @@ void read_magnetometer(const Node& node, FacilityConfig& config, DeviceRefs& ref
       name_node.reset();
     }
   }
-  auto driver = read_driver(obj, kMagnetometerDrivers);
+  auto driver = read_driver(obj, drivers::magnetometer_driver_names());
   read_enum(obj, "role", entry.role,
             {std::pair{std::string_view("dut"), MagnetometerRole::dut},
              std::pair{std::string_view("reference"), MagnetometerRole::reference}});

@@ -148,6 +148,8 @@ const BadCase kBadCases[] = {
     {"bad_source_channel_axis", "/current_sources/0/channels/2/axis", "3 is not a coil axis"},
     {"bad_source_channels_and_axis", "/current_sources/0/axis",
      "is not allowed together with channels"},
+    {"bad_source_channels_empty", "/current_sources/0/channels",
+     "[] is empty; allowed: one or more channel objects"},
     {"bad_source_tcp_port", "/current_sources/0/port", "70000 is out of range; allowed: 1..65535"},
     {"bad_source_status_mask", "/current_sources/0/channels/0/status_fault_mask",
      "-1 is out of range; allowed: 0..4294967295"},
