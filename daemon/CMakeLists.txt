@@ -8,6 +8,7 @@ add_library(coil_daemon
   src/magnetometer_worker.cpp
   src/notify.cpp
   src/source_worker.cpp
+  src/sweep.cpp
 )
 add_library(coil::daemon ALIAS coil_daemon)
 target_include_directories(coil_daemon PUBLIC include ${CMAKE_CURRENT_BINARY_DIR}/include)

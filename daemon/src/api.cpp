@@ -11,6 +11,8 @@
 #include <spdlog/spdlog.h>
 
 #include "coil/config/load.hpp"
+#include "coil/model/directions.hpp"
+#include "coil/model/fit.hpp"
 #include "coil/protocol/params.hpp"
 
 namespace coil::daemon {
@@ -478,6 +480,220 @@ void Api::add_methods(protocol::Dispatcher& d) {
   d.add("unsubscribe", [topics_of](SessionContext& session, const json& params) {
     for (auto& t : topics_of(params)) session.unsubscribe(t);
     return json{{"topics", session.topics()}};
+  });
+  add_sweep_methods(d);
+}
+
+namespace {
+
+constexpr std::size_t kMaxSweepPoints = 20000;
+
+std::vector<double> read_shells(Params& p) {
+  const json* raw = p.optional_raw("shells_nT");
+  std::string path = Params::path_of("shells_nT");
+  if (!raw) throw RpcError::invalid_params("missing required parameter 'shells_nT'", path);
+  if (!raw->is_array() || raw->empty() || raw->size() > 32) {
+    throw RpcError::invalid_params("'shells_nT' must be an array of 1 to 32 field magnitudes in nT", path);
+  }
+  std::vector<double> shells;
+  for (std::size_t i = 0; i < raw->size(); ++i) {
+    const json& v = (*raw)[i];
+    if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() <= 0 || v.get<double>() > 1e7) {
+      throw RpcError::invalid_params("a shell must be a number in (0, 1e7] nT", fmt::format("{}/{}", path, i));
+    }
+    shells.push_back(v.get<double>());
+  }
+  return shells;
+}
+
+std::vector<model::Vec3> read_directions(Params& p, json& spec) {
+  const json* raw = p.optional_raw("directions");
+  std::string path = Params::path_of("directions");
+  if (!raw) throw RpcError::invalid_params("missing required parameter 'directions'", path);
+  if (!raw->is_object()) throw RpcError::invalid_params("'directions' must be an object", path);
+  spec = *raw;
+  Params d(*raw);
+  std::string kind = d.require_string("kind", 32);
+  std::vector<model::Vec3> dirs;
+  // The nested reader reports "/params/<name>"; re-root its paths under /params/directions.
+  try {
+    if (kind == "fibonacci") {
+      dirs = model::fibonacci_directions(static_cast<int>(d.require_int("count", 1, kMaxSweepPoints)));
+    } else if (kind == "gauss-legendre") {
+      dirs = model::gauss_legendre_directions(static_cast<int>(d.require_int("degree", 1, 20)));
+    } else if (kind == "list") {
+      const json* points = d.optional_raw("points");
+      if (!points || !points->is_array() || points->empty() || points->size() > kMaxSweepPoints) {
+        throw RpcError::invalid_params("'points' must be an array of [x, y, z] directions", "/params/points");
+      }
+      for (std::size_t i = 0; i < points->size(); ++i) {
+        const json& v = (*points)[i];
+        model::Vec3 u;
+        bool ok = v.is_array() && v.size() == 3;
+        for (int k = 0; ok && k < 3; ++k) {
+          ok = v[k].is_number() && std::isfinite(v[k].get<double>());
+          if (ok) u[k] = v[k].get<double>();
+        }
+        if (!ok || u.norm() < 1e-9) {
+          throw RpcError::invalid_params("a direction must be 3 finite numbers, not all zero",
+                                         fmt::format("/params/points/{}", i));
+        }
+        dirs.push_back(u.normalized());
+      }
+    } else {
+      throw RpcError::invalid_params(
+          fmt::format("unknown direction kind {}; allowed: fibonacci, gauss-legendre, list",
+                      protocol::quote_bounded(kind)),
+          "/params/kind");
+    }
+    d.finish();
+  } catch (RpcError& e) {
+    if (e.data.is_object() && e.data.contains("path")) {
+      std::string inner = e.data["path"].get<std::string>();
+      e.data["path"] = path + inner.substr(std::string("/params").size());
+    }
+    throw;
+  }
+  return dirs;
+}
+
+std::optional<std::uint64_t> optional_sweep_id(Params& p) {
+  auto id = p.optional_int("sweep_id", 1, std::numeric_limits<std::int64_t>::max());
+  if (!id) return std::nullopt;
+  return static_cast<std::uint64_t>(*id);
+}
+
+}  // namespace
+
+json sweep_progress_json(const SweepProgress& s) {
+  json j{{"sweep_id", s.id}, {"state", to_string(s.state)}, {"point", s.point},
+         {"total", s.total}, {"eta_s", s.eta_s}};
+  if (!s.error.empty()) j["error"] = s.error;
+  return j;
+}
+
+
+void Api::add_sweep_methods(protocol::Dispatcher& d) {
+  SweepManager& sweeps = facility_.sweeps;
+  d.add("sweep.start", [this, &sweeps](SessionContext& session, const json& params) {
+    Params p(params);
+    SweepRequest r;
+    r.shells_nT = read_shells(p);
+    r.directions = read_directions(p, r.directions_spec);
+    r.settle_s = p.optional_number("settle_s", 0.0, 3600.0).value_or(0.0);
+    r.samples = static_cast<std::size_t>(p.optional_int("samples", 1, 100000).value_or(10));
+    r.magnetometer = p.require_string("magnetometer", 64);
+    if (auto z = p.optional_int("zero_every", 1, kMaxSweepPoints)) r.zero_every = static_cast<std::size_t>(*z);
+    p.finish();
+    magnetometer_entry(r.magnetometer);
+    if (r.shells_nT.size() * r.directions.size() > kMaxSweepPoints) {
+      throw RpcError::invalid_params(fmt::format("more than {} points", kMaxSweepPoints), "/params/directions");
+    }
+    require_control(session);
+    std::uint64_t id = sweeps.start(std::move(r));
+    return json{{"sweep_id", id}, {"total", sweeps.progress(id).total}};
+  });
+  d.add("sweep.status", [&sweeps](SessionContext&, const json& params) {
+    Params p(params);
+    auto id = optional_sweep_id(p);
+    p.finish();
+    return sweep_progress_json(sweeps.progress(id));
+  });
+  auto control_method = [this, &sweeps](void (SweepManager::*action)(std::optional<std::uint64_t>)) {
+    return [this, &sweeps, action](SessionContext& session, const json& params) {
+      Params p(params);
+      auto id = optional_sweep_id(p);
+      p.finish();
+      require_control(session);
+      (sweeps.*action)(id);
+      return sweep_progress_json(sweeps.progress(id));
+    };
+  };
+  d.add("sweep.pause", control_method(&SweepManager::pause));
+  d.add("sweep.resume", control_method(&SweepManager::resume));
+  d.add("sweep.cancel", control_method(&SweepManager::cancel));
+  d.add("calibration.fit", [&sweeps](SessionContext&, const json& params) {
+    Params p(params);
+    auto id = optional_sweep_id(p);
+    const json* raw_points = p.optional_raw("points");
+    std::string method_name = p.optional_string("method", 16).value_or("vector");
+    int degree = static_cast<int>(p.optional_int("degree", 1, 4).value_or(4));
+    p.finish();
+    if (id.has_value() == (raw_points != nullptr)) {
+      throw RpcError::invalid_params("give exactly one of 'sweep_id' and 'points'", "/params");
+    }
+    model::FitMethod method;
+    if (method_name == "vector") method = model::FitMethod::vector;
+    else if (method_name == "thin-shell") method = model::FitMethod::thin_shell;
+    else if (method_name == "scalar") method = model::FitMethod::scalar;
+    else {
+      throw RpcError::invalid_params(
+          fmt::format("unknown method {}; allowed: vector, thin-shell, scalar",
+                      protocol::quote_bounded(method_name)),
+          "/params/method");
+    }
+    std::vector<SweepPoint> points;
+    if (id) {
+      points = sweeps.points(*id);
+    } else {
+      if (!raw_points->is_array() || raw_points->size() > kMaxSweepPoints) {
+        throw RpcError::invalid_params("'points' must be an array of sweep points", "/params/points");
+      }
+      for (std::size_t i = 0; i < raw_points->size(); ++i) {
+        points.push_back(sweep_point_from_json((*raw_points)[i], fmt::format("/params/points/{}", i)));
+      }
+    }
+    // Zero-field points track the background; they are not on any shell.
+    std::vector<model::FitPoint> fit_points;
+    std::vector<std::size_t> index;
+    for (const auto& sp : points) {
+      if (sp.zero) continue;
+      fit_points.push_back({sp.field_nT.value_or(sp.target_nT), sp.eu_mean});
+      index.push_back(sp.index);
+    }
+    model::FitReport report;
+    try {
+      report = model::fit(method, fit_points, degree);
+    } catch (const model::ModelError& e) {
+      throw RpcError(ErrorCode::invalid_state, fmt::format("the fit was refused: {}", e.what()),
+                     json{{"points", fit_points.size()}});
+    }
+    json values = json::object();
+    for (const auto& v : model::report_values(report)) {
+      values[v.name] = {{"values", v.values}, {"unit", v.unit}};
+    }
+    const auto& lin = report.linear;
+    json residuals = json::array();
+    for (std::size_t i = 0; i < fit_points.size(); ++i) {
+      const auto& fp = fit_points[i];
+      if (method == model::FitMethod::scalar) {
+        double r = (lin.response * (fp.output_EU - lin.offset_EU)).norm() - fp.field_nT.norm();
+        residuals.push_back(json::array({index[i], r}));
+      } else {
+        model::Vec3 r = fp.output_EU - (lin.offset_EU + lin.output_per_field * fp.field_nT);
+        residuals.push_back(json::array({index[i], r[0], r[1], r[2]}));
+      }
+    }
+    return json{{"method", method_name},
+                {"points", report.points},
+                {"iterations", report.iterations},
+                {"downweighted_points", report.downweighted_points},
+                {"residual_rms_EU", vec_json(report.residual_rms_EU)},
+                {"scalar_residual_rms_nT", report.scalar_residual_rms_nT},
+                {"offsets_EU", vec_json(lin.offset_EU)},
+                {"p", vec_json(lin.lower.p)},
+                {"gamma", json::array({lin.lower.skew.gamma1, lin.lower.gamma2})},
+                {"xi", json::array({lin.lower.skew.xi1, lin.lower.skew.xi2, lin.lower.xi3})},
+                {"psi_arcsec", model::from_rad(lin.psi_rad, model::AngleUnit::arcsec)},
+                {"orientation_observable", lin.orientation_observable},
+                {"values", values},
+                {"residuals", residuals}};
+  });
+  d.add("sweep.result", [&sweeps](SessionContext&, const json& params) {
+    Params p(params);
+    auto id = optional_sweep_id(p);
+    p.finish();
+    return sweeps.result(sweeps.progress(id).id);
   });
 }
 

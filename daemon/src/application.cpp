@@ -17,6 +17,7 @@
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/notify.hpp"
 #include "coil/daemon/source_worker.hpp"
+#include "coil/daemon/sweep.hpp"
 #include "coil/daemon/version.hpp"
 #include "coil/drivers/factory.hpp"
 #include "coil/drivers/sim/facility.hpp"
@@ -100,6 +101,7 @@ struct Application::Impl {
   std::unique_ptr<DataLog> log;
   std::atomic<protocol::Server*> server_for_sink{nullptr};
   std::vector<std::unique_ptr<MagnetometerWorker>> magnetometers;
+  std::unique_ptr<SweepManager> sweeps;
   protocol::Dispatcher dispatcher;
   std::unique_ptr<Api> api;
   std::unique_ptr<protocol::Server> server;
@@ -139,7 +141,15 @@ void Application::Impl::build() {
         drivers::make_magnetometer(m.device, sim.get()),
         [this](const std::string& name, const drivers::Sample& s) { on_sample(name, s); }));
   }
-  api = std::make_unique<Api>(Facility{config, *controller, magnetometers, *log}, dispatcher);
+  sweeps = std::make_unique<SweepManager>(
+      *controller, magnetometers, config.data_dir, [this](const SweepProgress& p) {
+        json j = sweep_progress_json(p);
+        asio::post(io, [this, j] {
+          if (server) server->publish("sweep", "sweep.progress", j);
+        });
+      });
+  api = std::make_unique<Api>(Facility{config, *controller, magnetometers, *log, *sweeps},
+                              dispatcher);
 
   protocol::ServerConfig sc;
   std::string listen = options.listen.value_or(config.api.listen);
@@ -195,6 +205,7 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
     }
     if (have_readback) row.readback_A = readback;
     if (s.field_nT) row.field_nT = std::array<double, 3>{(*s.field_nT)[0], (*s.field_nT)[1], (*s.field_nT)[2]};
+    row.sweep_point = sweeps->current_point();
     log->push(std::move(row));
   }
   if (auto* srv = server_for_sink.load()) {
@@ -235,6 +246,7 @@ void Application::Impl::shutdown() {
   server->stop();
   watchdog_timer.cancel();
   status_timer.cancel();
+  sweeps->stop();
   controller->begin_stop(to_policy(config.policy.on_stop));
   if (!controller->wait_stopped(std::chrono::seconds(120))) {
     spdlog::error("the stop ramp did not finish in time; currents left as they are");
@@ -261,6 +273,7 @@ Application::Application(config::FacilityConfig config, ApplicationOptions optio
 
 Application::~Application() {
   if (impl_->server) impl_->server->stop();
+  impl_->sweeps->stop();
   impl_->server_for_sink.store(nullptr);
   for (auto& m : impl_->magnetometers) m->stop();
   for (auto& s : impl_->sources) s->stop();

@@ -27,8 +27,6 @@ std::string pointer_token(std::string_view name) {
   return token;
 }
 
-std::string path_of(std::string_view name) { return "/params/" + pointer_token(name); }
-
 std::string format_number(double value) {
   char buf[32];
   std::snprintf(buf, sizeof buf, "%.10g", value);
@@ -62,6 +60,10 @@ Params::Params(const json& params) : params_(params) {
          "/params");
   }
 }
+
+std::string Params::path_of(std::string_view name) { return "/params/" + pointer_token(name); }
+
+const json* Params::optional_raw(std::string_view name) { return find(name); }
 
 const json* Params::find(std::string_view name) {
   allowed_.emplace(name);

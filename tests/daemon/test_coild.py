@@ -2,6 +2,7 @@
 
 Environment: COILD, COILCTL and COIL_SIM name the binaries; run with /usr/bin/python3.
 """
+import csv
 import json
 import math
 import os
@@ -261,3 +262,261 @@ class StopTest(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+def sweep_config():
+    """The built-in facility, made fast and with a coil whose truth is its calibration, so that
+    a fit against the facility's field sees the sensor alone."""
+    cfg = load_sim()
+    cfg["coil"]["limits"]["slew_A_per_s"] = 50.0
+    cfg["coil"]["limits"]["compliance_V"] = 100.0
+    sim = cfg["simulation"]
+    sim.pop("coil")
+    sim["background_nT"] = cfg["coil"]["background_nT"]
+    sim["background_noise_nT"] = 0.0
+    sim["sources"].update({"resolution_A": 0.0, "noise_A": 0.0})
+    dut = sim["magnetometers"]["dut"]
+    dut.update({"rate_hz": 500.0, "temperature_coeff_ppm_per_C": 0.0, "noise_nT": 0.1})
+    return cfg
+
+
+class SweepTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.workdir = tempfile.mkdtemp()
+        cls.cfg = sweep_config()
+        cls.port = free_port()
+        cls.daemon = Daemon(COILD, ["--config", write_config(cls.cfg, cls.workdir),
+                                    "--listen", f"127.0.0.1:{cls.port}"],
+                            port=cls.port, workdir=cls.workdir)
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.daemon.stop()
+
+    def test_sweep_then_vector_fit_recovers_the_hidden_sensor(self):
+        c = Client(self.port, timeout=120)
+        c.call("subscribe", {"topics": ["sweep"]})
+        r = c.call("sweep.start", {"shells_nT": [20000.0], "directions": {"kind": "fibonacci",
+                                   "count": 60}, "settle_s": 0.0, "samples": 20,
+                                   "magnetometer": "dut", "zero_every": 30})
+        sid = r["sweep_id"]
+        self.assertEqual(r["total"], 60 + 3)
+        with self.assertRaises(RpcError) as e:
+            c.call("field.set", {"B_nT": [0, 0, 0]})
+        self.assertEqual(e.exception.data["reason"], "busy")
+        deadline = time.monotonic() + 100
+        while c.call("sweep.status", {"sweep_id": sid})["state"] == "running":
+            self.assertLess(time.monotonic(), deadline)
+            time.sleep(0.2)
+        status = c.call("sweep.status", {"sweep_id": sid})
+        self.assertEqual(status["state"], "done", status)
+        progress = c.wait_notification("sweep.progress")
+        self.assertEqual(progress["params"]["sweep_id"], sid)
+        result = c.call("sweep.result", {"sweep_id": sid})
+        self.assertEqual(len(result["points"]), 63)
+        self.assertTrue(os.path.exists(result["file"]) or
+                        os.path.exists(os.path.join(self.workdir, result["file"])))
+        shell = [p for p in result["points"] if not p["zero"]]
+        for p in shell:
+            self.assertAlmostEqual(math.dist(p["target_nT"], [0, 0, 0]), 20000.0, delta=1e-6)
+        fit = c.call("calibration.fit", {"sweep_id": sid, "method": "vector"})
+        truth = self.cfg["simulation"]["magnetometers"]["dut"]
+        for i in range(3):
+            self.assertAlmostEqual(fit["p"][i], truth["p"][i], delta=5e-6)
+            self.assertAlmostEqual(fit["offsets_EU"][i], truth["offsets_nT"][i], delta=0.1)
+        arcsec = math.pi / 648000
+        self.assertAlmostEqual(fit["gamma"][0], truth["gamma1"] * arcsec, delta=1.0 * arcsec)
+        self.assertAlmostEqual(fit["xi"][0], truth["xi1"] * arcsec, delta=1.0 * arcsec)
+        self.assertAlmostEqual(fit["xi"][1], truth["xi2"] * arcsec, delta=1.0 * arcsec)
+        self.assertLess(max(fit["residual_rms_EU"]), 0.1)
+        self.assertEqual(len(fit["residuals"]), 60)
+        # The same points handed back as a list fit to the same numbers.
+        again = c.call("calibration.fit", {"points": result["points"], "method": "vector"})
+        self.assertEqual(again["p"], fit["p"])
+        with self.assertRaises(RpcError) as e:
+            flat = [dict(p, target_nT=[p["target_nT"][0], p["target_nT"][1], 0.0],
+                         field_nT=[p["target_nT"][0], p["target_nT"][1], 0.0]) for p in shell]
+            c.call("calibration.fit", {"points": flat, "method": "vector"})
+        self.assertEqual(e.exception.code, -32012)
+        self.assertIn("refused", e.exception.message)
+        c.close()
+
+    def test_invalid_sweeps_are_refused_before_starting(self):
+        c = Client(self.port)
+        with self.assertRaises(RpcError) as e:
+            c.call("sweep.start", {"shells_nT": [5e6], "directions": {"kind": "fibonacci", "count": 10},
+                                   "magnetometer": "dut"})
+        self.assertEqual(e.exception.code, -32004)
+        self.assertIn("sweep point", e.exception.message)
+        with self.assertRaises(RpcError) as e:
+            c.call("sweep.start", {"shells_nT": [1000], "directions": {"kind": "spiral"},
+                                   "magnetometer": "dut"})
+        self.assertEqual(e.exception.data["path"], "/params/directions/kind")
+        c.close()
+
+    def test_example_script_writes_its_csv(self):
+        out = os.path.join(self.workdir, "shell.csv")
+        script = os.path.join(REPO, "daemon", "examples", "thin_shell.py")
+        r = subprocess.run(["/usr/bin/python3", script, "--port", str(self.port), "--shell", "30000",
+                            "--count", "12", "--samples", "5", "--out", out],
+                           capture_output=True, text=True, timeout=120)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        with open(out) as f:
+            rows = list(csv.DictReader(f))
+        self.assertEqual(len(rows), 12)
+        for row in rows:
+            target = [float(row[f"target_{a}_nT"]) for a in "xyz"]
+            field = [float(row[f"field_{a}_nT"]) for a in "xyz"]
+            self.assertAlmostEqual(math.dist(target, [0, 0, 0]), 30000.0, delta=1e-6)
+            self.assertLess(math.dist(target, field), 20.0)
+            self.assertEqual(int(row["count"]), 5)
+
+
+COIL_SIM = os.environ.get("COIL_SIM")
+
+
+def backdoor(port, request):
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+        s.sendall((json.dumps(request) + "\n").encode())
+        reply = json.loads(s.makefile("rb").readline())
+    if not reply.get("ok"):
+        raise AssertionError(f"backdoor refused {request}: {reply}")
+    return reply
+
+
+def modbus_config(source_ports, stream_port):
+    """sim.json with its sources on Modbus TCP and its DUT as a TCP line stream, all served by
+    coil-sim."""
+    cfg = load_sim()
+    f32 = {"table": "holding", "address": 0, "type": "float32", "word_order": "big"}
+    cfg["current_sources"] = [
+        {"name": f"psu-{a}", "axis": a, "driver": "modbus-tcp", "host": "127.0.0.1", "port": port,
+         "unit": 1, "response_timeout_s": 0.2, "setpoint": f32, "readback": f32,
+         "measured": {"table": "input", "address": 0, "type": "float32", "word_order": "big"},
+         "output": {"table": "coil", "address": 0}}
+        for a, port in zip("xyz", source_ports)]
+    cfg["magnetometers"] = [{"name": "dut", "driver": "stream-tcp", "role": "dut",
+                             "host": "127.0.0.1", "port": stream_port, "separator": ",",
+                             "columns": {"x": 0, "y": 1, "z": 2, "temperature": 3}}]
+    del cfg["simulation"]["magnetometers"]["reference"]
+    return cfg
+
+
+@unittest.skipUnless(COIL_SIM, "COIL_SIM names the coil-sim binary")
+class CoilSimTest(unittest.TestCase):
+    """coild driving coil-sim over Modbus TCP: adoption, device loss and return, read-back."""
+
+    def setUp(self):
+        self.workdir = tempfile.mkdtemp()
+        ports = [free_port() for _ in range(3)]
+        self.stream_port = free_port()
+        self.backdoor_port = free_port()
+        self.config = write_config(modbus_config(ports, self.stream_port), self.workdir)
+        self.start_sim()
+        self.start_coild()
+
+    def tearDown(self):
+        self.coild.stop()
+        self.sim.stop()
+
+    def start_sim(self):
+        self.sim = Daemon(COIL_SIM, ["--config", self.config, "--backdoor",
+                                     f"127.0.0.1:{self.backdoor_port}"],
+                          port=self.backdoor_port, workdir=self.workdir)
+
+    def start_coild(self):
+        self.port = free_port()
+        self.coild = Daemon(COILD, ["--config", self.config, "--listen", f"127.0.0.1:{self.port}"],
+                            port=self.port, workdir=self.workdir)
+
+    def sim_setpoints(self):
+        state = backdoor(self.backdoor_port, {"get": "state"})
+        return [axis["setpoint_A"] for axis in state["axes"]]
+
+    def wait_for(self, predicate, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            value = predicate()
+            if value:
+                return value
+            time.sleep(0.05)
+        self.fail("condition not met in time")
+
+    def test_restart_adopts_what_the_sources_hold(self):
+        c = Client(self.port)
+        r = c.call("field.set", {"B_nT": [2000.0, -1000.0, 500.0], "wait": True, "timeout_s": 30})
+        c.close()
+        self.assertEqual(self.coild.stop(), 0)
+        held = self.sim_setpoints()
+        for i in range(3):
+            self.assertAlmostEqual(held[i], r["currents_A"][i], delta=1e-6)
+        self.start_coild()
+        c = Client(self.port)
+        status = c.call("facility.status")
+        for i in range(3):
+            self.assertAlmostEqual(status["commanded_A"][i], held[i], delta=1e-6)
+        time.sleep(0.3)
+        self.assertEqual(self.sim_setpoints(), held)  # nothing was written at start-up
+        c.close()
+
+    def test_device_loss_latches_refuses_writes_and_clears_when_back(self):
+        c = Client(self.port)
+        c.call("field.set", {"B_nT": [1000.0, 1000.0, 1000.0], "wait": True, "timeout_s": 30})
+        backdoor(self.backdoor_port, {"source": "psu-y", "fault": {"disconnected": True}})
+        faults = self.wait_for(lambda: c.call("fault.list")["faults"])
+        self.assertEqual(faults[0]["device"], "psu-y")
+        self.assertIn(faults[0]["reason"], ("device unavailable", "timeout"))
+        self.assertEqual(c.call("facility.status")["state"], "fault")
+        with self.assertRaises(RpcError) as e:
+            c.call("field.set", {"B_nT": [0, 0, 0]})
+        self.assertEqual(e.exception.code, -32006)
+        with self.assertRaises(RpcError):
+            c.call("fault.clear")  # still gone
+        before = self.sim_setpoints()
+        backdoor(self.backdoor_port, {"clear": True})
+
+        def cleared():
+            try:
+                c.call("fault.clear")
+                return True
+            except RpcError:
+                return False
+
+        self.wait_for(cleared)
+        self.assertEqual(c.call("fault.list")["faults"], [])
+        self.assertEqual(self.sim_setpoints(), before)
+        c.call("field.set", {"B_nT": [0, 0, 0], "wait": True, "timeout_s": 30})
+        c.close()
+
+    def test_server_killed_and_restarted_is_not_sent_stale_setpoints(self):
+        c = Client(self.port)
+        c.call("field.set", {"B_nT": [3000.0, 0.0, 0.0], "wait": True, "timeout_s": 30})
+        self.sim.stop(signal.SIGKILL)
+        self.wait_for(lambda: len(c.call("fault.list")["faults"]) >= 1)
+        self.start_sim()  # a fresh simulator: every set-point back at 0 A
+        self.wait_for(lambda: self.sim_setpoints() is not None)
+
+        def cleared():
+            try:
+                c.call("fault.clear")
+                return True
+            except RpcError:
+                return False
+
+        self.wait_for(cleared, timeout=30)
+        time.sleep(0.3)
+        self.assertEqual(self.sim_setpoints(), [0.0, 0.0, 0.0])
+        status = c.call("facility.status")
+        self.assertEqual(status["commanded_A"], [0.0, 0.0, 0.0])
+        c.close()
+
+    def test_readback_that_does_not_follow_is_a_fault(self):
+        c = Client(self.port)
+        backdoor(self.backdoor_port, {"source": "psu-x", "fault": {"readback_frozen": True}})
+        with self.assertRaises(RpcError) as e:
+            c.call("field.set", {"B_nT": [5000.0, 0, 0], "wait": True, "timeout_s": 30})
+        self.assertEqual(e.exception.code, -32009)
+        self.assertEqual(e.exception.data["reason"], "readback mismatch")
+        self.assertEqual(c.call("facility.status")["state"], "fault")
+        c.close()

@@ -14,6 +14,7 @@
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
+#include "coil/daemon/sweep.hpp"
 #include "coil/protocol/dispatcher.hpp"
 #include "coil/protocol/session.hpp"
 
@@ -25,6 +26,7 @@ struct Facility {
   Controller& controller;
   std::vector<std::unique_ptr<MagnetometerWorker>>& magnetometers;
   DataLog& log;
+  SweepManager& sweeps;
 };
 
 /// Samples averaged for magnetometer.read, background.measure and sweeps.
@@ -46,6 +48,7 @@ Average average(const std::vector<drivers::Sample>& samples,
 nlohmann::json to_json(const Average& a);
 nlohmann::json to_json(const Fault& f);
 nlohmann::json vec_json(const model::Vec3& v);
+nlohmann::json sweep_progress_json(const SweepProgress& s);
 
 /// Registers every method in a Dispatcher and holds the control lock.
 /// Handlers run on the io thread; the lock state is guarded for the close callback.
@@ -68,6 +71,7 @@ class Api {
 
  private:
   void add_methods(protocol::Dispatcher& d);
+  void add_sweep_methods(protocol::Dispatcher& d);
   boost::asio::awaitable<nlohmann::json> wait_settled(const SetResult& r, double timeout_s);
 
   Facility facility_;

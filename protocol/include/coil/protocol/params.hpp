@@ -62,6 +62,11 @@ class Params {
   std::vector<std::string> require_string_array(std::string_view name, std::size_t max_items = 16,
                                                 std::size_t max_bytes = 64);
 
+  /// The raw value of a structured param (an object or array the handler reads itself, e.g.
+  /// sweep directions), or null when absent; its errors should use `path_of(name)`.
+  const nlohmann::json* optional_raw(std::string_view name);
+  /// The JSON pointer of param `name`: "/params/name".
+  static std::string path_of(std::string_view name);
   /// Throws -32602 "unknown parameter 'foo'; allowed: a, b" for the first param no getter asked
   /// for. Call after all getters. `null` counts as given: an optional param that is null is a
   /// type error, never silently "absent".
