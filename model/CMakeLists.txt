@@ -3,7 +3,10 @@ add_library(coil_model STATIC
   src/coil_system.cpp
   src/conventions.cpp
   src/decompose.cpp
+  src/directions.cpp
+  src/fit.cpp
   src/sensor.cpp
+  src/spherical_harmonics.cpp
   src/triad.cpp
   src/types.cpp
 )

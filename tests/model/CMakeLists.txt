@@ -3,6 +3,7 @@ add_executable(test_model
   test_coil_system.cpp
   test_conventions.cpp
   test_decompose.cpp
+  test_fit.cpp
   test_paper.cpp
   test_sensor.cpp
   test_triad.cpp

@@ -1,0 +1,663 @@
+// The calibration fits: vector, scalar and thin-shell (calibration.md §1, §3, §6).
+#include "coil/model/fit.hpp"
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+#include <Eigen/LU>
+#include <Eigen/QR>
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <numeric>
+
+#include "checks.hpp"
+#include "coil/model/sensor.hpp"
+#include "coil/model/spherical_harmonics.hpp"
+
+namespace coil::model {
+namespace {
+
+using Eigen::MatrixXd;
+using Eigen::VectorXd;
+using Mat4 = Eigen::Matrix4d;
+using Vec4 = Eigen::Vector4d;
+using Mat9 = Eigen::Matrix<double, 9, 9>;
+using Vec9 = Eigen::Matrix<double, 9, 1>;
+
+constexpr double kArcsecPerRad = 648000.0 / 3.14159265358979323846;
+constexpr double kMadToSigma = 1.4826;
+
+std::string count_str(std::size_t n) { return std::to_string(n); }
+
+void require_points(std::size_t have, std::size_t need, std::string_view fit) {
+  if (have < need) {
+    throw FitRefused(std::string(fit) + " fit: only " + count_str(have) + " points, at least " +
+                     count_str(need) + " needed");
+  }
+}
+
+// Smallest / largest singular value of the design [1, b̂] scaled by 1/√N: how well the
+// directions separate offsets (the constant column) from the three linear terms.
+double direction_spread(const std::vector<Vec3>& unit) {
+  Mat4 gram = Mat4::Zero();
+  for (const Vec3& u : unit) {
+    const Vec4 row(1.0, u.x(), u.y(), u.z());
+    gram.noalias() += row * row.transpose();
+  }
+  const Eigen::SelfAdjointEigenSolver<Mat4> eig(gram / static_cast<double>(unit.size()),
+                                                Eigen::EigenvaluesOnly);
+  const Vec4 ev = eig.eigenvalues().cwiseMax(0.0);
+  return std::sqrt(ev.minCoeff() / ev.maxCoeff());
+}
+
+void require_spread(const std::vector<Vec3>& unit, std::string_view what) {
+  const double spread = direction_spread(unit);
+  if (spread < kMinDirectionSpread) {
+    throw FitRefused(std::string(what) + " do not span the sphere (spread " +
+                     detail::str(spread) + " < " + detail::str(kMinDirectionSpread) +
+                     "): a planar or small-cap sweep cannot separate offsets, scales and angles");
+  }
+}
+
+// 1.4826·median|r|, the residual scale of the Huber weights.
+double mad_scale(const VectorXd& r) {
+  std::vector<double> a(static_cast<std::size_t>(r.size()));
+  for (Eigen::Index i = 0; i < r.size(); ++i) a[static_cast<std::size_t>(i)] = std::abs(r[i]);
+  const auto mid = a.begin() + static_cast<std::ptrdiff_t>(a.size() / 2);
+  std::nth_element(a.begin(), mid, a.end());
+  return kMadToSigma * *mid;
+}
+
+struct Weights {
+  VectorXd w;
+  // Huber's covariance factor Σψ²/(N − n) / (m/N)², m = points with weight 1.
+  double variance_factor = 0.0;
+  int downweighted = 0;
+};
+
+Weights huber_weights(const VectorXd& r, int parameters, bool robust, double floor_scale) {
+  const auto n = r.size();
+  Weights out;
+  out.w = VectorXd::Ones(n);
+  const double scale = robust ? mad_scale(r) : 0.0;
+  double sum_psi2 = 0.0;
+  Eigen::Index unclipped = n;
+  if (robust && scale > floor_scale) {
+    const double limit = kHuberC * scale;
+    for (Eigen::Index i = 0; i < n; ++i) {
+      if (std::abs(r[i]) > limit) {
+        out.w[i] = limit / std::abs(r[i]);
+        --unclipped;
+      }
+    }
+  }
+  for (Eigen::Index i = 0; i < n; ++i) sum_psi2 += (out.w[i] * r[i]) * (out.w[i] * r[i]);
+  const double frac = static_cast<double>(unclipped) / static_cast<double>(n);
+  out.variance_factor = sum_psi2 / static_cast<double>(n - parameters) / (frac * frac);
+  out.downweighted = static_cast<int>(n - unclipped);
+  return out;
+}
+
+// θ → (offset, M) for the covariance propagation.
+using LinearModel = std::function<void(const VectorXd& theta, Vec3& offset, Mat3& m)>;
+
+constexpr int kDerived = 15;  // O(3), p(3), skew(3), rotation(3), olsen u(3)
+
+Eigen::Matrix<double, kDerived, 1> derived(const Vec3& offset, const Mat3& m, const Mat3& r0) {
+  const TriangularDecomposition lo = decompose_lower(m.inverse());
+  Eigen::Matrix<double, kDerived, 1> d;
+  d.segment<3>(0) = offset;
+  d.segment<3>(3) = lo.p;
+  d.segment<3>(6) = Vec3(lo.skew.gamma1, lo.skew.xi1, lo.skew.xi2);
+  d.segment<3>(9) = rotation_vector(lo.rotation * r0.transpose());
+  d.segment<3>(12) = convention_parameters(Convention::olsen1999, lo.triad());
+  return d;
+}
+
+LinearCalibration make_linear(const VectorXd& theta, const MatrixXd& cov, const VectorXd& step,
+                              const LinearModel& model, bool orientation_observable) {
+  LinearCalibration out;
+  model(theta, out.offset_EU, out.output_per_field);
+  detail::require_finite(out.output_per_field, "fitted response");
+  const double det = out.output_per_field.determinant();
+  const double scale = out.output_per_field.colwise().norm().prod();
+  if (!(std::abs(det) > 1e-12 * scale)) {
+    throw FitRefused("fitted response is singular: the data do not determine all three axes");
+  }
+  if (det < 0.0) {
+    throw FitRefused(
+        "fitted response is left-handed (det < 0): a channel has reversed polarity; negate that "
+        "channel's output and fit again");
+  }
+  out.response = out.output_per_field.inverse();
+  out.lower = decompose_lower(out.response);
+  out.upper = decompose_upper(out.response);
+  out.psi_rad = psi(out.lower.skew);
+  out.facility_to_sensor_rad = rotation_vector(out.lower.rotation.transpose());
+  out.orientation_observable = orientation_observable;
+  out.conventions = all_conventions(out.lower.triad());
+
+  const Mat3 r0 = out.lower.rotation;
+  const auto n = theta.size();
+  MatrixXd jac(kDerived, n);
+  for (Eigen::Index j = 0; j < n; ++j) {
+    VectorXd plus = theta;
+    VectorXd minus = theta;
+    plus[j] += step[j];
+    minus[j] -= step[j];
+    Vec3 o;
+    Mat3 m;
+    model(plus, o, m);
+    const auto dp = derived(o, m, r0);
+    model(minus, o, m);
+    const auto dm = derived(o, m, r0);
+    jac.col(j) = (dp - dm) / (2.0 * step[j]);
+  }
+  const VectorXd sigma = (jac * cov * jac.transpose()).diagonal().cwiseMax(0.0).cwiseSqrt();
+  out.offset_sigma_EU = sigma.segment<3>(0);
+  out.p_sigma = sigma.segment<3>(3);
+  out.skew_sigma = sigma.segment<3>(6);
+  out.rotation_sigma_rad = orientation_observable ? Vec3(sigma.segment<3>(9)) : Vec3::Zero();
+  out.olsen.s = out.lower.p.cwiseInverse();
+  out.olsen.s_sigma = out.p_sigma.cwiseQuotient(out.lower.p.cwiseAbs2());
+  out.olsen.u = convention_parameters(Convention::olsen1999, out.lower.triad());
+  out.olsen.u_sigma = sigma.segment<3>(12);
+  return out;
+}
+
+// θ laid out per channel k as [O_k, M_k0, M_k1, M_k2].
+void offset_matrix_model(const VectorXd& theta, Vec3& offset, Mat3& m) {
+  for (int k = 0; k < 3; ++k) {
+    offset[k] = theta[4 * k];
+    m.row(k) = theta.segment<3>(4 * k + 1).transpose();
+  }
+}
+
+VectorXd offset_matrix_steps(const VectorXd& theta) {
+  double mmax = 0.0;
+  for (int k = 0; k < 3; ++k) mmax = std::max(mmax, theta.segment<3>(4 * k + 1).cwiseAbs().maxCoeff());
+  VectorXd step(12);
+  for (int k = 0; k < 3; ++k) {
+    step[4 * k] = 1e-6 * std::max(1.0, std::abs(theta[4 * k]));
+    step.segment<3>(4 * k + 1).setConstant(1e-6 * mmax);
+  }
+  return step;
+}
+
+void check_points(std::span<const FitPoint> points) {
+  for (const FitPoint& p : points) {
+    detail::require_finite(p.field_nT, "calibration point field");
+    detail::require_finite(p.output_EU, "calibration point output");
+  }
+}
+
+std::vector<Vec3> field_directions(std::span<const FitPoint> points, std::string_view fit) {
+  std::vector<Vec3> unit;
+  unit.reserve(points.size());
+  for (const FitPoint& p : points) {
+    const double f = p.field_nT.norm();
+    if (!(f > 0.0)) {
+      throw FitRefused(std::string(fit) + " fit: a point has zero field (its direction is undefined)");
+    }
+    unit.push_back(p.field_nT / f);
+  }
+  return unit;
+}
+
+double scalar_misfit(std::span<const FitPoint> points, const LinearCalibration& lin) {
+  double sum = 0.0;
+  for (const FitPoint& p : points) {
+    const double d = (lin.response * (p.output_EU - lin.offset_EU)).norm() - p.field_nT.norm();
+    sum += d * d;
+  }
+  return std::sqrt(sum / static_cast<double>(points.size()));
+}
+
+// Olsen 1999 / §1.1 P(u): rows are the sensor axes in the sensor's orthogonal frame.
+Mat3 olsen_p(const Vec3& u) {
+  const double w2 = 1.0 - std::sin(u[1]) * std::sin(u[1]) - std::sin(u[2]) * std::sin(u[2]);
+  if (!(w2 > 0.0)) throw FitRefused("scalar fit diverged: the axis angles left their domain");
+  Mat3 p;
+  p << 1.0, 0.0, 0.0, -std::sin(u[0]), std::cos(u[0]), 0.0, std::sin(u[1]), std::sin(u[2]),
+      std::sqrt(w2);
+  return p;
+}
+
+// dP/du_j, analytic.
+std::array<Mat3, 3> olsen_p_derivatives(const Vec3& u) {
+  const double w = olsen_p(u)(2, 2);
+  std::array<Mat3, 3> d;
+  for (Mat3& m : d) m.setZero();
+  d[0](1, 0) = -std::cos(u[0]);
+  d[0](1, 1) = -std::sin(u[0]);
+  d[1](2, 0) = std::cos(u[1]);
+  d[1](2, 2) = -std::sin(u[1]) * std::cos(u[1]) / w;
+  d[2](2, 1) = std::cos(u[2]);
+  d[2](2, 2) = -std::sin(u[2]) * std::cos(u[2]) / w;
+  return d;
+}
+
+// θ = [O(3), s(3), u(3)] → B = P⁻¹ S⁻¹ (E − O), i.e. M = S P.
+void scalar_model(const VectorXd& theta, Vec3& offset, Mat3& m) {
+  offset = theta.segment<3>(0);
+  m = Vec3(theta.segment<3>(3)).asDiagonal() * olsen_p(theta.segment<3>(6));
+}
+
+}  // namespace
+
+std::string_view to_string(FitMethod method) {
+  switch (method) {
+    case FitMethod::vector:
+      return "vector";
+    case FitMethod::thin_shell:
+      return "thin-shell";
+    case FitMethod::scalar:
+      return "scalar";
+  }
+  return "unknown";
+}
+
+FitReport fit_vector(std::span<const FitPoint> points, const FitOptions& options) {
+  check_points(points);
+  require_points(points.size(), 13, "vector");
+  const std::vector<Vec3> unit = field_directions(points, "vector");
+  require_spread(unit, "vector fit: the field directions");
+
+  const auto n = static_cast<Eigen::Index>(points.size());
+  double f_mean = 0.0;
+  for (const FitPoint& p : points) f_mean += p.field_nT.norm();
+  f_mean /= static_cast<double>(n);
+  // The B columns are scaled by 1/F̄ so the design is well conditioned.
+  MatrixXd x(n, 4);
+  MatrixXd y(n, 3);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const FitPoint& p = points[static_cast<std::size_t>(i)];
+    x(i, 0) = 1.0;
+    x.block<1, 3>(i, 1) = p.field_nT.transpose() / f_mean;
+    y.row(i) = p.output_EU.transpose();
+  }
+  Eigen::ColPivHouseholderQR<MatrixXd> qr(x);
+  if (qr.rank() < 4) throw FitRefused("vector fit: the design matrix is rank deficient");
+  MatrixXd coef = qr.solve(y);
+  const Mat4 xtx_inv = (x.transpose() * x).inverse();
+
+  FitReport report;
+  report.method = FitMethod::vector;
+  report.points = static_cast<int>(n);
+  VectorXd theta(12);
+  MatrixXd cov = MatrixXd::Zero(12, 12);
+  const Vec4 unscale(1.0, 1.0 / f_mean, 1.0 / f_mean, 1.0 / f_mean);
+  int iterations = 1;
+  for (int k = 0; k < 3; ++k) {
+    Vec4 c = coef.col(k);
+    Weights w = huber_weights(y.col(k) - x * c, 4, false, 0.0);
+    if (options.robust) {
+      const double floor_scale = 1e-12 * std::max(1.0, y.col(k).cwiseAbs().maxCoeff());
+      for (int it = 1; it <= options.max_iterations; ++it) {
+        w = huber_weights(y.col(k) - x * c, 4, true, floor_scale);
+        if (w.downweighted == 0) break;
+        const VectorXd sw = w.w.cwiseSqrt();
+        const Vec4 next = (sw.asDiagonal() * x).colPivHouseholderQr().solve(sw.cwiseProduct(y.col(k)));
+        const double change = (next - c).cwiseAbs().maxCoeff();
+        c = next;
+        iterations = std::max(iterations, it + 1);
+        if (change <= 1e-13 * std::max(1.0, c.cwiseAbs().maxCoeff())) break;
+      }
+      w = huber_weights(y.col(k) - x * c, 4, true, floor_scale);
+    }
+    report.downweighted_points += w.downweighted;
+    const VectorXd r = y.col(k) - x * c;
+    report.residual_rms_EU[k] = std::sqrt(r.squaredNorm() / static_cast<double>(n));
+    theta.segment<4>(4 * k) = c.cwiseProduct(unscale);
+    cov.block<4, 4>(4 * k, 4 * k) =
+        w.variance_factor * unscale.asDiagonal() * xtx_inv * unscale.asDiagonal();
+  }
+  report.iterations = iterations;
+  report.linear = make_linear(theta, cov, offset_matrix_steps(theta), offset_matrix_model, true);
+  report.scalar_residual_rms_nT = scalar_misfit(points, report.linear);
+  return report;
+}
+
+FitReport fit_scalar(std::span<const Vec3> outputs_EU, std::span<const double> magnitudes_nT,
+                     const FitOptions& options) {
+  if (outputs_EU.size() != magnitudes_nT.size()) {
+    throw ModelError("scalar fit: " + count_str(outputs_EU.size()) + " outputs but " +
+                     count_str(magnitudes_nT.size()) + " magnitudes");
+  }
+  for (const Vec3& e : outputs_EU) detail::require_finite(e, "scalar fit output");
+  for (const double f : magnitudes_nT) {
+    detail::require_finite(f, "scalar fit magnitude");
+    if (!(f > 0.0)) throw ModelError("scalar fit: a field magnitude is not positive");
+  }
+  require_points(outputs_EU.size(), 10, "scalar");
+  std::vector<Vec3> unit;
+  unit.reserve(outputs_EU.size());
+  for (const Vec3& e : outputs_EU) {
+    if (!(e.norm() > 0.0)) throw FitRefused("scalar fit: an output is zero");
+    unit.push_back(e.normalized());
+  }
+  require_spread(unit, "scalar fit: the output directions");
+
+  const auto n = static_cast<Eigen::Index>(outputs_EU.size());
+  const double f_mean =
+      std::accumulate(magnitudes_nT.begin(), magnitudes_nT.end(), 0.0) / static_cast<double>(n);
+  Vec9 theta;
+  theta << 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 0.0;
+  // Column scales so the normal matrix is O(1): scales and angles per F̄.
+  Vec9 col_scale;
+  col_scale << Vec3::Ones(), Vec3::Constant(1.0 / f_mean), Vec3::Constant(1.0 / f_mean);
+  Vec9 tiny;
+  tiny << Vec3::Constant(1e-12 * f_mean), Vec3::Constant(1e-12), Vec3::Constant(1e-12);
+
+  MatrixXd jac(n, 9);
+  VectorXd r(n);
+  Weights w;
+  Mat9 cov_unit = Mat9::Zero();
+  bool converged = false;
+  int iterations = 0;
+  const double floor_scale = 1e-12 * f_mean;
+  while (!converged) {
+    if (iterations >= options.max_iterations) {
+      throw FitRefused("scalar fit did not converge in " + std::to_string(options.max_iterations) +
+                       " Gauss-Newton iterations");
+    }
+    const Vec3 o = theta.segment<3>(0);
+    const Vec3 s_inv = theta.segment<3>(3).cwiseInverse();
+    const Vec3 u = theta.segment<3>(6);
+    const Mat3 p_inv = olsen_p(u).inverse();
+    const Mat3 a = p_inv * s_inv.asDiagonal();
+    const auto dp = olsen_p_derivatives(u);
+    std::array<Mat3, 3> da;
+    for (int j = 0; j < 3; ++j) da[j] = -p_inv * dp[j] * p_inv * s_inv.asDiagonal();
+    for (Eigen::Index i = 0; i < n; ++i) {
+      const Vec3 d = outputs_EU[static_cast<std::size_t>(i)] - o;
+      const Vec3 b = a * d;
+      const double f = b.norm();
+      const Vec3 g = b / f;  // ∂|B|/∂B
+      const Vec3 ga = (g.transpose() * a).transpose();
+      r[i] = magnitudes_nT[static_cast<std::size_t>(i)] - f;
+      for (int j = 0; j < 3; ++j) {
+        jac(i, j) = -ga[j];
+        jac(i, 3 + j) = -ga[j] * d[j] * s_inv[j];
+        jac(i, 6 + j) = g.dot(da[j] * d);
+      }
+    }
+    w = huber_weights(r, 9, options.robust, floor_scale);
+    const MatrixXd js = jac * col_scale.asDiagonal();
+    const Mat9 h_w = js.transpose() * w.w.asDiagonal() * js;
+    const Vec9 g_w = js.transpose() * w.w.cwiseProduct(r);
+    const Mat9 h = js.transpose() * js;
+    const Eigen::SelfAdjointEigenSolver<Mat9> eig(h / static_cast<double>(n), Eigen::EigenvaluesOnly);
+    if (!(eig.eigenvalues().minCoeff() > 1e-12 * eig.eigenvalues().maxCoeff())) {
+      throw FitRefused("scalar fit: the normal matrix is singular; the points do not determine "
+                       "all nine parameters");
+    }
+    const Vec9 step = col_scale.cwiseProduct(h_w.ldlt().solve(g_w));
+    cov_unit = col_scale.asDiagonal() * h.inverse() * col_scale.asDiagonal();
+    theta += step;
+    ++iterations;
+    const Vec9 sigma = (w.variance_factor * cov_unit.diagonal()).cwiseSqrt();
+    converged = true;
+    for (int j = 0; j < 9; ++j) {
+      if (std::abs(step[j]) > std::max(1e-4 * sigma[j], tiny[j])) converged = false;
+    }
+  }
+
+  FitReport report;
+  report.method = FitMethod::scalar;
+  report.points = static_cast<int>(n);
+  report.iterations = iterations;
+  report.downweighted_points = w.downweighted;
+  VectorXd step(9);
+  step << Vec3::Constant(1e-6 * f_mean), Vec3::Constant(1e-7), Vec3::Constant(1e-7);
+  const MatrixXd cov = w.variance_factor * cov_unit;
+  report.linear = make_linear(theta, cov, step, scalar_model, false);
+  double sum = 0.0;
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const std::size_t si = static_cast<std::size_t>(i);
+    const double d =
+        (report.linear.response * (outputs_EU[si] - report.linear.offset_EU)).norm() -
+        magnitudes_nT[si];
+    sum += d * d;
+  }
+  report.scalar_residual_rms_nT = std::sqrt(sum / static_cast<double>(n));
+  return report;
+}
+
+FitReport fit_scalar(std::span<const FitPoint> points, const FitOptions& options) {
+  check_points(points);
+  std::vector<Vec3> outputs;
+  std::vector<double> magnitudes;
+  outputs.reserve(points.size());
+  magnitudes.reserve(points.size());
+  for (const FitPoint& p : points) {
+    outputs.push_back(p.output_EU);
+    magnitudes.push_back(p.field_nT.norm());
+  }
+  return fit_scalar(outputs, magnitudes, options);
+}
+
+FitReport fit_thin_shell(std::span<const FitPoint> points, int degree, const FitOptions& options) {
+  (void)options;
+  if (degree < 1 || degree > 4) {
+    throw ModelError("thin-shell fit: degree must be 1..4, got " + std::to_string(degree));
+  }
+  check_points(points);
+  const std::vector<Vec3> unit = field_directions(points, "thin-shell");
+  const int cols = harmonic_count(degree);
+
+  std::vector<std::size_t> order(points.size());
+  std::iota(order.begin(), order.end(), std::size_t{0});
+  std::stable_sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
+    return points[a].field_nT.norm() < points[b].field_nT.norm();
+  });
+  std::vector<std::vector<std::size_t>> shells;
+  for (const std::size_t i : order) {
+    const double f = points[i].field_nT.norm();
+    if (shells.empty() || f > points[shells.back().front()].field_nT.norm() * (1.0 + 1e-3)) {
+      shells.emplace_back();
+    }
+    shells.back().push_back(i);
+  }
+  if (shells.empty()) require_points(0, static_cast<std::size_t>(cols) + 1, "thin-shell");
+
+  FitReport report;
+  report.method = FitMethod::thin_shell;
+  report.points = static_cast<int>(points.size());
+  ThinShellResult ts;
+  ts.degree = degree;
+  const std::size_t ns = shells.size();
+  std::vector<double> f_shell(ns);
+  // g[s][k] = (a00, √3 a_1x, √3 a_1y, √3 a_1z) of channel k on shell s, and its covariance.
+  std::vector<std::array<Vec4, 3>> g(ns);
+  std::vector<std::array<Mat4, 3>> g_cov(ns);
+  Vec3 sum_r2 = Vec3::Zero();
+  const double sqrt3 = std::sqrt(3.0);
+  for (std::size_t s = 0; s < ns; ++s) {
+    const std::vector<std::size_t>& idx = shells[s];
+    const std::string name = "thin-shell fit, shell " + std::to_string(s + 1);
+    require_points(idx.size(), static_cast<std::size_t>(cols) + 1, name);
+    std::vector<Vec3> shell_unit;
+    double f = 0.0;
+    for (const std::size_t i : idx) {
+      shell_unit.push_back(unit[i]);
+      f += points[i].field_nT.norm();
+    }
+    f /= static_cast<double>(idx.size());
+    f_shell[s] = f;
+    require_spread(shell_unit, name + ": the field directions");
+    const auto m = static_cast<Eigen::Index>(idx.size());
+    MatrixXd x(m, cols);
+    MatrixXd y(m, 3);
+    std::vector<double> row(static_cast<std::size_t>(cols));
+    for (Eigen::Index i = 0; i < m; ++i) {
+      const FitPoint& p = points[idx[static_cast<std::size_t>(i)]];
+      real_spherical_harmonics(p.field_nT, degree, row);
+      const double rel = p.field_nT.norm() / f;
+      for (int c = 0; c < cols; ++c) x(i, c) = row[static_cast<std::size_t>(c)];
+      // Degree 1 carries |B_i|/F so a magnitude slightly off the shell stays linear in B.
+      x.block(i, 1, 1, 3) *= rel;
+      y.row(i) = p.output_EU.transpose();
+    }
+    Eigen::ColPivHouseholderQR<MatrixXd> qr(x);
+    qr.setThreshold(1e-10);
+    if (qr.rank() < cols) {
+      throw FitRefused(name + ": the spherical-harmonic design to degree " +
+                       std::to_string(degree) + " is rank deficient (rank " +
+                       std::to_string(qr.rank()) + " of " + std::to_string(cols) + ")");
+    }
+    const MatrixXd coef = qr.solve(y);
+    const MatrixXd resid = y - x * coef;
+    const MatrixXd xtx_inv = (x.transpose() * x).inverse();
+    ShellFit sf;
+    sf.magnitude_nT = f;
+    sf.points = static_cast<int>(m);
+    for (int nd = 0; nd <= degree; ++nd) {
+      sf.rms_by_degree.push_back(
+          coef.middleRows(nd * nd, 2 * nd + 1).colwise().norm().transpose());
+    }
+    sf.residual_rms_EU =
+        (resid.colwise().squaredNorm() / static_cast<double>(m)).cwiseSqrt().transpose();
+    sum_r2 += resid.colwise().squaredNorm().transpose();
+    // Harmonic order within degree 1 is (m = −1, 0, 1) = (y, z, x); reorder to (x, y, z).
+    Eigen::Matrix<double, 4, Eigen::Dynamic> pick = Eigen::Matrix<double, 4, Eigen::Dynamic>::Zero(4, cols);
+    pick(0, 0) = 1.0;
+    pick(1, harmonic_index(1, 1)) = sqrt3;
+    pick(2, harmonic_index(1, -1)) = sqrt3;
+    pick(3, harmonic_index(1, 0)) = sqrt3;
+    const Mat4 base_cov = pick * xtx_inv * pick.transpose();
+    for (int k = 0; k < 3; ++k) {
+      const double var = resid.col(k).squaredNorm() / static_cast<double>(m - cols);
+      g[s][k] = pick * coef.col(k);
+      g_cov[s][k] = var * base_cov;
+    }
+    ts.shells.push_back(std::move(sf));
+  }
+
+  // Linear maps from the shells' coefficients to O (and q), M (and c).
+  std::vector<double> alpha(ns, 1.0);
+  std::vector<double> beta(ns, 1.0 / f_shell[0]);
+  std::vector<double> alpha_q(ns, 0.0);
+  std::vector<double> beta_c(ns, 0.0);
+  if (ns >= 2) {
+    const double fmax = f_shell[ns - 1];
+    MatrixXd d0(static_cast<Eigen::Index>(ns), 2);
+    MatrixXd d1(static_cast<Eigen::Index>(ns), 2);
+    for (std::size_t s = 0; s < ns; ++s) {
+      const double t = f_shell[s] / fmax;
+      d0.row(static_cast<Eigen::Index>(s)) << 1.0, t * t;
+      d1.row(static_cast<Eigen::Index>(s)) << t, t * t * t;
+    }
+    const MatrixXd p0 = d0.colPivHouseholderQr().solve(MatrixXd::Identity(static_cast<Eigen::Index>(ns), static_cast<Eigen::Index>(ns)));
+    const MatrixXd p1 = d1.colPivHouseholderQr().solve(MatrixXd::Identity(static_cast<Eigen::Index>(ns), static_cast<Eigen::Index>(ns)));
+    for (std::size_t s = 0; s < ns; ++s) {
+      const auto si = static_cast<Eigen::Index>(s);
+      alpha[s] = p0(0, si);
+      alpha_q[s] = p0(1, si) / (fmax * fmax);
+      beta[s] = p1(0, si) / fmax;
+      beta_c[s] = p1(1, si) / (fmax * fmax * fmax);
+    }
+    ts.separated = true;
+  }
+  VectorXd theta = VectorXd::Zero(12);
+  MatrixXd cov = MatrixXd::Zero(12, 12);
+  for (std::size_t s = 0; s < ns; ++s) {
+    const Vec4 c(alpha[s], beta[s], beta[s], beta[s]);
+    for (int k = 0; k < 3; ++k) {
+      theta.segment<4>(4 * k) += c.cwiseProduct(g[s][k]);
+      cov.block<4, 4>(4 * k, 4 * k) += c.asDiagonal() * g_cov[s][k] * c.asDiagonal();
+      ts.even_nonlinearity[k] += alpha_q[s] * g[s][k][0];
+      ts.odd_nonlinearity.row(k) += beta_c[s] * g[s][k].segment<3>(1).transpose();
+    }
+  }
+  report.residual_rms_EU = (sum_r2 / static_cast<double>(points.size())).cwiseSqrt();
+  report.linear = make_linear(theta, cov, offset_matrix_steps(theta), offset_matrix_model, true);
+  report.scalar_residual_rms_nT = scalar_misfit(points, report.linear);
+  report.thin_shell = std::move(ts);
+  return report;
+}
+
+FitReport fit(FitMethod method, std::span<const FitPoint> points, int degree,
+              const FitOptions& options) {
+  switch (method) {
+    case FitMethod::vector:
+      return fit_vector(points, options);
+    case FitMethod::thin_shell:
+      return fit_thin_shell(points, degree, options);
+    case FitMethod::scalar:
+      return fit_scalar(points, options);
+  }
+  throw ModelError("unknown fit method");
+}
+
+std::vector<ReportValue> report_values(const FitReport& report) {
+  std::vector<ReportValue> out;
+  auto vec = [&out](std::string name, const Vec3& v, double factor, std::string unit) {
+    out.push_back({std::move(name), {v[0] * factor, v[1] * factor, v[2] * factor}, std::move(unit)});
+  };
+  auto mat = [&out](std::string name, const Mat3& m, std::string unit) {
+    std::vector<double> values;
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) values.push_back(m(i, j));
+    }
+    out.push_back({std::move(name), std::move(values), std::move(unit)});
+  };
+  auto scalar = [&out](std::string name, double v, std::string unit) {
+    out.push_back({std::move(name), {v}, std::move(unit)});
+  };
+  const LinearCalibration& l = report.linear;
+  scalar("points", report.points, "1");
+  scalar("iterations", report.iterations, "1");
+  scalar("downweighted_points", report.downweighted_points, "1");
+  vec("residual_rms", report.residual_rms_EU, 1.0, "EU");
+  scalar("scalar_residual_rms", report.scalar_residual_rms_nT, "nT");
+  vec("offset", l.offset_EU, 1.0, "EU");
+  vec("offset_sigma", l.offset_sigma_EU, 1.0, "EU");
+  mat("output_per_field", l.output_per_field, "EU/nT");
+  mat("response", l.response, "nT/EU");
+  vec("lower.p", l.lower.p, 1.0, "nT/EU");
+  vec("lower.p_sigma", l.p_sigma, 1.0, "nT/EU");
+  vec("lower.gamma1_xi1_xi2", Vec3(l.lower.skew.gamma1, l.lower.skew.xi1, l.lower.skew.xi2), 1.0, "1");
+  vec("lower.gamma1_xi1_xi2_sigma", l.skew_sigma, 1.0, "1");
+  scalar("lower.gamma2", l.lower.gamma2, "1");
+  scalar("lower.xi3", l.lower.xi3, "1");
+  vec("upper.p", l.upper.p, 1.0, "nT/EU");
+  vec("upper.gamma1_xi1_xi2", Vec3(l.upper.skew.gamma1, l.upper.skew.xi1, l.upper.skew.xi2), 1.0, "1");
+  scalar("upper.gamma2", l.upper.gamma2, "1");
+  scalar("upper.xi3", l.upper.xi3, "1");
+  scalar("psi", l.psi_rad * kArcsecPerRad, "arcsec");
+  scalar("orientation_observable", l.orientation_observable ? 1.0 : 0.0, "1");
+  if (l.orientation_observable) {
+    vec("facility_to_sensor_rotation", l.facility_to_sensor_rad, kArcsecPerRad, "arcsec");
+    vec("facility_to_sensor_rotation_sigma", l.rotation_sigma_rad, kArcsecPerRad, "arcsec");
+  }
+  vec("olsen.s", l.olsen.s, 1.0, "EU/nT");
+  vec("olsen.s_sigma", l.olsen.s_sigma, 1.0, "EU/nT");
+  vec("olsen.u", l.olsen.u, kArcsecPerRad, "arcsec");
+  vec("olsen.u_sigma", l.olsen.u_sigma, kArcsecPerRad, "arcsec");
+  for (const ConventionValues& c : l.conventions) {
+    const ConventionInfo& ci = info(c.convention);
+    vec("conventions." + std::string(ci.name), c.parameters, ci.angular ? kArcsecPerRad : 1.0,
+        ci.angular ? "arcsec" : "1");
+  }
+  if (report.thin_shell) {
+    const ThinShellResult& ts = *report.thin_shell;
+    scalar("thin_shell.degree", ts.degree, "1");
+    scalar("thin_shell.separated", ts.separated ? 1.0 : 0.0, "1");
+    vec("thin_shell.even_nonlinearity", ts.even_nonlinearity, 1.0, "EU/nT^2");
+    mat("thin_shell.odd_nonlinearity", ts.odd_nonlinearity, "EU/nT^3");
+    for (std::size_t s = 0; s < ts.shells.size(); ++s) {
+      const ShellFit& sf = ts.shells[s];
+      const std::string prefix = "thin_shell.shell" + std::to_string(s + 1) + ".";
+      scalar(prefix + "magnitude", sf.magnitude_nT, "nT");
+      scalar(prefix + "points", sf.points, "1");
+      vec(prefix + "residual_rms", sf.residual_rms_EU, 1.0, "EU");
+      for (std::size_t nd = 0; nd < sf.rms_by_degree.size(); ++nd) {
+        vec(prefix + "rms_degree" + std::to_string(nd), sf.rms_by_degree[nd], 1.0, "EU");
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace coil::model
