@@ -1,7 +1,12 @@
-# coilctl: the operator CLI. One source file per subcommand, registered from main.cpp.
+# coilctl: the operator CLI. One source file per subcommand group, registered from main.cpp.
 add_executable(coilctl
   main.cpp
   convert.cpp
+  client.cpp
+  output.cpp
+  remote.cpp
+  sweep.cpp
 )
-target_link_libraries(coilctl PRIVATE coil::model CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(coilctl PRIVATE coil::model CLI11::CLI11 nlohmann_json::nlohmann_json
+                      Boost::headers Threads::Threads)
 install(TARGETS coilctl RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -3,12 +3,30 @@
 #pragma once
 
 #include <CLI/CLI.hpp>
+#include <memory>
+
+#include "client.hpp"
 
 namespace coil::coilctl {
+
+/// The options every remote subcommand shares, set on the top-level app.
+struct GlobalOptions {
+  ConnectOptions connect;
+  bool json = false;  ///< Print the raw result JSON instead of tables.
+};
 
 /// Registers `coilctl convert` (offline): coil or sensor axes in any supported form →
 /// γ/ξ, U, U⁻¹, deviations, the reciprocal axes and every Table 3 convention, as a table or
 /// JSON. Errors in the given axes are thrown as std::invalid_argument from the callback.
 void add_convert_command(CLI::App& app);
+
+/// Registers the commands that talk to coild: status, field, zero, currents, read, watch, log,
+/// faults, describe, raw, background, control. They throw ConnectError, TimeoutError or
+/// RpcFailure, which main maps to the exit codes.
+void add_remote_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
+
+/// Registers `coilctl sweep` (start and follow a thin-shell sweep; status, pause, resume, cancel,
+/// result) and `coilctl calibrate FILE` (fit a sweep result, write a report and an SVG plot).
+void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
 
 }  // namespace coil::coilctl

@@ -1,22 +1,56 @@
 // coilctl: the operator's command-line tool for coild.
 #include <CLI/CLI.hpp>
+#include <cstdlib>
 #include <exception>
 #include <iostream>
+#include <memory>
 
+#include "client.hpp"
 #include "commands.hpp"
+#include "output.hpp"
 
 int main(int argc, char** argv) {
+  using namespace coil::coilctl;
   CLI::App app{"coilctl: operator tool for the coild coil facility daemon"};
   app.require_subcommand(1);
-  coil::coilctl::add_convert_command(app);
+  // Global options may also follow the subcommand: `coilctl status --json`.
+  app.fallthrough();
+  auto options = std::make_shared<GlobalOptions>();
+  if (const char* token = std::getenv("COILD_TOKEN")) options->connect.token = token;
+  app.add_option("--host", options->connect.host, "coild host")->capture_default_str();
+  app.add_option("--port", options->connect.port, "coild TCP port")->capture_default_str();
+  app.add_option("--token", options->connect.token,
+                 "API token, sent with `auth` first (default: $COILD_TOKEN)");
+  app.add_flag("--json", options->json, "print the raw result JSON (for scripts)");
+  app.add_option("--timeout", options->connect.timeout_s,
+                 "seconds to wait for the connection and for each reply")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  app.footer(
+      "Exit codes: 0 ok; 1 usage or local error; 2 cannot connect to coild (or connection lost);\n"
+      "3 coild answered with an error (code, reason and message are printed on stderr);\n"
+      "4 timeout (no reply within --timeout, or coild's -32008 timeout).");
+
+  add_convert_command(app);
+  add_remote_commands(app, options);
+  add_sweep_commands(app, options);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e);
+  } catch (const RpcFailure& e) {
+    print_rpc_error(std::cerr, e);
+    return exit_code_for(e);
+  } catch (const ConnectError& e) {
+    std::cerr << "coilctl: " << e.what() << '\n';
+    return kExitConnect;
+  } catch (const TimeoutError& e) {
+    std::cerr << "coilctl: timeout: " << e.what() << '\n';
+    return kExitTimeout;
   } catch (const std::exception& e) {
     // A command that cannot do its job says why on stderr; stdout stays clean for --json users.
     std::cerr << "coilctl: error: " << e.what() << '\n';
-    return 1;
+    return kExitLocal;
   }
-  return 0;
+  return kExitOk;
 }

@@ -1,0 +1,502 @@
+// `coilctl sweep` and `coilctl calibrate`: run a thin-shell sweep in coild and follow it, then
+// fit the recorded points and show the calibration with a residual plot.
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <cmath>
+#include <csignal>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "client.hpp"
+#include "commands.hpp"
+#include "output.hpp"
+
+namespace coil::coilctl {
+namespace {
+
+using nlohmann::json;
+using Options = std::shared_ptr<const GlobalOptions>;
+
+volatile std::sig_atomic_t g_interrupted = 0;
+
+void on_sigint(int) { g_interrupted = 1; }
+
+constexpr double kRadToArcsec = 180.0 / M_PI * 3600.0;
+// Progress notifications may be dropped for a slow reader; poll sweep.status when they pause.
+constexpr auto kPollAfter = std::chrono::seconds(5);
+
+json read_json_file(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error("cannot read " + path);
+  json j = json::parse(in, nullptr, false);
+  if (j.is_discarded()) throw std::runtime_error(path + " is not valid JSON");
+  return j;
+}
+
+void write_file(const std::string& path, const std::string& text) {
+  std::ofstream out(path, std::ios::trunc);
+  out << text;
+  if (!out.flush()) throw std::runtime_error("cannot write " + path);
+}
+
+std::string duration_text(const json& seconds) {
+  if (!seconds.is_number()) return "?";
+  long s = std::lround(std::max(0.0, seconds.get<double>()));
+  char buf[32];
+  if (s >= 3600) std::snprintf(buf, sizeof buf, "%ldh%02ldm", s / 3600, s / 60 % 60);
+  else std::snprintf(buf, sizeof buf, "%ldm%02lds", s / 60, s % 60);
+  return buf;
+}
+
+// One line of progress: a bar on a terminal (redrawn in place), a plain line otherwise.
+class Progress {
+ public:
+  explicit Progress(bool quiet) : tty_(!quiet && isatty(STDOUT_FILENO)), quiet_(quiet) {}
+
+  void update(const json& s) {
+    if (quiet_) return;
+    long point = s.value("point", 0L), total = s.value("total", 0L);
+    std::string state = s.value("state", "");
+    if (!tty_) {
+      if (point == last_point_ && state == last_state_) return;
+      std::cout << "sweep " << s["sweep_id"].dump() << ": " << state << " point " << point << "/"
+                << total << " eta " << duration_text(s["eta_s"]) << std::endl;
+    } else {
+      constexpr int kWidth = 40;
+      double frac = total > 0 ? static_cast<double>(point) / static_cast<double>(total) : 0.0;
+      int filled = static_cast<int>(frac * kWidth);
+      std::cout << "\r[" << std::string(static_cast<std::size_t>(filled), '#')
+                << std::string(static_cast<std::size_t>(kWidth - filled), '.') << "] " << point
+                << "/" << total << " " << static_cast<int>(frac * 100) << "%  eta "
+                << duration_text(s["eta_s"]) << "  " << state << "   " << std::flush;
+    }
+    last_point_ = point;
+    last_state_ = state;
+  }
+
+  void finish() {
+    if (tty_ && last_point_ >= 0) std::cout << '\n';
+  }
+
+ private:
+  bool tty_;
+  bool quiet_;
+  long last_point_ = -1;
+  std::string last_state_;
+};
+
+bool finished(const std::string& state) {
+  return state == "done" || state == "cancelled" || state == "failed";
+}
+
+// Ctrl-C during a sweep: the sweep belongs to the daemon, so ask before cancelling it.
+enum class Interrupt { keep_watching, cancel, detach };
+
+Interrupt ask_on_interrupt(const json& sweep_id) {
+  if (!isatty(STDIN_FILENO)) return Interrupt::cancel;
+  std::cout << "\nCancel sweep " << sweep_id.dump()
+            << "? [y]es cancel, [d]etach (it keeps running), [N]o keep watching: " << std::flush;
+  std::string answer;
+  if (!std::getline(std::cin, answer)) return Interrupt::detach;
+  if (!answer.empty() && (answer[0] == 'y' || answer[0] == 'Y')) return Interrupt::cancel;
+  if (!answer.empty() && (answer[0] == 'd' || answer[0] == 'D')) return Interrupt::detach;
+  return Interrupt::keep_watching;
+}
+
+void save_result(Client& client, const json& sweep_id, std::string out, bool quiet) {
+  json result = client.call("sweep.result", {{"sweep_id", sweep_id}}, 60.0);
+  if (out.empty()) {
+    out = "sweep-" + (sweep_id.is_string() ? sweep_id.get<std::string>() : sweep_id.dump()) +
+          ".json";
+  }
+  write_file(out, result.dump(2) + "\n");
+  if (!quiet) {
+    std::cout << "wrote " << out << " (" << result.value("points", json::array()).size()
+              << " points)\n";
+  }
+}
+
+struct SweepArgs {
+  std::vector<double> shells_nT;
+  int fibonacci = 0;
+  int gauss_legendre = 0;
+  std::string points_file;
+  double settle_s = 1.0;
+  int samples = 100;
+  std::string magnetometer;
+  int zero_every = 0;
+  std::string out;
+  bool detach = false;
+};
+
+json directions_json(const SweepArgs& a) {
+  int given = (a.fibonacci > 0) + (a.gauss_legendre > 0) + !a.points_file.empty();
+  if (given != 1) {
+    throw CLI::ValidationError("sweep",
+                               "give exactly one of --fibonacci N, --gauss-legendre L, --points FILE");
+  }
+  if (a.fibonacci > 0) return {{"kind", "fibonacci"}, {"count", a.fibonacci}};
+  if (a.gauss_legendre > 0) return {{"kind", "gauss-legendre"}, {"degree", a.gauss_legendre}};
+  json points = read_json_file(a.points_file);
+  if (points.is_object() && points.contains("points")) points = points["points"];
+  if (!points.is_array() || points.empty()) {
+    throw std::runtime_error(a.points_file + ": expected a JSON array of [x, y, z] directions");
+  }
+  for (const auto& p : points) {
+    if (!p.is_array() || p.size() != 3 ||
+        !std::all_of(p.begin(), p.end(), [](const json& x) { return x.is_number(); })) {
+      throw std::runtime_error(a.points_file + ": every direction must be [x, y, z] numbers");
+    }
+  }
+  return {{"kind", "list"}, {"points", points}};
+}
+
+std::string first_magnetometer(Client& client) {
+  json s = client.call("facility.status");
+  for (const auto& d : s["devices"]) {
+    if (d.value("kind", "") == "magnetometer") return d.value("name", "");
+  }
+  throw std::runtime_error("coild has no magnetometer configured");
+}
+
+// Follows a running sweep until it ends (or the user detaches); writes the result when done.
+void follow(Client& client, const json& sweep_id, const SweepArgs& a, bool quiet) {
+  Progress progress(quiet);
+  std::signal(SIGINT, on_sigint);
+  auto last_news = std::chrono::steady_clock::now();
+  json status = client.call("sweep.status", {{"sweep_id", sweep_id}});
+  progress.update(status);
+  while (!finished(status.value("state", ""))) {
+    if (g_interrupted) {
+      g_interrupted = 0;
+      progress.finish();
+      Interrupt what = a.detach ? Interrupt::detach : ask_on_interrupt(sweep_id);
+      if (what == Interrupt::detach) {
+        std::signal(SIGINT, SIG_DFL);
+        std::cerr << "detached: sweep " << sweep_id.dump() << " keeps running in coild; fetch it "
+                  << "with `coilctl sweep result " << sweep_id.dump() << "`\n";
+        return;
+      }
+      if (what == Interrupt::cancel) client.call("sweep.cancel", {{"sweep_id", sweep_id}});
+    }
+    auto n = client.next_notification(std::chrono::milliseconds(200));
+    if (n && n->value("method", "") == "sweep.progress" && n->contains("params") &&
+        (*n)["params"].value("sweep_id", json(nullptr)) == sweep_id) {
+      status = (*n)["params"];
+      last_news = std::chrono::steady_clock::now();
+    } else if (std::chrono::steady_clock::now() - last_news > kPollAfter) {
+      status = client.call("sweep.status", {{"sweep_id", sweep_id}});
+      last_news = std::chrono::steady_clock::now();
+    } else {
+      continue;
+    }
+    progress.update(status);
+  }
+  std::signal(SIGINT, SIG_DFL);
+  progress.finish();
+  const std::string state = status.value("state", "");
+  if (state == "done") {
+    save_result(client, sweep_id, a.out, quiet);
+    return;
+  }
+  // What was measured before a cancel or failure is still worth keeping.
+  try {
+    save_result(client, sweep_id, a.out, quiet);
+  } catch (const RpcFailure&) {
+  }
+  if (state == "failed") {
+    json e = client.call("sweep.status", {{"sweep_id", sweep_id}}).value("error", json(nullptr));
+    if (e.is_object()) {
+      throw RpcFailure(e.value("code", 0), "sweep failed: " + e.value("message", ""),
+                       e.value("data", json(nullptr)));
+    }
+    throw RpcFailure(0, "sweep failed: " + (e.is_null() ? std::string("no reason given") : e.dump()),
+                     nullptr);
+  }
+  throw std::runtime_error("sweep " + sweep_id.dump() + " was cancelled");
+}
+
+void add_sweep_control(CLI::App& sweep, const Options& o, const std::string& name,
+                       const std::string& description) {
+  auto id = std::make_shared<std::string>();
+  auto* cmd = sweep.add_subcommand(name, description);
+  cmd->add_option("ID", *id, "sweep id (default: the current or last sweep)");
+  cmd->callback([o, id, name] {
+    Client client(o->connect);
+    json params = json::object();
+    if (!id->empty()) {
+      json parsed = json::parse(*id, nullptr, false);
+      params["sweep_id"] = parsed.is_number_integer() ? parsed : json(*id);
+    }
+    json r = client.call("sweep." + name, params);
+    if (o->json) std::cout << r.dump(2) << '\n';
+    else print_generic(std::cout, r);
+  });
+}
+
+void add_sweep(CLI::App& app, const Options& o) {
+  auto a = std::make_shared<SweepArgs>();
+  auto* cmd = app.add_subcommand(
+      "sweep", "run a thin-shell sweep in coild, follow it and save its result");
+  cmd->require_subcommand(0, 1);
+  cmd->add_option("--shells", a->shells_nT, "shell field magnitudes F1[,F2...] in nT")
+      ->delimiter(',');
+  cmd->add_option("--fibonacci", a->fibonacci, "N directions on a Fibonacci sphere")
+      ->check(CLI::PositiveNumber);
+  cmd->add_option("--gauss-legendre", a->gauss_legendre, "Gauss-Legendre grid of degree L")
+      ->check(CLI::PositiveNumber);
+  cmd->add_option("--points", a->points_file, "JSON file: array of [x, y, z] directions")
+      ->check(CLI::ExistingFile);
+  cmd->add_option("--settle", a->settle_s, "seconds to wait after settling, per point")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--samples", a->samples, "samples averaged per point")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  cmd->add_option("--magnetometer", a->magnetometer, "sensor (default: the first coild lists)");
+  cmd->add_option("--zero-every", a->zero_every, "a zero-field point every K points")
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--out", a->out, "result file (default sweep-<id>.json)");
+  cmd->add_flag("--detach", a->detach, "on Ctrl-C leave the sweep running instead of asking");
+  cmd->callback([o, a, cmd] {
+    if (!cmd->get_subcommands().empty()) return;
+    if (a->shells_nT.empty()) throw CLI::ValidationError("sweep", "--shells is required");
+    json directions = directions_json(*a);
+    Client client(o->connect);
+    std::string magnetometer = a->magnetometer.empty() ? first_magnetometer(client) : a->magnetometer;
+    json params{{"shells_nT", a->shells_nT}, {"directions", directions}, {"settle_s", a->settle_s},
+                {"samples", a->samples},     {"magnetometer", magnetometer}};
+    if (a->zero_every > 0) params["zero_every"] = a->zero_every;
+    // Subscribe first, so that no progress notification can be missed.
+    client.call("subscribe", {{"topics", {"sweep"}}});
+    json started = client.call("sweep.start", params, std::max(o->connect.timeout_s, 60.0));
+    json sweep_id = started["sweep_id"];
+    if (!o->json) std::cout << "sweep " << sweep_id.dump() << " started\n";
+    follow(client, sweep_id, *a, o->json);
+    if (o->json) std::cout << json{{"sweep_id", sweep_id}}.dump() << '\n';
+  });
+  add_sweep_control(*cmd, o, "status", "state, point/total and eta of a sweep");
+  add_sweep_control(*cmd, o, "pause", "pause a running sweep");
+  add_sweep_control(*cmd, o, "resume", "resume a paused sweep");
+  add_sweep_control(*cmd, o, "cancel", "cancel a sweep");
+  auto id = std::make_shared<std::string>();
+  auto out = std::make_shared<std::string>();
+  auto* result = cmd->add_subcommand("result", "save a sweep's result file");
+  result->add_option("ID", *id, "sweep id")->required();
+  result->add_option("--out", *out, "result file (default sweep-<id>.json)");
+  result->callback([o, id, out] {
+    Client client(o->connect);
+    json parsed = json::parse(*id, nullptr, false);
+    save_result(client, parsed.is_number_integer() ? parsed : json(*id), *out, false);
+  });
+}
+
+// ---- calibrate ----
+
+std::string svg_escape(const std::string& s) {
+  std::string out;
+  for (char c : s) {
+    if (c == '<') out += "&lt;";
+    else if (c == '>') out += "&gt;";
+    else if (c == '&') out += "&amp;";
+    else out += c;
+  }
+  return out;
+}
+
+// A 1-2-5 step giving about `target` intervals over `span`.
+double nice_step(double span, int target) {
+  double raw = span / target;
+  double mag = std::pow(10.0, std::floor(std::log10(raw)));
+  for (double m : {1.0, 2.0, 5.0, 10.0}) {
+    if (raw <= m * mag) return m * mag;
+  }
+  return 10.0 * mag;
+}
+
+std::string fmt(double v, const char* format = "%g") {
+  char buf[48];
+  std::snprintf(buf, sizeof buf, format, v);
+  return buf;
+}
+
+/// Residual per channel vs point index: one polyline with markers per channel, gridlines, ticks,
+/// axis labels and a legend.
+std::string residual_svg(const json& residuals, const std::string& title) {
+  constexpr double kW = 960, kH = 540, kLeft = 80, kRight = 140, kTop = 50, kBottom = 60;
+  const char* colors[] = {"#d62728", "#2ca02c", "#1f77b4"};
+  std::size_t channels = 0;
+  double xmin = 1e300, xmax = -1e300, ymin = 0, ymax = 0;
+  for (const auto& r : residuals) {
+    if (!r.is_array() || r.size() < 2) continue;
+    channels = std::max(channels, std::min<std::size_t>(r.size() - 1, 3));
+    double x = r[0].get<double>();
+    xmin = std::min(xmin, x);
+    xmax = std::max(xmax, x);
+    for (std::size_t c = 1; c < r.size() && c <= 3; ++c) {
+      if (!r[c].is_number()) continue;
+      ymin = std::min(ymin, r[c].get<double>());
+      ymax = std::max(ymax, r[c].get<double>());
+    }
+  }
+  if (channels == 0) xmin = 0, xmax = 1;
+  if (xmax <= xmin) xmax = xmin + 1;
+  if (ymax - ymin < 1e-12) ymin -= 1, ymax += 1;
+  double ypad = 0.05 * (ymax - ymin);
+  ymin -= ypad;
+  ymax += ypad;
+  const double pw = kW - kLeft - kRight, ph = kH - kTop - kBottom;
+  auto sx = [&](double x) { return kLeft + (x - xmin) / (xmax - xmin) * pw; };
+  auto sy = [&](double y) { return kTop + (ymax - y) / (ymax - ymin) * ph; };
+
+  std::ostringstream svg;
+  svg << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
+      << "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"" << kW << "\" height=\"" << kH
+      << "\" viewBox=\"0 0 " << kW << ' ' << kH << "\" font-family=\"sans-serif\" font-size=\"13\">\n"
+      << "<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
+      << "<text x=\"" << kW / 2 << "\" y=\"28\" text-anchor=\"middle\" font-size=\"16\">"
+      << svg_escape(title) << "</text>\n";
+  double ystep = nice_step(ymax - ymin, 8);
+  for (double y = std::ceil(ymin / ystep) * ystep; y <= ymax; y += ystep) {
+    double v = std::abs(y) < ystep * 1e-9 ? 0.0 : y;
+    svg << "<line x1=\"" << kLeft << "\" x2=\"" << kLeft + pw << "\" y1=\"" << sy(v) << "\" y2=\""
+        << sy(v) << "\" stroke=\"" << (v == 0.0 ? "#888" : "#e5e5e5") << "\"/>\n"
+        << "<text x=\"" << kLeft - 8 << "\" y=\"" << sy(v) + 4 << "\" text-anchor=\"end\">"
+        << fmt(v) << "</text>\n";
+  }
+  double xstep = std::max(1.0, nice_step(xmax - xmin, 10));
+  for (double x = std::ceil(xmin / xstep) * xstep; x <= xmax; x += xstep) {
+    svg << "<line x1=\"" << sx(x) << "\" x2=\"" << sx(x) << "\" y1=\"" << kTop + ph << "\" y2=\""
+        << kTop + ph + 5 << "\" stroke=\"black\"/>\n"
+        << "<text x=\"" << sx(x) << "\" y=\"" << kTop + ph + 20 << "\" text-anchor=\"middle\">"
+        << fmt(x) << "</text>\n";
+  }
+  svg << "<rect x=\"" << kLeft << "\" y=\"" << kTop << "\" width=\"" << pw << "\" height=\"" << ph
+      << "\" fill=\"none\" stroke=\"black\"/>\n"
+      << "<text x=\"" << kLeft + pw / 2 << "\" y=\"" << kH - 15
+      << "\" text-anchor=\"middle\">point index</text>\n"
+      << "<text transform=\"translate(22," << kTop + ph / 2
+      << ") rotate(-90)\" text-anchor=\"middle\">residual (nT)</text>\n";
+  const char* names3[] = {"x", "y", "z"};
+  for (std::size_t c = 0; c < channels; ++c) {
+    svg << "<g stroke=\"" << colors[c] << "\" fill=\"" << colors[c] << "\">\n<polyline fill=\"none\" "
+        << "stroke-width=\"1\" stroke-opacity=\"0.6\" points=\"";
+    for (const auto& r : residuals) {
+      if (r.is_array() && r.size() > c + 1 && r[c + 1].is_number()) {
+        svg << fmt(sx(r[0].get<double>()), "%.2f") << ',' << fmt(sy(r[c + 1].get<double>()), "%.2f")
+            << ' ';
+      }
+    }
+    svg << "\"/>\n";
+    for (const auto& r : residuals) {
+      if (r.is_array() && r.size() > c + 1 && r[c + 1].is_number()) {
+        svg << "<circle r=\"2\" cx=\"" << fmt(sx(r[0].get<double>()), "%.2f") << "\" cy=\""
+            << fmt(sy(r[c + 1].get<double>()), "%.2f") << "\"/>\n";
+      }
+    }
+    svg << "</g>\n";
+    double ly = kTop + 20 + 22.0 * static_cast<double>(c);
+    svg << "<line x1=\"" << kLeft + pw + 15 << "\" x2=\"" << kLeft + pw + 45 << "\" y1=\"" << ly
+        << "\" y2=\"" << ly << "\" stroke=\"" << colors[c] << "\" stroke-width=\"3\"/>\n"
+        << "<text x=\"" << kLeft + pw + 52 << "\" y=\"" << ly + 4 << "\">"
+        << (channels == 1 ? "|B| residual" : std::string("r_") + names3[c]) << "</text>\n";
+  }
+  svg << "</svg>\n";
+  return svg.str();
+}
+
+std::string join(const json& v, double scale, double offset, const char* format) {
+  if (v.is_number()) return fmt((v.get<double>() - offset) * scale, format);
+  if (!v.is_array()) return v.dump();
+  std::string out;
+  for (const auto& x : v) {
+    out += (out.empty() ? "" : "  ") +
+           (x.is_number() ? fmt((x.get<double>() - offset) * scale, format) : x.dump());
+  }
+  return out;
+}
+
+// The summary a person reads: scales as ppm from 1, angles in arcsec, offsets and residuals in
+// nT; everything else the daemon reports follows, printed generically.
+void print_calibration(const json& report) {
+  json rest = report;
+  auto take = [&](const char* key) {
+    json v = rest.contains(key) ? rest[key] : json(nullptr);
+    rest.erase(key);
+    return v;
+  };
+  print_field(std::cout, "method", report.value("method", "?"));
+  if (json v = take("p"); !v.is_null()) print_field(std::cout, "scales p", join(v, 1e6, 1.0, "%+.3f") + " ppm from 1");
+  if (json v = take("offsets"); !v.is_null()) print_field(std::cout, "offsets", join(v, 1, 0, "%+.4f") + " nT");
+  if (json v = take("gamma"); !v.is_null()) print_field(std::cout, "gamma", join(v, kRadToArcsec, 0, "%+.3f") + " arcsec");
+  if (json v = take("xi"); !v.is_null()) print_field(std::cout, "xi", join(v, kRadToArcsec, 0, "%+.3f") + " arcsec");
+  if (json v = take("psi_arcsec"); !v.is_null()) print_field(std::cout, "psi", join(v, 1, 0, "%.3f") + " arcsec");
+  if (json v = take("residual_rms_nT"); !v.is_null()) print_field(std::cout, "residual RMS", join(v, 1, 0, "%.4f") + " nT");
+  if (json v = take("residuals"); v.is_array()) print_field(std::cout, "residuals", std::to_string(v.size()) + " points");
+  rest.erase("method");
+  if (!rest.empty()) {
+    std::cout << '\n';
+    print_generic(std::cout, rest, 0, 12);
+  }
+}
+
+void add_calibrate(CLI::App& app, const Options& o) {
+  struct Args {
+    std::string file;
+    std::string method = "vector";
+    int degree = 0;
+    std::string report;
+    std::string plot;
+  };
+  auto a = std::make_shared<Args>();
+  auto* cmd = app.add_subcommand("calibrate", "fit a sweep result file (calibration.fit)");
+  cmd->add_option("FILE", a->file, "a sweep result written by `coilctl sweep`")
+      ->required()
+      ->check(CLI::ExistingFile);
+  cmd->add_option("--method", a->method, "vector, thin-shell or scalar")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"vector", "thin-shell", "scalar"}));
+  cmd->add_option("--degree", a->degree, "spherical-harmonic degree L (thin-shell)")
+      ->check(CLI::Range(1, 4));
+  cmd->add_option("--report", a->report, "write the fit report JSON here");
+  cmd->add_option("--plot", a->plot, "write an SVG residual plot here");
+  cmd->callback([o, a] {
+    json sweep = read_json_file(a->file);
+    json points = sweep.is_object() && sweep.contains("points") ? sweep["points"] : sweep;
+    if (!points.is_array() || points.empty()) {
+      throw std::runtime_error(a->file + ": no points (expected a sweep.result object)");
+    }
+    json params{{"points", points}, {"method", a->method}};
+    if (a->degree > 0) params["degree"] = a->degree;
+    Client client(o->connect);
+    json report = client.call("calibration.fit", params, std::max(o->connect.timeout_s, 120.0));
+    if (!a->report.empty()) write_file(a->report, report.dump(2) + "\n");
+    if (!a->plot.empty()) {
+      std::string title = "coilctl calibrate " + a->file + ": " + a->method + " fit residuals";
+      write_file(a->plot, residual_svg(report.value("residuals", json::array()), title));
+    }
+    if (o->json) {
+      std::cout << report.dump(2) << '\n';
+      return;
+    }
+    print_calibration(report);
+    if (!a->report.empty()) std::cout << "wrote " << a->report << '\n';
+    if (!a->plot.empty()) std::cout << "wrote " << a->plot << '\n';
+  });
+}
+
+}  // namespace
+
+void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options) {
+  add_sweep(app, options);
+  add_calibrate(app, options);
+}
+
+}  // namespace coil::coilctl

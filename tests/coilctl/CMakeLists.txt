@@ -1,0 +1,7 @@
+# coilctl end to end: the real binary against a real coild (built-in simulated facility).
+add_test(NAME coilctl_cli
+  COMMAND /usr/bin/python3 -m unittest -v test_coilctl
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(coilctl_cli PROPERTIES
+  ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COILCTL=$<TARGET_FILE:coilctl>;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 300)

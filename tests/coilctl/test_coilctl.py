@@ -1,0 +1,134 @@
+"""coilctl end to end: starts coild (built-in simulated facility, free port, temporary cwd) and
+runs the real coilctl binary, checking output, --json and exit codes."""
+import json
+import os
+import socket
+import subprocess
+import tempfile
+import time
+import unittest
+
+COILD = os.environ.get("COILD", "coild")
+COILCTL = os.environ.get("COILCTL", "coilctl")
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class CoilctlTest(unittest.TestCase):
+    @classmethod
+    def setUpClass(cls):
+        cls.tmp = tempfile.TemporaryDirectory()
+        cls.port = free_port()
+        cls.log = open(os.path.join(cls.tmp.name, "coild.log"), "w")
+        cls.daemon = subprocess.Popen([COILD, "--listen", f"127.0.0.1:{cls.port}"],
+                                      cwd=cls.tmp.name, stdout=cls.log, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", cls.port), timeout=0.5).close()
+                return
+            except OSError:
+                time.sleep(0.1)
+        cls.tearDownClass()
+        raise RuntimeError("coild did not start listening")
+
+    @classmethod
+    def tearDownClass(cls):
+        cls.daemon.terminate()
+        try:
+            cls.daemon.wait(10)
+        except subprocess.TimeoutExpired:
+            cls.daemon.kill()
+            cls.daemon.wait()
+        cls.log.close()
+        cls.tmp.cleanup()
+
+    def ctl(self, *args, port=None, timeout=90):
+        cmd = [COILCTL, "--port", str(port or self.port), *args]
+        return subprocess.run(cmd, cwd=self.tmp.name, capture_output=True, text=True,
+                              timeout=timeout)
+
+    def ok(self, *args):
+        r = self.ctl(*args)
+        self.assertEqual(r.returncode, 0, f"coilctl {' '.join(args)}: {r.stdout}\n{r.stderr}")
+        return r
+
+    def test_status(self):
+        r = self.ok("status")
+        self.assertIn("state:", r.stdout)
+        self.assertIn("nT", r.stdout)
+        self.assertIn("dut", r.stdout)
+        s = json.loads(self.ok("status", "--json").stdout)
+        self.assertIn(s["state"], ["idle", "holding", "ramping"])
+        self.assertEqual(len(s["commanded_A"]), 3)
+
+    def test_field_set_wait_then_get(self):
+        target = [12000.0, -3000.0, 5000.0]
+        r = self.ok("field", "set", *map(str, target), "--wait", "--timeout", "60")
+        self.assertIn("settled:", r.stdout)
+        self.assertIn("yes", r.stdout)
+        got = json.loads(self.ok("--json", "field", "get").stdout)
+        self.assertTrue(got["settled"])
+        for want, have in zip(target, got["field_nT"]):
+            self.assertLess(abs(want - have), 50.0, got)
+        self.assertIn("nT", self.ok("field", "get").stdout)
+
+    def test_json_output_parses(self):
+        for args in (["describe"], ["faults"], ["field", "get"]):
+            json.loads(self.ok("--json", *args).stdout)
+        self.assertIn("U_inv", json.loads(self.ok("describe", "--json").stdout))
+
+    def test_raw(self):
+        r = self.ok("raw", '{"method": "field.get"}')
+        reply = json.loads(r.stdout)
+        self.assertEqual(reply["jsonrpc"], "2.0")
+        self.assertIn("target_nT", reply["result"])
+        r = self.ctl("raw", '{"method": "no.such"}')
+        self.assertEqual(r.returncode, 3)
+        self.assertIn("-32601", r.stderr)
+        self.assertEqual(self.ctl("raw", "not json").returncode, 1)
+
+    def test_read(self):
+        r = self.ok("read", "--samples", "5")
+        self.assertIn("EU mean", r.stdout)
+        j = json.loads(self.ok("--json", "read", "--name", "reference", "--samples", "5").stdout)
+        self.assertEqual(j["count"], 5)
+        self.assertEqual(len(j["field_nT"]), 3)
+
+    def test_log_start_stop(self):
+        r = self.ok("log", "start", "coilctl-test")
+        self.assertIn("coilctl-test", r.stdout)
+        time.sleep(0.3)
+        stop = json.loads(self.ok("--json", "log", "stop").stdout)
+        self.assertEqual(stop["file"], "coilctl-test.csv")
+        self.assertGreater(stop["rows"], 0)
+
+    def test_limit_error_exit_3(self):
+        r = self.ctl("field", "set", "1e9", "0", "0")
+        self.assertEqual(r.returncode, 3, r.stderr)
+        self.assertIn("-32004", r.stderr)
+        self.assertIn("limit", r.stderr)
+
+    def test_usage_error_exit_1_or_more(self):
+        r = self.ctl("field", "set", "1", "2")
+        self.assertNotEqual(r.returncode, 0)
+        self.assertIn("Exit codes", self.ctl("--help").stdout)
+
+    def test_nothing_listening_exit_2(self):
+        r = self.ctl("status", port=free_port(), timeout=30)
+        self.assertEqual(r.returncode, 2, r.stderr)
+
+    def test_watch_count(self):
+        r = self.ok("watch", "--count", "3")
+        self.assertEqual(len(r.stdout.strip().splitlines()), 3, r.stdout)
+        r = self.ok("--json", "watch", "--count", "3", "--topics", "status")
+        lines = [json.loads(l) for l in r.stdout.strip().splitlines()]
+        self.assertEqual([l["method"] for l in lines], ["status"] * 3)
+
+
+if __name__ == "__main__":
+    unittest.main()
