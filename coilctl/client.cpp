@@ -40,6 +40,14 @@ json RpcFailure::to_json() const {
   return j;
 }
 
+std::string first_magnetometer(Client& client) {
+  json s = client.call("facility.status");
+  for (const auto& d : s["devices"]) {
+    if (d.value("kind", "") == "magnetometer") return d.value("name", "");
+  }
+  throw std::runtime_error("coild has no magnetometer configured");
+}
+
 int exit_code_for(const RpcFailure& e) { return e.code == -32008 ? kExitTimeout : kExitRpc; }
 
 Client::Client(const ConnectOptions& options)

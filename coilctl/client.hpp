@@ -94,6 +94,10 @@ class Client {
   std::int64_t next_id_ = 1;
 };
 
+/// The name of the first magnetometer `facility.status` lists, the default for commands whose
+/// magnetometer is optional.
+std::string first_magnetometer(Client& client);
+
 /// Exit code for an RPC error: kExitTimeout for -32008, else kExitRpc.
 int exit_code_for(const RpcFailure& e);
 

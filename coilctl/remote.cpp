@@ -138,15 +138,6 @@ void print_notification(const json& n) {
   }
 }
 
-// The first magnetometer facility.status lists, for commands whose --name is optional.
-std::string first_magnetometer(Client& client) {
-  json s = client.call("facility.status");
-  for (const auto& d : s["devices"]) {
-    if (d.value("kind", "") == "magnetometer") return d.value("name", "");
-  }
-  throw std::runtime_error("coild has no magnetometer configured");
-}
-
 json vec_json(const std::array<double, 3>& v) { return json::array({v[0], v[1], v[2]}); }
 
 // Runs one command: connect, call, print the result as a table or, with --json, verbatim.

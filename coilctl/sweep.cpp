@@ -10,6 +10,7 @@
 #include <fstream>
 #include <iostream>
 #include <memory>
+#include <numbers>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -28,7 +29,7 @@ volatile std::sig_atomic_t g_interrupted = 0;
 
 void on_sigint(int) { g_interrupted = 1; }
 
-constexpr double kRadToArcsec = 180.0 / M_PI * 3600.0;
+constexpr double kRadToArcsec = 180.0 / std::numbers::pi * 3600.0;
 // Progress notifications may be dropped for a slow reader; poll sweep.status when they pause.
 constexpr auto kPollAfter = std::chrono::seconds(5);
 
@@ -128,8 +129,8 @@ struct SweepArgs {
   int fibonacci = 0;
   int gauss_legendre = 0;
   std::string points_file;
-  double settle_s = 1.0;
-  int samples = 100;
+  double settle_s = 0.0;
+  int samples = 10;
   std::string magnetometer;
   int zero_every = 0;
   std::string out;
@@ -156,14 +157,6 @@ json directions_json(const SweepArgs& a) {
     }
   }
   return {{"kind", "list"}, {"points", points}};
-}
-
-std::string first_magnetometer(Client& client) {
-  json s = client.call("facility.status");
-  for (const auto& d : s["devices"]) {
-    if (d.value("kind", "") == "magnetometer") return d.value("name", "");
-  }
-  throw std::runtime_error("coild has no magnetometer configured");
 }
 
 // Follows a running sweep until it ends (or the user detaches); writes the result when done.
@@ -217,8 +210,7 @@ void follow(Client& client, const json& sweep_id, const SweepArgs& a, bool quiet
       throw RpcFailure(e.value("code", 0), "sweep failed: " + e.value("message", ""),
                        e.value("data", json(nullptr)));
     }
-    throw RpcFailure(0, "sweep failed: " + (e.is_null() ? std::string("no reason given") : e.dump()),
-                     nullptr);
+    throw RpcFailure(0, "sweep failed: " + (e.is_string() ? e.get<std::string>() : e.dump()), nullptr);
   }
   throw std::runtime_error("sweep " + sweep_id.dump() + " was cancelled");
 }
@@ -329,7 +321,7 @@ std::string fmt(double v, const char* format = "%g") {
 
 /// Residual per channel vs point index: one polyline with markers per channel, gridlines, ticks,
 /// axis labels and a legend.
-std::string residual_svg(const json& residuals, const std::string& title) {
+std::string residual_svg(const json& residuals, const std::string& title, const std::string& unit) {
   constexpr double kW = 960, kH = 540, kLeft = 80, kRight = 140, kTop = 50, kBottom = 60;
   const char* colors[] = {"#d62728", "#2ca02c", "#1f77b4"};
   std::size_t channels = 0;
@@ -383,7 +375,7 @@ std::string residual_svg(const json& residuals, const std::string& title) {
       << "<text x=\"" << kLeft + pw / 2 << "\" y=\"" << kH - 15
       << "\" text-anchor=\"middle\">point index</text>\n"
       << "<text transform=\"translate(22," << kTop + ph / 2
-      << ") rotate(-90)\" text-anchor=\"middle\">residual (nT)</text>\n";
+      << ") rotate(-90)\" text-anchor=\"middle\">residual (" << unit << ")</text>\n";
   const char* names3[] = {"x", "y", "z"};
   for (std::size_t c = 0; c < channels; ++c) {
     svg << "<g stroke=\"" << colors[c] << "\" fill=\"" << colors[c] << "\">\n<polyline fill=\"none\" "
@@ -427,20 +419,40 @@ std::string join(const json& v, double scale, double offset, const char* format)
 // nT; everything else the daemon reports follows, printed generically.
 void print_calibration(const json& report) {
   json rest = report;
-  auto take = [&](const char* key) {
-    json v = rest.contains(key) ? rest[key] : json(nullptr);
-    rest.erase(key);
-    return v;
+  auto take = [&](std::initializer_list<const char*> keys) -> std::pair<json, std::string> {
+    for (const char* key : keys) {
+      if (!rest.contains(key)) continue;
+      json v = rest[key];
+      rest.erase(key);
+      return {v, unit_of(key)};
+    }
+    return {nullptr, ""};
   };
   print_field(std::cout, "method", report.value("method", "?"));
-  if (json v = take("p"); !v.is_null()) print_field(std::cout, "scales p", join(v, 1e6, 1.0, "%+.3f") + " ppm from 1");
-  if (json v = take("offsets"); !v.is_null()) print_field(std::cout, "offsets", join(v, 1, 0, "%+.4f") + " nT");
-  if (json v = take("gamma"); !v.is_null()) print_field(std::cout, "gamma", join(v, kRadToArcsec, 0, "%+.3f") + " arcsec");
-  if (json v = take("xi"); !v.is_null()) print_field(std::cout, "xi", join(v, kRadToArcsec, 0, "%+.3f") + " arcsec");
-  if (json v = take("psi_arcsec"); !v.is_null()) print_field(std::cout, "psi", join(v, 1, 0, "%.3f") + " arcsec");
-  if (json v = take("residual_rms_nT"); !v.is_null()) print_field(std::cout, "residual RMS", join(v, 1, 0, "%.4f") + " nT");
-  if (json v = take("residuals"); v.is_array()) print_field(std::cout, "residuals", std::to_string(v.size()) + " points");
   rest.erase("method");
+  if (auto [v, u] = take({"p"}); !v.is_null()) {
+    print_field(std::cout, "scales p", join(v, 1e6, 1.0, "%+.3f") + " ppm from 1");
+  }
+  if (auto [v, u] = take({"offsets_nT", "offsets_EU", "offsets"}); !v.is_null()) {
+    print_field(std::cout, "offsets", join(v, 1, 0, "%+.4f") + " " + (u.empty() ? "nT" : u));
+  }
+  for (const char* angle : {"gamma", "xi"}) {
+    if (auto [v, u] = take({angle}); !v.is_null()) {
+      print_field(std::cout, angle, join(v, kRadToArcsec, 0, "%+.3f") + " arcsec");
+    }
+  }
+  if (auto [v, u] = take({"psi_arcsec"}); !v.is_null()) {
+    print_field(std::cout, "psi", join(v, 1, 0, "%.3f") + " arcsec");
+  }
+  for (const char* rms : {"residual_rms_nT", "residual_rms_EU", "scalar_residual_rms_nT"}) {
+    if (auto [v, u] = take({rms}); !v.is_null()) {
+      print_field(std::cout, std::string(rms).rfind("scalar", 0) == 0 ? "|B| residual RMS" : "residual RMS",
+                  join(v, 1, 0, "%.4f") + " " + u);
+    }
+  }
+  if (auto [v, u] = take({"residuals"}); v.is_array()) {
+    print_field(std::cout, "residuals", std::to_string(v.size()) + " points");
+  }
   if (!rest.empty()) {
     std::cout << '\n';
     print_generic(std::cout, rest, 0, 12);
@@ -480,7 +492,10 @@ void add_calibrate(CLI::App& app, const Options& o) {
     if (!a->report.empty()) write_file(a->report, report.dump(2) + "\n");
     if (!a->plot.empty()) {
       std::string title = "coilctl calibrate " + a->file + ": " + a->method + " fit residuals";
-      write_file(a->plot, residual_svg(report.value("residuals", json::array()), title));
+      // Vector and thin-shell residuals are in the sensor's output units; scalar ones in nT.
+      std::string unit =
+          a->method != "scalar" && report.contains("residual_rms_EU") ? "EU" : "nT";
+      write_file(a->plot, residual_svg(report.value("residuals", json::array()), title, unit));
     }
     if (o->json) {
       std::cout << report.dump(2) << '\n';

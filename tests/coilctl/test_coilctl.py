@@ -1,12 +1,16 @@
 """coilctl end to end: starts coild (built-in simulated facility, free port, temporary cwd) and
 runs the real coilctl binary, checking output, --json and exit codes."""
 import json
+import math
 import os
+import shutil
 import socket
 import subprocess
 import tempfile
+import threading
 import time
 import unittest
+import xml.dom.minidom
 
 COILD = os.environ.get("COILD", "coild")
 COILCTL = os.environ.get("COILCTL", "coilctl")
@@ -128,6 +132,67 @@ class CoilctlTest(unittest.TestCase):
         r = self.ok("--json", "watch", "--count", "3", "--topics", "status")
         lines = [json.loads(l) for l in r.stdout.strip().splitlines()]
         self.assertEqual([l["method"] for l in lines], ["status"] * 3)
+
+
+class FakeFitServer(threading.Thread):
+    """A stand-in for coild that greets and answers calibration.fit with a canned report, so that
+    `coilctl calibrate` is tested without a sweep in the daemon."""
+
+    def __init__(self):
+        super().__init__(daemon=True)
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(1)
+        self.port = self.sock.getsockname()[1]
+        self.request = None
+
+    def run(self):
+        conn, _ = self.sock.accept()
+        with conn, conn.makefile("rwb") as f:
+            f.write(b'{"jsonrpc":"2.0","method":"hello","params":{"api_version":1}}\n')
+            f.flush()
+            line = f.readline()
+            self.request = json.loads(line)
+            residuals = [[i, 0.1 * math.sin(i), -0.05 * math.cos(i), 0.02 * (i % 5 - 2)]
+                         for i in range(40)]
+            report = {"method": "vector", "residual_rms_nT": [0.07, 0.035, 0.028],
+                      "offsets": [12.5, -3.25, 8.0], "p": [1.0000123, 0.9999871, 1.0000005],
+                      "gamma": [1e-5, -2e-5], "xi": [3e-6, 4e-6, -5e-6], "psi_arcsec": 4.2,
+                      "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "conventions": {},
+                      "residuals": residuals}
+            reply = {"jsonrpc": "2.0", "id": self.request["id"], "result": report}
+            f.write((json.dumps(reply) + "\n").encode())
+            f.flush()
+
+
+class CalibrateTest(unittest.TestCase):
+    def test_calibrate_report_and_svg(self):
+        with tempfile.TemporaryDirectory() as tmp:
+            sweep = os.path.join(tmp, "sweep-1.json")
+            with open(sweep, "w") as f:
+                json.dump({"sweep_id": 1, "state": "done", "points": [{"index": 0}]}, f)
+            server = FakeFitServer()
+            server.start()
+            report, plot = os.path.join(tmp, "report.json"), os.path.join(tmp, "residuals.svg")
+            r = subprocess.run([COILCTL, "--port", str(server.port), "calibrate", sweep,
+                                "--method", "vector", "--report", report, "--plot", plot],
+                               capture_output=True, text=True, timeout=30)
+            server.join(10)
+            self.assertEqual(r.returncode, 0, r.stderr)
+            self.assertEqual(server.request["method"], "calibration.fit")
+            self.assertEqual(server.request["params"]["points"], [{"index": 0}])
+            self.assertIn("+12.300", r.stdout)
+            self.assertIn("ppm", r.stdout)
+            self.assertIn("arcsec", r.stdout)
+            self.assertEqual(json.load(open(report))["method"], "vector")
+            doc = xml.dom.minidom.parse(plot)
+            self.assertEqual(len(doc.getElementsByTagName("polyline")), 3)
+            texts = " ".join(t.firstChild.data for t in doc.getElementsByTagName("text"))
+            self.assertIn("point index", texts)
+            self.assertIn("residual (nT)", texts)
+            if shutil.which("rsvg-convert"):  # renders, not just parses
+                subprocess.run(["rsvg-convert", "-o", os.path.join(tmp, "r.png"), plot],
+                               check=True, timeout=30)
 
 
 if __name__ == "__main__":
