@@ -2,8 +2,9 @@
 //
 //   coil-sim --config FILE [--backdoor HOST:PORT] [--verbose]
 //
-// Every modbus-tcp / modbus-rtu / scpi-tcp current source and every stream-tcp / scpi-tcp
-// magnetometer of FILE is served at its own endpoint, with the physics of FILE's `simulation`.
+// Every modbus-tcp / modbus-rtu / scpi-tcp / scpi-serial current source and every stream-tcp /
+// stream-serial / scpi-tcp / scpi-serial magnetometer of FILE is served at its own endpoint or
+// serial device (e.g. one end of a socat pty pair), with the physics of FILE's `simulation`.
 // stdout gets one "serving ..." line per endpoint and then "ready"; logs go to stderr.
 // Runs until SIGINT or SIGTERM (exit 0); a bad config exits 78, an endpoint that cannot be
 // opened 69, a usage error 64.

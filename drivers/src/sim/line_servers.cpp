@@ -1,6 +1,6 @@
 // coil-sim's line-oriented TCP servers: a Kepco-like SCPI source and a magnetometer stream.
 #include <poll.h>
-#include <sys/socket.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <array>
@@ -76,14 +76,19 @@ class LineServer : public Server {
   std::uint16_t port() const override { return port_; }
 
  protected:
-  LineServer(std::string name, const Link& link, std::string terminator, const char* kind)
+  /// TCP: listens on the endpoint. Serial: opens the device (e.g. one end of a socat pty pair)
+  /// with the line's settings and serves whoever is on the other end.
+  LineServer(std::string name, const Link& link, std::string terminator)
       : name_(std::move(name)), terminator_(terminator.empty() ? "\n" : std::move(terminator)) {
-    const auto* tcp = std::get_if<TcpEndpoint>(&link);
-    if (tcp == nullptr)
-      throw std::invalid_argument(name_ + ": " + kind + " is served over TCP only");
-    host_ = tcp->host.empty() ? "127.0.0.1" : tcp->host;
-    listen_ = net::listen_tcp(host_, tcp->port);
-    port_ = net::local_port(listen_.get());
+    if (const auto* tcp = std::get_if<TcpEndpoint>(&link)) {
+      host_ = tcp->host.empty() ? "127.0.0.1" : tcp->host;
+      listen_ = net::listen_tcp(host_, tcp->port);
+      port_ = net::local_port(listen_.get());
+    } else {
+      const auto& line = std::get<SerialLine>(link);
+      serial_.push_back({net::open_serial(line), {}});
+      device_ = line.device;
+    }
   }
 
   void start() {
@@ -91,7 +96,10 @@ class LineServer : public Server {
   }
 
   const std::string& name() const { return name_; }
-  std::string endpoint() const { return host_ + ":" + std::to_string(port_); }
+  std::string endpoint() const {
+    return device_.empty() ? host_ + ":" + std::to_string(port_) : device_;
+  }
+  bool serial() const { return !device_.empty(); }
 
   virtual InjectedFaults faults() const = 0;
   /// The reply to one received line (without terminator), or nothing.
@@ -108,6 +116,10 @@ class LineServer : public Server {
   };
 
   void run() {
+    if (serial()) {
+      run_serial();
+      return;
+    }
     const auto period = stream_period_s();
     auto next_tick = SteadyTime::now();
     while (!thread_.stopping()) {
@@ -169,10 +181,35 @@ class LineServer : public Server {
     clients_.clear();
   }
 
+  /// The serial device is never "closed" by its peer: a disconnected instrument just stays
+  /// silent, and a pty whose other end is not open yet is waited on.
+  void run_serial() {
+    const auto period = stream_period_s();
+    auto next_tick = SteadyTime::now();
+    Client& c = serial_.front();
+    while (!thread_.stopping()) {
+      std::array<pollfd, 2> fds{{{thread_.wake_fd(), POLLIN, 0}, {c.fd.get(), POLLIN, 0}}};
+      ::poll(fds.data(), fds.size(), 20);
+      if (thread_.stopping()) break;
+      if ((fds[1].revents & (POLLIN | POLLHUP | POLLERR)) && !receive(c)) thread_.sleep_s(0.02);
+      if (period && SteadyTime::now() >= next_tick) {
+        const InjectedFaults f = faults();
+        if (!f.disconnected && f.stall_s <= 0.0) {
+          (void)net::send_all(c.fd.get(), stream_line() + terminator_, 50, false);
+        }
+        next_tick += std::chrono::duration_cast<SteadyTime::duration>(
+            std::chrono::duration<double>(*period));
+        if (next_tick < SteadyTime::now()) next_tick = SteadyTime::now();
+      }
+    }
+  }
+
   /// Reads what a client sent and answers every complete line; false when it has gone.
   bool receive(Client& c) {
     char buf[1024];
-    const ssize_t n = ::recv(c.fd.get(), buf, sizeof buf, MSG_DONTWAIT);
+    // read(), not recv(): the client may be a serial device. poll() said there is data, so a
+    // blocking socket does not block here.
+    const ssize_t n = ::read(c.fd.get(), buf, sizeof buf);
     if (n == 0) return false;
     if (n < 0) return errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR;
     c.buffer.append(buf, static_cast<std::size_t>(n));
@@ -182,10 +219,11 @@ class LineServer : public Server {
       const std::string line(trim(std::string_view(c.buffer).substr(0, pos)));
       c.buffer.erase(0, pos + 1);
       if (line.empty()) continue;
-      const double stall_s = faults().stall_s;  // now, not when the poll started
-      if (stall_s > 0.0 && !thread_.sleep_s(stall_s)) return false;
+      const InjectedFaults f = faults();  // now, not when the poll started
+      if (f.disconnected) continue;       // (serial) a dead instrument answers nothing
+      if (f.stall_s > 0.0 && !thread_.sleep_s(f.stall_s)) return false;
       if (auto reply = on_line(line)) {
-        if (!net::send_all(c.fd.get(), *reply + terminator_)) return false;
+        if (!net::send_all(c.fd.get(), *reply + terminator_, 500, !serial())) return false;
       }
     }
     if (c.buffer.size() > kMaxLineBytes) c.buffer.clear();  // garbage without a terminator
@@ -198,6 +236,8 @@ class LineServer : public Server {
   std::uint16_t port_ = 0;
   net::Fd listen_;
   std::vector<Client> clients_;
+  std::string device_;           // serial: the device path
+  std::vector<Client> serial_;   // serial: the one "client", the device itself
   net::ServerThread thread_;
 };
 
@@ -207,7 +247,7 @@ class ScpiServer final : public LineServer {
  public:
   ScpiServer(const std::string& name, const ScpiSettings& settings, int axis,
              SimulatedFacility& facility)
-      : LineServer(name, settings.link, settings.terminator, "scpi"),
+      : LineServer(name, settings.link, settings.terminator),
         commands_(settings.commands),
         axis_(axis),
         facility_(facility) {
@@ -223,7 +263,8 @@ class ScpiServer final : public LineServer {
   ~ScpiServer() override { stop(); }
 
   std::string describe() const override {
-    return name() + ": scpi-tcp on " + endpoint() + " (axis " + std::to_string(axis_) + ")";
+    return name() + (serial() ? ": scpi-serial on " : ": scpi-tcp on ") + endpoint() + " (axis " +
+           std::to_string(axis_) + ")";
   }
 
  private:
@@ -344,7 +385,7 @@ class StreamServer final : public LineServer {
  public:
   StreamServer(const std::string& name, const LineMagnetometerSettings& settings,
                const std::string& sensor, SimulatedFacility& facility)
-      : LineServer(name, settings.link, settings.terminator, "a magnetometer stream"),
+      : LineServer(name, settings.link, settings.terminator),
         settings_(settings),
         sensor_(sensor),
         facility_(facility) {
@@ -361,7 +402,8 @@ class StreamServer final : public LineServer {
   ~StreamServer() override { stop(); }
 
   std::string describe() const override {
-    return name() + ": " + (settings_.query.empty() ? "stream-tcp" : "scpi-tcp") +
+    const char* kind = settings_.query.empty() ? "stream" : "scpi";
+    return name() + ": " + kind + (serial() ? "-serial" : "-tcp") +
            " magnetometer on " + endpoint() + " (simulated sensor " + sensor_ + ", " +
            format("%g", facility_.magnetometer_settings(sensor_).rate_hz) + " Hz)";
   }

@@ -9,6 +9,7 @@
 #include <poll.h>
 #include <sys/eventfd.h>
 #include <sys/socket.h>
+#include <termios.h>
 #include <unistd.h>
 
 #include <cerrno>
@@ -87,9 +88,55 @@ Fd accept_client(int listen_fd) {
   return fd;
 }
 
-bool send_all(int fd, std::string_view data, int timeout_ms) {
+namespace {
+
+speed_t to_speed(unsigned baud) {
+  switch (baud) {
+    case 1200: return B1200;
+    case 2400: return B2400;
+    case 4800: return B4800;
+    case 9600: return B9600;
+    case 19200: return B19200;
+    case 38400: return B38400;
+    case 57600: return B57600;
+    case 115200: return B115200;
+    case 230400: return B230400;
+    case 460800: return B460800;
+    case 921600: return B921600;
+    default: return B0;
+  }
+}
+
+}  // namespace
+
+Fd open_serial(const SerialLine& line) {
+  Fd fd(::open(line.device.c_str(), O_RDWR | O_NOCTTY | O_NONBLOCK | O_CLOEXEC));
+  if (!fd.valid())
+    throw std::runtime_error("open " + line.device + ": " + std::strerror(errno));
+  termios tio{};
+  if (::tcgetattr(fd.get(), &tio) != 0)
+    throw std::runtime_error(line.device + " is not a serial device: " + std::strerror(errno));
+  ::cfmakeraw(&tio);
+  const speed_t speed = to_speed(line.baud);
+  if (speed == B0) throw std::runtime_error(line.device + ": unsupported baud " + std::to_string(line.baud));
+  ::cfsetispeed(&tio, speed);
+  ::cfsetospeed(&tio, speed);
+  tio.c_cflag &= ~static_cast<tcflag_t>(CSIZE | PARENB | PARODD | CSTOPB);
+  tio.c_cflag |= CLOCAL | CREAD;
+  tio.c_cflag |= line.data_bits == 5 ? CS5 : line.data_bits == 6 ? CS6 : line.data_bits == 7 ? CS7 : CS8;
+  if (line.parity == 'E' || line.parity == 'O') tio.c_cflag |= PARENB;
+  if (line.parity == 'O') tio.c_cflag |= PARODD;
+  if (line.stop_bits == 2) tio.c_cflag |= CSTOPB;
+  if (::tcsetattr(fd.get(), TCSANOW, &tio) != 0)
+    throw std::runtime_error(line.device + ": " + std::strerror(errno));
+  return fd;
+}
+
+bool send_all(int fd, std::string_view data, int timeout_ms, bool socket) {
   while (!data.empty()) {
-    const ssize_t n = ::send(fd, data.data(), data.size(), MSG_NOSIGNAL | MSG_DONTWAIT);
+    // MSG_NOSIGNAL: a client that went away must not SIGPIPE the whole simulator.
+    const ssize_t n = socket ? ::send(fd, data.data(), data.size(), MSG_NOSIGNAL | MSG_DONTWAIT)
+                             : ::write(fd, data.data(), data.size());
     if (n > 0) {
       data.remove_prefix(static_cast<std::size_t>(n));
       continue;

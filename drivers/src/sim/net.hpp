@@ -8,6 +8,8 @@
 #include <thread>
 #include <utility>
 
+#include "coil/drivers/settings.hpp"
+
 namespace coil::drivers::sim::net {
 
 /// An owned file descriptor, closed on destruction.
@@ -65,7 +67,11 @@ Fd listen_tcp(const std::string& host, std::uint16_t port);
 std::uint16_t local_port(int fd);
 /// Accepts one pending connection (non-blocking listener); an invalid Fd if none.
 Fd accept_client(int listen_fd);
+/// Opens a serial device raw (non-blocking) with the line's baud, parity and bits. Throws
+/// std::runtime_error.
+Fd open_serial(const SerialLine& line);
 /// Writes all of `data`, waiting at most `timeout_ms` for room; false on error or timeout.
-bool send_all(int fd, std::string_view data, int timeout_ms = 500);
+/// `socket` false: `fd` is a serial device (write(), not send()).
+bool send_all(int fd, std::string_view data, int timeout_ms = 500, bool socket = true);
 
 }  // namespace coil::drivers::sim::net

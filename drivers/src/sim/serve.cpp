@@ -16,7 +16,7 @@ ServedFacility serve(const std::vector<CurrentSourceConfig>& sources,
     if (const auto* m = std::get_if<ModbusSettings>(&c.settings); modbus && m) {
       out.servers.push_back(make_modbus_server(c.name, *m, c.axes, facility));
     } else if (const auto* s = std::get_if<ScpiSettings>(&c.settings);
-               c.driver == "scpi-tcp" && s) {
+               (c.driver == "scpi-tcp" || c.driver == "scpi-serial") && s) {
       if (c.axes.size() != 1)
         throw std::invalid_argument(c.name + ": an SCPI source drives exactly one axis");
       out.servers.push_back(make_scpi_server(c.name, *s, c.axes.front(), facility));
@@ -31,7 +31,7 @@ ServedFacility serve(const std::vector<CurrentSourceConfig>& sources,
       sensor = s->model;
     out.magnetometer_sensors[m.name] = sensor;
     const auto* line = std::get_if<LineMagnetometerSettings>(&m.settings);
-    if (!line || (m.driver != "stream-tcp" && m.driver != "scpi-tcp")) {
+    if (!line || m.driver == "simulated") {
       out.skipped.push_back(m.name + ": driver " + m.driver + " is not served by coil-sim");
     } else if (!facility.has_magnetometer(sensor)) {
       out.skipped.push_back(m.name + ": no simulation.magnetometers entry named " + sensor);

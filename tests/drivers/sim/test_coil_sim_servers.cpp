@@ -280,6 +280,25 @@ TEST(CoilSimScpi, KepcoLikeCommandsThroughTheRealDriver) {
   EXPECT_TRUE(eventually([&] { return driver->read_channel(0).ok(); }));
 }
 
+TEST(CoilSimScpi, SerialInstrumentOverAPtyPair) {
+  coil::drivers::test::SocatPtyPair pty;
+  auto facility = realtime_facility();
+  ScpiSettings s = scpi_settings(0);
+  s.link = SerialLine{pty.a(), 19200, 'N', 8, 1};
+  auto server = make_scpi_server("bop-serial", s, 1, *facility);
+  EXPECT_NE(server->describe().find("scpi-serial on " + pty.a()), std::string::npos);
+  s.link = SerialLine{pty.b(), 19200, 'N', 8, 1};
+  auto driver = make_current_source({"bop-serial", "scpi-serial", {1}, s}, nullptr);
+  ASSERT_TRUE(driver->connect());
+  ASSERT_TRUE(driver->set_current(0, -1.125));
+  EXPECT_DOUBLE_EQ(facility->source_state(1).setpoint_A, -1.125);
+  EXPECT_NEAR(driver->read_channel(0).value().setpoint_A, -1.125, 1e-9);
+  facility->set_source_faults(1, InjectedFaults{.disconnected = true});
+  auto silent = driver->read_channel(0);
+  ASSERT_FALSE(silent);
+  EXPECT_EQ(silent.error().code, Errc::timeout);
+}
+
 // ---- Magnetometer line stream -----------------------------------------------------------------
 
 LineMagnetometerSettings stream_settings(std::uint16_t port) {
@@ -328,6 +347,25 @@ TEST(CoilSimStream, LinesFollowTheSensorModelThroughTheRealDriver) {
     return s && s.value().quality == SampleQuality::valid;
   }));
   EXPECT_GE(driver->stats().reconnects, 1u);
+}
+
+TEST(CoilSimStream, SerialStreamOverAPtyPair) {
+  coil::drivers::test::SocatPtyPair pty;
+  auto facility = realtime_facility();
+  LineMagnetometerSettings s = stream_settings(0);
+  s.link = SerialLine{pty.a(), 115200, 'N', 8, 1};
+  auto server = make_stream_server("fgm-serial", s, "fgm", *facility);
+  EXPECT_NE(server->describe().find("stream-serial magnetometer on " + pty.a()), std::string::npos);
+  s.link = SerialLine{pty.b(), 115200, 'N', 8, 1};
+  auto driver = make_magnetometer({"fgm-serial", "stream-serial", s}, nullptr);
+  ASSERT_TRUE(driver->connect());
+  const Vec3 expected =
+      facility->magnetometer_output_for_field("fgm", facility->field_at_centre_noise_free());
+  auto sample = driver->read_sample(500ms);
+  ASSERT_TRUE(sample) << sample.error().message;
+  EXPECT_EQ(sample.value().quality, SampleQuality::valid);
+  for (std::size_t i = 0; i < 3; ++i)
+    EXPECT_NEAR(sample.value().eu[i], expected[static_cast<int>(i)], 2e-6);
 }
 
 TEST(CoilSimStream, ScpiQueryModeAnswersIdentifyAndQuery) {

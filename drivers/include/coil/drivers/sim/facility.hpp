@@ -10,6 +10,7 @@
 #include <random>
 #include <span>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "coil/drivers/sim/clock.hpp"
@@ -57,8 +58,9 @@ enum class SetpointOutcome {
 /// one device is reproducible regardless of how other devices interleave.
 ///
 /// Faults are stored here (the backdoor); the facility itself applies only readback_frozen
-/// (set-points are ignored), status_bits (reported) and overload (flagged). The drivers and
-/// protocol servers act out disconnected / stall / modbus_exception as a real device would.
+/// (set-point and output changes are acknowledged but ignored, so readbacks keep the old
+/// values), status_bits (reported) and overload (flagged). The drivers and protocol servers act
+/// out disconnected / stall / modbus_exception as a real device would.
 ///
 /// \note Thread-safe: every member may be called from any thread (one internal mutex).
 class SimulatedFacility {

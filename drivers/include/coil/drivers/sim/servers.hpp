@@ -50,20 +50,21 @@ std::unique_ptr<Server> make_modbus_server(const std::string& name, const Modbus
                                            const std::vector<int>& axes,
                                            SimulatedFacility& facility);
 
-/// A Kepco BOP-like SCPI instrument over TCP (settings.link a TcpEndpoint), one channel driving
-/// coil `axis`, understanding the configured ScpiCommands (`{A}` templates included, case-
+/// A Kepco BOP-like SCPI instrument over TCP (settings.link a TcpEndpoint) or on a serial
+/// device (a SerialLine, e.g. one end of a socat pty pair), one channel driving coil `axis`, understanding the configured ScpiCommands (`{A}` templates included, case-
 /// insensitive), plus *RST and *CLS. Errors go to the queue SYST:ERR? reads:
 /// -113 "Undefined header", -104 "Data type error", -222 "Data out of range", and -300
-/// "Device-specific error" for every write while a modbus_exception fault is injected.
-/// Throws std::invalid_argument for a serial link.
+/// "Device-specific error" for every write while a modbus_exception fault is injected. Several
+/// units in one line (`FUNC:MODE CURR;:VOLT 20`) are executed in turn; `VOLT x` is accepted.
+/// On a serial device a disconnected fault makes the instrument silent.
 std::unique_ptr<Server> make_scpi_server(const std::string& name, const ScpiSettings& settings,
                                          int axis, SimulatedFacility& facility);
 
-/// A line-stream magnetometer over TCP serving simulated sensor `sensor`: with settings.query
+/// A line-stream magnetometer over TCP or on a serial device serving simulated sensor `sensor`: with settings.query
 /// empty it streams "x,y,z[,temp]" lines (configured separator, columns, column count and
 /// scales; unmapped columns 0) at the sensor's rate_hz to every client; otherwise it answers
 /// settings.identify and settings.query (SCPI query mode). An injected overload rails every
-/// axis at ±2·range_nT. Throws std::invalid_argument for a serial link or an unknown sensor.
+/// axis at ±2·range_nT. Throws std::invalid_argument for an unknown sensor.
 std::unique_ptr<Server> make_stream_server(const std::string& name,
                                            const LineMagnetometerSettings& settings,
                                            const std::string& sensor, SimulatedFacility& facility);
@@ -92,9 +93,9 @@ struct ServedFacility {
   std::map<std::string, std::string> magnetometer_sensors;
 };
 
-/// A server for every modbus-tcp, modbus-rtu and scpi-tcp current source and every stream-tcp
-/// and scpi-tcp magnetometer (served from the simulation magnetometer of the same name) at the
-/// entry's own endpoint. Throws std::runtime_error if an endpoint cannot be bound or opened.
+/// A server for every modbus-tcp, modbus-rtu, scpi-tcp and scpi-serial current source and every
+/// stream-tcp, stream-serial, scpi-tcp and scpi-serial magnetometer (served from the simulation
+/// magnetometer of the same name) at the entry's own endpoint or serial device. Throws std::runtime_error if an endpoint cannot be bound or opened.
 ServedFacility serve(const std::vector<CurrentSourceConfig>& sources,
                      const std::vector<MagnetometerConfig>& magnetometers,
                      SimulatedFacility& facility);
