@@ -156,7 +156,8 @@ json Client::await_reply(const json& id, double timeout_s) {
       continue;
     }
     // A framing error (oversized line, ...) is answered with id null: it is ours, we sent it.
-    if (msg.value("id", json(nullptr)) == id || msg.value("id", json(nullptr)).is_null()) return msg;
+    if (msg.value("id", json(nullptr)) == id || msg.value("id", json(nullptr)).is_null())
+      return msg;
   }
 }
 

@@ -1,27 +1,26 @@
 // A blocking JSON-RPC 2.0 client for coild: one TCP connection, one line per message.
 #pragma once
 
-#include <chrono>
-#include <cstdint>
-#include <deque>
-#include <optional>
-#include <stdexcept>
-#include <string>
-
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/streambuf.hpp>
+#include <chrono>
+#include <cstdint>
+#include <deque>
 #include <nlohmann/json.hpp>
+#include <optional>
+#include <stdexcept>
+#include <string>
 
 namespace coil::coilctl {
 
 /// The documented exit codes of coilctl (also in `coilctl --help` and daemon/API.md).
 enum ExitCode : int {
-  kExitOk = 0,           ///< Success.
-  kExitLocal = 1,        ///< Usage or local error (bad arguments, unreadable file, ...).
-  kExitConnect = 2,      ///< Cannot connect to coild (or the connection was lost).
-  kExitRpc = 3,          ///< coild answered with a JSON-RPC error.
-  kExitTimeout = 4,      ///< No answer in time, or coild answered -32008 timeout.
+  kExitOk = 0,       ///< Success.
+  kExitLocal = 1,    ///< Usage or local error (bad arguments, unreadable file, ...).
+  kExitConnect = 2,  ///< Cannot connect to coild (or the connection was lost).
+  kExitRpc = 3,      ///< coild answered with a JSON-RPC error.
+  kExitTimeout = 4,  ///< No answer in time, or coild answered -32008 timeout.
 };
 
 /// The connection could not be made or was lost.
@@ -51,7 +50,7 @@ struct RpcFailure : std::runtime_error {
 struct ConnectOptions {
   std::string host = "127.0.0.1";
   std::uint16_t port = 7700;
-  std::string token;   ///< Sent with `auth` right after `hello` when not empty.
+  std::string token;        ///< Sent with `auth` right after `hello` when not empty.
   double timeout_s = 10.0;  ///< Connect timeout and the default per-request reply timeout.
 };
 

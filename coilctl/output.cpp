@@ -56,9 +56,10 @@ std::string num(const json& value, const char* format) {
 
 std::string unit_of(std::string_view key) {
   static constexpr std::pair<std::string_view, std::string_view> kSuffixes[] = {
-      {"_nT", "nT"},   {"_A", "A"},   {"_arcsec", "arcsec"}, {"_ppm", "ppm"}, {"_s", "s"},
-      {"_C", "°C"},    {"_V", "V"},   {"_H", "H"},           {"_ohm", "Ω"},   {"_deg", "°"},
-      {"_rad", "rad"}, {"_EU", "EU"}, {"_us", "µs"}, {"_A_per_s", "A/s"},   {"_nT_per_A", "nT/A"}};
+      {"_nT", "nT"}, {"_A", "A"},         {"_arcsec", "arcsec"}, {"_ppm", "ppm"},
+      {"_s", "s"},   {"_C", "°C"},        {"_V", "V"},           {"_H", "H"},
+      {"_ohm", "Ω"}, {"_deg", "°"},       {"_rad", "rad"},       {"_EU", "EU"},
+      {"_us", "µs"}, {"_A_per_s", "A/s"}, {"_nT_per_A", "nT/A"}};
   std::string_view best;
   std::size_t best_len = 0;
   for (const auto& [suffix, unit] : kSuffixes) {

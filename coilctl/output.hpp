@@ -1,11 +1,10 @@
 // Human-readable output of coilctl: numbers with units, aligned vector tables, generic JSON.
 #pragma once
 
+#include <nlohmann/json.hpp>
 #include <ostream>
 #include <string>
 #include <string_view>
-
-#include <nlohmann/json.hpp>
 
 #include "client.hpp"
 

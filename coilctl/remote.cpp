@@ -53,9 +53,9 @@ void print_status(const json& s) {
   print_field(std::cout, "settled", s.value("settled", false) ? "yes" : "no");
   const json& holder = s["control"];
   print_field(std::cout, "control",
-              holder.is_object() ? "session " + holder["session"].dump() + " (" +
-                                       holder.value("peer", "") + ")"
-                                 : "nobody");
+              holder.is_object()
+                  ? "session " + holder["session"].dump() + " (" + holder.value("peer", "") + ")"
+                  : "nobody");
   std::cout << '\n';
   print_vec3_header(std::cout);
   print_vec3(std::cout, "target", s["target_nT"], "nT");
@@ -89,8 +89,9 @@ void print_status(const json& s) {
 
 void print_reading(const json& r) {
   print_field(std::cout, "magnetometer", r.value("name", "") + " (" + r.value("role", "") + ")");
-  print_field(std::cout, "samples", r["count"].dump() + " valid, " + r["invalid"].dump() +
-                                        " invalid, " + r["overload"].dump() + " overload");
+  print_field(std::cout, "samples",
+              r["count"].dump() + " valid, " + r["invalid"].dump() + " invalid, " +
+                  r["overload"].dump() + " overload");
   if (r.contains("t_first")) {
     print_field(std::cout, "time", r.value("t_first", "") + " .. " + r.value("t_last", ""));
   }
@@ -126,10 +127,10 @@ void print_notification(const json& n) {
     if (p.contains("field_nT")) std::cout << "  field " << vec_text(p["field_nT"], "%.3f") << " nT";
     std::cout << "  " << p.value("quality", "") << '\n';
   } else if (method == "status") {
-    std::cout << "status   " << p.value("state", "?") << (p.value("settled", false) ? " settled" : "")
-              << "  field " << vec_text(p["field_nT"], "%.1f") << " nT  I "
-              << vec_text(p["commanded_A"], "%.5f") << " A  faults "
-              << (p["faults"].is_array() ? p["faults"].size() : 0) << '\n';
+    std::cout << "status   " << p.value("state", "?")
+              << (p.value("settled", false) ? " settled" : "") << "  field "
+              << vec_text(p["field_nT"], "%.1f") << " nT  I " << vec_text(p["commanded_A"], "%.5f")
+              << " A  faults " << (p["faults"].is_array() ? p["faults"].size() : 0) << '\n';
   } else if (method == "fault") {
     std::cout << "FAULT    #" << p.value("id", 0) << " " << p.value("device", "") << " "
               << p.value("reason", "") << ": " << p.value("message", "") << '\n';
@@ -145,15 +146,18 @@ template <class Call, class Print>
 void run(const Options& o, Call call, Print print) {
   Client client(o->connect);
   json result = call(client);
-  if (o->json) print_json(result);
-  else print(result);
+  if (o->json)
+    print_json(result);
+  else
+    print(result);
 }
 
 void add_simple(CLI::App& parent, const Options& o, const std::string& name,
                 const std::string& description, const std::string& method,
                 void (*print)(const json&)) {
   parent.add_subcommand(name, description)->callback([o, method, print] {
-    run(o, [&](Client& c) { return c.call(method); }, print);
+    run(
+        o, [&](Client& c) { return c.call(method); }, print);
   });
 }
 
@@ -183,7 +187,8 @@ void add_set_command(CLI::App& parent, const Options& o, const std::string& name
       params["timeout_s"] = a->timeout_s;
     }
     double reply_s = std::max(o->connect.timeout_s, a->wait ? a->timeout_s + kReplyMargin_s : 0.0);
-    run(o, [&](Client& c) { return c.call(method, params, reply_s); }, print_set_result);
+    run(
+        o, [&](Client& c) { return c.call(method, params, reply_s); }, print_set_result);
   });
 }
 
@@ -215,7 +220,8 @@ void add_field(CLI::App& app, const Options& o) {
     json params = json::object();
     if (z->wait) params = {{"wait", true}, {"timeout_s", z->timeout_s}};
     double reply_s = std::max(o->connect.timeout_s, z->wait ? z->timeout_s + kReplyMargin_s : 0.0);
-    run(o, [&](Client& c) { return c.call("field.zero", params, reply_s); }, print_set_result);
+    run(
+        o, [&](Client& c) { return c.call("field.zero", params, reply_s); }, print_set_result);
   });
 
   auto* currents = app.add_subcommand("currents", "the coil currents directly (A)");
@@ -236,10 +242,13 @@ void add_read(CLI::App& app, const Options& o) {
       ->capture_default_str()
       ->check(CLI::Range(1, 1'000'000));
   cmd->callback([o, a] {
-    run(o, [&](Client& c) {
+    run(
+        o,
+        [&](Client& c) {
           std::string name = a->name.empty() ? first_magnetometer(c) : a->name;
           // The daemon's own default read timeout is 10 s + samples / 10 Hz.
-          double reply_s = std::max(o->connect.timeout_s, 10.0 + a->samples / 10.0 + kReplyMargin_s);
+          double reply_s =
+              std::max(o->connect.timeout_s, 10.0 + a->samples / 10.0 + kReplyMargin_s);
           return c.call("magnetometer.read", {{"name", name}, {"samples", a->samples}}, reply_s);
         },
         print_reading);
@@ -267,8 +276,10 @@ void add_watch(CLI::App& app, const Options& o) {
       auto n = client.next_notification(std::chrono::milliseconds(200));
       if (!n) continue;
       ++seen;
-      if (o->json) std::cout << n->dump() << '\n';
-      else print_notification(*n);
+      if (o->json)
+        std::cout << n->dump() << '\n';
+      else
+        print_notification(*n);
       std::cout.flush();
     }
     std::signal(SIGINT, SIG_DFL);
@@ -284,9 +295,11 @@ void add_log(CLI::App& app, const Options& o) {
   start->callback([o, name] {
     json params = json::object();
     if (!name->empty()) params["name"] = *name;
-    run(o, [&](Client& c) { return c.call("log.start", params); }, [](const json& r) {
-      std::cout << "logging to " << r.value("path", r.value("file", "")) << '\n';
-    });
+    run(
+        o, [&](Client& c) { return c.call("log.start", params); },
+        [](const json& r) {
+          std::cout << "logging to " << r.value("path", r.value("file", "")) << '\n';
+        });
   });
   add_simple(*log, o, "stop", "close the log file", "log.stop", [](const json& r) {
     std::cout << "closed " << r.value("file", "") << ": " << r["rows"].dump() << " rows, "
@@ -298,19 +311,20 @@ void add_faults(CLI::App& app, const Options& o) {
   auto* faults = app.add_subcommand("faults", "list the latched faults (fault.list)");
   faults->callback([o, faults] {
     if (!faults->get_subcommands().empty()) return;
-    run(o, [](Client& c) { return c.call("fault.list"); },
+    run(
+        o, [](Client& c) { return c.call("fault.list"); },
         [](const json& r) { print_faults(r["faults"]); });
   });
-  add_simple(*faults, o, "clear", "clear the latched faults (fault.clear)", "fault.clear",
-             [](const json& r) { std::cout << "cleared " << r["cleared"].dump() << " fault(s)\n"; });
+  add_simple(
+      *faults, o, "clear", "clear the latched faults (fault.clear)", "fault.clear",
+      [](const json& r) { std::cout << "cleared " << r["cleared"].dump() << " fault(s)\n"; });
 }
 
 void add_raw(CLI::App& app, const Options& o) {
   auto text = std::make_shared<std::string>();
   auto* cmd = app.add_subcommand(
       "raw", "send one request object, e.g. '{\"method\":\"field.get\"}', print the reply");
-  cmd->add_option("JSON", *text, "the request; jsonrpc and id are added when missing")
-      ->required();
+  cmd->add_option("JSON", *text, "the request; jsonrpc and id are added when missing")->required();
   cmd->callback([o, text] {
     json request = json::parse(*text, nullptr, false);
     if (request.is_discarded()) throw std::invalid_argument("raw: the argument is not JSON");
@@ -336,7 +350,11 @@ void add_background(CLI::App& app, const Options& o) {
   set->add_option("Y", (*v)[1], "y, nT")->required();
   set->add_option("Z", (*v)[2], "z, nT")->required();
   set->callback([o, v] {
-    run(o, [&](Client& c) { return c.call("background.set", {{"B_nT", vec_json(*v)}}); },
+    run(
+        o,
+        [&](Client& c) {
+          return c.call("background.set", {{"B_nT", vec_json(*v)}});
+        },
         [](const json& r) {
           print_vec3_header(std::cout);
           print_vec3(std::cout, "background", r["background_nT"], "nT");
@@ -347,14 +365,17 @@ void add_background(CLI::App& app, const Options& o) {
     int samples = 100;
   };
   auto a = std::make_shared<Args>();
-  auto* measure = bg->add_subcommand("measure", "take the background from a calibrated magnetometer");
+  auto* measure =
+      bg->add_subcommand("measure", "take the background from a calibrated magnetometer");
   measure->add_option("--magnetometer", a->magnetometer, "a magnetometer with a calibration")
       ->required();
   measure->add_option("--samples", a->samples, "samples to average")
       ->capture_default_str()
       ->check(CLI::Range(1, 1'000'000));
   measure->callback([o, a] {
-    run(o, [&](Client& c) {
+    run(
+        o,
+        [&](Client& c) {
           double reply_s = std::max(o->connect.timeout_s, 30.0 + kReplyMargin_s);
           return c.call("background.measure",
                         {{"magnetometer", a->magnetometer}, {"samples", a->samples}}, reply_s);
@@ -379,10 +400,12 @@ void add_control(CLI::App& app, const Options& o) {
   acquire->callback([o, force] {
     json params = json::object();
     if (*force) params["force"] = true;
-    run(o, [&](Client& c) { return c.call("control.acquire", params); }, [](const json& r) {
-      std::cout << "control held by session " << r["holder"]["session"].dump() << " ("
-                << r["holder"].value("peer", "") << ") until this connection closes\n";
-    });
+    run(
+        o, [&](Client& c) { return c.call("control.acquire", params); },
+        [](const json& r) {
+          std::cout << "control held by session " << r["holder"]["session"].dump() << " ("
+                    << r["holder"].value("peer", "") << ") until this connection closes\n";
+        });
   });
   add_simple(*control, o, "release", "give control back", "control.release",
              [](const json&) { std::cout << "released\n"; });

@@ -51,8 +51,10 @@ std::string duration_text(const json& seconds) {
   if (!seconds.is_number()) return "?";
   long s = std::lround(std::max(0.0, seconds.get<double>()));
   char buf[32];
-  if (s >= 3600) std::snprintf(buf, sizeof buf, "%ldh%02ldm", s / 3600, s / 60 % 60);
-  else std::snprintf(buf, sizeof buf, "%ldm%02lds", s / 60, s % 60);
+  if (s >= 3600)
+    std::snprintf(buf, sizeof buf, "%ldh%02ldm", s / 3600, s / 60 % 60);
+  else
+    std::snprintf(buf, sizeof buf, "%ldm%02lds", s / 60, s % 60);
   return buf;
 }
 
@@ -114,8 +116,8 @@ Interrupt ask_on_interrupt(const json& sweep_id) {
 void save_result(Client& client, const json& sweep_id, std::string out, bool quiet) {
   json result = client.call("sweep.result", {{"sweep_id", sweep_id}}, 60.0);
   if (out.empty()) {
-    out = "sweep-" + (sweep_id.is_string() ? sweep_id.get<std::string>() : sweep_id.dump()) +
-          ".json";
+    out =
+        "sweep-" + (sweep_id.is_string() ? sweep_id.get<std::string>() : sweep_id.dump()) + ".json";
   }
   write_file(out, result.dump(2) + "\n");
   if (!quiet) {
@@ -140,8 +142,8 @@ struct SweepArgs {
 json directions_json(const SweepArgs& a) {
   int given = (a.fibonacci > 0) + (a.gauss_legendre > 0) + !a.points_file.empty();
   if (given != 1) {
-    throw CLI::ValidationError("sweep",
-                               "give exactly one of --fibonacci N, --gauss-legendre L, --points FILE");
+    throw CLI::ValidationError(
+        "sweep", "give exactly one of --fibonacci N, --gauss-legendre L, --points FILE");
   }
   if (a.fibonacci > 0) return {{"kind", "fibonacci"}, {"count", a.fibonacci}};
   if (a.gauss_legendre > 0) return {{"kind", "gauss-legendre"}, {"degree", a.gauss_legendre}};
@@ -210,7 +212,8 @@ void follow(Client& client, const json& sweep_id, const SweepArgs& a, bool quiet
       throw RpcFailure(e.value("code", 0), "sweep failed: " + e.value("message", ""),
                        e.value("data", json(nullptr)));
     }
-    throw RpcFailure(0, "sweep failed: " + (e.is_string() ? e.get<std::string>() : e.dump()), nullptr);
+    throw RpcFailure(0, "sweep failed: " + (e.is_string() ? e.get<std::string>() : e.dump()),
+                     nullptr);
   }
   throw std::runtime_error("sweep " + sweep_id.dump() + " was cancelled");
 }
@@ -228,15 +231,17 @@ void add_sweep_control(CLI::App& sweep, const Options& o, const std::string& nam
       params["sweep_id"] = parsed.is_number_integer() ? parsed : json(*id);
     }
     json r = client.call("sweep." + name, params);
-    if (o->json) std::cout << r.dump(2) << '\n';
-    else print_generic(std::cout, r);
+    if (o->json)
+      std::cout << r.dump(2) << '\n';
+    else
+      print_generic(std::cout, r);
   });
 }
 
 void add_sweep(CLI::App& app, const Options& o) {
   auto a = std::make_shared<SweepArgs>();
-  auto* cmd = app.add_subcommand(
-      "sweep", "run a thin-shell sweep in coild, follow it and save its result");
+  auto* cmd =
+      app.add_subcommand("sweep", "run a thin-shell sweep in coild, follow it and save its result");
   cmd->require_subcommand(0, 1);
   cmd->add_option("--shells", a->shells_nT, "shell field magnitudes F1[,F2...] in nT")
       ->delimiter(',');
@@ -262,9 +267,13 @@ void add_sweep(CLI::App& app, const Options& o) {
     if (a->shells_nT.empty()) throw CLI::ValidationError("sweep", "--shells is required");
     json directions = directions_json(*a);
     Client client(o->connect);
-    std::string magnetometer = a->magnetometer.empty() ? first_magnetometer(client) : a->magnetometer;
-    json params{{"shells_nT", a->shells_nT}, {"directions", directions}, {"settle_s", a->settle_s},
-                {"samples", a->samples},     {"magnetometer", magnetometer}};
+    std::string magnetometer =
+        a->magnetometer.empty() ? first_magnetometer(client) : a->magnetometer;
+    json params{{"shells_nT", a->shells_nT},
+                {"directions", directions},
+                {"settle_s", a->settle_s},
+                {"samples", a->samples},
+                {"magnetometer", magnetometer}};
     if (a->zero_every > 0) params["zero_every"] = a->zero_every;
     // Subscribe first, so that no progress notification can be missed.
     client.call("subscribe", {{"topics", {"sweep"}}});
@@ -295,10 +304,14 @@ void add_sweep(CLI::App& app, const Options& o) {
 std::string svg_escape(const std::string& s) {
   std::string out;
   for (char c : s) {
-    if (c == '<') out += "&lt;";
-    else if (c == '>') out += "&gt;";
-    else if (c == '&') out += "&amp;";
-    else out += c;
+    if (c == '<')
+      out += "&lt;";
+    else if (c == '>')
+      out += "&gt;";
+    else if (c == '&')
+      out += "&amp;";
+    else
+      out += c;
   }
   return out;
 }
@@ -351,7 +364,8 @@ std::string residual_svg(const json& residuals, const std::string& title, const 
   std::ostringstream svg;
   svg << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
       << "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"" << kW << "\" height=\"" << kH
-      << "\" viewBox=\"0 0 " << kW << ' ' << kH << "\" font-family=\"sans-serif\" font-size=\"13\">\n"
+      << "\" viewBox=\"0 0 " << kW << ' ' << kH
+      << "\" font-family=\"sans-serif\" font-size=\"13\">\n"
       << "<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
       << "<text x=\"" << kW / 2 << "\" y=\"28\" text-anchor=\"middle\" font-size=\"16\">"
       << svg_escape(title) << "</text>\n";
@@ -378,7 +392,8 @@ std::string residual_svg(const json& residuals, const std::string& title, const 
       << ") rotate(-90)\" text-anchor=\"middle\">residual (" << unit << ")</text>\n";
   const char* names3[] = {"x", "y", "z"};
   for (std::size_t c = 0; c < channels; ++c) {
-    svg << "<g stroke=\"" << colors[c] << "\" fill=\"" << colors[c] << "\">\n<polyline fill=\"none\" "
+    svg << "<g stroke=\"" << colors[c] << "\" fill=\"" << colors[c]
+        << "\">\n<polyline fill=\"none\" "
         << "stroke-width=\"1\" stroke-opacity=\"0.6\" points=\"";
     for (const auto& r : residuals) {
       if (r.is_array() && r.size() > c + 1 && r[c + 1].is_number()) {
@@ -446,7 +461,8 @@ void print_calibration(const json& report) {
   }
   for (const char* rms : {"residual_rms_nT", "residual_rms_EU", "scalar_residual_rms_nT"}) {
     if (auto [v, u] = take({rms}); !v.is_null()) {
-      print_field(std::cout, std::string(rms).rfind("scalar", 0) == 0 ? "|B| residual RMS" : "residual RMS",
+      print_field(std::cout,
+                  std::string(rms).rfind("scalar", 0) == 0 ? "|B| residual RMS" : "residual RMS",
                   join(v, 1, 0, "%.4f") + " " + u);
     }
   }
@@ -493,8 +509,7 @@ void add_calibrate(CLI::App& app, const Options& o) {
     if (!a->plot.empty()) {
       std::string title = "coilctl calibrate " + a->file + ": " + a->method + " fit residuals";
       // Vector and thin-shell residuals are in the sensor's output units; scalar ones in nT.
-      std::string unit =
-          a->method != "scalar" && report.contains("residual_rms_EU") ? "EU" : "nT";
+      std::string unit = a->method != "scalar" && report.contains("residual_rms_EU") ? "EU" : "nT";
       write_file(a->plot, residual_svg(report.value("residuals", json::array()), title, unit));
     }
     if (o->json) {
