@@ -43,8 +43,8 @@ struct Options {
 void usage(std::FILE* out) {
   std::fputs(
       "usage: coil-sim --config FILE [--backdoor HOST:PORT] [--verbose]\n"
-      "Serves the simulated facility of a coild config over Modbus TCP/RTU, SCPI over TCP\n"
-      "and the magnetometer line stream; --backdoor opens the fault-injection port\n"
+      "Serves the simulated facility of a coild config over Modbus TCP/RTU, SCPI and the\n"
+      "magnetometer line stream (TCP or serial); --backdoor opens the fault-injection port\n"
       "(JSON lines, e.g. {\"source\":0,\"fault\":{\"disconnected\":true}}).\n",
       out);
 }
