@@ -26,3 +26,8 @@ if(TARGET coilctl)
   add_dependencies(test_coilctl coilctl)
   gtest_discover_tests(test_coilctl DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 30)
 endif()
+
+if(COIL_BUILD_BENCHMARKS)
+  add_executable(bench_fit bench_fit.cpp)
+  target_link_libraries(bench_fit PRIVATE coil::model benchmark::benchmark)
+endif()
