@@ -33,12 +33,13 @@ pkg_check_modules(MODBUS REQUIRED IMPORTED_TARGET libmodbus>=3.1)
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 
 # Library folders, in the one direction their dependencies point.
-# DEV-GUARD: replaced by plain add_subdirectory calls once every folder exists.
-foreach(dir model protocol drivers config daemon coilctl systemd)
-  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
-    add_subdirectory(${dir})
-  endif()
-endforeach()
+add_subdirectory(model)
+add_subdirectory(protocol)
+add_subdirectory(drivers)
+add_subdirectory(config)
+add_subdirectory(daemon)
+add_subdirectory(coilctl)
+add_subdirectory(systemd)
 
 if(COIL_BUILD_TESTS)
   enable_testing()

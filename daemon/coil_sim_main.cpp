@@ -20,6 +20,7 @@
 
 #include <pthread.h>
 
+#include <CLI/CLI.hpp>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
@@ -34,66 +35,35 @@ constexpr int kExitUsage = 64;        // EX_USAGE
 constexpr int kExitUnavailable = 69;  // EX_UNAVAILABLE
 constexpr int kExitConfig = 78;       // EX_CONFIG
 
-struct Options {
-  std::string config;
-  std::optional<std::string> backdoor;
-  bool verbose = false;
-};
-
-void usage(std::FILE* out) {
-  std::fputs(
-      "usage: coil-sim --config FILE [--backdoor HOST:PORT] [--verbose]\n"
-      "Serves the simulated facility of a coild config over Modbus TCP/RTU, SCPI and the\n"
-      "magnetometer line stream (TCP or serial); --backdoor opens the fault-injection port\n"
-      "(JSON lines, e.g. {\"source\":0,\"fault\":{\"disconnected\":true}}).\n",
-      out);
-}
-
-std::optional<Options> parse_args(int argc, char** argv) {
-  Options o;
-  for (int i = 1; i < argc; ++i) {
-    const std::string_view a = argv[i];
-    auto value = [&]() -> const char* { return i + 1 < argc ? argv[++i] : nullptr; };
-    if (a == "--config" || a == "-c") {
-      const char* v = value();
-      if (!v) return std::nullopt;
-      o.config = v;
-    } else if (a == "--backdoor") {
-      const char* v = value();
-      if (!v) return std::nullopt;
-      o.backdoor = v;
-    } else if (a == "--verbose" || a == "-v") {
-      o.verbose = true;
-    } else {
-      return std::nullopt;
-    }
-  }
-  if (o.config.empty()) return std::nullopt;
-  return o;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
   namespace sim = coil::drivers::sim;
-  for (int i = 1; i < argc; ++i) {
-    if (std::string_view(argv[i]) == "--help" || std::string_view(argv[i]) == "-h") {
-      usage(stdout);
-      return 0;
-    }
-  }
-  const auto options = parse_args(argc, argv);
-  if (!options) {
-    usage(stderr);
-    return kExitUsage;
+  CLI::App app{"coil-sim: the simulated facility of a coild config, served over Modbus TCP/RTU, "
+               "SCPI and the magnetometer line stream"};
+  struct {
+    std::string config;
+    std::optional<std::string> backdoor;
+    bool verbose = false;
+  } options;
+  app.add_option("-c,--config", options.config, "the coild config whose devices to serve")->required();
+  app.add_option("--backdoor", options.backdoor,
+                 "HOST:PORT of the fault-injection port (JSON lines, e.g. "
+                 "{\"source\":0,\"fault\":{\"disconnected\":true}})");
+  app.add_flag("-v,--verbose", options.verbose, "debug logging");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    int code = app.exit(e);
+    return e.get_exit_code() == 0 ? code : kExitUsage;
   }
   // stdout carries the "serving"/"ready" lines a test harness waits for; logs go to stderr.
   spdlog::set_default_logger(spdlog::stderr_color_mt("coil-sim"));
-  spdlog::set_level(options->verbose ? spdlog::level::debug : spdlog::level::info);
+  spdlog::set_level(options.verbose ? spdlog::level::debug : spdlog::level::info);
 
   std::optional<coil::config::FacilityConfig> loaded;
   try {
-    loaded.emplace(coil::config::load_file(options->config));
+    loaded.emplace(coil::config::load_file(options.config));
   } catch (const coil::config::ConfigError& e) {
     std::cerr << e.what() << '\n';
     return kExitConfig;
@@ -118,17 +88,17 @@ int main(int argc, char** argv) {
     std::vector<coil::drivers::MagnetometerConfig> magnetometers;
     for (const auto& m : config.magnetometers) magnetometers.push_back(m.device);
     served = sim::serve(config.current_sources, magnetometers, *facility);
-    if (options->backdoor) {
-      const auto hp = coil::config::parse_host_port(*options->backdoor);
+    if (options.backdoor) {
+      const auto hp = coil::config::parse_host_port(*options.backdoor);
       if (!hp) {
-        std::cerr << "coil-sim: --backdoor expects HOST:PORT, got " << *options->backdoor << '\n';
+        std::cerr << "coil-sim: --backdoor expects HOST:PORT, got " << *options.backdoor << '\n';
         return kExitUsage;
       }
       backdoor = sim::make_backdoor({hp->host, hp->port}, *facility, served.source_axes,
                                     served.magnetometer_sensors);
     }
   } catch (const std::invalid_argument& e) {
-    spdlog::error("{}: {}", options->config, e.what());
+    spdlog::error("{}: {}", options.config, e.what());
     return kExitConfig;
   } catch (const std::exception& e) {
     spdlog::error("{}", e.what());

@@ -19,3 +19,8 @@ file(GENERATE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/verify/coild.service
      INPUT ${CMAKE_CURRENT_BINARY_DIR}/coild.service.gen)
 add_test(NAME systemd_unit_verify
   COMMAND systemd-analyze verify ${CMAKE_CURRENT_BINARY_DIR}/verify/coild.service)
+
+if(COIL_BUILD_BENCHMARKS)
+  add_executable(bench_daemon bench_daemon.cpp)
+  target_link_libraries(bench_daemon PRIVATE coil::daemon coil::config spdlog::spdlog)
+endif()

@@ -104,7 +104,8 @@ class Daemon:
         raise AssertionError(f"nothing listening on {port}: {self.log()}")
 
     def log(self):
-        self.stderr.flush()
+        if not self.stderr.closed:
+            self.stderr.flush()
         with open(self.stderr_path, "rb") as f:
             return f.read().decode(errors="replace")[-4000:]
 

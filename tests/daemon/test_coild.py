@@ -20,9 +20,34 @@ REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 SIM_JSON = os.path.join(REPO, "config", "sim.json")
 
 
+def strip_comments(text):
+    """JSON with // comments (as coild accepts it) to plain JSON, minding strings."""
+    out, i, in_string = [], 0, False
+    while i < len(text):
+        ch = text[i]
+        if in_string:
+            out.append(ch)
+            if ch == "\\":
+                out.append(text[i + 1])
+                i += 1
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+            out.append(ch)
+        elif text.startswith("//", i):
+            while i < len(text) and text[i] != "\n":
+                i += 1
+            continue
+        else:
+            out.append(ch)
+        i += 1
+    return "".join(out)
+
+
 def load_sim():
     with open(SIM_JSON) as f:
-        return json.load(f)
+        return json.loads(strip_comments(f.read()))
 
 
 def write_config(cfg, workdir):
@@ -34,7 +59,7 @@ def write_config(cfg, workdir):
 
 def solve_currents(describe, target, background):
     """Eq. 7 computed here, independently: I = U^-1 (B - B_bg) / s."""
-    u_inv = describe["u_inverse"]
+    u_inv = describe["U_inv"]
     s = describe["scale_nT_per_A"]
     d = [target[i] - background[i] for i in range(3)]
     return [sum(u_inv[i][j] * d[j] for j in range(3)) / s[i] for i in range(3)]
@@ -190,7 +215,7 @@ class BuiltinSimTest(unittest.TestCase):
     def test_fault_list_empty_and_describe_has_conventions(self):
         self.assertEqual(self.c.call("fault.list")["faults"], [])
         d = self.c.call("coil.describe")
-        self.assertEqual(len(d["u_inverse"]), 3)
+        self.assertEqual(len(d["U_inv"]), 3)
         self.assertIn("conventions", d)
 
 
@@ -449,8 +474,8 @@ class CoilSimTest(unittest.TestCase):
         c.close()
         self.assertEqual(self.coild.stop(), 0)
         held = self.sim_setpoints()
-        for i in range(3):
-            self.assertAlmostEqual(held[i], r["currents_A"][i], delta=1e-6)
+        for i in range(3):  # the simulated sources quantise to 1e-5 A
+            self.assertAlmostEqual(held[i], r["currents_A"][i], delta=1e-5)
         self.start_coild()
         c = Client(self.port)
         status = c.call("facility.status")
@@ -520,3 +545,40 @@ class CoilSimTest(unittest.TestCase):
         self.assertEqual(e.exception.data["reason"], "readback mismatch")
         self.assertEqual(c.call("facility.status")["state"], "fault")
         c.close()
+
+
+class SystemdNotifyTest(unittest.TestCase):
+    """sd_notify over a datagram socket of our own, as systemd would provide it."""
+
+    def test_ready_status_watchdog_and_stopping(self):
+        workdir = tempfile.mkdtemp()
+        path = os.path.join(workdir, "notify.sock")
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        sock.bind(path)
+        sock.settimeout(10)
+        port = free_port()
+        env = dict(os.environ, NOTIFY_SOCKET=path, WATCHDOG_USEC="400000")
+        proc = subprocess.Popen([COILD, "--listen", f"127.0.0.1:{port}"], cwd=workdir, env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            messages = []
+            while not any("READY=1" in m for m in messages):
+                messages.append(sock.recv(4096).decode())
+            # READY=1 comes only once the API is listening.
+            socket.create_connection(("127.0.0.1", port), timeout=2).close()
+            pings = 0
+            deadline = time.monotonic() + 3
+            while time.monotonic() < deadline and pings < 3:
+                messages.append(sock.recv(4096).decode())
+                pings += messages[-1] == "WATCHDOG=1"
+            self.assertEqual(pings, 3)
+            proc.send_signal(signal.SIGTERM)
+            rest = []
+            while not any("STOPPING=1" in m for m in rest):
+                rest.append(sock.recv(4096).decode())
+            self.assertEqual(proc.wait(30), 0)
+            self.assertTrue(any(m.startswith("STATUS=") for m in messages + rest))
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            sock.close()
