@@ -451,23 +451,35 @@ void print_calibration(const json& report) {
   if (auto [v, u] = take({"offsets_nT", "offsets_EU", "offsets"}); !v.is_null()) {
     print_field(std::cout, "offsets", join(v, 1, 0, "%+.4f") + " " + (u.empty() ? "nT" : u));
   }
-  for (const char* angle : {"gamma", "xi"}) {
-    if (auto [v, u] = take({angle}); !v.is_null()) {
-      print_field(std::cout, angle, join(v, kRadToArcsec, 0, "%+.3f") + " arcsec");
-    }
+  // γ2 and ξ3 come as values near 1, not angles: shown as the daemon gives them.
+  for (const char* skew : {"gamma", "xi"}) {
+    if (auto [v, u] = take({skew}); !v.is_null())
+      print_field(std::cout, skew, join(v, 1, 0, "%+.9f"));
   }
   if (auto [v, u] = take({"psi_arcsec"}); !v.is_null()) {
     print_field(std::cout, "psi", join(v, 1, 0, "%.3f") + " arcsec");
   }
   for (const char* rms : {"residual_rms_nT", "residual_rms_EU", "scalar_residual_rms_nT"}) {
     if (auto [v, u] = take({rms}); !v.is_null()) {
-      print_field(std::cout,
-                  std::string(rms).rfind("scalar", 0) == 0 ? "|B| residual RMS" : "residual RMS",
+      print_field(std::cout, std::string(rms).rfind("scalar", 0) == 0 ? "|B| RMS" : "residual RMS",
                   join(v, 1, 0, "%.4f") + " " + u);
     }
   }
   if (auto [v, u] = take({"residuals"}); v.is_array()) {
     print_field(std::cout, "residuals", std::to_string(v.size()) + " points");
+  }
+  // `values` is {name: {values, unit}}: angles (arcsec) first, then the rest, one line each.
+  json values = rest.contains("values") ? rest["values"] : json::object();
+  rest.erase("values");
+  for (bool angles : {true, false}) {
+    std::cout << '\n' << (angles ? "angles:" : "parameters:") << '\n';
+    for (const auto& [name, entry] : values.items()) {
+      if (!entry.is_object() || (entry.value("unit", "") == "arcsec") != angles) continue;
+      std::string unit = entry.value("unit", "");
+      std::printf("  %-36s %s%s\n", name.c_str(), join(entry["values"], 1, 0, "%.9g").c_str(),
+                  unit.empty() || unit == "1" ? "" : (" " + unit).c_str());
+    }
+    std::fflush(stdout);
   }
   if (!rest.empty()) {
     std::cout << '\n';
