@@ -10,4 +10,4 @@ add_library(coil::drivers ALIAS coil_drivers)
 target_include_directories(coil_drivers PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(coil_drivers
   PUBLIC coil::model
-  PRIVATE PkgConfig::MODBUS Boost::headers spdlog::spdlog Threads::Threads)
+  PRIVATE PkgConfig::MODBUS Boost::headers nlohmann_json::nlohmann_json spdlog::spdlog Threads::Threads)

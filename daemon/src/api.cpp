@@ -203,6 +203,16 @@ asio::awaitable<std::vector<drivers::Sample>> Api::collect(const std::string& na
   }
 }
 
+Api::WaitParams Api::read_wait(Params& p) {
+  return WaitParams{p.optional_bool("wait").value_or(false),
+                    p.optional_number("timeout_s", 0.0, 86400.0).value_or(60.0)};
+}
+
+asio::awaitable<json> Api::respond(const SetResult& r, WaitParams w) {
+  if (!w.wait) co_return set_result_json(r, false);
+  co_return co_await wait_settled(r, w.timeout_s);
+}
+
 asio::awaitable<json> Api::wait_settled(const SetResult& r, double timeout_s) {
   asio::steady_timer timer(co_await asio::this_coro::executor);
   const auto deadline = std::chrono::steady_clock::now() +
@@ -294,38 +304,32 @@ void Api::add_methods(protocol::Dispatcher& d) {
                                -> asio::awaitable<json> {
     Params p(params);
     model::Vec3 target = vec(p.require_vec3("B_nT"));
-    bool wait = p.optional_bool("wait").value_or(false);
-    double timeout_s = p.optional_number("timeout_s", 0.0, 86400.0).value_or(60.0);
+    WaitParams w = read_wait(p);
     p.finish();
     require_control(session);
     SetResult r = controller.set_field(target);
-    if (!wait) co_return set_result_json(r, false);
-    co_return co_await wait_settled(r, timeout_s);
+    co_return co_await respond(r, w);
   });
 
   d.add_async("field.zero", [this, &controller](SessionContext& session, const json& params)
                                 -> asio::awaitable<json> {
     Params p(params);
-    bool wait = p.optional_bool("wait").value_or(false);
-    double timeout_s = p.optional_number("timeout_s", 0.0, 86400.0).value_or(60.0);
+    WaitParams w = read_wait(p);
     p.finish();
     require_control(session);
     SetResult r = controller.set_field(model::Vec3::Zero());
-    if (!wait) co_return set_result_json(r, false);
-    co_return co_await wait_settled(r, timeout_s);
+    co_return co_await respond(r, w);
   });
 
   d.add_async("currents.set", [this, &controller](SessionContext& session, const json& params)
                                   -> asio::awaitable<json> {
     Params p(params);
     model::Vec3 currents = vec(p.require_vec3("I_A", 1e6));
-    bool wait = p.optional_bool("wait").value_or(false);
-    double timeout_s = p.optional_number("timeout_s", 0.0, 86400.0).value_or(60.0);
+    WaitParams w = read_wait(p);
     p.finish();
     require_control(session);
     SetResult r = controller.set_currents(currents);
-    if (!wait) co_return set_result_json(r, false);
-    co_return co_await wait_settled(r, timeout_s);
+    co_return co_await respond(r, w);
   });
 
   d.add("field.get", [this](SessionContext&, const json& params) {

@@ -169,19 +169,7 @@ void LineMagnetometer::lose_link() {
 }
 
 Result<void> LineMagnetometer::ensure_link(std::chrono::milliseconds timeout) {
-  if (link_.is_open()) return {};
-  if (!backoff_.enabled()) return make_error(Errc::not_connected, name_ + ": not connected");
-  if (!backoff_.due()) {
-    return make_error(Errc::not_connected, name_ + ": not connected (reconnect back-off)");
-  }
-  if (auto r = open_link(timeout); !r) {
-    backoff_.attempt_failed();
-    return make_error(Errc::not_connected, name_ + ": reconnect failed: " + r.error().message);
-  }
-  backoff_.connected();
-  stats_.record_reconnect();
-  stats_.set_connected(true);
-  return {};
+  return reopen_if_due(link_, backoff_, stats_, name_, [&] { return open_link(timeout); });
 }
 
 Result<Sample> LineMagnetometer::read_sample(std::chrono::milliseconds timeout) {

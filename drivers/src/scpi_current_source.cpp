@@ -111,23 +111,7 @@ void ScpiCurrentSource::lose_link() {
 }
 
 Result<void> ScpiCurrentSource::ensure_link() {
-  if (link_.is_open()) return {};
-  if (!backoff_.enabled()) return make_error(Errc::not_connected, name_ + ": not connected");
-  if (!backoff_.due()) {
-    char wait[32];
-    std::snprintf(wait, sizeof wait, "%.2f", backoff_.wait_s());
-    return make_error(Errc::not_connected,
-                      name_ + ": not connected (next reconnect attempt in " + wait + " s)");
-  }
-  if (auto r = open_and_identify(); !r) {
-    link_.close();
-    backoff_.attempt_failed();
-    return make_error(Errc::not_connected, name_ + ": reconnect failed: " + r.error().message);
-  }
-  backoff_.connected();
-  stats_.record_reconnect();
-  stats_.set_connected(true);
-  return {};
+  return reopen_if_due(link_, backoff_, stats_, name_, [&] { return open_and_identify(); });
 }
 
 Result<void> ScpiCurrentSource::command(const std::string& line) {

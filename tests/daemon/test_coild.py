@@ -398,7 +398,7 @@ class SweepTest(unittest.TestCase):
             self.assertEqual(int(row["count"]), 5)
 
 
-COIL_SIM = os.environ.get("COIL_SIM")
+COIL_SIM = os.environ["COIL_SIM"]
 
 
 def backdoor(port, request):
@@ -428,7 +428,14 @@ def modbus_config(source_ports, stream_port):
     return cfg
 
 
-@unittest.skipUnless(COIL_SIM, "COIL_SIM names the coil-sim binary")
+def fault_clear_succeeds(client):
+    try:
+        client.call("fault.clear")
+        return True
+    except RpcError:
+        return False
+
+
 class CoilSimTest(unittest.TestCase):
     """coild driving coil-sim over Modbus TCP: adoption, device loss and return, read-back."""
 
@@ -501,14 +508,7 @@ class CoilSimTest(unittest.TestCase):
         before = self.sim_setpoints()
         backdoor(self.backdoor_port, {"clear": True})
 
-        def cleared():
-            try:
-                c.call("fault.clear")
-                return True
-            except RpcError:
-                return False
-
-        self.wait_for(cleared)
+        self.wait_for(lambda: fault_clear_succeeds(c))
         self.assertEqual(c.call("fault.list")["faults"], [])
         self.assertEqual(self.sim_setpoints(), before)
         c.call("field.set", {"B_nT": [0, 0, 0], "wait": True, "timeout_s": 30})
@@ -522,14 +522,7 @@ class CoilSimTest(unittest.TestCase):
         self.start_sim()  # a fresh simulator: every set-point back at 0 A
         self.wait_for(lambda: self.sim_setpoints() is not None)
 
-        def cleared():
-            try:
-                c.call("fault.clear")
-                return True
-            except RpcError:
-                return False
-
-        self.wait_for(cleared, timeout=30)
+        self.wait_for(lambda: fault_clear_succeeds(c), timeout=30)
         time.sleep(0.3)
         self.assertEqual(self.sim_setpoints(), [0.0, 0.0, 0.0])
         status = c.call("facility.status")

@@ -9,7 +9,9 @@ add_executable(test_drivers ${COIL_DRIVER_TEST_SOURCES})
 target_link_libraries(test_drivers PRIVATE coil::drivers PkgConfig::MODBUS Boost::headers
                                            Threads::Threads GTest::gtest GTest::gtest_main)
 target_compile_definitions(test_drivers PRIVATE
-  COIL_DRIVER_PEERS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/peers")
+  COIL_DRIVER_PEERS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/peers"
+  COIL_SIM_BINARY="$<TARGET_FILE:coil-sim>")
+add_dependencies(test_drivers coil-sim)
 gtest_discover_tests(test_drivers DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 30)
 
 if(COIL_BUILD_BENCHMARKS)

@@ -16,6 +16,7 @@
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/sweep.hpp"
 #include "coil/protocol/dispatcher.hpp"
+#include "coil/protocol/params.hpp"
 #include "coil/protocol/session.hpp"
 
 namespace coil::daemon {
@@ -72,6 +73,14 @@ class Api {
  private:
   void add_methods(protocol::Dispatcher& d);
   void add_sweep_methods(protocol::Dispatcher& d);
+  /// `wait` and `timeout_s` of field.set, field.zero and currents.set.
+  struct WaitParams {
+    bool wait = false;
+    double timeout_s = 60.0;
+  };
+  static WaitParams read_wait(protocol::Params& p);
+  /// The answer to a write: at once, or (with wait) once settled or failed.
+  boost::asio::awaitable<nlohmann::json> respond(const SetResult& r, WaitParams w);
   boost::asio::awaitable<nlohmann::json> wait_settled(const SetResult& r, double timeout_s);
 
   Facility facility_;

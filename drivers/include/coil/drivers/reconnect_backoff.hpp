@@ -3,6 +3,11 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cstdio>
+#include <string>
+
+#include "coil/drivers/io_stats.hpp"
+#include "coil/drivers/result.hpp"
 
 namespace coil::drivers {
 
@@ -52,5 +57,31 @@ class ReconnectBackoff {
   Clock::time_point next_{};
   bool enabled_ = false;
 };
+
+/// What every driver does before I/O on a link that may be down: nothing when it is open; fail
+/// fast with Errc::not_connected while reconnects are off or the back-off has not elapsed;
+/// otherwise one attempt with `open()` (closing the link again when it fails), counted as a
+/// reconnect when it succeeds. Never re-sends anything: `open()` only (re-)identifies.
+template <class Link, class Open>
+Result<void> reopen_if_due(Link& link, ReconnectBackoff& backoff, IoStatsRecorder& stats,
+                           const std::string& name, Open&& open) {
+  if (link.is_open()) return {};
+  if (!backoff.enabled()) return make_error(Errc::not_connected, name + ": not connected");
+  if (!backoff.due()) {
+    char wait[32];
+    std::snprintf(wait, sizeof wait, "%.2f", backoff.wait_s());
+    return make_error(Errc::not_connected,
+                      name + ": not connected (next reconnect attempt in " + wait + " s)");
+  }
+  if (auto r = open(); !r) {
+    link.close();
+    backoff.attempt_failed();
+    return make_error(Errc::not_connected, name + ": reconnect failed: " + r.error().message);
+  }
+  backoff.connected();
+  stats.record_reconnect();
+  stats.set_connected(true);
+  return {};
+}
 
 }  // namespace coil::drivers
