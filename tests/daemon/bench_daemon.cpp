@@ -2,7 +2,8 @@
 //
 // 1. field.set round trip (p50/p99) against a bare TCP echo of the same bytes, same run;
 // 2. pipelined facility.status requests per second;
-// 3. readings at 1 kHz delivered to 50 subscribers: every sequence number must arrive.
+// 3. readings at 1 kHz delivered to 50 subscribers: every sequence number must arrive;
+// 4. sweep overhead per point with settle 0 (1 sample per point, instant coil response).
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -89,6 +90,8 @@ int main() {
   auto text = std::string(coil::config::builtin_sim_json());
   auto json = nlohmann::json::parse(text, nullptr, true, true);
   json["coil"]["limits"]["slew_A_per_s"] = 0.0;
+  json["simulation"]["coil_time_constant_s"] = 0.0;
+  json["control"]["tick_s"] = 0.005;
   json["simulation"]["magnetometers"]["dut"]["rate_hz"] = 1000.0;
   json["simulation"]["magnetometers"].erase("reference");
   json["magnetometers"].erase(1);
@@ -168,6 +171,21 @@ int main() {
   std::printf("readings fan-out:     %d subscribers, %.0f readings/s each (min %.0f), %llu lost\n",
               kSubscribers, static_cast<double>(total) / kSubscribers / 3.0,
               static_cast<double>(min_count) / 3.0, static_cast<unsigned long long>(lost));
+
+  constexpr int kSweepPoints = 200;
+  api.send(R"({"jsonrpc":"2.0","id":3,"method":"sweep.start","params":{"shells_nT":[30000],)"
+           R"("directions":{"kind":"fibonacci","count":200},"settle_s":0,"samples":1,"magnetometer":"dut"}})" "\n");
+  api.read_line();
+  auto sweep_start = Clock::now();
+  for (;;) {
+    api.send(R"({"jsonrpc":"2.0","id":4,"method":"sweep.status"})" "\n");
+    auto reply = nlohmann::json::parse(api.read_line());
+    if (reply.contains("result") && reply["result"]["state"] != "running") break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  double sweep_s = std::chrono::duration<double>(Clock::now() - sweep_start).count();
+  std::printf("sweep overhead:       %.1f ms per point (%d points, settle 0, 1 sample, tick 5 ms)\n",
+              1000.0 * sweep_s / kSweepPoints, kSweepPoints);
   app.stop();
   server.join();
   return lost == 0 ? 0 : 1;
