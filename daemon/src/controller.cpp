@@ -236,8 +236,6 @@ void Controller::check_writable(Origin origin) const {
   }
 }
 
-Vec3 Controller::present_commanded() const { return commanded_A_; }
-
 void Controller::send(const Vec3& currents_A) {
   for (int a = 0; a < 3; ++a) {
     if (axis_faulted(a)) continue;  // a faulted device gets no further set-points
@@ -249,7 +247,7 @@ void Controller::send(const Vec3& currents_A) {
 }
 
 void Controller::ramp_to(const Vec3& currents_A) {
-  Vec3 from = present_commanded();
+  Vec3 from = commanded_A_;
   Vec3 to = currents_A;
   for (int a = 0; a < 3; ++a) {
     if (axis_faulted(a)) to[a] = from[a];
@@ -273,18 +271,17 @@ void Controller::ramp_to(const Vec3& currents_A) {
 }
 
 SetResult Controller::start_ramp(const Vec3& currents_A, std::optional<Vec3> target_nT) {
-  Vec3 from = present_commanded();
-  double duration = plan_duration(from, currents_A);
-  // An output that is off is switched on at zero current, so the ramp starts from zero.
+  // Planned (and so validated) before anything is sent. An axis whose output is off is
+  // commanded 0 A already, so switching it on at zero below does not change the plan.
+  const Vec3 from = commanded_A_;
+  const double duration = plan_duration(from, currents_A);
   for (int a = 0; a < 3; ++a) {
     if (output_on_[a]) continue;
     const auto& ref = settings_.channels[a];
     workers_[ref.worker]->command_current(ref.channel, to_device(a, 0.0));
     workers_[ref.worker]->command_output(ref.channel, true);
     output_on_[a] = true;
-    commanded_A_[a] = from[a] = 0.0;
   }
-  duration = plan_duration(from, currents_A);
   ramp_ = Ramp{from, currents_A, std::chrono::steady_clock::now(), duration};
   target_is_field_ = target_nT.has_value();
   target_nT_ = target_nT ? *target_nT : coil_.field_from(currents_A);
@@ -327,7 +324,7 @@ void Controller::set_background(const Vec3& background_nT) {
     check_writable(Origin::client);
     Vec3 currents = next.currents_for(*target_nT_);
     check_limits(currents, *target_nT_);
-    plan_duration(present_commanded(), currents);
+    plan_duration(commanded_A_, currents);
     coil_ = next;
     start_ramp(currents, *target_nT_);
   } else {

@@ -172,7 +172,6 @@ class Controller {
   void check_writable(Origin origin) const;
   SetResult start_ramp(const Vec3& currents_A, std::optional<Vec3> target_nT);
   void ramp_to(const Vec3& currents_A);
-  Vec3 present_commanded() const;
   void send(const Vec3& currents_A);
   void latch(std::string device, protocol::ErrorCode code, std::string message);
   bool axis_faulted(int axis) const;
