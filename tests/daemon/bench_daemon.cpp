@@ -61,27 +61,33 @@ std::vector<double> time_round_trips(LineClient& c, const std::string& line, int
   return us;
 }
 
-/// A bare echo server: reads a line, writes it back.
-std::uint16_t start_echo(asio::io_context& io, tcp::acceptor& acceptor) {
-  acceptor.open(tcp::v4());
-  acceptor.bind({asio::ip::make_address("127.0.0.1"), 0});
-  acceptor.listen();
-  std::thread([&io, &acceptor] {
-    tcp::socket s(io);
-    acceptor.accept(s);
-    s.set_option(tcp::no_delay(true));
-    asio::streambuf b;
-    boost::system::error_code ec;
-    for (;;) {
-      std::size_t n = asio::read_until(s, b, '\n', ec);
-      if (ec) return;
-      asio::write(s, asio::buffer(b.data(), n), ec);
-      b.consume(n);
-      if (ec) return;
-    }
-  }).detach();
-  return acceptor.local_endpoint().port();
-}
+/// A bare echo server on its own thread and io_context: reads a line, writes it back.
+class EchoServer {
+ public:
+  EchoServer() : acceptor_(io_, {asio::ip::make_address("127.0.0.1"), 0}) {
+    thread_ = std::thread([this] {
+      tcp::socket s(io_);
+      acceptor_.accept(s);
+      s.set_option(tcp::no_delay(true));
+      std::string buffer;
+      boost::system::error_code ec;
+      for (;;) {
+        std::size_t n = asio::read_until(s, asio::dynamic_buffer(buffer), '\n', ec);
+        if (ec) return;
+        asio::write(s, asio::buffer(buffer.data(), n), ec);
+        buffer.erase(0, n);
+        if (ec) return;
+      }
+    });
+  }
+  ~EchoServer() { thread_.join(); }
+  std::uint16_t port() const { return acceptor_.local_endpoint().port(); }
+
+ private:
+  asio::io_context io_;
+  tcp::acceptor acceptor_;
+  std::thread thread_;
+};
 
 }  // namespace
 
@@ -112,11 +118,13 @@ int main() {
   time_round_trips(api, set_line, 500);  // warm up
   auto rpc = time_round_trips(api, set_line, kRounds);
 
-  asio::io_context echo_io;
-  tcp::acceptor acceptor(echo_io);
-  LineClient echo(start_echo(echo_io, acceptor), false);
-  time_round_trips(echo, set_line, 500);
-  auto bare = time_round_trips(echo, set_line, kRounds);
+  std::vector<double> bare;
+  {
+    EchoServer echo_server;
+    LineClient echo(echo_server.port(), false);
+    time_round_trips(echo, set_line, 500);
+    bare = time_round_trips(echo, set_line, kRounds);
+  }
   std::printf("field.set round trip: p50 %.1f us, p99 %.1f us\n", percentile(rpc, 0.5), percentile(rpc, 0.99));
   std::printf("bare TCP echo:        p50 %.1f us, p99 %.1f us  (field.set/echo p50 = %.2fx)\n",
               percentile(bare, 0.5), percentile(bare, 0.99), percentile(rpc, 0.5) / percentile(bare, 0.5));
