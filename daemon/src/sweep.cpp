@@ -40,6 +40,23 @@ Vec3 vec_from(const json& j, const std::string& path) {
   return v;
 }
 
+/// Per-axis white-noise σ of the valid samples from the RMS of successive differences / √2.
+Vec3 successive_difference_noise(const std::vector<drivers::Sample>& samples) {
+  Vec3 sum_sq = Vec3::Zero();
+  std::size_t n = 0;
+  const drivers::Sample* previous = nullptr;
+  for (const auto& s : samples) {
+    if (s.quality != drivers::SampleQuality::valid) continue;
+    if (previous) {
+      for (int i = 0; i < 3; ++i) sum_sq[i] += (s.eu[i] - previous->eu[i]) * (s.eu[i] - previous->eu[i]);
+      ++n;
+    }
+    previous = &s;
+  }
+  if (n == 0) return Vec3::Zero();
+  return (sum_sq / (2.0 * static_cast<double>(n))).cwiseSqrt();
+}
+
 json optional_json(const std::optional<Vec3>& v) { return v ? vec_json(*v) : json(nullptr); }
 
 }  // namespace
@@ -353,7 +370,12 @@ bool SweepManager::measure(Run& run, SweepPoint& point, std::stop_token stop) {
     if (half < 2 || attempt + 1 >= kMaxStabilityTries) break;
     Average first = average({samples.begin(), samples.begin() + static_cast<long>(half)}, std::nullopt);
     Average second = average({samples.begin() + static_cast<long>(half), samples.end()}, std::nullopt);
-    Vec3 allowed = 4.0 * a.eu_std / std::sqrt(static_cast<double>(half)) + Vec3::Constant(1e-3);
+    // The noise comes from successive differences, which a slow drift hardly touches (the
+    // window's std would include the drift itself and let it pass); two means of `half`
+    // samples then differ by σ·√(2/half).
+    Vec3 allowed = 4.0 * successive_difference_noise(samples) *
+                       std::sqrt(2.0 / static_cast<double>(half)) +
+                   Vec3::Constant(1e-3);
     if (((first.eu_mean - second.eu_mean).cwiseAbs().array() <= allowed.array()).all()) break;
   }
   Status st = controller_.status();
