@@ -100,9 +100,10 @@ class BuiltinSimTest(unittest.TestCase):
             self.assertAlmostEqual(r["field_nT"][i], target[i], delta=1e-6)
         got = self.c.call("field.get")
         self.assertTrue(got["settled"])
-        # Read-back currents through eq. 8: within the read-back tolerance (1 mA ~ 10 nT/A scale).
+        # Read-back currents through eq. 8: settled means each within 1 mA, i.e. 10 nT per axis
+        # at 10 000 nT/A (the coil is nearly orthogonal, so the axes barely mix).
         for i in range(3):
-            self.assertAlmostEqual(got["field_nT"][i], target[i], delta=50.0)
+            self.assertAlmostEqual(got["field_nT"][i], target[i], delta=10.5)
         status = self.c.call("facility.status")
         self.assertIn(status["state"], ("holding", "idle"))
         self.assertEqual(status["target_nT"], target)
@@ -239,16 +240,21 @@ class CommandLineTest(unittest.TestCase):
         self.assertIn("token", r.stderr)
 
 
+def start_coild(cfg):
+    """coild on a free port, running `cfg` from a scratch directory."""
+    workdir = tempfile.mkdtemp()
+    port = free_port()
+    return Daemon(COILD, ["--config", write_config(cfg, workdir), "--listen", f"127.0.0.1:{port}"],
+                  port=port, workdir=workdir)
+
+
 class TokenTest(unittest.TestCase):
     def test_nothing_but_auth_until_authenticated(self):
-        workdir = tempfile.mkdtemp()
         cfg = load_sim()
         cfg["api"]["token"] = "s3cret-token"
-        port = free_port()
-        d = Daemon(COILD, ["--config", write_config(cfg, workdir), "--listen", f"127.0.0.1:{port}"],
-                   port=port, workdir=workdir)
+        d = start_coild(cfg)
         try:
-            c = Client(port)
+            c = Client(d.port)
             with self.assertRaises(RpcError) as e:
                 c.call("facility.status")
             self.assertEqual(e.exception.code, -32001)
@@ -261,13 +267,11 @@ class TokenTest(unittest.TestCase):
 
 class StopTest(unittest.TestCase):
     def test_sigterm_ramp_to_zero_flushes_log_and_exits_0(self):
-        workdir = tempfile.mkdtemp()
         cfg = load_sim()
         cfg["policy"]["on_stop"] = "ramp_to_zero"
-        port = free_port()
-        d = Daemon(COILD, ["--config", write_config(cfg, workdir), "--listen", f"127.0.0.1:{port}"],
-                   port=port, workdir=workdir)
-        c = Client(port)
+        d = start_coild(cfg)
+        workdir = d.workdir
+        c = Client(d.port)
         r = c.call("field.set", {"B_nT": [0, 0, 0], "wait": True, "timeout_s": 60})
         self.assertGreater(max(abs(i) for i in r["currents_A"]), 1.0)  # cancelling the background
         c.call("log.start", {"name": "stop"})
@@ -308,12 +312,10 @@ def sweep_config():
 class SweepTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
-        cls.workdir = tempfile.mkdtemp()
         cls.cfg = sweep_config()
-        cls.port = free_port()
-        cls.daemon = Daemon(COILD, ["--config", write_config(cls.cfg, cls.workdir),
-                                    "--listen", f"127.0.0.1:{cls.port}"],
-                            port=cls.port, workdir=cls.workdir)
+        cls.daemon = start_coild(cls.cfg)
+        cls.port = cls.daemon.port
+        cls.workdir = cls.daemon.workdir
 
     @classmethod
     def tearDownClass(cls):

@@ -351,4 +351,22 @@ void LineServer::serve(int fd) {
   }
 }
 
+std::string exchange_line(std::uint16_t port, const std::string& line) {
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in addr{};
+  addr.sin_family = AF_INET;
+  addr.sin_port = htons(port);
+  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  std::string reply;
+  if (::connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0) {
+    const std::string out = line + "\n";
+    [[maybe_unused]] auto n = ::send(fd, out.data(), out.size(), MSG_NOSIGNAL);
+    char c;
+    pollfd p{fd, POLLIN, 0};
+    while (::poll(&p, 1, 1000) > 0 && ::recv(fd, &c, 1, 0) == 1 && c != '\n') reply += c;
+  }
+  ::close(fd);
+  return reply;
+}
+
 }  // namespace coil::drivers::test

@@ -156,4 +156,8 @@ class LineServer {
   std::thread thread_;
 };
 
+/// Connects to 127.0.0.1:`port`, sends `line` + '\n' and returns the reply line (without its
+/// '\n'); empty when nothing answers within 1 s.
+std::string exchange_line(std::uint16_t port, const std::string& line);
+
 }  // namespace coil::drivers::test

@@ -21,6 +21,8 @@
 
 #include <gtest/gtest.h>
 
+#include "../peers.hpp"
+
 #include "coil/drivers/factory.hpp"
 
 namespace coil::drivers::sim::test {
@@ -118,24 +120,6 @@ class CoilSimProcess {
   int out_ = -1;
 };
 
-std::string exchange(std::uint16_t port, const std::string& line) {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr{};
-  addr.sin_family = AF_INET;
-  addr.sin_port = htons(port);
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  std::string reply;
-  if (::connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0) {
-    const std::string out = line + "\n";
-    [[maybe_unused]] auto n = ::send(fd, out.data(), out.size(), MSG_NOSIGNAL);
-    char c;
-    pollfd p{fd, POLLIN, 0};
-    while (::poll(&p, 1, 1000) > 0 && ::recv(fd, &c, 1, 0) == 1 && c != '\n') reply += c;
-  }
-  ::close(fd);
-  return reply;
-}
-
 std::string config_json(std::uint16_t modbus, std::uint16_t scpi, std::uint16_t stream) {
   return R"({
   "api": { "listen": "127.0.0.1:7700" },
@@ -217,15 +201,15 @@ TEST(CoilSimBinary, ServesAConfigToTheRealDriversAndStopsOnSigterm) {
   ASSERT_TRUE(source->set_current(1, -0.375));
   EXPECT_NEAR(*source->read_channel(0).value().measured_A, 1.25, 1e-4);
 
-  const std::string state = exchange(door, R"({"get":"state"})");
+  const std::string state = drivers::test::exchange_line(door, R"({"get":"state"})");
   EXPECT_NE(state.find(R"("setpoint_A":1.25)"), std::string::npos) << state;
   EXPECT_NE(state.find(R"("setpoint_A":-0.375)"), std::string::npos) << state;
 
-  EXPECT_EQ(exchange(door, R"({"source":"mb-xy","fault":{"modbus_exception":2}})"), R"({"ok":true})");
+  EXPECT_EQ(drivers::test::exchange_line(door, R"({"source":"mb-xy","fault":{"modbus_exception":2}})"), R"({"ok":true})");
   auto refused = source->read_channel(1);
   ASSERT_FALSE(refused);
   EXPECT_EQ(refused.error().code, Errc::device_exception);
-  EXPECT_EQ(exchange(door, R"({"clear":true})"), R"({"ok":true})");
+  EXPECT_EQ(drivers::test::exchange_line(door, R"({"clear":true})"), R"({"ok":true})");
   EXPECT_TRUE(source->read_channel(1));
 
   FILE* p = ::popen(("mbpoll -m tcp -a 3 -r 103 -c 1 -t 4 -1 -o 1 -p " + std::to_string(modbus) +

@@ -389,49 +389,30 @@ TEST(CoilSimStream, ScpiQueryModeAnswersIdentifyAndQuery) {
 
 // ---- Backdoor and serve() ---------------------------------------------------------------------
 
-/// Sends one line and returns the reply line.
-std::string exchange(std::uint16_t port, const std::string& line) {
-  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr{};
-  addr.sin_family = AF_INET;
-  addr.sin_port = htons(port);
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  std::string reply;
-  if (::connect(fd, reinterpret_cast<sockaddr*>(&addr), sizeof addr) == 0) {
-    const std::string out = line + "\n";
-    [[maybe_unused]] auto n = ::send(fd, out.data(), out.size(), MSG_NOSIGNAL);
-    char c;
-    pollfd p{fd, POLLIN, 0};
-    while (::poll(&p, 1, 1000) > 0 && ::recv(fd, &c, 1, 0) == 1 && c != '\n') reply += c;
-  }
-  ::close(fd);
-  return reply;
-}
-
 TEST(CoilSimBackdoor, InjectsAndClearsFaultsAtRunTime) {
   auto facility = realtime_facility();
   auto door = make_backdoor({"127.0.0.1", 0}, *facility, {{"psu-yz", {1, 2}}}, {{"dut", "fgm"}});
   const auto port = door->port();
-  EXPECT_EQ(exchange(port, R"({"source":0,"fault":{"disconnected":true}})"), R"({"ok":true})");
+  EXPECT_EQ(drivers::test::exchange_line(port, R"({"source":0,"fault":{"disconnected":true}})"), R"({"ok":true})");
   EXPECT_TRUE(facility->source_faults(0).disconnected);
-  EXPECT_EQ(exchange(port, R"({"source":"psu-yz","fault":{"stall_s":0.25,"status_bits":3}})"),
+  EXPECT_EQ(drivers::test::exchange_line(port, R"({"source":"psu-yz","fault":{"stall_s":0.25,"status_bits":3}})"),
             R"({"ok":true})");
   EXPECT_DOUBLE_EQ(facility->source_faults(2).stall_s, 0.25);
   EXPECT_EQ(facility->source_faults(1).status_bits, 3u);
-  EXPECT_EQ(exchange(port, R"({"magnetometer":"dut","fault":{"overload":true}})"), R"({"ok":true})");
+  EXPECT_EQ(drivers::test::exchange_line(port, R"({"magnetometer":"dut","fault":{"overload":true}})"), R"({"ok":true})");
   EXPECT_TRUE(facility->magnetometer_faults("fgm").overload);
 
-  EXPECT_NE(exchange(port, R"({"source":7,"fault":{}})").find(R"("ok":false)"), std::string::npos);
-  EXPECT_NE(exchange(port, R"({"source":0,"fault":{"melted":true}})").find("melted"),
+  EXPECT_NE(drivers::test::exchange_line(port, R"({"source":7,"fault":{}})").find(R"("ok":false)"), std::string::npos);
+  EXPECT_NE(drivers::test::exchange_line(port, R"({"source":0,"fault":{"melted":true}})").find("melted"),
             std::string::npos);
-  EXPECT_NE(exchange(port, "not json").find(R"("ok":false)"), std::string::npos);
+  EXPECT_NE(drivers::test::exchange_line(port, "not json").find(R"("ok":false)"), std::string::npos);
 
   ASSERT_EQ(facility->set_setpoint(1, 2.5), SetpointOutcome::accepted);
-  const std::string state = exchange(port, R"({"get":"state"})");
+  const std::string state = drivers::test::exchange_line(port, R"({"get":"state"})");
   EXPECT_NE(state.find(R"("setpoint_A":2.5)"), std::string::npos) << state;
   EXPECT_NE(state.find("field_nT"), std::string::npos) << state;
 
-  EXPECT_EQ(exchange(port, R"({"clear":true})"), R"({"ok":true})");
+  EXPECT_EQ(drivers::test::exchange_line(port, R"({"clear":true})"), R"({"ok":true})");
   EXPECT_FALSE(facility->source_faults(0).disconnected);
   EXPECT_FALSE(facility->magnetometer_faults("fgm").overload);
 }
@@ -440,13 +421,13 @@ TEST(CoilSimScpi, CompoundMessagesAndTheErrorQueue) {
   auto facility = realtime_facility();
   auto server = make_scpi_server("bop", scpi_settings(0), 0, *facility);
   const auto port = server->port();
-  EXPECT_EQ(exchange(port, "curr 1.5;:OUTP OFF;CURR?;OUTP?"), "+1.500000000E+00;0");
+  EXPECT_EQ(drivers::test::exchange_line(port, "curr 1.5;:OUTP OFF;CURR?;OUTP?"), "+1.500000000E+00;0");
   EXPECT_FALSE(facility->source_state(0).output_on);
-  EXPECT_EQ(exchange(port, "SYST:ERR?"), "0,\"No error\"");
-  EXPECT_EQ(exchange(port, "CURR abc;BOGUS;SYST:ERR?;SYST:ERR?"),
+  EXPECT_EQ(drivers::test::exchange_line(port, "SYST:ERR?"), "0,\"No error\"");
+  EXPECT_EQ(drivers::test::exchange_line(port, "CURR abc;BOGUS;SYST:ERR?;SYST:ERR?"),
             "-104,\"Data type error\";-113,\"Undefined header\"");
-  EXPECT_EQ(exchange(port, "CURR 6;SYST:ERR?"), "-222,\"Data out of range\"");
-  EXPECT_EQ(exchange(port, "*IDN?"), "COIL-SIM,BOP-SIM bop,0,1.0");
+  EXPECT_EQ(drivers::test::exchange_line(port, "CURR 6;SYST:ERR?"), "-222,\"Data out of range\"");
+  EXPECT_EQ(drivers::test::exchange_line(port, "*IDN?"), "COIL-SIM,BOP-SIM bop,0,1.0");
   ScpiSettings compound = scpi_settings(port);
   compound.commands.on_connect = "FUNC:MODE CURR;:VOLT 20";
   auto driver = make_current_source({"bop", "scpi-tcp", {0}, compound}, nullptr);
