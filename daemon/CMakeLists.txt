@@ -23,5 +23,6 @@ install(TARGETS coild RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 
 # coil-sim: the simulated facility served over the real protocols (Modbus TCP/RTU, SCPI, streams).
 add_executable(coil-sim coil_sim_main.cpp)
-target_link_libraries(coil-sim PRIVATE coil::config coil::drivers CLI11::CLI11 spdlog::spdlog Threads::Threads)
+target_link_libraries(coil-sim PRIVATE coil::config coil::sim_servers CLI11::CLI11 spdlog::spdlog
+                                       Threads::Threads)
 install(TARGETS coil-sim RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -27,7 +27,7 @@
 #include "coil/config/config_error.hpp"
 #include "coil/config/load.hpp"
 #include "coil/drivers/sim/facility.hpp"
-#include "coil/drivers/sim/servers.hpp"
+#include "coil/sim_servers/servers.hpp"
 
 namespace {
 

@@ -6,7 +6,7 @@ file(GLOB COIL_DRIVER_TEST_SOURCES CONFIGURE_DEPENDS
 list(FILTER COIL_DRIVER_TEST_SOURCES EXCLUDE REGEX "/bench_[^/]*\\.cpp$")
 
 add_executable(test_drivers ${COIL_DRIVER_TEST_SOURCES})
-target_link_libraries(test_drivers PRIVATE coil::drivers PkgConfig::MODBUS Boost::headers
+target_link_libraries(test_drivers PRIVATE coil::sim_servers PkgConfig::MODBUS Boost::headers
                                            Threads::Threads GTest::gtest GTest::gtest_main)
 target_compile_definitions(test_drivers PRIVATE
   COIL_DRIVER_PEERS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/peers"

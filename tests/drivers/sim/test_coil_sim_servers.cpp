@@ -17,7 +17,7 @@
 
 #include "coil/drivers/factory.hpp"
 #include "coil/drivers/sim/facility.hpp"
-#include "coil/drivers/sim/servers.hpp"
+#include "coil/sim_servers/servers.hpp"
 #include "../peers.hpp"
 #include "sim_test_support.hpp"
 

@@ -2,7 +2,7 @@
 #include <stdexcept>
 
 #include "coil/drivers/sim/facility.hpp"
-#include "coil/drivers/sim/servers.hpp"
+#include "coil/sim_servers/servers.hpp"
 
 namespace coil::drivers::sim {
 

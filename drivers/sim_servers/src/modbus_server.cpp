@@ -14,7 +14,7 @@
 
 #include "coil/drivers/modbus_codec.hpp"
 #include "coil/drivers/sim/facility.hpp"
-#include "coil/drivers/sim/servers.hpp"
+#include "coil/sim_servers/servers.hpp"
 #include "net.hpp"
 
 namespace coil::drivers::sim {

@@ -1,4 +1,4 @@
-// Small POSIX socket helpers shared by coil-sim's servers (private to drivers/src/sim).
+// Small POSIX socket helpers shared by coil-sim's servers (private to coil_sim_servers).
 #pragma once
 
 #include <atomic>

@@ -11,7 +11,7 @@
 #include <spdlog/spdlog.h>
 
 #include "coil/drivers/sim/facility.hpp"
-#include "coil/drivers/sim/servers.hpp"
+#include "coil/sim_servers/servers.hpp"
 #include "net.hpp"
 
 namespace coil::drivers::sim {
