@@ -3,6 +3,7 @@
 #include <variant>
 
 #include "coil/config/load.hpp"
+#include "coil/drivers/factory.hpp"
 #include "coil/model/conventions.hpp"
 
 namespace coil::config {
@@ -81,7 +82,7 @@ json describe_limits(const CoilLimits& limits) {
 }
 
 json describe_source(const drivers::CurrentSourceConfig& source) {
-  json out{{"name", source.name}, {"driver", source.driver}};
+  json out{{"name", source.name}, {"driver", drivers::to_string(source.driver)}};
   json axes = json::array();
   for (int axis : source.axes) axes.push_back(kAxisNames[axis]);
   out["axes"] = axes;
@@ -96,7 +97,7 @@ json describe_source(const drivers::CurrentSourceConfig& source) {
 
 json describe_magnetometer(const MagnetometerEntry& entry) {
   json out{{"name", entry.device.name},
-           {"driver", entry.device.driver},
+           {"driver", drivers::to_string(entry.device.driver)},
            {"role", std::string(to_string(entry.role))}};
   if (const auto* sim =
           std::get_if<drivers::SimulatedMagnetometerSettings>(&entry.device.settings)) {

@@ -210,8 +210,10 @@ ChannelDraft read_channel_common(Object& obj) {
   return draft;
 }
 
-/// `driver`, one of the factory's `names` (the public contract of issue 3).
-std::optional<std::string> read_driver(Object& obj, std::span<const std::string_view> names) {
+/// `driver`: a name from the factory's table (`names`), mapped to its driver by `find`.
+template <class Find>
+auto read_driver(Object& obj, std::span<const std::string_view> names, Find find)
+    -> decltype(find(std::string_view())) {
   std::vector<std::string> allowed(names.begin(), names.end());
   auto node = obj.require("driver", join(allowed));
   if (!node) return std::nullopt;
@@ -219,12 +221,9 @@ std::optional<std::string> read_driver(Object& obj, std::span<const std::string_
     node->fail("is not a string", join(allowed));
     return std::nullopt;
   }
-  const auto& text = node->value().get_ref<const std::string&>();
-  if (std::find(names.begin(), names.end(), text) == names.end()) {
-    node->fail("unknown", join(allowed));
-    return std::nullopt;
-  }
-  return text;
+  auto driver = find(node->value().get_ref<const std::string&>());
+  if (!driver) node->fail("unknown", join(allowed));
+  return driver;
 }
 
 /// Who drives each axis, for the exactly-one check.
@@ -249,15 +248,20 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
       names.emplace_back(*text, *n);
     }
   }
-  auto driver = read_driver(obj, drivers::current_source_driver_names());
+  auto driver =
+      read_driver(obj, drivers::current_source_driver_names(), drivers::find_current_source_driver);
   if (!driver) {
     obj.accept_rest();
     coverage.incomplete = true;
     return;
   }
   source.driver = *driver;
-  const bool modbus = driver->starts_with("modbus-");
-  const auto channels = modbus || *driver == "simulated" ? obj.get("channels") : std::nullopt;
+  const auto& kind = drivers::kind_of(*driver);
+  const bool modbus = kind.protocol == drivers::SourceProtocol::modbus;
+  const bool scpi = kind.protocol == drivers::SourceProtocol::scpi;
+  const bool tcp = kind.transport == drivers::Transport::tcp;
+  // An SCPI source is one instrument with one output, so it has no channels list.
+  const auto channels = scpi ? std::nullopt : obj.get("channels");
   const bool multi = channels.has_value();
   if (multi && obj.has("axis")) {
     obj.get("axis")->fail("is not allowed together with channels",
@@ -289,7 +293,6 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
 
   if (modbus) {
     drivers::ModbusSettings settings;
-    const bool tcp = *driver == "modbus-tcp";
     auto link = read_link(obj, tcp, 502);
     read(obj, "unit", settings.unit,
          tcp ? NumberRule::integer_between(0, 255) : NumberRule::integer_between(1, 247));
@@ -299,9 +302,9 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
     if (link) settings.link = *link;
     settings.channels = std::move(modbus_channels);
     source.settings = std::move(settings);
-  } else if (driver->starts_with("scpi-")) {
+  } else if (scpi) {
     drivers::ScpiSettings settings;
-    auto link = read_link(obj, *driver == "scpi-tcp", 5025);
+    auto link = read_link(obj, tcp, 5025);
     read(obj, "terminator", settings.terminator);
     read(obj, "reply_timeout_s", settings.reply_timeout_s, NumberRule::positive_up_to(60));
     if (auto n = obj.get("commands")) read_scpi_commands(*n, settings.commands);
@@ -397,10 +400,10 @@ std::optional<model::SensorResponse> read_sensor_calibration(const Node& node) {
   }
 }
 
-void read_stream_settings(Object& obj, const std::string& driver,
+void read_stream_settings(Object& obj, const drivers::MagnetometerDriverKind& kind,
                           drivers::LineMagnetometerSettings& settings) {
-  const bool tcp = driver.ends_with("-tcp");
-  const bool scpi = driver.starts_with("scpi-");
+  const bool tcp = kind.transport == drivers::Transport::tcp;
+  const bool scpi = kind.protocol == drivers::MagnetometerProtocol::scpi;
   auto link = read_link(obj, tcp, scpi ? std::optional(5025) : std::nullopt);
   if (link) settings.link = *link;
   read(obj, "separator", settings.separator);
@@ -465,7 +468,8 @@ void read_magnetometer(const Node& node, FacilityConfig& config, DeviceRefs& ref
       name_node.reset();
     }
   }
-  auto driver = read_driver(obj, drivers::magnetometer_driver_names());
+  auto driver =
+      read_driver(obj, drivers::magnetometer_driver_names(), drivers::find_magnetometer_driver);
   read_enum(obj, "role", entry.role,
             {std::pair{std::string_view("dut"), MagnetometerRole::dut},
              std::pair{std::string_view("reference"), MagnetometerRole::reference}});
@@ -475,7 +479,8 @@ void read_magnetometer(const Node& node, FacilityConfig& config, DeviceRefs& ref
     return;
   }
   entry.device.driver = *driver;
-  if (*driver == "simulated") {
+  const auto& kind = drivers::kind_of(*driver);
+  if (kind.protocol == drivers::MagnetometerProtocol::simulated) {
     if (!refs.first_simulated) refs.first_simulated = node.path();
     drivers::SimulatedMagnetometerSettings settings{entry.device.name};
     if (auto n = obj.get("model")) {
@@ -489,7 +494,7 @@ void read_magnetometer(const Node& node, FacilityConfig& config, DeviceRefs& ref
     entry.device.settings = std::move(settings);
   } else {
     drivers::LineMagnetometerSettings settings;
-    read_stream_settings(obj, *driver, settings);
+    read_stream_settings(obj, kind, settings);
     entry.device.settings = std::move(settings);
   }
   obj.finish();

@@ -1,7 +1,10 @@
-// The driver factory: the one place where a config `driver` name selects an implementation.
+// The driver factory: the one table that maps config driver names to driver kinds, and the
+// implementation each kind selects.
 #include "coil/drivers/factory.hpp"
 
+#include <algorithm>
 #include <array>
+#include <cstddef>
 #include <stdexcept>
 #include <string>
 #include <variant>
@@ -14,26 +17,69 @@
 namespace coil::drivers {
 namespace {
 
-constexpr std::array<std::string_view, 5> kCurrentSourceDrivers{
-    "simulated", "modbus-tcp", "modbus-rtu", "scpi-serial", "scpi-tcp"};
-constexpr std::array<std::string_view, 5> kMagnetometerDrivers{
-    "simulated", "stream-serial", "stream-tcp", "scpi-serial", "scpi-tcp"};
+// Rows in enum order (kind_of indexes them), listed in the order config messages name them.
+constexpr std::array<CurrentSourceDriverKind, 5> kCurrentSourceDrivers{{
+    {"simulated", CurrentSourceDriver::simulated, SourceProtocol::simulated, Transport::in_process},
+    {"modbus-tcp", CurrentSourceDriver::modbus_tcp, SourceProtocol::modbus, Transport::tcp},
+    {"modbus-rtu", CurrentSourceDriver::modbus_rtu, SourceProtocol::modbus, Transport::serial},
+    {"scpi-serial", CurrentSourceDriver::scpi_serial, SourceProtocol::scpi, Transport::serial},
+    {"scpi-tcp", CurrentSourceDriver::scpi_tcp, SourceProtocol::scpi, Transport::tcp},
+}};
+constexpr std::array<MagnetometerDriverKind, 5> kMagnetometerDrivers{{
+    {"simulated", MagnetometerDriver::simulated, MagnetometerProtocol::simulated,
+     Transport::in_process},
+    {"stream-serial", MagnetometerDriver::stream_serial, MagnetometerProtocol::line_stream,
+     Transport::serial},
+    {"stream-tcp", MagnetometerDriver::stream_tcp, MagnetometerProtocol::line_stream,
+     Transport::tcp},
+    {"scpi-serial", MagnetometerDriver::scpi_serial, MagnetometerProtocol::scpi, Transport::serial},
+    {"scpi-tcp", MagnetometerDriver::scpi_tcp, MagnetometerProtocol::scpi, Transport::tcp},
+}};
 
-// Which link a driver name demands: names ending in "-tcp" take a TcpEndpoint, the others
-// (-rtu, -serial) a SerialLine.
-template <class Settings>
-const Settings& require(const std::string& name, const std::string& driver,
-                        const std::variant<SimulatedSourceSettings, ModbusSettings, ScpiSettings>& v) {
-  const auto* s = std::get_if<Settings>(&v);
-  if (s == nullptr) throw std::invalid_argument(name + ": settings do not match driver \"" + driver + "\"");
+template <class Row, std::size_t N>
+constexpr bool indexed_by_driver(const std::array<Row, N>& table) {
+  for (std::size_t i = 0; i < N; ++i) {
+    if (static_cast<std::size_t>(table[i].driver) != i) return false;
+  }
+  return true;
+}
+static_assert(indexed_by_driver(kCurrentSourceDrivers));
+static_assert(indexed_by_driver(kMagnetometerDrivers));
+
+template <class Row, std::size_t N>
+constexpr std::array<std::string_view, N> names_of(const std::array<Row, N>& table) {
+  std::array<std::string_view, N> names{};
+  for (std::size_t i = 0; i < N; ++i) names[i] = table[i].name;
+  return names;
+}
+constexpr auto kCurrentSourceDriverNames = names_of(kCurrentSourceDrivers);
+constexpr auto kMagnetometerDriverNames = names_of(kMagnetometerDrivers);
+
+template <class Row, std::size_t N>
+auto find_driver(const std::array<Row, N>& table, std::string_view name)
+    -> std::optional<decltype(Row::driver)> {
+  const auto row =
+      std::find_if(table.begin(), table.end(), [name](const Row& r) { return r.name == name; });
+  if (row == table.end()) return std::nullopt;
+  return row->driver;
+}
+
+template <class Settings, class Kind, class Variant>
+const Settings& require(const std::string& name, const Kind& kind, const Variant& settings) {
+  const auto* s = std::get_if<Settings>(&settings);
+  if (s == nullptr) {
+    throw std::invalid_argument(name + ": settings do not match driver \"" +
+                                std::string(kind.name) + "\"");
+  }
   return *s;
 }
 
-void require_link(const std::string& name, const std::string& driver, const Link& link) {
-  const bool tcp_driver = driver.ends_with("-tcp");
-  if (tcp_driver != std::holds_alternative<TcpEndpoint>(link)) {
-    throw std::invalid_argument(name + ": driver \"" + driver + "\" needs " +
-                                (tcp_driver ? "host/port" : "a serial device"));
+template <class Kind>
+void require_link(const std::string& name, const Kind& kind, const Link& link) {
+  const bool tcp = kind.transport == Transport::tcp;
+  if (tcp != std::holds_alternative<TcpEndpoint>(link)) {
+    throw std::invalid_argument(name + ": driver \"" + std::string(kind.name) + "\" needs " +
+                                (tcp ? "host/port" : "a serial device"));
   }
 }
 
@@ -44,60 +90,74 @@ sim::SimulatedFacility& require_facility(const std::string& name, sim::Simulated
 
 }  // namespace
 
+const CurrentSourceDriverKind& kind_of(CurrentSourceDriver driver) noexcept {
+  return kCurrentSourceDrivers[static_cast<std::size_t>(driver)];
+}
+
+const MagnetometerDriverKind& kind_of(MagnetometerDriver driver) noexcept {
+  return kMagnetometerDrivers[static_cast<std::size_t>(driver)];
+}
+
+std::string_view to_string(CurrentSourceDriver driver) noexcept { return kind_of(driver).name; }
+
+std::string_view to_string(MagnetometerDriver driver) noexcept { return kind_of(driver).name; }
+
 std::span<const std::string_view> current_source_driver_names() noexcept {
-  return kCurrentSourceDrivers;
+  return kCurrentSourceDriverNames;
 }
 
 std::span<const std::string_view> magnetometer_driver_names() noexcept {
-  return kMagnetometerDrivers;
+  return kMagnetometerDriverNames;
+}
+
+std::optional<CurrentSourceDriver> find_current_source_driver(std::string_view name) noexcept {
+  return find_driver(kCurrentSourceDrivers, name);
+}
+
+std::optional<MagnetometerDriver> find_magnetometer_driver(std::string_view name) noexcept {
+  return find_driver(kMagnetometerDrivers, name);
 }
 
 std::unique_ptr<CurrentSource> make_current_source(const CurrentSourceConfig& config,
                                                    sim::SimulatedFacility* facility) {
-  const std::string& d = config.driver;
-  if (d == "simulated") {
-    require<SimulatedSourceSettings>(config.name, d, config.settings);
-    return sim::make_simulated_current_source(config, require_facility(config.name, facility));
+  const CurrentSourceDriverKind& kind = kind_of(config.driver);
+  switch (kind.protocol) {
+    case SourceProtocol::simulated:
+      require<SimulatedSourceSettings>(config.name, kind, config.settings);
+      return sim::make_simulated_current_source(config, require_facility(config.name, facility));
+    case SourceProtocol::modbus: {
+      const auto& s = require<ModbusSettings>(config.name, kind, config.settings);
+      require_link(config.name, kind, s.link);
+      return std::make_unique<ModbusCurrentSource>(config.name, s);
+    }
+    case SourceProtocol::scpi: {
+      const auto& s = require<ScpiSettings>(config.name, kind, config.settings);
+      require_link(config.name, kind, s.link);
+      return std::make_unique<ScpiCurrentSource>(config.name, s);
+    }
   }
-  if (d == "modbus-tcp" || d == "modbus-rtu") {
-    const auto& s = require<ModbusSettings>(config.name, d, config.settings);
-    require_link(config.name, d, s.link);
-    return std::make_unique<ModbusCurrentSource>(config.name, s);
-  }
-  if (d == "scpi-tcp" || d == "scpi-serial") {
-    const auto& s = require<ScpiSettings>(config.name, d, config.settings);
-    require_link(config.name, d, s.link);
-    return std::make_unique<ScpiCurrentSource>(config.name, s);
-  }
-  throw std::invalid_argument(config.name + ": unknown current-source driver \"" + d + "\"");
+  throw std::invalid_argument(config.name + ": not a current-source driver");
 }
 
 std::unique_ptr<Magnetometer> make_magnetometer(const MagnetometerConfig& config,
                                                 sim::SimulatedFacility* facility) {
-  const std::string& d = config.driver;
-  if (d == "simulated") {
-    if (!std::holds_alternative<SimulatedMagnetometerSettings>(config.settings)) {
-      throw std::invalid_argument(config.name + ": settings do not match driver \"simulated\"");
-    }
+  const MagnetometerDriverKind& kind = kind_of(config.driver);
+  if (kind.protocol == MagnetometerProtocol::simulated) {
+    require<SimulatedMagnetometerSettings>(config.name, kind, config.settings);
     return sim::make_simulated_magnetometer(config, require_facility(config.name, facility));
   }
-  const bool stream = d == "stream-tcp" || d == "stream-serial";
-  const bool scpi = d == "scpi-tcp" || d == "scpi-serial";
-  if (!stream && !scpi) {
-    throw std::invalid_argument(config.name + ": unknown magnetometer driver \"" + d + "\"");
+  const auto& s = require<LineMagnetometerSettings>(config.name, kind, config.settings);
+  require_link(config.name, kind, s.link);
+  const bool scpi = kind.protocol == MagnetometerProtocol::scpi;
+  if (scpi && s.query.empty()) {
+    throw std::invalid_argument(config.name + ": driver \"" + std::string(kind.name) +
+                                "\" needs a query");
   }
-  const auto* s = std::get_if<LineMagnetometerSettings>(&config.settings);
-  if (s == nullptr) {
-    throw std::invalid_argument(config.name + ": settings do not match driver \"" + d + "\"");
+  if (!scpi && !s.query.empty()) {
+    throw std::invalid_argument(config.name + ": driver \"" + std::string(kind.name) +
+                                "\" streams; it takes no query");
   }
-  require_link(config.name, d, s->link);
-  if (scpi && s->query.empty()) {
-    throw std::invalid_argument(config.name + ": driver \"" + d + "\" needs a query");
-  }
-  if (stream && !s->query.empty()) {
-    throw std::invalid_argument(config.name + ": driver \"" + d + "\" streams; it takes no query");
-  }
-  return std::make_unique<LineMagnetometer>(config.name, *s);
+  return std::make_unique<LineMagnetometer>(config.name, s);
 }
 
 std::string_view to_string(Errc code) noexcept {

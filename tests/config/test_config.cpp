@@ -535,7 +535,7 @@ TEST(CurrentSources, ModbusTcpMultiChannelExample) {
   const auto c = load_file(kConfigDir / "examples" / "modbus-tcp.json");
   ASSERT_EQ(c.current_sources.size(), 1u);
   const auto& src = c.current_sources[0];
-  EXPECT_EQ(src.driver, "modbus-tcp");
+  EXPECT_EQ(src.driver, drivers::CurrentSourceDriver::modbus_tcp);
   EXPECT_EQ(src.axes, (std::vector<int>{0, 1, 2}));
   const auto& m = std::get<drivers::ModbusSettings>(src.settings);
   const auto& tcp = std::get<drivers::TcpEndpoint>(m.link);
@@ -639,7 +639,7 @@ TEST(Magnetometers, StreamSettings) {
   ASSERT_EQ(c.magnetometers.size(), 2u);
   const auto& dut = c.magnetometers[0];
   EXPECT_EQ(dut.device.name, "fgm-dut");
-  EXPECT_EQ(dut.device.driver, "stream-tcp");
+  EXPECT_EQ(dut.device.driver, drivers::MagnetometerDriver::stream_tcp);
   const auto& s = std::get<drivers::LineMagnetometerSettings>(dut.device.settings);
   EXPECT_EQ(s.columns.xyz, (std::array<int, 3>{1, 2, 3}));
   EXPECT_EQ(s.columns.temperature, 4);
@@ -808,7 +808,7 @@ TEST(BuiltinSim, IsTheDocumentedFacility) {
   EXPECT_GT(std::abs(c.coil.triad.gamma1()), 1e-5);  // some tens of arcsec of skew
   ASSERT_EQ(c.current_sources.size(), 3u);
   for (std::size_t axis = 0; axis < 3; ++axis) {
-    EXPECT_EQ(c.current_sources[axis].driver, "simulated");
+    EXPECT_EQ(c.current_sources[axis].driver, drivers::CurrentSourceDriver::simulated);
     EXPECT_EQ(c.axis_channels[axis].source, axis);
   }
   ASSERT_EQ(c.magnetometers.size(), 2u);

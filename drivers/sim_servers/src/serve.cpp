@@ -1,6 +1,9 @@
 // What coil-sim serves for a config: one server per networked device entry.
 #include <stdexcept>
+#include <string>
+#include <variant>
 
+#include "coil/drivers/factory.hpp"
 #include "coil/drivers/sim/facility.hpp"
 #include "coil/sim_servers/servers.hpp"
 
@@ -12,16 +15,18 @@ ServedFacility serve(const std::vector<CurrentSourceConfig>& sources,
   ServedFacility out;
   for (const CurrentSourceConfig& c : sources) {
     out.source_axes[c.name] = c.axes;
-    const bool modbus = c.driver == "modbus-tcp" || c.driver == "modbus-rtu";
-    if (const auto* m = std::get_if<ModbusSettings>(&c.settings); modbus && m) {
-      out.servers.push_back(make_modbus_server(c.name, *m, c.axes, facility));
-    } else if (const auto* s = std::get_if<ScpiSettings>(&c.settings);
-               (c.driver == "scpi-tcp" || c.driver == "scpi-serial") && s) {
+    const SourceProtocol protocol = kind_of(c.driver).protocol;
+    const auto* modbus = std::get_if<ModbusSettings>(&c.settings);
+    const auto* scpi = std::get_if<ScpiSettings>(&c.settings);
+    if (protocol == SourceProtocol::modbus && modbus) {
+      out.servers.push_back(make_modbus_server(c.name, *modbus, c.axes, facility));
+    } else if (protocol == SourceProtocol::scpi && scpi) {
       if (c.axes.size() != 1)
         throw std::invalid_argument(c.name + ": an SCPI source drives exactly one axis");
-      out.servers.push_back(make_scpi_server(c.name, *s, c.axes.front(), facility));
+      out.servers.push_back(make_scpi_server(c.name, *scpi, c.axes.front(), facility));
     } else {
-      out.skipped.push_back(c.name + ": driver " + c.driver + " is not served by coil-sim");
+      out.skipped.push_back(c.name + ": driver " + std::string(to_string(c.driver)) +
+                            " is not served by coil-sim");
     }
   }
   for (const MagnetometerConfig& m : magnetometers) {
@@ -31,8 +36,9 @@ ServedFacility serve(const std::vector<CurrentSourceConfig>& sources,
       sensor = s->model;
     out.magnetometer_sensors[m.name] = sensor;
     const auto* line = std::get_if<LineMagnetometerSettings>(&m.settings);
-    if (!line || m.driver == "simulated") {
-      out.skipped.push_back(m.name + ": driver " + m.driver + " is not served by coil-sim");
+    if (!line || kind_of(m.driver).protocol == MagnetometerProtocol::simulated) {
+      out.skipped.push_back(m.name + ": driver " + std::string(to_string(m.driver)) +
+                            " is not served by coil-sim");
     } else if (!facility.has_magnetometer(sensor)) {
       out.skipped.push_back(m.name + ": no simulation.magnetometers entry named " + sensor);
     } else {

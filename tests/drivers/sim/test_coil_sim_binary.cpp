@@ -195,7 +195,8 @@ TEST(CoilSimBinary, ServesAConfigToTheRealDriversAndStopsOnSigterm) {
   y.setpoint = RegisterSpec{RegisterTable::holding, 102, RegisterType::int16, WordOrder::big, 0.001};
   y.status = RegisterSpec{RegisterTable::input, 300, RegisterType::uint16};
   mb.channels = {x, y};
-  auto source = make_current_source({"mb-xy", "modbus-tcp", {0, 1}, mb}, nullptr);
+  auto source =
+      make_current_source({"mb-xy", CurrentSourceDriver::modbus_tcp, {0, 1}, mb}, nullptr);
   ASSERT_TRUE(source->connect());
   ASSERT_TRUE(source->set_current(0, 1.25));
   ASSERT_TRUE(source->set_current(1, -0.375));
@@ -224,7 +225,7 @@ TEST(CoilSimBinary, ServesAConfigToTheRealDriversAndStopsOnSigterm) {
   bop.link = TcpEndpoint{"127.0.0.1", scpi};
   bop.commands.on_connect = "FUNC:MODE CURR;:VOLT 20";
   bop.reply_timeout_s = 0.3;
-  auto z = make_current_source({"bop-z", "scpi-tcp", {2}, bop}, nullptr);
+  auto z = make_current_source({"bop-z", CurrentSourceDriver::scpi_tcp, {2}, bop}, nullptr);
   ASSERT_TRUE(z->connect());
   ASSERT_TRUE(z->set_current(0, 0.5));
   EXPECT_NEAR(z->read_channel(0).value().setpoint_A, 0.5, 1e-9);
@@ -233,7 +234,7 @@ TEST(CoilSimBinary, ServesAConfigToTheRealDriversAndStopsOnSigterm) {
   line.link = TcpEndpoint{"127.0.0.1", stream};
   line.columns.temperature = 3;
   line.range_nT = 100000.0;
-  auto dut = make_magnetometer({"dut", "stream-tcp", line}, nullptr);
+  auto dut = make_magnetometer({"dut", MagnetometerDriver::stream_tcp, line}, nullptr);
   ASSERT_TRUE(dut->connect());
   auto sample = dut->read_sample(500ms);
   ASSERT_TRUE(sample) << sample.error().message;

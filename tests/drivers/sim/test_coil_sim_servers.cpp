@@ -112,10 +112,11 @@ class CoilSimModbusTcp : public ::testing::Test {
       : facility_(realtime_facility()),
         server_(make_modbus_server("mb", modbus_settings(TcpEndpoint{"127.0.0.1", 0}), {1, 2},
                                    *facility_)),
-        driver_(make_current_source(
-            {"mb", "modbus-tcp", {1, 2},
-             modbus_settings(TcpEndpoint{"127.0.0.1", server_->port()})},
-            nullptr)) {}
+        driver_(make_current_source({"mb",
+                                     CurrentSourceDriver::modbus_tcp,
+                                     {1, 2},
+                                     modbus_settings(TcpEndpoint{"127.0.0.1", server_->port()})},
+                                    nullptr)) {}
 
   std::unique_ptr<SimulatedFacility> facility_;
   std::unique_ptr<Server> server_;
@@ -216,7 +217,8 @@ TEST(CoilSimModbusRtu, RealDriverOverAPtyPair) {
   EXPECT_NE(server->describe().find("modbus-rtu on " + pty.a()), std::string::npos);
   ModbusSettings client = modbus_settings(SerialLine{pty.b(), 38400, 'E', 8, 1});
   client.response_timeout_s = 0.3;
-  auto driver = make_current_source({"rtu", "modbus-rtu", {0, 1}, client}, nullptr);
+  auto driver =
+      make_current_source({"rtu", CurrentSourceDriver::modbus_rtu, {0, 1}, client}, nullptr);
   ASSERT_TRUE(driver->connect());
   ASSERT_TRUE(driver->set_current(0, -0.75));
   ASSERT_TRUE(driver->set_current(1, 3.25));
@@ -248,7 +250,8 @@ ScpiSettings scpi_settings(std::uint16_t port) {
 TEST(CoilSimScpi, KepcoLikeCommandsThroughTheRealDriver) {
   auto facility = realtime_facility();
   auto server = make_scpi_server("bop", scpi_settings(0), 2, *facility);
-  auto driver = make_current_source({"bop", "scpi-tcp", {2}, scpi_settings(server->port())}, nullptr);
+  auto driver = make_current_source(
+      {"bop", CurrentSourceDriver::scpi_tcp, {2}, scpi_settings(server->port())}, nullptr);
   ASSERT_TRUE(driver->connect());
   ASSERT_TRUE(driver->set_current(0, 0.7512345));
   EXPECT_NEAR(facility->source_state(2).setpoint_A, 0.7512345, 1e-12);
@@ -288,7 +291,8 @@ TEST(CoilSimScpi, SerialInstrumentOverAPtyPair) {
   auto server = make_scpi_server("bop-serial", s, 1, *facility);
   EXPECT_NE(server->describe().find("scpi-serial on " + pty.a()), std::string::npos);
   s.link = SerialLine{pty.b(), 19200, 'N', 8, 1};
-  auto driver = make_current_source({"bop-serial", "scpi-serial", {1}, s}, nullptr);
+  auto driver =
+      make_current_source({"bop-serial", CurrentSourceDriver::scpi_serial, {1}, s}, nullptr);
   ASSERT_TRUE(driver->connect());
   ASSERT_TRUE(driver->set_current(0, -1.125));
   EXPECT_DOUBLE_EQ(facility->source_state(1).setpoint_A, -1.125);
@@ -319,7 +323,8 @@ TEST(CoilSimStream, LinesFollowTheSensorModelThroughTheRealDriver) {
   auto facility = realtime_facility();
   ASSERT_EQ(facility->set_setpoint(0, 0.5), SetpointOutcome::accepted);
   auto server = make_stream_server("fgm-dut", stream_settings(0), "fgm", *facility);
-  auto driver = make_magnetometer({"fgm-dut", "stream-tcp", stream_settings(server->port())}, nullptr);
+  auto driver = make_magnetometer(
+      {"fgm-dut", MagnetometerDriver::stream_tcp, stream_settings(server->port())}, nullptr);
   ASSERT_TRUE(driver->connect());
   const Vec3 expected =
       facility->magnetometer_output_for_field("fgm", facility->field_at_centre_noise_free());
@@ -357,7 +362,7 @@ TEST(CoilSimStream, SerialStreamOverAPtyPair) {
   auto server = make_stream_server("fgm-serial", s, "fgm", *facility);
   EXPECT_NE(server->describe().find("stream-serial magnetometer on " + pty.a()), std::string::npos);
   s.link = SerialLine{pty.b(), 115200, 'N', 8, 1};
-  auto driver = make_magnetometer({"fgm-serial", "stream-serial", s}, nullptr);
+  auto driver = make_magnetometer({"fgm-serial", MagnetometerDriver::stream_serial, s}, nullptr);
   ASSERT_TRUE(driver->connect());
   const Vec3 expected =
       facility->magnetometer_output_for_field("fgm", facility->field_at_centre_noise_free());
@@ -376,7 +381,7 @@ TEST(CoilSimStream, ScpiQueryModeAnswersIdentifyAndQuery) {
   auto server = make_stream_server("ref", s, "fgm", *facility);
   EXPECT_NE(server->describe().find("scpi-tcp"), std::string::npos);
   s.link = TcpEndpoint{"127.0.0.1", server->port()};
-  auto driver = make_magnetometer({"ref", "scpi-tcp", s}, nullptr);
+  auto driver = make_magnetometer({"ref", MagnetometerDriver::scpi_tcp, s}, nullptr);
   ASSERT_TRUE(driver->connect());
   EXPECT_NE(driver->identity().find("MAG-SIM fgm"), std::string::npos) << driver->identity();
   const Vec3 expected =
@@ -430,20 +435,20 @@ TEST(CoilSimScpi, CompoundMessagesAndTheErrorQueue) {
   EXPECT_EQ(drivers::test::exchange_line(port, "*IDN?"), "COIL-SIM,BOP-SIM bop,0,1.0");
   ScpiSettings compound = scpi_settings(port);
   compound.commands.on_connect = "FUNC:MODE CURR;:VOLT 20";
-  auto driver = make_current_source({"bop", "scpi-tcp", {0}, compound}, nullptr);
+  auto driver = make_current_source({"bop", CurrentSourceDriver::scpi_tcp, {0}, compound}, nullptr);
   EXPECT_TRUE(driver->connect());
 }
 
 TEST(CoilSimServe, ServesEveryNetworkedEntryAndSkipsTheRest) {
   auto facility = realtime_facility();
   const std::vector<CurrentSourceConfig> sources{
-      {"mb", "modbus-tcp", {0, 1}, modbus_settings(TcpEndpoint{"127.0.0.1", 0})},
-      {"bop", "scpi-tcp", {2}, scpi_settings(0)},
-      {"sim", "simulated", {2}, SimulatedSourceSettings{}}};
+      {"mb", CurrentSourceDriver::modbus_tcp, {0, 1}, modbus_settings(TcpEndpoint{"127.0.0.1", 0})},
+      {"bop", CurrentSourceDriver::scpi_tcp, {2}, scpi_settings(0)},
+      {"sim", CurrentSourceDriver::simulated, {2}, SimulatedSourceSettings{}}};
   const std::vector<MagnetometerConfig> magnetometers{
-      {"fgm", "stream-tcp", stream_settings(0)},
-      {"other", "stream-tcp", stream_settings(0)},
-      {"inproc", "simulated", SimulatedMagnetometerSettings{"fgm"}}};
+      {"fgm", MagnetometerDriver::stream_tcp, stream_settings(0)},
+      {"other", MagnetometerDriver::stream_tcp, stream_settings(0)},
+      {"inproc", MagnetometerDriver::simulated, SimulatedMagnetometerSettings{"fgm"}}};
   ServedFacility served = serve(sources, magnetometers, *facility);
   ASSERT_EQ(served.servers.size(), 3u);
   EXPECT_EQ(served.skipped.size(), 3u);

@@ -26,9 +26,13 @@ class SimDriversTest : public ::testing::Test {
     s.magnetometers["fgm"] = m;
     facility_ = make_facility(s, clock_);
     source_ = make_simulated_current_source(
-        CurrentSourceConfig{"psu-zx", "simulated", {2, 0}, SimulatedSourceSettings{}}, *facility_);
-    magnetometer_ = make_simulated_magnetometer(
-        MagnetometerConfig{"dut", "simulated", SimulatedMagnetometerSettings{"fgm"}}, *facility_);
+        CurrentSourceConfig{
+            "psu-zx", CurrentSourceDriver::simulated, {2, 0}, SimulatedSourceSettings{}},
+        *facility_);
+    magnetometer_ =
+        make_simulated_magnetometer(MagnetometerConfig{"dut", MagnetometerDriver::simulated,
+                                                       SimulatedMagnetometerSettings{"fgm"}},
+                                    *facility_);
   }
 
   double elapsed_s(Clock::time_point since) const {
@@ -77,9 +81,10 @@ TEST_F(SimDriversTest, RefusesWhatARealDeviceWouldRefuse) {
   EXPECT_NE(beyond.error().message.find("psu-zx"), std::string::npos);
   EXPECT_EQ(source_->set_current(2, 1.0).error().code, Errc::invalid_argument);
   EXPECT_EQ(source_->set_current(0, std::nan("")).error().code, Errc::invalid_argument);
-  EXPECT_THROW(make_simulated_current_source({"bad", "simulated", {3}, SimulatedSourceSettings{}},
-                                             *facility_),
-               std::invalid_argument);
+  EXPECT_THROW(
+      make_simulated_current_source(
+          {"bad", CurrentSourceDriver::simulated, {3}, SimulatedSourceSettings{}}, *facility_),
+      std::invalid_argument);
 }
 
 TEST_F(SimDriversTest, DisconnectFailsThenReconnectsWhenTheFaultClears) {
@@ -202,18 +207,20 @@ TEST_F(SimDriversTest, MagnetometerFaults) {
 }
 
 TEST_F(SimDriversTest, FactoryBuildsTheSimulatedDrivers) {
-  auto src = make_current_source({"psu-x", "simulated", {0}, SimulatedSourceSettings{{0}}},
-                                 facility_.get());
+  auto src = make_current_source(
+      {"psu-x", CurrentSourceDriver::simulated, {0}, SimulatedSourceSettings{{0}}},
+      facility_.get());
   ASSERT_TRUE(src->connect());
   ASSERT_TRUE(src->set_current(0, 0.25));
   EXPECT_DOUBLE_EQ(facility_->source_state(0).setpoint_A, 0.25);
-  auto mag = make_magnetometer({"fgm", "simulated", SimulatedMagnetometerSettings{}},
-                               facility_.get());
+  auto mag = make_magnetometer(
+      {"fgm", MagnetometerDriver::simulated, SimulatedMagnetometerSettings{}}, facility_.get());
   ASSERT_TRUE(mag->connect());
   EXPECT_TRUE(mag->read_sample(200ms));
-  EXPECT_THROW(make_simulated_magnetometer({"x", "simulated", SimulatedMagnetometerSettings{"nope"}},
-                                           *facility_),
-               std::invalid_argument);
+  EXPECT_THROW(
+      make_simulated_magnetometer(
+          {"x", MagnetometerDriver::simulated, SimulatedMagnetometerSettings{"nope"}}, *facility_),
+      std::invalid_argument);
 }
 
 }  // namespace

@@ -139,7 +139,8 @@ void expect_sensor_follows(const SimMagnetometerSettings& m, Expected expected_f
   for (int i = 0; i < 3; ++i) b += s.coil->scale_nT_per_A[i] * amps[i] * c.col(i);
   const Vec3 expected = expected_for(reference_rotation(m.rotation_arcsec * kArcsec) * b);
 
-  MagnetometerConfig cfg{"dut", "simulated", SimulatedMagnetometerSettings{"dut"}};
+  MagnetometerConfig cfg{"dut", MagnetometerDriver::simulated,
+                         SimulatedMagnetometerSettings{"dut"}};
   auto mag = make_simulated_magnetometer(cfg, *f);
   ASSERT_TRUE(mag->connect());
   auto sample = mag->read_sample(100ms);

@@ -129,20 +129,25 @@ struct SimulatedMagnetometerSettings {
 
 // ---- What the factory takes -----------------------------------------------------------------
 
+/// The current-source drivers; factory.hpp maps each to its config name, protocol and link.
+enum class CurrentSourceDriver { simulated, modbus_tcp, modbus_rtu, scpi_serial, scpi_tcp };
+/// The magnetometer drivers; factory.hpp maps each to its config name, protocol and link.
+enum class MagnetometerDriver { simulated, stream_serial, stream_tcp, scpi_serial, scpi_tcp };
+
 using CurrentSourceSettings = std::variant<SimulatedSourceSettings, ModbusSettings, ScpiSettings>;
 using MagnetometerSettings = std::variant<SimulatedMagnetometerSettings, LineMagnetometerSettings>;
 
 /// One `current_sources[]` entry: `axes[c]` is the coil axis (0..2) that channel c drives.
 struct CurrentSourceConfig {
   std::string name;
-  std::string driver;  ///< the config name, e.g. "modbus-tcp"
+  CurrentSourceDriver driver = CurrentSourceDriver::simulated;
   std::vector<int> axes;
   CurrentSourceSettings settings;
 };
 
 struct MagnetometerConfig {
   std::string name;
-  std::string driver;
+  MagnetometerDriver driver = MagnetometerDriver::simulated;
   MagnetometerSettings settings;
 };
 
