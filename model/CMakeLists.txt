@@ -13,4 +13,4 @@ add_library(coil_model STATIC
 add_library(coil::model ALIAS coil_model)
 target_include_directories(coil_model PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(coil_model PUBLIC Eigen3::Eigen)
-set_target_properties(coil_model PROPERTIES POSITION_INDEPENDENT_CODE ON)
+coil_precompile(coil_model core)
