@@ -3,8 +3,11 @@
 
 #include <cerrno>
 #include <csignal>
+#include <cstdlib>
 #include <cstring>
+#include <filesystem>
 #include <stdexcept>
+#include <system_error>
 
 #include <arpa/inet.h>
 #include <fcntl.h>
@@ -59,11 +62,29 @@ void write_all(int fd, const std::string& bytes) {
 
 }  // namespace
 
+// ---- TempDir ---------------------------------------------------------------------------------
+
+TempDir::TempDir(const std::string& stem) {
+  std::string templ = (std::filesystem::temp_directory_path() / (stem + "XXXXXX")).string();
+  if (::mkdtemp(templ.data()) == nullptr) {
+    throw std::runtime_error("mkdtemp " + templ + ": " + std::strerror(errno));
+  }
+  path_ = templ;
+}
+
+TempDir::~TempDir() {
+  std::error_code ignored;
+  std::filesystem::remove_all(path_, ignored);
+}
+
 // ---- ChildProcess ----------------------------------------------------------------------------
 
-ChildProcess::ChildProcess(std::vector<std::string> argv) {
+ChildProcess::ChildProcess(std::vector<std::string> argv, const std::string& debian_package) {
   if (::access(argv.at(0).c_str(), X_OK) != 0) {
-    throw std::runtime_error("test peer " + argv[0] + " is not installed (CI installs it)");
+    throw std::runtime_error(
+        "test peer " + argv[0] + " is not installed" +
+        (debian_package.empty() ? "" : " (Debian package: " + debian_package + ")") +
+        "; .ci/install-deps installs every test peer");
   }
   int in[2], out[2];
   if (::pipe2(in, O_CLOEXEC) != 0 || ::pipe2(out, O_CLOEXEC) != 0) throw std::runtime_error("pipe");
@@ -121,22 +142,32 @@ void ChildProcess::write_line(const std::string& line) { write_all(in_, line + "
 // ---- PymodbusServer --------------------------------------------------------------------------
 
 PymodbusServer::PymodbusServer(std::vector<std::string> argv)
-    : child_(std::make_unique<ChildProcess>(std::move(argv))) {
+    : child_(std::make_unique<ChildProcess>(argv, argv.at(0) == "/usr/bin/python3" ? "python3" : "")) {
+  // The script's first line is "ready [PORT]", or "error ..." saying why it cannot serve (for a
+  // missing module: the import error and the Debian package).
   const auto ready = child_->read_line(5s);
   if (!ready || ready->rfind("ready", 0) != 0) {
-    throw std::runtime_error("pymodbus server did not start (is python3-pymodbus installed?)");
+    std::string command;
+    for (const auto& a : argv) command += (command.empty() ? "" : " ") + a;
+    throw std::runtime_error(
+        "pymodbus server did not start: " +
+        (ready ? *ready : std::string("it printed nothing within 5 s (its stderr is above)")) +
+        "\n  command: " + command);
   }
   if (ready->size() > 6) port_ = static_cast<std::uint16_t>(std::stoi(ready->substr(6)));
 }
 
-PymodbusServer PymodbusServer::tcp(std::uint16_t port) {
-  return PymodbusServer({"/usr/bin/python3", COIL_DRIVER_PEERS_DIR "/pymodbus_server.py", "tcp",
-                         std::to_string(port)});
+PymodbusServer PymodbusServer::tcp(std::uint16_t port, std::vector<std::string> python) {
+  python.insert(python.end(), {COIL_DRIVER_PEERS_DIR "/pymodbus_server.py", "tcp",
+                               std::to_string(port)});
+  return PymodbusServer(std::move(python));
 }
 
-PymodbusServer PymodbusServer::rtu(const std::string& device, unsigned baud) {
-  return PymodbusServer({"/usr/bin/python3", COIL_DRIVER_PEERS_DIR "/pymodbus_server.py", "rtu",
-                         device, std::to_string(baud)});
+PymodbusServer PymodbusServer::rtu(const std::string& device, unsigned baud,
+                                   std::vector<std::string> python) {
+  python.insert(python.end(), {COIL_DRIVER_PEERS_DIR "/pymodbus_server.py", "rtu", device,
+                               std::to_string(baud)});
+  return PymodbusServer(std::move(python));
 }
 
 std::vector<std::uint16_t> PymodbusServer::get(char table, int address, int count) {
@@ -165,14 +196,13 @@ void PymodbusServer::set(char table, int address, const std::vector<std::uint16_
 
 // ---- SocatPtyPair ----------------------------------------------------------------------------
 
-SocatPtyPair::SocatPtyPair() {
-  static std::atomic<int> counter{0};
-  const std::string stem = "/tmp/coil-drivers-" + std::to_string(::getpid()) + "-" +
-                           std::to_string(counter++);
-  a_ = stem + "-a";
-  b_ = stem + "-b";
-  child_ = std::make_unique<ChildProcess>(std::vector<std::string>{
-      "/usr/bin/socat", "pty,raw,echo=0,link=" + a_, "pty,raw,echo=0,link=" + b_});
+SocatPtyPair::SocatPtyPair() : dir_("coil-drivers-") {
+  a_ = dir_.path() + "/a";
+  b_ = dir_.path() + "/b";
+  child_ = std::make_unique<ChildProcess>(
+      std::vector<std::string>{"/usr/bin/socat", "pty,raw,echo=0,link=" + a_,
+                               "pty,raw,echo=0,link=" + b_},
+      "socat");
   const auto deadline = std::chrono::steady_clock::now() + 3s;
   struct stat st{};
   while (::stat(a_.c_str(), &st) != 0 || ::stat(b_.c_str(), &st) != 0) {

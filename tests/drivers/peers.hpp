@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <functional>
 #include <map>
+#include <memory>
 #include <mutex>
 #include <optional>
 #include <string>
@@ -20,11 +21,26 @@
 
 namespace coil::drivers::test {
 
+/// A fresh directory under $TMPDIR (default /tmp), removed with everything in it on destruction.
+class TempDir {
+ public:
+  /// `stem` starts the name: "<stem>XXXXXX".
+  explicit TempDir(const std::string& stem);
+  ~TempDir();
+  TempDir(const TempDir&) = delete;
+  TempDir& operator=(const TempDir&) = delete;
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
 /// A child process with its stdin and stdout on pipes. Killed (SIGKILL) and reaped on destruction.
 class ChildProcess {
  public:
-  /// \throws std::runtime_error if argv[0] is not executable (a missing peer fails the test).
-  explicit ChildProcess(std::vector<std::string> argv);
+  /// \throws std::runtime_error if argv[0] is not executable (a missing peer fails the test,
+  /// naming `debian_package` as what to install).
+  explicit ChildProcess(std::vector<std::string> argv, const std::string& debian_package = {});
   ~ChildProcess();
   ChildProcess(const ChildProcess&) = delete;
   ChildProcess& operator=(const ChildProcess&) = delete;
@@ -40,13 +56,20 @@ class ChildProcess {
   std::string buffer_;
 };
 
-/// tests/drivers/peers/pymodbus_server.py under /usr/bin/python3 (python3-pymodbus 3.0).
+/// tests/drivers/peers/pymodbus_server.py under /usr/bin/python3 (python3-pymodbus 3.0), not the
+/// python3 on PATH, which may be one (pyenv, venv) that cannot see Debian's packages.
 class PymodbusServer {
  public:
+  /// The interpreter command the script is appended to.
+  static std::vector<std::string> default_python() { return {"/usr/bin/python3"}; }
   /// Modbus TCP on 127.0.0.1:`port` (0: any free port).
-  static PymodbusServer tcp(std::uint16_t port = 0);
-  /// Modbus RTU on a serial device (one end of a socat pty pair).
-  static PymodbusServer rtu(const std::string& device, unsigned baud);
+  /// \throws std::runtime_error if the server does not start; the message carries the server's
+  /// own reason, for a missing module the import error and the Debian package to install.
+  static PymodbusServer tcp(std::uint16_t port = 0,
+                            std::vector<std::string> python = default_python());
+  /// Modbus RTU on a serial device (one end of a socat pty pair). Throws as tcp() does.
+  static PymodbusServer rtu(const std::string& device, unsigned baud,
+                            std::vector<std::string> python = default_python());
 
   std::uint16_t port() const { return port_; }
   /// Read from the server's own datastore: table 'h', 'i' or 'c'.
@@ -60,7 +83,8 @@ class PymodbusServer {
   std::uint16_t port_ = 0;
 };
 
-/// `socat -d -d pty,raw,echo=0,link=A pty,raw,echo=0,link=B`: two linked serial devices.
+/// `socat pty,raw,echo=0,link=A pty,raw,echo=0,link=B`: two linked serial devices. A and B live in
+/// a TempDir of their own, so nothing is left in /tmp when socat is killed.
 class SocatPtyPair {
  public:
   SocatPtyPair();
@@ -68,6 +92,9 @@ class SocatPtyPair {
   const std::string& b() const { return b_; }
 
  private:
+  // Declared first so that it is destroyed last: socat, killed with SIGKILL, cannot remove its
+  // links; removing the directory does.
+  TempDir dir_;
   std::string a_, b_;
   std::unique_ptr<ChildProcess> child_;
 };

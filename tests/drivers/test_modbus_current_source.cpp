@@ -4,7 +4,11 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
+#include <stdexcept>
+#include <string>
 #include <thread>
+#include <vector>
 
 #include <gtest/gtest.h>
 #include <modbus.h>
@@ -72,6 +76,36 @@ std::vector<std::uint16_t> expected_words(RegisterType type, WordOrder order, do
   const auto hi = static_cast<std::uint16_t>(raw >> 16), lo = static_cast<std::uint16_t>(raw);
   return order == WordOrder::big ? std::vector<std::uint16_t>{hi, lo}
                                  : std::vector<std::uint16_t>{lo, hi};
+}
+
+// A peer that cannot start says which module is missing and which Debian package brings it, not
+// just "is pymodbus installed?". With -S the interpreter sees only the modules linked into a
+// directory of its own, so each import pymodbus' server makes is missing in turn, for real.
+TEST(ModbusPymodbus, AMissingModuleIsNamedWithItsDebianPackage) {
+  struct Case {
+    std::vector<std::string> present;
+    std::string missing, package;
+  };
+  const Case cases[] = {{{}, "pymodbus", "python3-pymodbus"},
+                        {{"pymodbus"}, "serial", "python3-serial"},
+                        {{"pymodbus", "serial"}, "serial_asyncio", "python3-serial-asyncio"}};
+  const std::string dist_packages = "/usr/lib/python3/dist-packages/";
+  for (const auto& c : cases) {
+    SCOPED_TRACE("without " + c.missing);
+    test::TempDir modules("coil-drivers-python-");
+    for (const auto& m : c.present) {
+      std::filesystem::create_directory_symlink(dist_packages + m, modules.path() + "/" + m);
+    }
+    std::string message;
+    try {
+      PymodbusServer::tcp(0, {"/usr/bin/env", "PYTHONPATH=" + modules.path(), "/usr/bin/python3",
+                              "-S"});
+    } catch (const std::runtime_error& e) {
+      message = e.what();
+    }
+    EXPECT_NE(message.find("No module named '" + c.missing + "'"), std::string::npos) << message;
+    EXPECT_NE(message.find("Debian package: " + c.package + ")"), std::string::npos) << message;
+  }
 }
 
 TEST(ModbusPymodbus, EveryTypeAndWordOrderReadBackOnTheServer) {

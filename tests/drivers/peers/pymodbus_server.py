@@ -10,15 +10,30 @@ server's side:
   get h|i|c ADDR COUNT      -> "ok v1 v2 ..."
   set h|i|c ADDR v1 v2 ...  -> "ok"
 Tables: h holding registers, i input registers, c coils. Addresses are 0-based PDU addresses.
+
+If it cannot start it prints one line "error ..." instead of "ready" and exits 1; a missing module
+is named with the Debian package that provides it.
 """
 import asyncio
 import logging
 import sys
 
-from pymodbus.datastore import (ModbusSequentialDataBlock, ModbusServerContext,
-                                ModbusSlaveContext)
-from pymodbus.server.async_io import ModbusSerialServer, ModbusTcpServer
-from pymodbus.transaction import ModbusRtuFramer, ModbusSocketFramer
+# The Debian packages of the modules this peer imports, directly or through pymodbus' server
+# (which imports serial and serial_asyncio even for TCP; Debian has those only as Recommends).
+DEBIAN_PACKAGES = {"pymodbus": "python3-pymodbus", "serial": "python3-serial",
+                   "serial_asyncio": "python3-serial-asyncio"}
+
+try:
+    from pymodbus.datastore import (ModbusSequentialDataBlock, ModbusServerContext,
+                                    ModbusSlaveContext)
+    from pymodbus.server.async_io import ModbusSerialServer, ModbusTcpServer
+    from pymodbus.transaction import ModbusRtuFramer, ModbusSocketFramer
+except ImportError as e:
+    top = (e.name or "").split(".")[0]
+    package = DEBIAN_PACKAGES.get(top, "the package that provides " + (top or "it"))
+    print("error %s: %s (%s; Debian package: %s)" % (type(e).__name__, e, sys.executable, package),
+          flush=True)
+    sys.exit(1)
 
 FC = {"h": 3, "i": 4, "c": 1}
 SIZE = 1000
@@ -49,22 +64,29 @@ def handle(context, line):
     return "error bad command"
 
 
-async def main():
-    logging.basicConfig(level=logging.CRITICAL)
-    context = make_context()
-    loop = asyncio.get_running_loop()
+async def start(context):
+    """The server and its serve task (None for RTU), and the "ready" line."""
     if sys.argv[1] == "tcp":
         server = ModbusTcpServer(context, ModbusSocketFramer, address=("127.0.0.1", int(sys.argv[2])),
                                  allow_reuse_address=True)
         task = asyncio.create_task(server.serve_forever())
         await server.serving
-        ready = "ready %d" % server.server.sockets[0].getsockname()[1]
-    else:
-        server = ModbusSerialServer(context, ModbusRtuFramer, port=sys.argv[2],
-                                    baudrate=int(sys.argv[3]), timeout=0.005)
-        await server.start()
-        task = None
-        ready = "ready"
+        return server, task, "ready %d" % server.server.sockets[0].getsockname()[1]
+    server = ModbusSerialServer(context, ModbusRtuFramer, port=sys.argv[2],
+                                baudrate=int(sys.argv[3]), timeout=0.005)
+    await server.start()
+    return server, None, "ready"
+
+
+async def main():
+    logging.basicConfig(level=logging.CRITICAL)
+    context = make_context()
+    loop = asyncio.get_running_loop()
+    try:
+        server, task, ready = await start(context)
+    except Exception as e:  # the test shows this line: a port in use, a device that is not there
+        print("error %s: %s" % (type(e).__name__, e), flush=True)
+        sys.exit(1)
     print(ready, flush=True)
 
     reader = asyncio.StreamReader()
