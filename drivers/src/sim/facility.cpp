@@ -88,7 +88,7 @@ SimulatedFacility::SimulatedFacility(SimulationSettings settings, model::CoilSys
       truth_(std::move(truth)),
       clock_(clock ? std::move(clock) : std::make_shared<SteadyClock>()),
       start_(clock_->now()),
-      start_utc_(std::chrono::system_clock::now()),
+      start_utc_(clock_->utc()),
       field_rng_(stream_seed(settings_.seed, "field")) {
   const SimSourceSettings& src = settings_.sources;
   require(std::isfinite(settings_.coil_time_constant_s) && settings_.coil_time_constant_s >= 0.0,

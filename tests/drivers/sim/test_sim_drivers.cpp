@@ -5,7 +5,7 @@
 #include <gtest/gtest.h>
 
 #include "coil/drivers/factory.hpp"
-#include "coil/drivers/sim/clock.hpp"
+#include "coil/drivers/clock.hpp"
 #include "coil/drivers/sim/drivers.hpp"
 #include "coil/drivers/sim/facility.hpp"
 #include "sim_test_support.hpp"

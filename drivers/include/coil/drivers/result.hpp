@@ -29,35 +29,36 @@ struct Error {
   std::string message;
 };
 
-/// Either a value or an Error. `[[nodiscard]]` because ignoring a device error is a defect.
-template <class T>
+/// Either a value or an error (a driver Error unless `E` says otherwise; the daemon uses its
+/// own domain error). `[[nodiscard]]` because ignoring a device error is a defect.
+template <class T, class E = Error>
 class [[nodiscard]] Result {
  public:
   Result(T value) : v_(std::move(value)) {}  // NOLINT(google-explicit-constructor)
-  Result(Error error) : v_(std::move(error)) {}  // NOLINT(google-explicit-constructor)
+  Result(E error) : v_(std::move(error)) {}  // NOLINT(google-explicit-constructor)
 
   bool ok() const noexcept { return v_.index() == 0; }
   explicit operator bool() const noexcept { return ok(); }
   const T& value() const& { assert(ok()); return std::get<0>(v_); }
   T&& value() && { assert(ok()); return std::get<0>(std::move(v_)); }
-  const Error& error() const& { assert(!ok()); return std::get<1>(v_); }
+  const E& error() const& { assert(!ok()); return std::get<1>(v_); }
 
  private:
-  std::variant<T, Error> v_;
+  std::variant<T, E> v_;
 };
 
-template <>
-class [[nodiscard]] Result<void> {
+template <class E>
+class [[nodiscard]] Result<void, E> {
  public:
   Result() = default;
-  Result(Error error) : error_(std::move(error)), ok_(false) {}  // NOLINT(google-explicit-constructor)
+  Result(E error) : error_(std::move(error)), ok_(false) {}  // NOLINT(google-explicit-constructor)
 
   bool ok() const noexcept { return ok_; }
   explicit operator bool() const noexcept { return ok_; }
-  const Error& error() const& { assert(!ok_); return error_; }
+  const E& error() const& { assert(!ok_); return error_; }
 
  private:
-  Error error_{};
+  E error_{};
   bool ok_ = true;
 };
 

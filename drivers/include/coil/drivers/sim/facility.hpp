@@ -13,7 +13,7 @@
 #include <string_view>
 #include <vector>
 
-#include "coil/drivers/sim/clock.hpp"
+#include "coil/drivers/clock.hpp"
 #include "coil/drivers/sim/settings.hpp"
 #include "coil/model/coil_system.hpp"
 #include "coil/model/sensor.hpp"
