@@ -7,6 +7,7 @@ add_library(coil_model STATIC
   src/fit.cpp
   src/sensor.cpp
   src/spherical_harmonics.cpp
+  src/statistics.cpp
   src/triad.cpp
   src/types.cpp
 )

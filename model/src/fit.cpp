@@ -660,4 +660,20 @@ std::vector<ReportValue> report_values(const FitReport& report) {
   return out;
 }
 
+std::vector<Vec3> vector_residuals(const FitReport& report, std::span<const FitPoint> points) {
+  const auto& lin = report.linear;
+  std::vector<Vec3> r;
+  r.reserve(points.size());
+  for (const auto& p : points) r.push_back(p.output_EU - (lin.offset_EU + lin.output_per_field * p.field_nT));
+  return r;
+}
+
+std::vector<double> scalar_residuals(const FitReport& report, std::span<const FitPoint> points) {
+  const auto& lin = report.linear;
+  std::vector<double> r;
+  r.reserve(points.size());
+  for (const auto& p : points) r.push_back((lin.response * (p.output_EU - lin.offset_EU)).norm() - p.field_nT.norm());
+  return r;
+}
+
 }  // namespace coil::model

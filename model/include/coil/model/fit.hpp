@@ -201,6 +201,11 @@ struct ReportValue {
   std::string unit;
 };
 
+/// Per point, EU − (O + M·B) under the report's linear calibration, EU.
+std::vector<Vec3> vector_residuals(const FitReport& report, std::span<const FitPoint> points);
+/// Per point, |response·(EU − O)| − |B| under the report's linear calibration, nT.
+std::vector<double> scalar_residuals(const FitReport& report, std::span<const FitPoint> points);
+
 /// The report as named values, angles in arcsec, in a fixed order.
 std::vector<ReportValue> report_values(const FitReport& report);
 
