@@ -54,14 +54,17 @@ double number_in(const json& value, std::string_view label, const std::string& p
 
 }  // namespace
 
-Params::Params(const json& params) : params_(params) {
+Params::Params(const json& params) : Params(params, "/params") {}
+
+Params::Params(const json& params, std::string base) : params_(params), base_(std::move(base)) {
   if (!params_.is_null() && !params_.is_object()) {
-    fail(std::string("params must be an object of named parameters, got ") + params_.type_name(),
-         "/params");
+    fail(std::string("params must be an object of named parameters, got ") + params_.type_name(), base_);
   }
 }
 
 std::string Params::path_of(std::string_view name) { return "/params/" + pointer_token(name); }
+
+std::string Params::path(std::string_view name) const { return base_ + "/" + pointer_token(name); }
 
 const json* Params::optional_raw(std::string_view name) { return find(name); }
 
@@ -75,7 +78,7 @@ const json* Params::find(std::string_view name) {
 std::optional<std::array<double, 3>> Params::optional_vec3(std::string_view name, double max_abs) {
   const json* value = find(name);
   if (value == nullptr) return std::nullopt;
-  const std::string path = path_of(name);
+  const std::string path = this->path(name);
   if (!value->is_array()) {
     fail("'" + std::string(name) + "' must be an array of 3 numbers, got " + value->type_name(),
          path);
@@ -95,19 +98,19 @@ std::optional<std::array<double, 3>> Params::optional_vec3(std::string_view name
 
 std::array<double, 3> Params::require_vec3(std::string_view name, double max_abs) {
   auto value = optional_vec3(name, max_abs);
-  if (!value) fail("missing required parameter '" + std::string(name) + "'", path_of(name));
+  if (!value) fail("missing required parameter '" + std::string(name) + "'", path(name));
   return *value;
 }
 
 std::optional<double> Params::optional_number(std::string_view name, double min, double max) {
   const json* value = find(name);
   if (value == nullptr) return std::nullopt;
-  return number_in(*value, name, path_of(name), min, max);
+  return number_in(*value, name, path(name), min, max);
 }
 
 double Params::require_number(std::string_view name, double min, double max) {
   auto value = optional_number(name, min, max);
-  if (!value) fail("missing required parameter '" + std::string(name) + "'", path_of(name));
+  if (!value) fail("missing required parameter '" + std::string(name) + "'", path(name));
   return *value;
 }
 
@@ -115,7 +118,7 @@ std::optional<std::int64_t> Params::optional_int(std::string_view name, std::int
                                                  std::int64_t max) {
   const json* value = find(name);
   if (value == nullptr) return std::nullopt;
-  const std::string path = path_of(name);
+  const std::string path = this->path(name);
   const std::string label(name);
   if (value->is_number_integer()) {
     // Compared in the integer domain: doubles cannot represent every int64 bound.
@@ -146,7 +149,7 @@ std::optional<std::int64_t> Params::optional_int(std::string_view name, std::int
 
 std::int64_t Params::require_int(std::string_view name, std::int64_t min, std::int64_t max) {
   auto value = optional_int(name, min, max);
-  if (!value) fail("missing required parameter '" + std::string(name) + "'", path_of(name));
+  if (!value) fail("missing required parameter '" + std::string(name) + "'", path(name));
   return *value;
 }
 
@@ -154,14 +157,14 @@ std::optional<bool> Params::optional_bool(std::string_view name) {
   const json* value = find(name);
   if (value == nullptr) return std::nullopt;
   if (!value->is_boolean()) {
-    fail("'" + std::string(name) + "' must be a boolean, got " + value->type_name(), path_of(name));
+    fail("'" + std::string(name) + "' must be a boolean, got " + value->type_name(), path(name));
   }
   return value->get<bool>();
 }
 
 bool Params::require_bool(std::string_view name) {
   auto value = optional_bool(name);
-  if (!value) fail("missing required parameter '" + std::string(name) + "'", path_of(name));
+  if (!value) fail("missing required parameter '" + std::string(name) + "'", path(name));
   return *value;
 }
 
@@ -169,7 +172,7 @@ std::optional<std::string> Params::optional_string(std::string_view name, std::s
                                                    bool allow_empty) {
   const json* value = find(name);
   if (value == nullptr) return std::nullopt;
-  const std::string path = path_of(name);
+  const std::string path = this->path(name);
   if (!value->is_string()) {
     fail("'" + std::string(name) + "' must be a string, got " + value->type_name(), path);
   }
@@ -184,14 +187,14 @@ std::optional<std::string> Params::optional_string(std::string_view name, std::s
 
 std::string Params::require_string(std::string_view name, std::size_t max_bytes, bool allow_empty) {
   auto value = optional_string(name, max_bytes, allow_empty);
-  if (!value) fail("missing required parameter '" + std::string(name) + "'", path_of(name));
+  if (!value) fail("missing required parameter '" + std::string(name) + "'", path(name));
   return *value;
 }
 
 std::vector<std::string> Params::require_string_array(std::string_view name, std::size_t max_items,
                                                       std::size_t max_bytes) {
   const json* value = find(name);
-  const std::string path = path_of(name);
+  const std::string path = this->path(name);
   if (value == nullptr) fail("missing required parameter '" + std::string(name) + "'", path);
   if (!value->is_array()) {
     fail("'" + std::string(name) + "' must be an array of strings, got " + value->type_name(),
@@ -230,7 +233,7 @@ void Params::finish() const {
     const std::string shown = key.size() > 64 ? key.substr(0, 64) : key;
     fail("unknown parameter " + quote_bounded(key) +
              "; allowed: " + (allowed.empty() ? std::string("none") : allowed),
-         path_of(shown));
+         path(shown));
   }
 }
 

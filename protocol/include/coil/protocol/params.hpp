@@ -32,6 +32,9 @@ class Params {
   /// `params` must be an object or null (absent); positional (array) params are rejected,
   /// because every coild method takes named params. Keeps a reference: `params` must outlive this.
   explicit Params(const nlohmann::json& params);
+  /// A reader for an object nested in the params (e.g. sweep.start's `directions`) whose errors
+  /// name paths below `base`, such as "/params/directions".
+  Params(const nlohmann::json& params, std::string base);
 
   /// An array of exactly three finite numbers, each within ±max_abs. Rejects strings (also
   /// "NaN"/"inf"), booleans, null and nested values, naming the element ("/params/B_nT/1").
@@ -67,6 +70,8 @@ class Params {
   const nlohmann::json* optional_raw(std::string_view name);
   /// The JSON pointer of param `name`: "/params/name".
   static std::string path_of(std::string_view name);
+  /// The JSON pointer of param `name` of this reader: base + "/name".
+  std::string path(std::string_view name) const;
   /// Throws -32602 "unknown parameter 'foo'; allowed: a, b" for the first param no getter asked
   /// for. Call after all getters. `null` counts as given: an optional param that is null is a
   /// type error, never silently "absent".
@@ -76,6 +81,7 @@ class Params {
   const nlohmann::json* find(std::string_view name);
 
   const nlohmann::json& params_;
+  std::string base_ = "/params";
   std::set<std::string, std::less<>> allowed_;
 };
 
