@@ -1,15 +1,20 @@
-// Server: accept loop, session registry and the per-session reader / processor / writer.
+// Server: accept loop, session registry and the per-session reader / requests / writer.
 //
-// Each session runs three coroutines on its own strand:
+// Each session runs on its own strand:
 //
-//   socket --read_loop--> requests_ (bounded channel) --process_loop--> out_ --write_loop--> socket
-//                                                                        ^
-//                                       notify/publish (any thread, via post) -+
+//   socket --read_loop--+--> line coroutine --+
+//                       +--> line coroutine --+--> out_ --write_loop--> socket
+//                       +--> ... (at most         ^
+//                            max_pending_requests) |
+//                 notify/publish (any thread, via post)
 //
-// The reader frames lines and enforces size and time limits; the processor handles one request
-// line at a time, so replies stay in order while other sessions run; the writer drains the
-// bounded outgoing queue. A framing violation travels through the channel as a final entry, so
-// it is answered after the requests before it, then the session drains and closes.
+// The reader frames lines, enforces size and time limits and starts each request line as its
+// own coroutine, so a handler that waits does not hold up the lines after it; replies are
+// queued as they complete. With max_pending_requests lines in flight, or the outgoing queue
+// over max_queued_messages, the reader stops (back-pressure). Each line's coroutine is bound
+// to a cancellation slot of the session: closing the session cancels them all (terminal).
+// A framing violation or a timeout stops the reader; its error line is queued once the lines
+// before it are answered, then the session flushes and closes.
 #include "coil/protocol/server.hpp"
 
 #include <algorithm>
@@ -25,9 +30,10 @@
 #include <vector>
 
 #include <boost/asio/as_tuple.hpp>
+#include <boost/asio/bind_cancellation_slot.hpp>
+#include <boost/asio/cancellation_signal.hpp>
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/experimental/awaitable_operators.hpp>
-#include <boost/asio/experimental/channel.hpp>
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
@@ -137,6 +143,11 @@ struct ServerState : std::enable_shared_from_this<ServerState> {
   tcp::acceptor acceptor;
   std::atomic<std::uint16_t> port{0};
   std::atomic<std::uint64_t> dropped{0};
+  std::atomic<std::size_t> queued_bytes{0};
+  std::atomic<std::size_t> peak_queued_bytes{0};
+  std::atomic<std::uint64_t> overflow_closes{0};
+  std::atomic<std::uint64_t> auth_timeouts{0};
+  std::atomic<std::size_t> in_flight{0};
 
   mutable std::mutex mutex;
   bool stopped = false;       // guarded by mutex
@@ -145,7 +156,7 @@ struct ServerState : std::enable_shared_from_this<ServerState> {
   std::map<std::uint64_t, std::weak_ptr<Session>> sessions;  // guarded by mutex
 };
 
-/// One connection. All members except the topic set and the counters are touched only on the
+/// One connection. All members except the topic set and the atomics are touched only on the
 /// socket's strand.
 class Session final : public SessionContext, public std::enable_shared_from_this<Session> {
  public:
@@ -154,9 +165,10 @@ class Session final : public SessionContext, public std::enable_shared_from_this
         server_(std::move(server)),
         config_(server_->config),
         info_(std::move(info)),
-        requests_(socket_.get_executor(), config_.max_pending_requests),
+        max_in_flight_(std::max<std::size_t>(1, config_.max_pending_requests)),
         write_signal_(socket_.get_executor()),
         space_signal_(socket_.get_executor()),
+        auth_timer_(socket_.get_executor()),
         authenticated_(config_.token.empty()) {}
 
   /// Thread-safe.
@@ -178,6 +190,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
 
   const SessionInfo& info() const noexcept override { return info_; }
   bool authenticated() const noexcept override { return authenticated_; }
+  bool open() const noexcept override { return open_; }
 
   void subscribe(std::string topic) override {
     std::lock_guard lock(topics_mutex_);
@@ -202,13 +215,12 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   std::uint64_t dropped_notifications() const noexcept override { return dropped_; }
 
  private:
-  /// A line for the processor; `final` marks the end of input, with `line` holding the error
-  /// reply owed (or empty after a clean EOF).
-  struct Inbound {
-    std::string line;
-    bool final = false;
+  /// The cancellation signal of one request line in flight. Slots are reused, so starting a
+  /// request allocates no signal; a deque keeps their addresses stable as it grows.
+  struct Slot {
+    asio::cancellation_signal signal;
+    bool busy = false;
   };
-  using Channel = asio::experimental::channel<void(error_code, Inbound)>;
 
   void begin() {
     json hello = config_.hello.is_object() ? config_.hello : json::object();
@@ -217,8 +229,13 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     enqueue_response(to_line(make_notification("hello", std::move(hello))));
 
     spawn("read", [](std::shared_ptr<Session> s) { return s->read_loop(); });
-    spawn("process", [](std::shared_ptr<Session> s) { return s->process_loop(); });
     spawn("write", [](std::shared_ptr<Session> s) { return s->write_loop(); });
+    if (!authenticated_ && config_.auth_timeout.count() > 0) {
+      auth_timer_.expires_after(config_.auth_timeout);
+      auth_timer_.async_wait([self = shared_from_this()](error_code ec) {
+        if (!ec) self->auth_timed_out();
+      });
+    }
     spdlog::info("session {} ({}): open", info_.id, info_.peer);
     invoke(server_->on_open, "open callback");
   }
@@ -249,13 +266,13 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     std::size_t begin = 0;    // start of the unconsumed part of buf
     std::size_t scanned = 0;  // bytes of the partial line already searched for '\n'
     auto line_started = std::chrono::steady_clock::now();
-    bool discarding = false;  // after the final entry: read only to see the client's EOF
     std::vector<char> chunk(kReadChunk);
     asio::steady_timer deadline(socket_.get_executor());
 
     for (;;) {
-      if (closed_) co_return;
-      if (!discarding && draining_) discarding = true;
+      if (socket_closed_) co_return;
+      // Once stopping, input is read only to see the client's EOF, which ends the linger.
+      const bool discarding = stopping_;
 
       std::optional<std::chrono::steady_clock::time_point> expiry;
       const bool partial = begin < buf.size();
@@ -277,10 +294,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
           const auto limit = partial ? config_.partial_line_timeout : config_.idle_timeout;
           spdlog::info("session {} ({}): {} timeout", info_.id, info_.peer,
                        partial ? "partial-line" : "idle");
-          // Built outside the co_await: g++ 12 miscompiles string literals inside one.
-          std::string line = timeout_line(partial, limit);
-          discarding = co_await send_final(std::move(line));
-          if (!discarding) co_return;
+          finish(timeout_line(partial, limit));
           continue;
         }
         std::tie(ec, n) = std::get<0>(result);
@@ -289,14 +303,15 @@ class Session final : public SessionContext, public std::enable_shared_from_this
       }
 
       if (ec) {
-        if (ec == asio::error::eof && !discarding && !closed_) {
-          co_await send_final(std::string());
-        } else if (ec != asio::error::eof && ec != asio::error::operation_aborted) {
+        reader_done_ = true;
+        if (ec == asio::error::eof) {
+          // The client is gone or sends nothing more: either way nothing waits for it.
+          if (!closed_) conclude();
+        } else if (ec != asio::error::operation_aborted) {
           spdlog::debug("session {}: read: {}", info_.id, ec.message());
           close();
         }
-        reader_done_ = true;
-        write_signal_.cancel();
+        write_signal_.cancel();  // ends the writer's linger
         co_return;
       }
       if (discarding) continue;
@@ -318,24 +333,24 @@ class Session final : public SessionContext, public std::enable_shared_from_this
         scanned = 0;
         if (!view.empty() && view.back() == '\r') view.remove_suffix(1);
         if (view.find_first_not_of(" \t\r") == std::string_view::npos) continue;
-        // Named, not a temporary in the co_await: g++ 12 destroys such temporaries twice.
-        Inbound inbound{std::string(view), false};
-        const auto sent =
-            co_await requests_.async_send(error_code{}, std::move(inbound), kUseTuple);
-        if (std::get<0>(sent)) {
-          if (closed_) co_return;
-          discarding = true;
-          break;
+        // Back-pressure: with too many requests in flight or too many replies unread, the
+        // client stops being read until one completes or the writer makes progress.
+        while (!stopping_ &&
+               (in_flight_ >= max_in_flight_ || out_.size() > config_.max_queued_messages)) {
+          reader_waiting_ = true;
+          space_signal_.expires_at(asio::steady_timer::time_point::max());
+          co_await space_signal_.async_wait(kUseTuple);
+          reader_waiting_ = false;
         }
+        if (stopping_) break;
+        start_request(std::string(view));
       }
-      if (discarding) continue;
+      if (stopping_) continue;
 
       if (buf.size() - begin > config_.max_line_bytes) {
         spdlog::info("session {} ({}): line over {} bytes", info_.id, info_.peer,
                      config_.max_line_bytes);
-        std::string line = too_large_line(config_.max_line_bytes);
-        discarding = co_await send_final(std::move(line));
-        if (!discarding) co_return;
+        finish(too_large_line(config_.max_line_bytes));
         buf.clear();
         begin = 0;
         scanned = 0;
@@ -351,39 +366,44 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     }
   }
 
-  /// Hands the final entry to the processor. Returns true if the reader should keep reading
-  /// (and discarding) until the client closes, false if the session is already gone.
-  asio::awaitable<bool> send_final(std::string line) {
-    Inbound inbound{std::move(line), true};
-    const auto sent = co_await requests_.async_send(error_code{}, std::move(inbound), kUseTuple);
-    co_return !std::get<0>(sent) && !closed_;
-  }
-
-  asio::awaitable<void> process_loop() {
-    for (;;) {
-      auto received = co_await requests_.async_receive(kUseTuple);
-      if (std::get<0>(received) || closed_) co_return;
-      Inbound& inbound = std::get<1>(received);
-      if (inbound.final) {
-        if (!inbound.line.empty()) enqueue_response(std::move(inbound.line));
-        begin_drain();
-        co_return;
-      }
-      co_await process_line(inbound.line);
-      if (closed_) co_return;
-      if (drain_after_reply_) {
-        begin_drain();
-        co_return;
-      }
-      // Backpressure: a client that does not read its replies stops being read.
-      while (!closed_ && out_.size() > config_.max_queued_messages) {
-        space_signal_.expires_at(asio::steady_timer::time_point::max());
-        co_await space_signal_.async_wait(kUseTuple);
-      }
+  /// Runs one request line as its own coroutine, so a handler that waits does not hold up the
+  /// lines after it; the slot's signal cancels it when the session closes.
+  void start_request(std::string line) {
+    Slot* slot = nullptr;
+    if (free_slots_.empty()) {
+      slot = &slots_.emplace_back();
+    } else {
+      slot = free_slots_.back();
+      free_slots_.pop_back();
     }
+    slot->busy = true;
+    ++in_flight_;
+    ++server_->in_flight;
+    asio::co_spawn(socket_.get_executor(), process_line(std::move(line)),
+                   asio::bind_cancellation_slot(
+                       slot->signal.slot(), [self = shared_from_this(), slot](std::exception_ptr e) {
+                         self->request_done(*slot, e);
+                       }));
   }
 
-  asio::awaitable<void> process_line(const std::string& line) {
+  void request_done(Slot& slot, std::exception_ptr e) {
+    slot.busy = false;
+    free_slots_.push_back(&slot);
+    --in_flight_;
+    --server_->in_flight;
+    if (e) {
+      // Once closed, an exception is the cancellation the line was sent.
+      if (!closed_) {
+        log_exception("session " + std::to_string(info_.id) + " request", e);
+        close();
+      }
+      return;
+    }
+    if (stopping_ && in_flight_ == 0 && !closed_) conclude();
+    if (reader_waiting_) space_signal_.cancel();
+  }
+
+  asio::awaitable<void> process_line(std::string line) {
     Message message = parse_message(line, config_.parse_limits);
     if (!message.batch) {
       auto reply = co_await handle_entry(message.entries.front());
@@ -392,6 +412,9 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     }
     json replies = json::array();
     for (auto& entry : message.entries) {
+      // Nothing more starts for a closed session, nor once the close for wrong tokens is
+      // decided.
+      if (closed_ || auth_closing_) break;
       auto reply = co_await handle_entry(entry);
       if (reply) replies.push_back(std::move(*reply));
     }
@@ -409,6 +432,15 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     bool auth_failed = false;
     try {
       if (request.method == "auth") {
+        // One guess per auth_failure_delay, in turn, even when auth calls are pipelined.
+        const auto now = std::chrono::steady_clock::now();
+        const auto turn = std::max(now, next_auth_turn_);
+        next_auth_turn_ = turn + config_.auth_failure_delay;
+        if (turn > now) {
+          asio::steady_timer wait(socket_.get_executor(), turn);
+          co_await wait.async_wait(kUseTuple);
+        }
+        if (closed_ || auth_closing_) co_return std::nullopt;
         result = authenticate(request.params, auth_failed);
       } else if (!authenticated_) {
         throw RpcError(ErrorCode::unauthorized,
@@ -419,14 +451,18 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     } catch (const RpcError& e) {
       error = e;
     } catch (const std::exception& e) {
-      spdlog::error("session {} ({}): method {} failed: {}", info_.id, info_.peer,
-                    quote_bounded(request.method), e.what());
+      // After a close, failures are the cancellation the handler was sent: nobody to tell.
+      if (!closed_) {
+        spdlog::error("session {} ({}): method {} failed: {}", info_.id, info_.peer,
+                      quote_bounded(request.method), e.what());
+      }
       error = RpcError(ErrorCode::internal_error, "Internal error");
     } catch (...) {
       spdlog::error("session {} ({}): method {} failed with a non-standard exception", info_.id,
                     info_.peer, quote_bounded(request.method));
       error = RpcError(ErrorCode::internal_error, "Internal error");
     }
+    if (closed_) co_return std::nullopt;
     if (auth_failed && config_.auth_failure_delay.count() > 0) {
       asio::steady_timer delay(socket_.get_executor(), config_.auth_failure_delay);
       co_await delay.async_wait(kUseTuple);
@@ -443,24 +479,39 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     if (config_.token.empty() || constant_time_equal(token, config_.token)) {
       authenticated_ = true;
       auth_failures_ = 0;
+      auth_timer_.cancel();
       return json{{"authenticated", true}};
     }
     failed = true;
     ++auth_failures_;
     const int left = std::max(0, config_.max_auth_failures - auth_failures_);
     spdlog::warn("session {} ({}): wrong token ({} attempts left)", info_.id, info_.peer, left);
-    if (left == 0) drain_after_reply_ = true;
+    if (left == 0) {
+      auth_closing_ = true;
+      finish(std::string());
+    }
     throw RpcError(ErrorCode::unauthorized,
                    left == 0 ? "invalid token; closing the connection" : "invalid token",
                    json{{"attempts_left", left}});
   }
 
+  void auth_timed_out() {
+    if (authenticated_ || stopping_) return;
+    spdlog::info("session {} ({}): not authenticated within {}, closing", info_.id, info_.peer,
+                 seconds_text(config_.auth_timeout));
+    ++server_->auth_timeouts;
+    finish(fatal_line(ErrorCode::unauthorized,
+                      "not authenticated within " + seconds_text(config_.auth_timeout) +
+                          "; closing the connection",
+                      to_string(ErrorCode::unauthorized)));
+  }
+
   asio::awaitable<void> write_loop() {
     std::vector<asio::const_buffer> buffers;
     asio::steady_timer deadline(socket_.get_executor());
-    while (!closed_) {
+    while (!socket_closed_) {
       if (out_.empty()) {
-        if (draining_) {
+        if (closed_) {
           co_await linger();
           co_return;
         }
@@ -485,10 +536,13 @@ class Session final : public SessionContext, public std::enable_shared_from_this
         close();
         co_return;
       }
-      // close() may have run while the completed write was waiting to resume; out_ is gone.
-      if (closed_) co_return;
+      // The socket may have closed while the completed write was waiting to resume; out_ is gone.
+      if (socket_closed_) co_return;
+      std::size_t written = 0;
+      for (std::size_t i = 0; i < count; ++i) written += out_[i]->size();
       out_.erase(out_.begin(), out_.begin() + static_cast<std::ptrdiff_t>(count));
-      space_signal_.cancel();
+      release_queued(written);
+      if (reader_waiting_) space_signal_.cancel();
     }
   }
 
@@ -501,24 +555,43 @@ class Session final : public SessionContext, public std::enable_shared_from_this
       write_signal_.expires_after(std::min(kLinger, config_.partial_line_timeout));
       co_await write_signal_.async_wait(kUseTuple);
     }
-    close();
+    close_socket();
   }
 
-  void begin_drain() {
-    draining_ = true;
-    requests_.cancel();
-    write_signal_.cancel();
+  /// The session will close: no further request line starts. `final_line` (if any) is sent
+  /// after the replies of the requests in flight, then the session closes.
+  void finish(std::string final_line) {
+    if (stopping_) return;
+    stopping_ = true;
+    final_line_ = std::move(final_line);
+    if (reader_waiting_) space_signal_.cancel();
+    if (in_flight_ == 0) conclude();
+  }
+
+  /// Queues the final line owed and closes, flushing what is queued.
+  void conclude() {
+    if (!final_line_.empty()) enqueue_response(std::exchange(final_line_, std::string()));
+    end(true);
   }
 
   void enqueue_response(std::string line) {
     if (closed_) return;
-    out_.push_back(std::make_shared<const std::string>(std::move(line)));
-    write_signal_.cancel();
+    // One reply is always taken into an empty queue: it is already in memory either way.
+    if (!out_.empty() && queued_bytes_ + line.size() > config_.max_queued_bytes) {
+      spdlog::warn("session {} ({}): client not reading its replies, {} bytes queued (limit {}), "
+                   "closing",
+                   info_.id, info_.peer, queued_bytes_ + line.size(), config_.max_queued_bytes);
+      ++server_->overflow_closes;
+      close();
+      return;
+    }
+    queue(std::make_shared<const std::string>(std::move(line)));
   }
 
   void enqueue_notification(const std::shared_ptr<const std::string>& line) {
-    if (closed_ || draining_) return;
-    if (out_.size() >= config_.max_queued_messages) {
+    if (closed_) return;
+    if (out_.size() >= config_.max_queued_messages ||
+        queued_bytes_ + line->size() > config_.max_queued_bytes) {
       const std::uint64_t dropped = ++dropped_;
       ++server_->dropped;
       // Logged at 1, 2, 4, 8, ... drops: visible without flooding the log at 1 kHz.
@@ -528,43 +601,98 @@ class Session final : public SessionContext, public std::enable_shared_from_this
       }
       return;
     }
-    out_.push_back(line);
+    queue(line);
+  }
+
+  void queue(std::shared_ptr<const std::string> line) {
+    queued_bytes_ += line->size();
+    server_->queued_bytes += line->size();
+    auto peak = server_->peak_queued_bytes.load(std::memory_order_relaxed);
+    while (queued_bytes_ > peak &&
+           !server_->peak_queued_bytes.compare_exchange_weak(peak, queued_bytes_,
+                                                             std::memory_order_relaxed)) {
+    }
+    out_.push_back(std::move(line));
     write_signal_.cancel();
   }
 
-  void close() {
-    if (closed_) return;
-    closed_ = true;
+  void release_queued(std::size_t bytes) {
+    queued_bytes_ -= bytes;
+    server_->queued_bytes -= bytes;
+  }
+
+  /// Closes at once, discarding queued output.
+  void close() { end(false); }
+
+  /// Ends the session for the application: cancels every handler in flight (they resume with
+  /// operation_aborted), so no batch entry starts any more, and runs the close callback now,
+  /// not after the handlers finish. With `flush`, the writer still sends what is queued, then
+  /// closes the socket; otherwise the socket closes at once.
+  void end(bool flush) {
+    const bool first = !closed_;
+    if (first) {
+      closed_ = true;
+      open_ = false;
+      stopping_ = true;
+      auth_timer_.cancel();
+      // Emitted from a handler of its own, when every request coroutine is suspended: a
+      // coroutine cancelled while it runs (this may be one) throws out of co_spawn's epilogue.
+      asio::post(socket_.get_executor(), [self = shared_from_this()] {
+        for (auto& slot : self->slots_) {
+          if (slot.busy) slot.signal.emit(asio::cancellation_type::terminal);
+        }
+      });
+    }
+    if (flush && !socket_closed_ && !(out_.empty() && reader_done_)) {
+      write_signal_.cancel();
+      if (reader_waiting_) space_signal_.cancel();
+    } else {
+      close_socket();  // before the callback, so the client slot is free when it runs
+    }
+    if (first) {
+      spdlog::info("session {} ({}): closed", info_.id, info_.peer);
+      invoke(server_->on_close, "close callback");
+    }
+  }
+
+  void close_socket() {
+    if (socket_closed_) return;
+    socket_closed_ = true;
     error_code ignored;
     socket_.shutdown(tcp::socket::shutdown_both, ignored);
     socket_.close(ignored);
     write_signal_.cancel();
     space_signal_.cancel();
-    requests_.cancel();
-    requests_.close();
     out_.clear();
-    {
-      std::lock_guard lock(server_->mutex);
-      server_->sessions.erase(info_.id);
-    }
-    spdlog::info("session {} ({}): closed", info_.id, info_.peer);
-    invoke(server_->on_close, "close callback");
+    release_queued(queued_bytes_);
+    std::lock_guard lock(server_->mutex);
+    server_->sessions.erase(info_.id);
   }
 
   tcp::socket socket_;
   std::shared_ptr<ServerState> server_;
   const ServerConfig& config_;
   const SessionInfo info_;
-  Channel requests_;
-  asio::steady_timer write_signal_;  // wakes the writer: output queued, drain started, EOF
-  asio::steady_timer space_signal_;  // wakes the processor when the writer made room
+  const std::size_t max_in_flight_;
+  asio::steady_timer write_signal_;  // wakes the writer: output queued, closing, EOF
+  asio::steady_timer space_signal_;  // wakes the reader: a request completed, output written
+  asio::steady_timer auth_timer_;
   std::deque<std::shared_ptr<const std::string>> out_;
-  bool closed_ = false;
-  bool draining_ = false;
-  bool drain_after_reply_ = false;
+  std::size_t queued_bytes_ = 0;  // bytes in out_, including a write in progress
+  std::deque<Slot> slots_;
+  std::vector<Slot*> free_slots_;
+  std::size_t in_flight_ = 0;
+  std::string final_line_;     // owed once the requests in flight are answered
+  bool stopping_ = false;      // no further request line starts
+  bool auth_closing_ = false;  // not even the rest of a running batch
+  bool closed_ = false;        // closed for the application; output may still be flushing
+  bool socket_closed_ = false;
+  bool reader_waiting_ = false;
   bool reader_done_ = false;
   int auth_failures_ = 0;
+  std::chrono::steady_clock::time_point next_auth_turn_{};
   std::atomic<bool> authenticated_;
+  std::atomic<bool> open_{true};
   std::atomic<std::uint64_t> dropped_{0};
   mutable std::mutex topics_mutex_;
   std::set<std::string, std::less<>> topics_;  // guarded by topics_mutex_
@@ -746,5 +874,17 @@ std::size_t Server::session_count() const {
 }
 
 std::uint64_t Server::dropped_notifications() const noexcept { return state_->dropped; }
+
+ServerStats Server::stats() const {
+  ServerStats stats;
+  stats.sessions = session_count();
+  stats.requests_in_flight = state_->in_flight;
+  stats.queued_bytes = state_->queued_bytes;
+  stats.peak_queued_bytes = state_->peak_queued_bytes;
+  stats.dropped_notifications = state_->dropped;
+  stats.overflow_closes = state_->overflow_closes;
+  stats.auth_timeouts = state_->auth_timeouts;
+  return stats;
+}
 
 }  // namespace coil::protocol

@@ -1,16 +1,22 @@
-// Server over real loopback sockets: framing, limits, timeouts, auth, notifications, lifecycle.
+// Server over real loopback sockets: framing, limits, timeouts, auth, notifications, lifecycle,
+// concurrency and cancellation of request lines.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
+#include <future>
 #include <memory>
 #include <mutex>
+#include <set>
 #include <stdexcept>
 #include <thread>
 #include <vector>
 
 #include <boost/asio/executor_work_guard.hpp>
+#include <boost/asio/experimental/channel.hpp>
+#include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/asio/this_coro.hpp>
 #include <boost/asio/use_awaitable.hpp>
@@ -57,6 +63,37 @@ class SessionLog {
   std::vector<std::uint64_t> closed_;
 };
 
+/// Named events in the order they happened, so a test can wait for one and check what came
+/// before it, without sleeping.
+class Probe {
+ public:
+  void hit(std::string what) {
+    std::lock_guard lock(mutex_);
+    events_.push_back(std::move(what));
+    cv_.notify_all();
+  }
+  bool wait_for(const std::string& what, int n, std::chrono::milliseconds timeout) {
+    std::unique_lock lock(mutex_);
+    return cv_.wait_for(lock, timeout, [&] { return count_locked(what) >= n; });
+  }
+  int count(const std::string& what) {
+    std::lock_guard lock(mutex_);
+    return count_locked(what);
+  }
+  std::vector<std::string> events() {
+    std::lock_guard lock(mutex_);
+    return events_;
+  }
+
+ private:
+  int count_locked(const std::string& what) const {
+    return static_cast<int>(std::count(events_.begin(), events_.end(), what));
+  }
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::vector<std::string> events_;
+};
+
 class ServerTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() { spdlog::set_level(spdlog::level::err); }
@@ -95,6 +132,31 @@ class ServerTest : public ::testing::Test {
                             co_await timer.async_wait(asio::use_awaitable);
                             co_return json{{"slept_ms", ms}};
                           });
+    // Waits until the test opens the gate. Swallows the cancellation, as a careless handler
+    // might, so only the server can keep the rest of a batch from running.
+    dispatcher_.add_async("wait", [this](SessionContext& s, const json&) -> asio::awaitable<json> {
+      probe_.hit("wait started");
+      try {
+        co_await gate_.async_receive(asio::use_awaitable);
+      } catch (const boost::system::system_error& e) {
+        // A channel reports its cancellation with its own code; timers and sockets use
+        // operation_aborted.
+        if (e.code() != asio::experimental::error::channel_cancelled) throw;
+        probe_.hit(s.open() ? "wait cancelled while open" : "wait cancelled");
+        co_return json{{"cancelled", true}};
+      }
+      co_return json{{"waited", true}};
+    });
+    dispatcher_.add("mark", [this](SessionContext&, const json&) {
+      probe_.hit("mark");
+      return json{{"marked", true}};
+    });
+    dispatcher_.add("blob", [](SessionContext&, const json& params) {
+      Params p(params);
+      const auto bytes = p.require_int("bytes", 0, 1 << 20);
+      p.finish();
+      return json{{"blob", std::string(static_cast<std::size_t>(bytes), 'b')}};
+    });
   }
 
   ~ServerTest() override {
@@ -110,9 +172,69 @@ class ServerTest : public ::testing::Test {
     config.hello = json{{"api", "coild"}, {"api_version", "1.0"}, {"server_version", "0.1.0"}};
     server_ = std::make_unique<Server>(io_, std::move(config), dispatcher_);
     server_->on_session_open([this](const SessionInfo& info) { opens_.add(info.id); });
-    server_->on_session_close([this](const SessionInfo& info) { closes_.add(info.id); });
+    server_->on_session_close([this](const SessionInfo& info) {
+      closes_.add(info.id);
+      probe_.hit("closed");
+    });
     server_->start();
     thread_ = std::thread([this] { io_.run(); });
+  }
+
+  /// Lets one `wait` handler complete.
+  void open_gate() {
+    asio::post(io_, [this] { EXPECT_TRUE(gate_.try_send(boost::system::error_code{})); });
+  }
+
+  /// Returns once the io thread has run what was ready before the call, e.g. the rest of a
+  /// coroutine that just hit the probe.
+  void settle() {
+    std::promise<void> done;
+    asio::post(io_, [&] { done.set_value(); });
+    ASSERT_EQ(done.get_future().wait_for(2s), std::future_status::ready);
+  }
+
+  /// A subscriber that never reads and one that does get 12 MB of notifications: far more than
+  /// the kernel buffers of the slow client, so only the server's queue bound protects it.
+  void expect_slow_subscriber_dropped(ServerConfig config) {
+    start(std::move(config));
+    auto slow = connect(4096);  // subscribes, then never reads
+    auto fast = connect();
+    EXPECT_EQ(slow->call(request(1, "subscribe", {{"topics", {"readings"}}}))["id"], 1);
+    EXPECT_EQ(fast->call(request(1, "subscribe", {{"topics", {"readings"}}}))["id"], 1);
+
+    const json payload{{"blob", std::string(100'000, 'r')}};
+    constexpr int kCount = 120;
+    // Lock-step with the fast client, so only the slow one can fall behind.
+    std::atomic<int> received{0};
+    std::thread publisher([&] {
+      for (int i = 0; i < kCount; ++i) {
+        json params = payload;
+        params["seq"] = i;
+        server_->publish("readings", "readings", params);
+        while (received.load() <= i) received.wait(received.load());
+      }
+    });
+    int last_seq = -1;
+    while (received < kCount) {
+      const json n = fast->read_json(3s);
+      if (n.is_discarded()) {
+        received = kCount + 1;  // releases the publisher; the count check below fails
+        received.notify_all();
+        break;
+      }
+      EXPECT_EQ(n["method"], "readings");
+      EXPECT_EQ(n["params"]["seq"].get<int>(), last_seq + 1);
+      last_seq = n["params"]["seq"];
+      ++received;
+      received.notify_all();
+    }
+    publisher.join();
+    EXPECT_EQ(received, kCount);
+    EXPECT_EQ(last_seq, kCount - 1);
+    EXPECT_EQ(fast->call(request(2, "echo"))["id"], 2);
+    EXPECT_GT(server_->dropped_notifications(), 0u);
+    EXPECT_EQ(server_->stats().dropped_notifications, server_->dropped_notifications());
+    EXPECT_EQ(server_->session_count(), 2u);
   }
 
   /// A connected client whose hello has been read.
@@ -130,6 +252,8 @@ class ServerTest : public ::testing::Test {
   std::thread thread_;
   SessionLog opens_;
   SessionLog closes_;
+  Probe probe_;
+  asio::experimental::channel<void(boost::system::error_code)> gate_{io_, 16};
 };
 
 TEST_F(ServerTest, HelloOnConnect) {
@@ -235,7 +359,7 @@ TEST_F(ServerTest, BatchAnsweredAsArrayWithoutNotifications) {
   EXPECT_EQ(empty["error"]["message"], "Invalid Request: empty batch");
 }
 
-TEST_F(ServerTest, PipelinedRequestsAnsweredInOrderWithCrLfAndBlankLines) {
+TEST_F(ServerTest, PipelinedRequestsAllAnsweredWithCrLfAndBlankLines) {
   start();
   auto client = connect();
   std::string burst;
@@ -245,7 +369,62 @@ TEST_F(ServerTest, PipelinedRequestsAnsweredInOrderWithCrLfAndBlankLines) {
         (i % 2 ? "\r\n" : "\n\n");
   }
   client->send(burst);
-  for (int i = 0; i < 200; ++i) EXPECT_EQ(client->read_json()["id"], i);
+  std::set<int> ids;
+  for (int i = 0; i < 200; ++i) ids.insert(client->read_json()["id"].get<int>());
+  EXPECT_EQ(ids.size(), 200u);
+  EXPECT_EQ(*ids.rbegin(), 199);
+}
+
+TEST_F(ServerTest, WaitingRequestDoesNotHoldUpLaterOnesOnItsConnection) {
+  start();
+  auto client = connect();
+  client->send(request(1, "wait").dump() + "\n" + request(2, "echo", {{"x", 2}}).dump() + "\n");
+  const json fast = client->read_json();
+  EXPECT_EQ(fast["id"], 2);
+  EXPECT_EQ(fast["result"]["x"], 2);
+  EXPECT_EQ(probe_.count("wait started"), 1);
+
+  open_gate();
+  const json slow = client->read_json();
+  EXPECT_EQ(slow["id"], 1);
+  EXPECT_EQ(slow["result"]["waited"], true);
+}
+
+TEST_F(ServerTest, AtMaxPendingRequestsTheSessionStopsReading) {
+  ServerConfig config;
+  config.max_pending_requests = 2;
+  start(config);
+  auto client = connect();
+  client->send(request(1, "wait").dump() + "\n" + request(2, "wait").dump() + "\n" +
+               request(3, "echo").dump() + "\n");
+  ASSERT_TRUE(probe_.wait_for("wait started", 2, 2s));
+  // Had the echo been read, it would have been answered by now, before either wait.
+  settle();
+  open_gate();
+  const json first = client->read_json();
+  EXPECT_EQ(first["result"]["waited"], true);
+  EXPECT_EQ(client->read_json()["id"], 3);
+  open_gate();
+  const json last = client->read_json();
+  EXPECT_EQ(last["result"]["waited"], true);
+  EXPECT_EQ(std::set<json>({first["id"], last["id"]}), std::set<json>({1, 2}));
+}
+
+TEST_F(ServerTest, FramingViolationIsAnsweredAfterTheRequestsBeforeIt) {
+  ServerConfig config;
+  config.max_line_bytes = 1024;
+  start(config);
+  auto client = connect();
+  // One write, so the server reads all three lines at once.
+  client->send(request(1, "wait").dump() + "\n" + request(2, "mark").dump() + "\n" +
+               std::string(2000, 'x') + "\n");
+  ASSERT_TRUE(probe_.wait_for("mark", 1, 2s));
+  settle();
+  EXPECT_EQ(client->read_json()["id"], 2);
+  open_gate();
+  EXPECT_EQ(client->read_json()["id"], 1);
+  EXPECT_EQ(client->read_json()["error"]["data"]["reason"], "request too large");
+  EXPECT_TRUE(client->closed_within(2s));
 }
 
 TEST_F(ServerTest, OversizedLineGetsErrorThenClose) {
@@ -349,9 +528,14 @@ TEST_F(ServerTest, ConnectionsBeyondMaxClientsAreRejectedCleanly) {
   for (std::size_t i = 0; i < admitted.size(); ++i) {
     EXPECT_EQ(admitted[i]->call(request(static_cast<int>(i), "echo"))["id"], i);
   }
-  // A freed slot is usable again.
+  // A freed slot is usable again. It is freed when the socket closes, which may be just after
+  // the close callback while already-written output is still being retired.
   admitted.pop_back();
   EXPECT_TRUE(closes_.wait_for(4, 2s));
+  const auto until = std::chrono::steady_clock::now() + 2s;
+  while (server_->session_count() > 3 && std::chrono::steady_clock::now() < until) {
+    std::this_thread::yield();
+  }
   auto again = connect();
   EXPECT_EQ(again->call(request(1, "echo"))["id"], 1);
 }
@@ -359,59 +543,77 @@ TEST_F(ServerTest, ConnectionsBeyondMaxClientsAreRejectedCleanly) {
 TEST_F(ServerTest, SlowNotificationReaderDoesNotBlockOthers) {
   ServerConfig config;
   config.max_queued_messages = 8;
-  start(config);
-  auto slow = connect(4096);  // subscribes, then never reads
-  auto fast = connect();
-  EXPECT_EQ(slow->call(request(1, "subscribe", {{"topics", {"readings"}}}))["id"], 1);
-  EXPECT_EQ(fast->call(request(1, "subscribe", {{"topics", {"readings"}}}))["id"], 1);
+  expect_slow_subscriber_dropped(config);
+}
 
-  const json payload{{"blob", std::string(100'000, 'r')}};
-  constexpr int kCount = 120;  // 12 MB: far more than the kernel buffers of the slow client
-  // Lock-step with the fast client, so only the slow one can fall behind.
-  std::atomic<int> received{0};
-  std::thread publisher([&] {
-    for (int i = 0; i < kCount; ++i) {
-      json params = payload;
-      params["seq"] = i;
-      server_->publish("readings", "readings", params);
-      while (received.load() <= i) received.wait(received.load());
-    }
-  });
-  int last_seq = -1;
-  while (received < kCount) {
-    const json n = fast->read_json(3s);
-    if (n.is_discarded()) {
-      received = kCount + 1;  // releases the publisher; the count check below fails
-      received.notify_all();
-      break;
-    }
-    EXPECT_EQ(n["method"], "readings");
-    EXPECT_EQ(n["params"]["seq"].get<int>(), last_seq + 1);
-    last_seq = n["params"]["seq"];
-    ++received;
-    received.notify_all();
-  }
-  publisher.join();
-  EXPECT_EQ(received, kCount);
-  EXPECT_EQ(last_seq, kCount - 1);
-  EXPECT_EQ(fast->call(request(2, "echo"))["id"], 2);
-  EXPECT_GT(server_->dropped_notifications(), 0u);
-  EXPECT_EQ(server_->session_count(), 2u);
+TEST_F(ServerTest, NotificationsBeyondTheByteBoundAreDropped) {
+  ServerConfig config;
+  config.max_queued_messages = 100'000;
+  config.max_queued_bytes = 1024 * 1024;
+  expect_slow_subscriber_dropped(config);
+  EXPECT_LE(server_->stats().peak_queued_bytes, config.max_queued_bytes);
+}
+
+TEST_F(ServerTest, ClientNotReadingLargeRepliesIsClosedWithBoundedMemory) {
+  ServerConfig config;
+  config.max_queued_bytes = 256 * 1024;
+  start(config);
+  auto client = connect(4096);  // pipelines, then never reads
+  const auto id = client->call(request(0, "whoami"))["result"]["id"].get<std::uint64_t>();
+  // 6.5 MB of replies: far more than the bound plus the kernel buffers.
+  std::string burst;
+  for (int i = 1; i <= 200; ++i) burst += request(i, "blob", {{"bytes", 32 * 1024}}).dump() + "\n";
+  client->send(burst);
+  ASSERT_TRUE(closes_.wait_for(id, 5s));
+  // Lets the requests cancelled by the close finish.
+  settle();
+  settle();
+  const ServerStats stats = server_->stats();
+  EXPECT_EQ(stats.requests_in_flight, 0u);
+  EXPECT_EQ(stats.overflow_closes, 1u);
+  EXPECT_LE(stats.peak_queued_bytes, config.max_queued_bytes);
+  EXPECT_EQ(stats.queued_bytes, 0u);  // released with the session
+  EXPECT_TRUE(client->closed_within(2s));
 }
 
 TEST_F(ServerTest, AsyncHandlerDoesNotBlockOtherSessions) {
   start();
   auto waiting = connect();
   auto other = connect();
-  const auto t0 = std::chrono::steady_clock::now();
-  waiting->send(request(1, "sleep", {{"ms", 400}}).dump() + "\n" + request(2, "echo").dump() +
-                "\n");
+  waiting->send(request(1, "wait").dump() + "\n");
+  ASSERT_TRUE(probe_.wait_for("wait started", 1, 2s));
   EXPECT_EQ(other->call(request(7, "echo"))["id"], 7);
-  EXPECT_LT(std::chrono::steady_clock::now() - t0, 300ms);
-  const json first = waiting->read_json();
-  EXPECT_EQ(first["result"]["slept_ms"], 400);
-  EXPECT_GE(std::chrono::steady_clock::now() - t0, 400ms);
-  EXPECT_EQ(waiting->read_json()["id"], 2);  // answered in order
+  open_gate();
+  EXPECT_EQ(waiting->read_json()["result"]["waited"], true);
+}
+
+TEST_F(ServerTest, ResetDuringABatchCancelsItAndStartsNothingMore) {
+  start();
+  auto client = connect();
+  const auto id = client->call(request(0, "whoami"))["result"]["id"].get<std::uint64_t>();
+  client->send(json::array({request(1, "wait"), request(2, "mark")}).dump() + "\n");
+  ASSERT_TRUE(probe_.wait_for("wait started", 1, 2s));
+  client->socket().set_option(asio::socket_base::linger(true, 0));  // close sends RST
+  client->socket().close();
+
+  ASSERT_TRUE(probe_.wait_for("wait cancelled", 1, 2s));
+  settle();
+  EXPECT_TRUE(closes_.wait_for(id, 2s));
+  // The callback ran on close, not after the handler it cancelled; the batch went no further.
+  EXPECT_EQ(probe_.events(), (std::vector<std::string>{"wait started", "closed", "wait cancelled"}));
+  EXPECT_EQ(server_->stats().requests_in_flight, 0u);
+}
+
+TEST_F(ServerTest, HalfCloseCancelsPendingHandlersAndDeliversReadyReplies) {
+  start();
+  auto client = connect();
+  client->send(request(1, "echo").dump() + "\n" + request(2, "wait").dump() + "\n");
+  ASSERT_TRUE(probe_.wait_for("wait started", 1, 2s));
+  client->socket().shutdown(asio::ip::tcp::socket::shutdown_send);
+  EXPECT_EQ(client->read_json()["id"], 1);
+  EXPECT_TRUE(client->closed_within(2s));
+  EXPECT_TRUE(probe_.wait_for("wait cancelled", 1, 2s));
+  EXPECT_EQ(probe_.count("wait cancelled while open"), 0);
 }
 
 TEST_F(ServerTest, PublishAndNotifyFromAnotherThread) {
@@ -480,6 +682,72 @@ TEST_F(ServerTest, RepeatedWrongTokensCloseTheSession) {
   EXPECT_TRUE(client.closed_within(2s));
 }
 
+TEST_F(ServerTest, PipelinedWrongTokensAreStillTriedOnePerDelay) {
+  ServerConfig config;
+  config.token = "s3cret-token";
+  config.auth_failure_delay = 100ms;
+  start(config);
+  LineClient client(server_->port());
+  client.read_json();
+  const auto t0 = std::chrono::steady_clock::now();
+  client.send(request(1, "auth", {{"token", "a"}}).dump() + "\n" +
+              request(2, "auth", {{"token", "b"}}).dump() + "\n" +
+              request(3, "auth", {{"token", "c"}}).dump() + "\n");
+  for (int i = 1; i <= 3; ++i) {
+    const json r = client.read_json();
+    EXPECT_EQ(r["id"], i);
+    EXPECT_GE(std::chrono::steady_clock::now() - t0, i * 100ms);
+  }
+  EXPECT_TRUE(client.closed_within(2s));
+}
+
+TEST_F(ServerTest, BatchStopsAtTheWrongTokenThatClosesTheSession) {
+  ServerConfig config;
+  config.token = "s3cret-token";
+  config.auth_failure_delay = 1ms;
+  config.max_auth_failures = 3;
+  start(config);
+  LineClient client(server_->port());
+  client.read_json();
+  json batch = json::array();
+  for (int i = 1; i <= 6; ++i) batch.push_back(request(i, "auth", {{"token", "wrong"}}));
+  batch.push_back(request(7, "auth", {{"token", "s3cret-token"}}));
+  batch.push_back(request(8, "mark"));
+  client.send(batch.dump() + "\n");
+  const json r = client.read_json();
+  ASSERT_TRUE(r.is_array());
+  ASSERT_EQ(r.size(), 3u);
+  EXPECT_EQ(r[2]["id"], 3);
+  EXPECT_EQ(r[2]["error"]["message"], "invalid token; closing the connection");
+  EXPECT_TRUE(client.closed_within(2s));
+  EXPECT_EQ(probe_.count("mark"), 0);
+}
+
+TEST_F(ServerTest, UnauthenticatedConnectionIsClosedAfterTheAuthTimeout) {
+  ServerConfig config;
+  config.token = "s3cret-token";
+  config.auth_timeout = 100ms;
+  config.max_clients = 2;
+  start(config);
+  LineClient authed(server_->port());
+  authed.read_json();
+  EXPECT_EQ(authed.call(request(1, "auth", {{"token", "s3cret-token"}}))["result"]["authenticated"],
+            true);
+
+  const auto t0 = std::chrono::steady_clock::now();
+  LineClient silent(server_->port());
+  silent.read_json();
+  const json r = silent.read_json(3s);
+  EXPECT_GE(std::chrono::steady_clock::now() - t0, 100ms);
+  EXPECT_TRUE(r["id"].is_null());
+  EXPECT_EQ(r["error"]["code"], -32001);
+  EXPECT_EQ(r["error"]["message"], "not authenticated within 0.1 s; closing the connection");
+  EXPECT_TRUE(silent.closed_within(2s));
+  EXPECT_EQ(server_->stats().auth_timeouts, 1u);
+  // Connected before the silent one, and still served.
+  EXPECT_EQ(authed.call(request(2, "echo"))["id"], 2);
+}
+
 TEST_F(ServerTest, OpenAndCloseCallbacksFireOnDisconnectAndStop) {
   start();
   auto a = connect();
@@ -490,20 +758,13 @@ TEST_F(ServerTest, OpenAndCloseCallbacksFireOnDisconnectAndStop) {
   EXPECT_TRUE(opens_.wait_for(id_b, 1s));
   a.reset();
   EXPECT_TRUE(closes_.wait_for(id_a, 2s));
+  b->send(request(2, "wait").dump() + "\n");
+  ASSERT_TRUE(probe_.wait_for("wait started", 1, 2s));
   server_->stop();
   EXPECT_TRUE(closes_.wait_for(id_b, 2s));
+  EXPECT_TRUE(probe_.wait_for("wait cancelled", 1, 2s));
   EXPECT_TRUE(b->closed_within(2s));
   EXPECT_EQ(server_->session_count(), 0u);
-}
-
-TEST_F(ServerTest, HalfClosedClientStillGetsItsReplies) {
-  start();
-  auto client = connect();
-  client->send(request(1, "sleep", {{"ms", 50}}).dump() + "\n" + request(2, "echo").dump() + "\n");
-  client->socket().shutdown(asio::ip::tcp::socket::shutdown_send);
-  EXPECT_EQ(client->read_json()["id"], 1);
-  EXPECT_EQ(client->read_json()["id"], 2);
-  EXPECT_TRUE(client->closed_within(2s));
 }
 
 TEST(ServerConfigTest, LoopbackDetection) {

@@ -19,8 +19,11 @@ namespace asio = boost::asio;
 
 /// Maps method names to handlers. Handlers run on the calling session's executor (the server's
 /// io thread); they return the `result` value or throw `RpcError` (any other exception becomes
-/// -32603 and is logged). Requests of one session are handled one at a time and answered in
-/// order; other sessions are unaffected while a handler co_awaits.
+/// -32603 and is logged). Request lines of one session run concurrently (interleaved on the
+/// session's strand: each runs until its next co_await), and each reply is sent as soon as it
+/// is ready, so a waiting handler holds up neither its session nor others. Entries of one
+/// batch run one after another. A handler of a closed session is cancelled; see
+/// `SessionContext::open()`.
 ///
 /// Register all methods before `Server::start()`; the table is then read concurrently and must
 /// not change. The dispatcher (and whatever its handlers capture) must outlive the io_context's

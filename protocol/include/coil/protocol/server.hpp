@@ -47,10 +47,17 @@ struct ServerConfig {
   std::chrono::milliseconds write_timeout{30'000};
   /// Outgoing messages queued per session. When full, notifications are dropped and counted
   /// (`SessionContext::dropped_notifications`); responses are never dropped: the session
-  /// instead stops reading requests until the client reads, so memory stays bounded and a slow
-  /// reader never blocks other sessions.
+  /// instead stops reading requests until the client reads, so a slow reader never blocks
+  /// other sessions.
   std::size_t max_queued_messages = 256;
-  /// Complete request lines buffered ahead of the one being handled (pipelining depth).
+  /// Outgoing bytes queued per session (including a write in progress). A notification that
+  /// would exceed it is dropped and counted; a reply that would exceed it closes the session
+  /// (logged as a warning with the peer and the bytes), since replies are never dropped. A
+  /// reply into an empty queue is always taken, so one reply larger than this still goes out.
+  std::size_t max_queued_bytes = 8 * 1024 * 1024;
+  /// Request lines handled concurrently per session. A line is started as soon as it is read,
+  /// so a reply that waits does not hold up later ones; at this many lines in flight the
+  /// session stops reading until one completes (back-pressure). 0 counts as 1.
   std::size_t max_pending_requests = 64;
   /// Limits for parsing each line.
   ParseLimits parse_limits{};
@@ -60,17 +67,46 @@ struct ServerConfig {
   std::string token;
   /// Each wrong token is answered only after this delay (slows guessing).
   std::chrono::milliseconds auth_failure_delay{250};
-  /// The session is closed after this many wrong tokens.
+  /// The session is closed after this many wrong tokens; the rest of a batch holding the last
+  /// one does not run.
   int max_auth_failures = 3;
+  /// With a token, a session not authenticated this long after connecting gets one -32001
+  /// error (id null) and is closed, so silent connections cannot hold `max_clients` slots.
+  /// 0 disables it.
+  std::chrono::milliseconds auth_timeout{10'000};
 
   /// Params of the `hello` notification sent on connect (api version, server version, ...);
   /// the server adds `auth_required` and `session` (the session id) unless present.
   nlohmann::json hello = nlohmann::json::object();
 };
 
+/// Counters of a server, as one snapshot (each value read atomically, not all at one instant).
+struct ServerStats {
+  /// Open sessions.
+  std::size_t sessions = 0;
+  /// Request lines being handled now, all sessions.
+  std::size_t requests_in_flight = 0;
+  /// Outgoing bytes queued now, all sessions.
+  std::size_t queued_bytes = 0;
+  /// The most outgoing bytes any one session had queued at once since start.
+  std::size_t peak_queued_bytes = 0;
+  /// Notifications dropped since start (slow readers).
+  std::uint64_t dropped_notifications = 0;
+  /// Sessions closed because their unread replies exceeded `max_queued_bytes`.
+  std::uint64_t overflow_closes = 0;
+  /// Sessions closed because they did not authenticate within `auth_timeout`.
+  std::uint64_t auth_timeouts = 0;
+};
+
 /// Listens on one TCP endpoint; each connection is a session that reads '\n'-terminated JSON-RPC
 /// messages, dispatches them through the Dispatcher and writes one reply line per request line
 /// (batches answered as arrays, notifications not at all), interleaved with notifications.
+/// Request lines of a session run concurrently and are answered as they complete, so replies
+/// may come in any order: clients match them by id.
+///
+/// When a session closes (client EOF or reset, a limit, an error, `stop()`), every handler
+/// still running for it is cancelled (see `SessionContext`), no entry of a batch starts any
+/// more, and the close callback runs at once.
 ///
 /// Runs on the given io_context (one thread is the intended setup; several work, each session
 /// has its own strand). The server never throws or crashes because of client input.
@@ -79,7 +115,8 @@ struct ServerConfig {
 class Server {
  public:
   /// Called on the session's strand right after `hello` is queued / right after it closed (for
-  /// any reason: client EOF, timeout, error, `stop()`). Exceptions thrown are logged and dropped.
+  /// any reason: client EOF, timeout, error, `stop()`), without waiting for its handlers in
+  /// flight, which are cancelled. Exceptions thrown are logged and dropped.
   using SessionCallback = std::function<void(const SessionInfo&)>;
 
   /// `dispatcher` is borrowed and must outlive the io_context's run.
@@ -121,6 +158,8 @@ class Server {
   std::size_t session_count() const;
   /// Notifications dropped across all sessions since start (slow readers). Thread-safe.
   std::uint64_t dropped_notifications() const noexcept;
+  /// Counters for status and tests. Thread-safe.
+  ServerStats stats() const;
 
  private:
   // Shared with the sessions and the accept loop, which may outlive this object briefly.

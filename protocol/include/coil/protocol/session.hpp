@@ -21,8 +21,17 @@ struct SessionInfo {
 /// One connected client as seen by handlers. Owned by the server; a reference passed to a
 /// handler is valid until that handler (including all its co_awaits) completes, even if the
 /// client disconnects meanwhile. Keep only `info().id` beyond that.
-/// Thread-safety: `info`, `subscribe`, `unsubscribe`, `subscribed`, `topics`, `notify` and
-/// `dropped_notifications` may be called from any thread; the others only from the handler.
+///
+/// When the session closes, the handlers still running for it are cancelled: the co_await
+/// they are suspended in completes with an error (`asio::error::operation_aborted` for timers
+/// and sockets, `asio::experimental::error::channel_cancelled` for channels; thrown as
+/// `boost::system::system_error` with `use_awaitable`), and so does any later co_await of the
+/// coroutine. A handler that catches it, or that
+/// waits on something not bound to its cancellation slot, must check `open()` after each
+/// co_await and before any side effect (a set-point, taking control), and not act once it is
+/// false.
+/// Thread-safety: `info`, `open`, `subscribe`, `unsubscribe`, `subscribed`, `topics`, `notify`
+/// and `dropped_notifications` may be called from any thread; the others only from the handler.
 class SessionContext {
  public:
   virtual ~SessionContext() = default;
@@ -32,6 +41,9 @@ class SessionContext {
   virtual const SessionInfo& info() const noexcept = 0;
   /// True once `auth` succeeded, or always when the server has no token.
   virtual bool authenticated() const noexcept = 0;
+  /// False once the session has closed (the close callback has run or is running): nobody will
+  /// receive the reply, so the handler must not act for this client any more.
+  virtual bool open() const noexcept = 0;
 
   /// Adds `topic` to the topics `Server::publish` delivers to this session. Idempotent.
   virtual void subscribe(std::string topic) = 0;
