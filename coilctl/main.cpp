@@ -37,7 +37,9 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    return app.exit(e);
+    // app.exit prints the message (or the help); its own codes (104-114 for usage errors) are
+    // not the documented ones: --help and --version are 0, every usage error is 1.
+    return app.exit(e) == 0 ? kExitOk : kExitLocal;
   } catch (const RpcFailure& e) {
     print_rpc_error(std::cerr, e);
     return exit_code_for(e);

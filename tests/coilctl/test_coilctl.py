@@ -117,10 +117,26 @@ class CoilctlTest(unittest.TestCase):
         self.assertIn("-32004", r.stderr)
         self.assertIn("limit", r.stderr)
 
-    def test_usage_error_exit_1_or_more(self):
-        r = self.ctl("field", "set", "1", "2")
-        self.assertNotEqual(r.returncode, 0)
-        self.assertIn("Exit codes", self.ctl("--help").stdout)
+    def test_usage_errors_exit_1(self):
+        # One of each kind CLI11 tells apart (its own exit codes would be 104-114).
+        usage_errors = [
+            ("field", "set", "1", "2"),          # an argument missing
+            ("field", "set", "1", "2", "x"),     # not a number
+            ("--timeout", "-1", "status"),       # fails a check
+            (),                                  # no subcommand
+            ("status", "--no-such-option"),      # unknown option
+            ("no-such-command",),                # unknown subcommand
+            ("convert", "--gamma1", "1"),        # convert without --convention
+        ]
+        for args in usage_errors:
+            with self.subTest(args=args):
+                r = self.ctl(*args)
+                self.assertEqual(r.returncode, 1, f"{r.stdout}\n{r.stderr}")
+                self.assertNotEqual(r.stderr.strip(), "")
+        r = self.ctl("--help")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertIn("Exit codes", r.stdout)
+        self.assertEqual(self.ctl("field", "set", "--help").returncode, 0)
 
     def test_nothing_listening_exit_2(self):
         r = self.ctl("status", port=free_port(), timeout=30)
@@ -190,9 +206,14 @@ class CalibrateTest(unittest.TestCase):
             texts = " ".join(t.firstChild.data for t in doc.getElementsByTagName("text"))
             self.assertIn("point index", texts)
             self.assertIn("residual (nT)", texts)
-            if shutil.which("rsvg-convert"):  # renders, not just parses
-                subprocess.run(["rsvg-convert", "-o", os.path.join(tmp, "r.png"), plot],
-                               check=True, timeout=30)
+            # Renders, not just parses.
+            rsvg = shutil.which("rsvg-convert")
+            self.assertIsNotNone(rsvg, "rsvg-convert missing: apt-get install librsvg2-bin "
+                                       "(.ci/install-deps installs it)")
+            png = os.path.join(tmp, "r.png")
+            subprocess.run([rsvg, "-o", png, plot], check=True, timeout=30)
+            with open(png, "rb") as f:
+                self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
 
 
 if __name__ == "__main__":
