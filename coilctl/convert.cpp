@@ -201,7 +201,12 @@ void run_convert(const ConvertArgs& args) {
   } else {
     const AngleUnit in_unit = *model::parse_angle_unit(args.unit);
     const Vec3 values(args.values[0], args.values[1], args.values[2]);
-    triad = model::triad_from_form(args.form, values, in_unit);
+    // Read as the facility config reads them (config/README.md), so that a certificate checked
+    // here means what it means in facility.json: merayo2000's terms are matrix elements, and
+    // given in deg or arcsec they are the small angles they equal to first order.
+    Vec3 rad;
+    for (int i = 0; i < 3; ++i) rad[i] = model::to_rad(values[i], in_unit);
+    triad = model::triad_from_form(args.form, rad, AngleUnit::rad);
     input = {{"form", args.form},
              {"values", named(*model::form_parameters(args.form), values)},
              {"unit", args.unit}};
@@ -234,8 +239,9 @@ void add_convert_command(CLI::App& app) {
   convert->require_subcommand(1);
   convert
       ->add_option("--unit", args->unit,
-                   "unit of the input angles: rad, deg or arcsec (merayo2000 values are "
-                   "dimensionless and take rad)")
+                   "unit of the input angles: rad, deg or arcsec (merayo2000 terms are "
+                   "dimensionless; with deg or arcsec they are read as the small angles they "
+                   "equal to first order, as in the config)")
       ->capture_default_str()
       ->check(kUnits);
   convert->add_option("--output-unit", args->output_unit, "unit of printed angles")

@@ -58,7 +58,7 @@ TEST(CoilctlConvertTest, PaperTable1) {
   }
   EXPECT_EQ(u[2][0].get<double>(), 0.0);
   EXPECT_EQ(j["U_inverse"][0][1].get<double>(), -0.00145114);
-  // Every Table 3 convention is there; Olsen's u1 = atan γ1 (calibration.md §1.5).
+  // Every Table 3 convention is there; Olsen's u1 = atan γ1 (model/MATH.md §7.1).
   ASSERT_EQ(j["conventions"].size(), 6u);
   EXPECT_NEAR(j["conventions"]["olsen1999"]["parameters"]["u1"].get<double>(), -299.32, 0.005);
   EXPECT_NEAR(j["conventions"]["olsen1999"]["parameters"]["u3"].get<double>(), -85.46, 0.005);
@@ -93,14 +93,45 @@ TEST(CoilctlConvertTest, TableOutputAndErrors) {
   EXPECT_EQ(table.exit_code, 0);
   EXPECT_THAT(table.out, ::testing::HasSubstr("d12 +299.319"));
   EXPECT_THAT(table.out, ::testing::HasSubstr("langel1994"));
-  // Coplanar axes, a unit on dimensionless values and an unknown form are refused.
+  // Coplanar axes, an unknown form and a missing parameter are refused with exit code 1.
   EXPECT_EQ(
       run_coilctl("convert unit_vectors --c1 1,0,0 --c2 0,1,0 --c3 1,1,0 2>/dev/null").exit_code,
       1);
-  EXPECT_EQ(run_coilctl(std::string("convert ") + kTable1 + " --unit arcsec 2>/dev/null").exit_code,
-            1);
-  EXPECT_NE(run_coilctl("convert olsen2099 --u1 0 --u2 0 --u3 0 2>/dev/null").exit_code, 0);
-  EXPECT_NE(run_coilctl("convert olsen1999 --u1 0 --u2 0 2>/dev/null").exit_code, 0);
+  EXPECT_EQ(run_coilctl("convert olsen2099 --u1 0 --u2 0 --u3 0 2>/dev/null").exit_code, 1);
+  EXPECT_EQ(run_coilctl("convert olsen1999 --u1 0 --u2 0 2>/dev/null").exit_code, 1);
+}
+
+// merayo2000 with an angle unit, as facility.json accepts it (config/README.md): the terms are
+// read as the small angles they equal to first order, value × π/648000 for arcsec, π/180 for deg.
+TEST(CoilctlConvertTest, Merayo2000TermsInArcsecAndDeg) {
+  const nlohmann::json rad = convert_json(kTable1);
+  const double pi = 3.14159265358979323846;
+  const double arcsec = 648000.0 / pi, deg = 180.0 / pi;
+  const auto args = [](double g1, double x1, double x2, const char* unit) {
+    char buf[200];
+    std::snprintf(buf, sizeof buf, "merayo2000 --gamma1 %.17g --xi1 %.17g --xi2 %.17g --unit %s",
+                  g1, x1, x2, unit);
+    return std::string(buf);
+  };
+  // −299.319…″, 98.048…″, 85.462…″: the Table 1 terms written in arcsec.
+  const nlohmann::json in_arcsec =
+      convert_json(args(-0.00145114 * arcsec, 0.00047535 * arcsec, 0.00041433 * arcsec, "arcsec"));
+  const nlohmann::json in_deg =
+      convert_json(args(-0.00145114 * deg, 0.00047535 * deg, 0.00041433 * deg, "deg"));
+  for (const nlohmann::json* j : {&in_arcsec, &in_deg}) {
+    EXPECT_EQ((*j)["input"]["form"], "merayo2000");
+    for (const char* term : {"gamma1", "gamma2", "xi1", "xi2", "xi3"}) {
+      EXPECT_NEAR((*j)["skew"][term].get<double>(), rad["skew"][term].get<double>(), 1e-15)
+          << term << " from " << (*j)["input"]["unit"];
+    }
+    EXPECT_NEAR((*j)["deviations"]["d12"].get<double>(), 299.3, 0.05);
+    EXPECT_NEAR((*j)["reciprocal"]["psi"].get<double>(), 326.4, 0.05);
+  }
+  EXPECT_EQ(in_arcsec["input"]["unit"], "arcsec");
+  EXPECT_NEAR(in_arcsec["input"]["values"]["gamma1"].get<double>(), -299.3195, 5e-4);
+  // The unit does scale the terms: 1 arcsec is 1 arcsec, not 1.
+  const nlohmann::json one = convert_json("merayo2000 --gamma1 1 --xi1 0 --xi2 0 --unit arcsec");
+  EXPECT_NEAR(one["skew"]["gamma1"].get<double>(), pi / 648000.0, 1e-18);
 }
 
 }  // namespace
