@@ -36,39 +36,27 @@ if(COIL_BUILD_TESTS)
 endif()
 
 # ---- Precompiled headers -------------------------------------------------------------------
-# Parsing the standard library, Eigen, Asio, nlohmann/json, spdlog, CLI11 and GoogleTest is a
-# large share of every translation unit's compile time, so each header set below is
-# precompiled once, by an anchor target made on first use, and shared with REUSE_FROM:
-#   core     the standard library and Eigen        (model, drivers)
-#   net      core + Asio, nlohmann/json, spdlog    (config, protocol, sim servers, daemon)
-#   cli      net + CLI11                           (coild, coil-sim, coilctl)
-#   test     core + GoogleTest/GoogleMock          (tests of model and drivers)
-#   nettest  net + GoogleTest/GoogleMock           (tests of config, protocol, daemon)
-# A bigger set is not free: loading a precompiled header costs time in proportion to its size,
-# so a target takes the smallest set that covers what most of its sources include.
+# coil_precompile(<target> <set>) gives <target> the precompiled headers of one header set, built
+# once by an anchor target made on first use and shared with REUSE_FROM:
+#   core   the standard library and Eigen       (model, drivers)
+#   test   core + GoogleTest/GoogleMock         (tests of model and drivers)
+# A set pays only where parsing it costs more than loading it: loading a precompiled header takes
+# time in proportion to its size, and most of a translation unit's time here is code generation
+# at -O2 -g. Measured per translation unit (CPU s, same machine, same time): model/src/
+# coil_system.cpp 4.7 -> 3.2 with core; the five protocol sources with a 270 MB Asio + json +
+# spdlog set 75 -> 82 in all, so there is no such set.
 # g++ uses a precompiled header only if every macro its headers test is defined as when it was
-# built, so each set carries the definitions of its libraries (spdlog's build mode, gtest's
-# threading) to every user; -Winvalid-pch (CMake adds it) reports a mismatch.
-# -DCMAKE_DISABLE_PRECOMPILE_HEADERS=ON builds without them (checks that sources include what
-# they use).
+# built, so each set carries the definitions of its libraries (gtest's threading) to every user;
+# -Winvalid-pch (CMake adds it) reports a mismatch. -DCMAKE_DISABLE_PRECOMPILE_HEADERS=ON builds
+# without them (checks that sources include what they use).
 set(COIL_PCH_core
   <algorithm> <array> <atomic> <chrono> <cmath> <cstdint> <cstdio> <cstring> <deque>
   <functional> <limits> <map> <memory> <mutex> <optional> <random> <set> <span> <sstream>
   <stdexcept> <string> <string_view> <thread> <utility> <variant> <vector>
   <Eigen/Core>)
-set(COIL_PCH_net ${COIL_PCH_core}
-  <boost/asio/any_io_executor.hpp> <boost/asio/as_tuple.hpp> <boost/asio/awaitable.hpp>
-  <boost/asio/co_spawn.hpp> <boost/asio/io_context.hpp> <boost/asio/ip/tcp.hpp>
-  <boost/asio/post.hpp> <boost/asio/steady_timer.hpp> <boost/asio/use_awaitable.hpp>
-  <nlohmann/json.hpp> <spdlog/spdlog.h>)
-set(COIL_PCH_cli ${COIL_PCH_net} <CLI/CLI.hpp>)
 set(COIL_PCH_test ${COIL_PCH_core} <gmock/gmock.h> <gtest/gtest.h>)
-set(COIL_PCH_nettest ${COIL_PCH_net} <gmock/gmock.h> <gtest/gtest.h>)
 set(COIL_PCH_core_LIBS Eigen3::Eigen)
-set(COIL_PCH_net_LIBS Eigen3::Eigen Boost::headers nlohmann_json::nlohmann_json spdlog::spdlog fmt::fmt)
-set(COIL_PCH_cli_LIBS ${COIL_PCH_net_LIBS} CLI11::CLI11)
 set(COIL_PCH_test_LIBS Eigen3::Eigen GTest::gtest GTest::gmock)
-set(COIL_PCH_nettest_LIBS ${COIL_PCH_net_LIBS} GTest::gtest GTest::gmock)
 
 # coil_precompile(<target> <set>): <target> compiles with the precompiled headers of <set>.
 function(coil_precompile target set)

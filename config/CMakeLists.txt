@@ -21,6 +21,5 @@ add_library(coil_config STATIC
 add_library(coil::config ALIAS coil_config)
 target_include_directories(coil_config PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(coil_config PUBLIC coil::model coil::drivers nlohmann_json::nlohmann_json)
-coil_precompile(coil_config net)
 
 install(FILES sim.json DESTINATION ${CMAKE_INSTALL_SYSCONFDIR}/coild)

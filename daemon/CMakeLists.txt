@@ -25,5 +25,4 @@ install(TARGETS coild RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
 add_executable(coil-sim coil_sim_main.cpp)
 target_link_libraries(coil-sim PRIVATE coil::config coil::sim_servers CLI11::CLI11 spdlog::spdlog
                                        Threads::Threads)
-coil_precompile(coil-sim cli)
 install(TARGETS coil-sim RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -16,4 +16,3 @@ target_link_libraries(coil_protocol
   PRIVATE spdlog::spdlog
 )
 target_compile_features(coil_protocol PUBLIC cxx_std_20)
-coil_precompile(coil_protocol net)

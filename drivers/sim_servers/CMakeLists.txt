@@ -13,4 +13,3 @@ target_include_directories(coil_sim_servers PUBLIC $<BUILD_INTERFACE:${CMAKE_CUR
 target_link_libraries(coil_sim_servers
   PUBLIC coil::drivers
   PRIVATE PkgConfig::MODBUS nlohmann_json::nlohmann_json spdlog::spdlog Threads::Threads)
-coil_precompile(coil_sim_servers net)

@@ -25,7 +25,6 @@ if(TARGET coilctl)
                                              GTest::gtest_main)
   target_compile_definitions(test_coilctl PRIVATE COILCTL_PATH="$<TARGET_FILE:coilctl>")
   add_dependencies(test_coilctl coilctl)
-  coil_precompile(test_coilctl nettest)
   gtest_discover_tests(test_coilctl DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 30)
 endif()
 

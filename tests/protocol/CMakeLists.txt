@@ -5,7 +5,6 @@ add_executable(test_protocol
   test_server.cpp
 )
 target_link_libraries(test_protocol PRIVATE coil::protocol spdlog::spdlog GTest::gtest_main)
-coil_precompile(test_protocol nettest)
 gtest_discover_tests(test_protocol TEST_PREFIX protocol. DISCOVERY_TIMEOUT 30 PROPERTIES LABELS protocol)
 
 if(COIL_BUILD_BENCHMARKS)
