@@ -6,7 +6,8 @@
 
 #include <boost/asio/io_context.hpp>
 #include <boost/asio/signal_set.hpp>
-#include <boost/asio/steady_timer.hpp>
+#include <boost/asio/executor_work_guard.hpp>
+#include <boost/asio/post.hpp>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
@@ -14,11 +15,13 @@
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
+#include "coil/daemon/json.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/notify.hpp"
 #include "coil/daemon/source_worker.hpp"
 #include "coil/daemon/sweep.hpp"
 #include "coil/daemon/version.hpp"
+#include "coil/drivers/clock.hpp"
 #include "coil/drivers/factory.hpp"
 #include "coil/drivers/sim/facility.hpp"
 #include "coil/protocol/server.hpp"
@@ -74,32 +77,18 @@ std::string log_metadata(const config::FacilityConfig& c) {
   return m;
 }
 
-json reading_json(const std::string& name, const drivers::Sample& s,
-                  const std::optional<model::Vec3>& calibrated) {
-  json j{{"name", name},
-         {"sequence", s.sequence},
-         {"utc_us", std::chrono::duration_cast<std::chrono::microseconds>(s.utc.time_since_epoch())
-                        .count()},
-         {"eu", s.quality == drivers::SampleQuality::invalid
-                    ? json(nullptr)
-                    : json::array({s.eu[0], s.eu[1], s.eu[2]})},
-         {"quality", drivers::to_string(s.quality)}};
-  if (s.temperature_C) j["temperature_C"] = *s.temperature_C;
-  if (calibrated) j["field_nT"] = vec_json(*calibrated);
-  return j;
-}
-
 }  // namespace
 
 struct Application::Impl {
   config::FacilityConfig config;
   ApplicationOptions options;
   asio::io_context io{1};
+  std::shared_ptr<drivers::SteadyClock> clock = std::make_shared<drivers::SteadyClock>();
   std::unique_ptr<drivers::sim::SimulatedFacility> sim;
+  std::vector<std::unique_ptr<DeviceThread>> device_threads;
   std::vector<std::unique_ptr<SourceWorker>> sources;
   std::unique_ptr<Controller> controller;
   std::unique_ptr<DataLog> log;
-  std::atomic<protocol::Server*> server_for_sink{nullptr};
   std::vector<std::unique_ptr<MagnetometerWorker>> magnetometers;
   std::unique_ptr<SweepManager> sweeps;
   protocol::Dispatcher dispatcher;
@@ -107,49 +96,48 @@ struct Application::Impl {
   std::unique_ptr<protocol::Server> server;
   SystemdNotifier notifier;
   asio::signal_set signals{io, SIGINT, SIGTERM};
-  asio::steady_timer watchdog_timer{io};
-  asio::steady_timer status_timer{io};
+  drivers::Timer watchdog_timer{*clock, io.get_executor()};
+  drivers::Timer status_timer{*clock, io.get_executor()};
+  drivers::Timer stop_timer{*clock, io.get_executor()};
   bool stopping = false;
 
   Impl(config::FacilityConfig c, ApplicationOptions o) : config(std::move(c)), options(std::move(o)) {}
 
   void build();
+  void start();
   void on_sample(const std::string& name, const drivers::Sample& sample);
   void arm_watchdog();
   void arm_status();
   void shutdown();
+  void finish_shutdown();
 };
 
 void Application::Impl::build() {
   if (config.simulation) {
     sim = std::make_unique<drivers::sim::SimulatedFacility>(
-        *config.simulation,
-        drivers::sim::SimulatedFacility::true_coil(*config.simulation, config.coil.system()));
+        *config.simulation, drivers::sim::SimulatedFacility::true_coil(*config.simulation, config.coil.system()),
+        clock);
   }
-  const auto poll = std::chrono::milliseconds(
-      std::max<long>(1, std::lround(config.control.tick_s * 1000.0)));
+  const auto poll = drivers::seconds(config.control.tick_s);
   std::vector<SourceWorker*> workers;
   for (const auto& sc : config.current_sources) {
-    sources.push_back(
-        std::make_unique<SourceWorker>(drivers::make_current_source(sc, sim.get()), poll));
+    device_threads.push_back(std::make_unique<DeviceThread>());
+    sources.push_back(std::make_unique<SourceWorker>(drivers::make_current_source(sc, sim.get()), sources.size(),
+                                                     device_threads.back()->executor(), *clock, poll));
     workers.push_back(sources.back().get());
   }
-  controller = std::make_unique<Controller>(controller_settings(config), workers);
-  log = std::make_unique<DataLog>(config.data_dir, log_metadata(config));
+  controller = std::make_unique<Controller>(io, *clock, controller_settings(config), workers);
+  log = std::make_unique<DataLog>(config.data_dir, log_metadata(config), *clock);
   for (const auto& m : config.magnetometers) {
     magnetometers.push_back(std::make_unique<MagnetometerWorker>(
-        drivers::make_magnetometer(m.device, sim.get()),
+        drivers::make_magnetometer(m.device, sim.get()), io.get_executor(), *clock,
         [this](const std::string& name, const drivers::Sample& s) { on_sample(name, s); }));
   }
-  sweeps = std::make_unique<SweepManager>(
-      *controller, magnetometers, config.data_dir, [this](const SweepProgress& p) {
-        json j = sweep_progress_json(p);
-        asio::post(io, [this, j] {
-          if (server) server->publish("sweep", "sweep.progress", j);
-        });
-      });
-  api = std::make_unique<Api>(Facility{config, *controller, magnetometers, *log, *sweeps},
-                              dispatcher);
+  sweeps = std::make_unique<SweepManager>(io, *clock, *controller, magnetometers, config.data_dir,
+                                          [this](const SweepProgress& p) {
+                                            if (server) server->publish("sweep", "sweep.progress", to_json(p));
+                                          });
+  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps}, dispatcher);
 
   protocol::ServerConfig sc;
   std::string listen = options.listen.value_or(config.api.listen);
@@ -161,24 +149,35 @@ void Application::Impl::build() {
   sc.max_line_bytes = config.api.max_line_bytes;
   sc.token = config.api.token.value_or("");
   if (sc.token.empty() && !config::is_loopback_host(sc.host)) {
-    throw std::invalid_argument(fmt::format(
-        "refusing to listen on non-loopback address {} without api.token", sc.host));
+    throw std::invalid_argument(
+        fmt::format("refusing to listen on non-loopback address {} without api.token", sc.host));
   }
   sc.hello = json{{"api_version", kApiVersion}, {"server", "coild"}, {"version", kVersion}};
   server = std::make_unique<protocol::Server>(io, sc, dispatcher);
   server->on_session_close([this](const protocol::SessionInfo& s) { api->session_closed(s); });
   controller->on_state_change([this](State s) {
     notifier.status(fmt::format("state: {}", to_string(s)));
-    asio::post(io, [this] {
-      if (server) server->publish("status", "status", api->status_json());
-    });
+    if (server) server->publish("status", "status", api->status_json());
   });
   controller->on_fault([this](const Fault& f) {
-    json j = to_json(f);
-    asio::post(io, [this, j] {
-      if (server) server->publish("faults", "fault", j);
-    });
+    if (server) server->publish("faults", "fault", to_json(f));
   });
+}
+
+void Application::Impl::start() {
+  // Nothing else runs yet: drive the control thread here until every source has been read
+  // (or the adoption timeout), so that the API opens on a facility whose currents are known.
+  auto guard = asio::make_work_guard(io);
+  std::optional<bool> all;
+  controller->async_start(drivers::seconds(options.adopt_timeout_s),
+                          [&all](Outcome<bool> r) { all = r ? r.value() : false; });
+  for (auto& m : magnetometers) m->start();
+  while (!all) io.run_one();
+  if (!*all) spdlog::error("not every current source answered at start-up; see fault.list");
+  if (config.policy.on_start == config::StartPolicy::ramp_to_zero) {
+    controller->apply(Policy::ramp_to_zero, "policy.on_start");
+  }
+  server->start();
 }
 
 void Application::Impl::on_sample(const std::string& name, const drivers::Sample& sample) {
@@ -189,28 +188,20 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
     }
   }
   if (log->status().active) {
-    Status s = controller->status();
+    const Status s = controller->status();
+    auto arr = [](const model::Vec3& v) { return std::array<double, 3>{v[0], v[1], v[2]}; };
     LogRow row;
     row.magnetometer = name;
     row.sample = sample;
-    if (calibrated) row.calibrated_nT = std::array<double, 3>{(*calibrated)[0], (*calibrated)[1], (*calibrated)[2]};
-    if (s.target_nT) row.target_nT = std::array<double, 3>{(*s.target_nT)[0], (*s.target_nT)[1], (*s.target_nT)[2]};
-    std::array<double, 3> readback{};
-    bool have_readback = true;
-    for (int a = 0; a < 3; ++a) {
-      row.commanded_A[a] = s.axes[a].commanded_A;
-      auto rb = s.axes[a].measured_A ? s.axes[a].measured_A : s.axes[a].setpoint_readback_A;
-      if (rb) readback[a] = *rb;
-      else have_readback = false;
-    }
-    if (have_readback) row.readback_A = readback;
-    if (s.field_nT) row.field_nT = std::array<double, 3>{(*s.field_nT)[0], (*s.field_nT)[1], (*s.field_nT)[2]};
+    if (calibrated) row.calibrated_nT = arr(*calibrated);
+    if (s.target_nT) row.target_nT = arr(*s.target_nT);
+    for (int a = 0; a < 3; ++a) row.commanded_A[a] = s.axes[a].commanded_A;
+    if (s.readback_A) row.readback_A = arr(*s.readback_A);
+    if (s.field_nT) row.field_nT = arr(*s.field_nT);
     row.sweep_point = sweeps->current_point();
     log->push(std::move(row));
   }
-  if (auto* srv = server_for_sink.load()) {
-    srv->publish("readings", "readings", reading_json(name, sample, calibrated));
-  }
+  if (server && !stopping) server->publish("readings", "readings", reading_json(name, sample, calibrated));
 }
 
 void Application::Impl::arm_watchdog() {
@@ -219,10 +210,11 @@ void Application::Impl::arm_watchdog() {
   watchdog_timer.expires_after(*interval);
   watchdog_timer.async_wait([this](boost::system::error_code ec) {
     if (ec) return;
-    // Only a control loop that is still ticking may keep systemd's watchdog quiet.
-    auto age = std::chrono::steady_clock::now() - controller->heartbeat();
-    if (age < std::chrono::seconds(2)) notifier.watchdog();
-    else spdlog::error("control loop stalled for {:.1f} s: no watchdog ping",
+    // The timer proves the control thread runs; the reports prove every device thread does.
+    const auto limit = std::max<drivers::Clock::duration>(std::chrono::seconds(2), drivers::seconds(3 * config.control.tick_s));
+    const auto age = controller->report_age();
+    if (age < limit) notifier.watchdog();
+    else spdlog::error("a device thread has not reported for {:.1f} s: no watchdog ping",
                        std::chrono::duration<double>(age).count());
     arm_watchdog();
   });
@@ -242,41 +234,42 @@ void Application::Impl::shutdown() {
   stopping = true;
   notifier.stopping();
   spdlog::info("stopping (on_stop: {})", config::to_string(config.policy.on_stop));
-  server_for_sink.store(nullptr);
   server->stop();
   watchdog_timer.cancel();
   status_timer.cancel();
   sweeps->stop();
-  controller->begin_stop(to_policy(config.policy.on_stop));
-  if (!controller->wait_stopped(std::chrono::seconds(120))) {
+  stop_timer.expires_after(std::chrono::seconds(120));
+  stop_timer.async_wait([this](boost::system::error_code ec) {
+    if (ec) return;
     spdlog::error("the stop ramp did not finish in time; currents left as they are");
-  }
+    finish_shutdown();
+  });
+  controller->async_stop(to_policy(config.policy.on_stop), [this](Outcome<> r) {
+    if (!r) spdlog::error("stop: {}", r.error().message);
+    finish_shutdown();
+  });
+}
+
+void Application::Impl::finish_shutdown() {
+  stop_timer.cancel();
   for (auto& m : magnetometers) m->stop();
-  if (log->status().active) log->stop();
+  if (log->status().active) (void)log->stop();
   io.stop();
 }
 
 Application::Application(config::FacilityConfig config, ApplicationOptions options)
     : impl_(std::make_unique<Impl>(std::move(config), std::move(options))) {
   impl_->build();
-  bool all = impl_->controller->adopt(std::chrono::milliseconds(
-      std::lround(impl_->options.adopt_timeout_s * 1000.0)));
-  if (!all) spdlog::error("not every current source answered at start-up; see fault.list");
-  if (impl_->config.policy.on_start == config::StartPolicy::ramp_to_zero) {
-    impl_->controller->apply(Policy::ramp_to_zero, "policy.on_start");
-  }
-  impl_->server->start();
-  impl_->server_for_sink.store(impl_->server.get());
-  spdlog::info("coild {} listening on port {} ({})", kVersion, impl_->server->port(),
-               impl_->config.source_name);
+  impl_->start();
+  spdlog::info("coild {} listening on port {} ({})", kVersion, impl_->server->port(), impl_->config.source_name);
 }
 
 Application::~Application() {
   if (impl_->server) impl_->server->stop();
   impl_->sweeps->stop();
-  impl_->server_for_sink.store(nullptr);
   for (auto& m : impl_->magnetometers) m->stop();
   for (auto& s : impl_->sources) s->stop();
+  for (auto& t : impl_->device_threads) t->stop();
 }
 
 std::uint16_t Application::port() const { return impl_->server->port(); }

@@ -2,37 +2,37 @@
 #include "coil/daemon/controller.hpp"
 
 #include <algorithm>
+#include <cassert>
 #include <cmath>
 #include <limits>
 
+#include <boost/asio/post.hpp>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 namespace coil::daemon {
 
-using protocol::ErrorCode;
-using protocol::RpcError;
-
 namespace {
 
-constexpr const char* kAxisNames[3] = {"x", "y", "z"};
-
-ErrorCode code_for(drivers::Errc e) {
+Reason reason_for(drivers::Errc e) {
   switch (e) {
     case drivers::Errc::not_connected:
     case drivers::Errc::io_error:
-      return ErrorCode::device_unavailable;
+      return Reason::device_unavailable;
     case drivers::Errc::timeout:
-      return ErrorCode::timeout;
+      return Reason::timeout;
     default:
-      return ErrorCode::device_fault;
+      return Reason::device_fault;
   }
 }
 
-RpcError limit_error(std::string message, std::string limit, int axis, double value, double max) {
-  nlohmann::json data{{"limit", limit}, {"value", value}, {"max", max}};
-  if (axis >= 0) data["axis"] = kAxisNames[axis];
-  return RpcError(ErrorCode::limit, std::move(message), std::move(data));
+Error limit_error(std::string message, std::string limit, int axis, double value, double max) {
+  Error e = make_error(Reason::limit, std::move(message));
+  e.limit = std::move(limit);
+  if (axis >= 0) e.axis = axis;
+  e.value = value;
+  e.max = max;
+  return e;
 }
 
 }  // namespace
@@ -49,39 +49,19 @@ std::string_view to_string(State s) noexcept {
   return "unknown";
 }
 
-Controller::Controller(ControllerSettings settings, std::vector<SourceWorker*> workers)
-    : settings_(std::move(settings)),
+Controller::Controller(asio::io_context& io, drivers::Clock& clock, ControllerSettings settings,
+                       std::vector<SourceWorker*> workers)
+    : io_(io),
+      clock_(clock),
+      settings_(std::move(settings)),
       workers_(std::move(workers)),
       coil_(settings_.coil),
-      seen_errors_(workers_.size(), 0) {
-  heartbeat_ = std::chrono::steady_clock::now();
-  thread_ = std::jthread([this](std::stop_token stop) { run(stop); });
-}
+      snaps_(workers_.size()),
+      sent_(workers_.size(), 0),
+      tick_timer_(clock, io.get_executor()),
+      readback_timer_(clock, io.get_executor()) {}
 
-Controller::~Controller() {
-  thread_.request_stop();
-  if (thread_.joinable()) thread_.join();
-}
-
-model::CoilSystem Controller::coil() const {
-  std::lock_guard lock(mutex_);
-  return coil_;
-}
-
-void Controller::on_state_change(std::function<void(State)> listener) {
-  std::lock_guard lock(mutex_);
-  state_listener_ = std::move(listener);
-}
-
-void Controller::on_fault(std::function<void(const Fault&)> listener) {
-  std::lock_guard lock(mutex_);
-  fault_listener_ = std::move(listener);
-}
-
-std::chrono::steady_clock::time_point Controller::heartbeat() const {
-  std::lock_guard lock(mutex_);
-  return heartbeat_;
-}
+Controller::~Controller() = default;
 
 double Controller::to_device(int axis, double coil_A) const {
   return model::commanded_for_delivered(settings_.calibration[axis], coil_A);
@@ -91,37 +71,79 @@ double Controller::from_device(int axis, double device_A) const {
   return model::delivered_for_commanded(settings_.calibration[axis], device_A);
 }
 
-bool Controller::adopt(std::chrono::milliseconds timeout) {
-  const auto deadline = std::chrono::steady_clock::now() + timeout;
-  std::vector<SourceSnapshot> snaps;
-  for (;;) {
-    snaps.clear();
-    for (auto* w : workers_) snaps.push_back(w->snapshot());
-    bool all = std::all_of(snaps.begin(), snaps.end(), [](auto& s) { return s.adopted; });
-    if (all || std::chrono::steady_clock::now() >= deadline) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+Pending<bool> Controller::start(drivers::Clock::duration timeout) {
+  starting_.emplace(io_.get_executor());
+  Pending<bool> started = *starting_;
+  for (auto* w : workers_) {
+    w->start([this](SourceReport r) {
+      asio::post(io_, [this, r = std::move(r)]() mutable { on_report(std::move(r)); });
+    });
   }
-  std::lock_guard lock(mutex_);
-  bool all = true;
-  for (std::size_t i = 0; i < workers_.size(); ++i) {
-    if (!snaps[i].adopted) {
-      all = false;
-      std::string why = snaps[i].last_error ? snaps[i].last_error->message : "no answer";
-      latch(workers_[i]->name(), ErrorCode::device_unavailable,
-            fmt::format("{}: not read at start-up ({})", workers_[i]->name(), why));
-    }
-    seen_errors_[i] = snaps[i].error_count;
-  }
-  adopt_readback(snaps);
-  adopted_ = true;
-  set_state(State::idle);
-  return all;
+  start_timer_ = std::make_unique<drivers::Timer>(clock_, io_.get_executor());
+  start_timer_->expires_after(timeout);
+  start_timer_->async_wait([this](boost::system::error_code ec) {
+    if (!ec) finish_start();
+  });
+  if (workers_.empty()) finish_start();
+  return started;
 }
 
-void Controller::adopt_readback(const std::vector<SourceSnapshot>& snaps) {
+void Controller::finish_start() {
+  if (adopted_) return;
+  start_timer_->cancel();
+  bool all = true;
+  for (std::size_t i = 0; i < workers_.size(); ++i) {
+    if (snaps_[i].adopted) continue;
+    all = false;
+    latch(workers_[i]->name(), Reason::device_unavailable,
+          fmt::format("{}: not read at start-up", workers_[i]->name()));
+  }
+  adopted_ = true;
+  adopt(true);
+  update_state();
+  starting_->complete(all);
+}
+
+void Controller::on_report(SourceReport report) {
+  assert(io_.get_executor().running_in_this_thread());
+  Snapshot& s = snaps_[report.worker];
+  s.report_time = clock_.now();
+  s.connected = report.connected;
+  s.done = report.done;
+  s.stats = std::move(report.stats);
+  if (report.channels) {
+    s.channels = std::move(*report.channels);
+    s.read_time = report.read_time;
+    s.adopted = true;
+  }
+  if (!adopted_) {
+    if (std::all_of(snaps_.begin(), snaps_.end(), [](const Snapshot& x) { return x.adopted; })) finish_start();
+    return;
+  }
+  const std::string& device = workers_[report.worker]->name();
+  if (report.error) latch(device, reason_for(report.error->code), report.error->message);
+  if (report.channels) {
+    for (const auto& ch : s.channels) {
+      if (!ch.fault.empty()) {
+        latch(device, Reason::device_fault, fmt::format("{}: device fault: {}", device, ch.fault));
+      }
+    }
+  }
+  if (verifying_) verify();
+  if (stopped_ && !switch_off_after_ramp_ && settled_ && !stopped_->done()) {
+    bool all_done = true;
+    for (std::size_t i = 0; i < workers_.size(); ++i) {
+      all_done = all_done && (worker_faulted(i) || snaps_[i].done >= sent_[i]);
+    }
+    if (all_done) stopped_->complete({});
+  }
+  update_state();
+}
+
+void Controller::adopt(bool at_start) {
   for (int a = 0; a < 3; ++a) {
     const auto& ref = settings_.channels[a];
-    const auto& snap = snaps[ref.worker];
+    const auto& snap = snaps_[ref.worker];
     if (!snap.adopted) continue;
     const auto& ch = snap.channels[ref.channel];
     output_on_[a] = ch.output_on.value_or(true);
@@ -130,74 +152,88 @@ void Controller::adopt_readback(const std::vector<SourceSnapshot>& snaps) {
   target_nT_ = coil_.field_from(commanded_A_);
   target_is_field_ = false;
   ramp_.reset();
-  ramp_end_ = std::chrono::steady_clock::now();
-  settled_ = false;
-  failure_.reset();
-  ++generation_;
-  spdlog::info("adopted coil currents [{:.6g}, {:.6g}, {:.6g}] A", commanded_A_[0], commanded_A_[1],
-               commanded_A_[2]);
+  begin_generation();
+  spdlog::info("{} coil currents [{:.6g}, {:.6g}, {:.6g}] A", at_start ? "adopted" : "re-adopted",
+               commanded_A_[0], commanded_A_[1], commanded_A_[2]);
+  // What the devices hold is verified like any write: measured current must follow.
+  ramp_done();
 }
 
-void Controller::latch(std::string device, ErrorCode code, std::string message) {
+void Controller::latch(std::string device, Reason reason, std::string message, std::optional<int> axis) {
   for (const auto& f : faults_) {
-    if (f.device == device && f.code == code) return;  // already latched; one entry per cause
+    if (f.device == device && f.reason == reason) return;  // already latched; one entry per cause
   }
-  Fault f{next_fault_id_++, std::move(device), code, std::move(message),
-          std::chrono::system_clock::now()};
+  Fault f{next_fault_id_++, std::move(device), reason, std::move(message), clock_.utc()};
   spdlog::error("fault latched: {}", f.message);
   faults_.push_back(f);
-  pending_faults_.push_back(f);
-  if (!settled_ && !failure_) failure_ = RpcError(code, f.message);
-  if (settings_.on_fault == Policy::ramp_to_zero && adopted_) {
+  if (!settled_ && !failure_) {
+    Error e = make_error(reason, f.message);
+    e.device = f.device;
+    e.axis = axis;
+    fail(e);
+  }
+  if (fault_listener_) fault_listener_(f);
+  // A stop ramp goes on without the faulted device, whatever the fault policy says.
+  if (adopted_ && ((settings_.on_fault == Policy::ramp_to_zero && !stopping_) || switch_off_after_ramp_)) {
     ramp_to(Vec3::Zero());
   } else {
-    ramp_.reset();  // hold: every healthy channel stays where it is now
-    ramp_end_ = std::chrono::steady_clock::now();
+    // Hold: every healthy channel stays where it is now.
+    ramp_.reset();
+    tick_timer_.cancel();
   }
 }
 
-bool Controller::axis_faulted(int axis) const {
-  const std::string& name = workers_[settings_.channels[axis].worker]->name();
+bool Controller::worker_faulted(std::size_t worker) const {
+  const std::string& name = workers_[worker]->name();
   return std::any_of(faults_.begin(), faults_.end(), [&](const Fault& f) { return f.device == name; });
 }
 
-void Controller::set_state(State s) {
-  if (s == state_) return;
-  state_ = s;
-  pending_states_.push_back(s);
-  spdlog::info("state: {}", to_string(s));
+bool Controller::axis_faulted(int axis) const { return worker_faulted(settings_.channels[axis].worker); }
+
+void Controller::update_state() {
+  State next;
+  if (stopping_) next = State::stopping;
+  else if (!faults_.empty()) next = State::fault;
+  else if (sweeping_) next = State::sweeping;
+  else if (ramp_ || !settled_) next = State::ramping;
+  else if (commanded_A_.cwiseAbs().maxCoeff() > settings_.readback_tolerance_A) next = State::holding;
+  else next = State::idle;
+  if (next == state_) return;
+  state_ = next;
+  spdlog::info("state: {}", to_string(next));
+  if (state_listener_) state_listener_(next);
 }
 
-Vec3 Controller::check_limits(const Vec3& currents_A, const Vec3& field_nT) const {
+Outcome<> Controller::check_limits(const Vec3& currents_A, const Vec3& field_nT) const {
   if (!field_nT.allFinite() || !currents_A.allFinite()) {
-    throw RpcError(ErrorCode::invalid_params, "the request gives non-finite currents or field");
+    return make_error(Reason::invalid_argument, "the request gives non-finite currents or field");
   }
   for (int a = 0; a < 3; ++a) {
     double limit = settings_.field_limit_nT[a];
     if (limit > 0 && std::abs(field_nT[a]) > limit) {
-      throw limit_error(fmt::format("|B_{}| = {:.6g} nT exceeds the field limit {:.6g} nT",
-                                    kAxisNames[a], std::abs(field_nT[a]), limit),
-                        "field_nT", a, std::abs(field_nT[a]), limit);
+      return limit_error(fmt::format("|B_{}| = {:.6g} nT exceeds the field limit {:.6g} nT",
+                                     kAxisNames[a], std::abs(field_nT[a]), limit),
+                         "field_nT", a, std::abs(field_nT[a]), limit);
     }
   }
   for (int a = 0; a < 3; ++a) {
     const AxisLimits& l = settings_.limits[a];
     double i = std::abs(currents_A[a]);
     if (l.current_A > 0 && i > l.current_A) {
-      throw limit_error(fmt::format("|I_{}| = {:.6g} A exceeds the current limit {:.6g} A",
-                                    kAxisNames[a], i, l.current_A),
-                        "current_A", a, i, l.current_A);
+      return limit_error(fmt::format("|I_{}| = {:.6g} A exceeds the current limit {:.6g} A",
+                                     kAxisNames[a], i, l.current_A),
+                         "current_A", a, i, l.current_A);
     }
     if (l.compliance_V > 0 && l.resistance_ohm * i > l.compliance_V) {
-      throw limit_error(fmt::format("R·I_{} = {:.6g} V exceeds the compliance {:.6g} V",
-                                    kAxisNames[a], l.resistance_ohm * i, l.compliance_V),
-                        "compliance_V", a, l.resistance_ohm * i, l.compliance_V);
+      return limit_error(fmt::format("R·I_{} = {:.6g} V exceeds the compliance {:.6g} V",
+                                     kAxisNames[a], l.resistance_ohm * i, l.compliance_V),
+                         "compliance_V", a, l.resistance_ohm * i, l.compliance_V);
     }
   }
-  return currents_A;
+  return {};
 }
 
-double Controller::plan_duration(const Vec3& from_A, const Vec3& to_A) const {
+Outcome<double> Controller::plan_duration(const Vec3& from_A, const Vec3& to_A) const {
   double duration = 0.0;
   for (int a = 0; a < 3; ++a) {
     double step = std::abs(to_A[a] - from_A[a]);
@@ -209,9 +245,9 @@ double Controller::plan_duration(const Vec3& from_A, const Vec3& to_A) const {
       double i_max = std::max(std::abs(from_A[a]), std::abs(to_A[a]));
       double headroom = l.compliance_V - l.resistance_ohm * i_max;
       if (headroom <= 0) {
-        throw limit_error(fmt::format("axis {}: no compliance headroom left for a ramp at {:.6g} A",
-                                      kAxisNames[a], i_max),
-                          "compliance_V", a, l.resistance_ohm * i_max, l.compliance_V);
+        return limit_error(fmt::format("axis {}: no compliance headroom left for a ramp at {:.6g} A",
+                                       kAxisNames[a], i_max),
+                           "compliance_V", a, l.resistance_ohm * i_max, l.compliance_V);
       }
       rate = std::min(rate, headroom / l.inductance_H);
     }
@@ -220,30 +256,43 @@ double Controller::plan_duration(const Vec3& from_A, const Vec3& to_A) const {
   return duration;
 }
 
-void Controller::check_writable(Origin origin) const {
-  if (!adopted_) {
-    throw RpcError(ErrorCode::device_unavailable, "the current sources have not been read yet");
-  }
-  if (stopping_) throw RpcError(ErrorCode::invalid_state, "coild is stopping");
+Outcome<> Controller::check_writable(Origin origin) const {
+  if (!adopted_) return make_error(Reason::device_unavailable, "the current sources have not been read yet");
+  if (stopping_) return make_error(Reason::invalid_state, "coild is stopping");
   if (!faults_.empty()) {
-    throw RpcError(ErrorCode::device_fault,
-                   fmt::format("a device fault is latched ({}); use fault.clear",
-                               faults_.front().message),
-                   nlohmann::json{{"faults", faults_.size()}});
+    Error e = make_error(Reason::device_fault, fmt::format("a device fault is latched ({}); use fault.clear",
+                                                           faults_.front().message));
+    e.faults = faults_.size();
+    return e;
   }
   if (sweeping_ && origin == Origin::client) {
-    throw RpcError(ErrorCode::busy, "a sweep is running; pause or cancel it first");
+    return make_error(Reason::busy, "a sweep is running; pause or cancel it first");
+  }
+  return {};
+}
+
+void Controller::send(const Vec3& currents_A, bool every_axis) {
+  for (int a = 0; a < 3; ++a) {
+    if (axis_faulted(a)) continue;  // a faulted device gets no further set-points
+    if (!every_axis && currents_A[a] == commanded_A_[a]) continue;
+    const auto& ref = settings_.channels[a];
+    sent_[ref.worker] = workers_[ref.worker]->command_current(ref.channel, to_device(a, currents_A[a]));
+    commanded_A_[a] = currents_A[a];
   }
 }
 
-void Controller::send(const Vec3& currents_A) {
-  for (int a = 0; a < 3; ++a) {
-    if (axis_faulted(a)) continue;  // a faulted device gets no further set-points
-    if (currents_A[a] == commanded_A_[a]) continue;
-    const auto& ref = settings_.channels[a];
-    workers_[ref.worker]->command_current(ref.channel, to_device(a, currents_A[a]));
-    commanded_A_[a] = currents_A[a];
+void Controller::begin_generation() {
+  ++generation_;
+  settled_ = false;
+  failure_.reset();
+  verifying_ = false;
+  readback_timer_.cancel();
+  tick_timer_.cancel();
+  for (auto& w : waiters_) {
+    if (w.timer) w.timer->cancel();
+    w.done.complete(make_error(Reason::superseded, "superseded by a newer set-point before settling"));
   }
+  waiters_.clear();
 }
 
 void Controller::ramp_to(const Vec3& currents_A) {
@@ -253,91 +302,237 @@ void Controller::ramp_to(const Vec3& currents_A) {
     if (axis_faulted(a)) to[a] = from[a];
   }
   double duration = 0.0;
-  try {
-    duration = plan_duration(from, to);
-  } catch (const RpcError&) {
+  if (auto planned = plan_duration(from, to)) {
+    duration = planned.value();
+  } else {
     // A safety ramp may not be refused: fall back to the slew limit alone.
     for (int a = 0; a < 3; ++a) {
       double s = settings_.limits[a].slew_A_per_s;
       if (s > 0) duration = std::max(duration, std::abs(to[a] - from[a]) / s);
     }
   }
-  ramp_ = Ramp{from, to, std::chrono::steady_clock::now(), duration};
+  begin_generation();
   target_nT_ = coil_.field_from(to);
   target_is_field_ = false;
-  settled_ = false;
-  failure_.reset();
-  ++generation_;
+  ramp_ = Ramp{from, to, clock_.now(), duration};
+  step();
 }
 
 SetResult Controller::start_ramp(const Vec3& currents_A, std::optional<Vec3> target_nT) {
-  // Planned (and so validated) before anything is sent. An axis whose output is off is
-  // commanded 0 A already, so switching it on at zero below does not change the plan.
+  // Planned (and so validated) by the caller before anything is sent. An axis whose output is
+  // off is commanded 0 A already, so switching it on at zero below does not change the plan.
   const Vec3 from = commanded_A_;
-  const double duration = plan_duration(from, currents_A);
+  const double duration = plan_duration(from, currents_A).value();
+  begin_generation();
   for (int a = 0; a < 3; ++a) {
     if (output_on_[a]) continue;
     const auto& ref = settings_.channels[a];
     workers_[ref.worker]->command_current(ref.channel, to_device(a, 0.0));
-    workers_[ref.worker]->command_output(ref.channel, true);
+    sent_[ref.worker] = workers_[ref.worker]->command_output(ref.channel, true);
     output_on_[a] = true;
   }
-  ramp_ = Ramp{from, currents_A, std::chrono::steady_clock::now(), duration};
   target_is_field_ = target_nT.has_value();
   target_nT_ = target_nT ? *target_nT : coil_.field_from(currents_A);
-  settled_ = false;
-  failure_.reset();
-  ++generation_;
-  if (!sweeping_) set_state(State::ramping);
-  return SetResult{*target_nT_, currents_A, coil_.field_from(currents_A), generation_, duration};
+  ramp_ = Ramp{from, currents_A, clock_.now(), duration};
+  SetResult result{*target_nT_, currents_A, coil_.field_from(currents_A), generation_, duration};
+  step();  // a step within every limit goes out now, to every device at once
+  update_state();
+  return result;
 }
 
-SetResult Controller::set_field(const Vec3& target_nT, Origin origin) {
-  std::lock_guard lock(mutex_);
-  check_writable(origin);
-  if (!target_nT.allFinite()) throw RpcError(ErrorCode::invalid_params, "non-finite field");
+void Controller::step() {
+  const double elapsed = std::chrono::duration<double>(clock_.now() - ramp_->start).count();
+  // A move that fits in one tick is one step: the limits allow it as a jump like any ramp step.
+  const double s = ramp_->duration_s > settings_.tick_s ? std::min(1.0, elapsed / ramp_->duration_s) : 1.0;
+  // The last step of a write programs every device, changed or not: a write re-asserts the
+  // whole set-point (ramp steps in between send only what moves).
+  send(ramp_->from_A + s * (ramp_->to_A - ramp_->from_A), s >= 1.0);
+  if (s >= 1.0) {
+    ramp_done();
+  } else {
+    arm_tick();
+  }
+}
+
+void Controller::arm_tick() {
+  tick_timer_.expires_after(drivers::seconds(settings_.tick_s));
+  tick_timer_.async_wait([this, generation = generation_](boost::system::error_code ec) {
+    // A timer cancelled after it fell due still completes without error: check the generation.
+    if (ec || generation != generation_ || !ramp_) return;
+    step();
+    update_state();
+  });
+}
+
+void Controller::ramp_done() {
+  ramp_.reset();
+  tick_timer_.cancel();
+  ramp_end_ = clock_.now();
+  verifying_ = true;
+  // A device with nothing left to do reads back at once, so settling waits for no poll.
+  for (std::size_t i = 0; i < workers_.size(); ++i) {
+    if (snaps_[i].done >= sent_[i]) sent_[i] = workers_[i]->refresh();
+  }
+  readback_timer_.expires_at(ramp_end_ + drivers::seconds(settings_.readback_timeout_s));
+  readback_timer_.async_wait([this, generation = generation_](boost::system::error_code ec) {
+    if (ec || generation != generation_ || !verifying_) return;
+    // Name the first axis still off, or else the first device that has not read back.
+    for (std::size_t i = 0; i < workers_.size(); ++i) {
+      const Snapshot& s = snaps_[i];
+      if (!worker_faulted(i) && (s.done < sent_[i] || !s.connected)) {
+        latch(workers_[i]->name(), Reason::readback_mismatch,
+              fmt::format("{}: read-back mismatch: read-back not received in time", workers_[i]->name()));
+        update_state();
+        return;
+      }
+    }
+    for (int a = 0; a < 3; ++a) {
+      if (axis_faulted(a)) continue;
+      const auto& ref = settings_.channels[a];
+      const auto& ch = snaps_[ref.worker].channels[ref.channel];
+      const double tol = settings_.readback_tolerance_A;
+      const bool output_off = ch.output_on && !*ch.output_on;
+      const double want_device = to_device(a, commanded_A_[a]);
+      const double want_coil = output_off ? 0.0 : commanded_A_[a];
+      std::string what;
+      if (!output_off && std::abs(ch.setpoint_A - want_device) > tol) {
+        what = fmt::format("set-point read back {:.6g} A, commanded {:.6g} A", ch.setpoint_A, want_device);
+      } else if (ch.measured_A && std::abs(*ch.measured_A - want_coil) > tol) {
+        what = fmt::format("measured {:.6g} A, commanded {:.6g} A", *ch.measured_A, want_coil);
+      }
+      if (what.empty()) continue;
+      const std::string& device = workers_[ref.worker]->name();
+      latch(device, Reason::readback_mismatch,
+            fmt::format("{}: read-back mismatch: axis {}: {}", device, kAxisNames[a], what), a);
+      update_state();
+      return;
+    }
+  });
+  verify();
+}
+
+void Controller::verify() {
+  if (!verifying_ || settled_ || failure_) return;
+  for (std::size_t i = 0; i < workers_.size(); ++i) {
+    // A faulted device has its fault; the others must have caught up.
+    if (!worker_faulted(i) && (snaps_[i].done < sent_[i] || !snaps_[i].connected)) return;
+  }
+  for (int a = 0; a < 3; ++a) {
+    if (axis_faulted(a)) continue;
+    const auto& ref = settings_.channels[a];
+    const auto& ch = snaps_[ref.worker].channels[ref.channel];
+    const double tol = settings_.readback_tolerance_A;
+    const bool output_off = ch.output_on && !*ch.output_on;
+    if (!output_off && std::abs(ch.setpoint_A - to_device(a, commanded_A_[a])) > tol) return;
+    if (ch.measured_A && std::abs(*ch.measured_A - (output_off ? 0.0 : commanded_A_[a])) > tol) return;
+  }
+  settle();
+}
+
+void Controller::settle() {
+  settled_ = true;
+  verifying_ = false;
+  readback_timer_.cancel();
+  for (auto& w : waiters_) {
+    if (w.timer) w.timer->cancel();
+    w.done.complete({});
+  }
+  waiters_.clear();
+  if (switch_off_after_ramp_) {
+    // Only now, with |I| verified near zero, may the outputs go off (inductive load).
+    for (int a = 0; a < 3; ++a) {
+      if (axis_faulted(a)) continue;
+      const auto& ref = settings_.channels[a];
+      sent_[ref.worker] = workers_[ref.worker]->command_output(ref.channel, false);
+      output_on_[a] = false;
+    }
+    switch_off_after_ramp_ = false;
+  } else if (stopped_ && !stopped_->done()) {
+    stopped_->complete({});
+  }
+}
+
+void Controller::fail(const Error& error) {
+  failure_ = error;
+  verifying_ = false;
+  readback_timer_.cancel();
+  for (auto& w : waiters_) {
+    if (w.timer) w.timer->cancel();
+    w.done.complete(error);
+  }
+  waiters_.clear();
+  if (stopped_ && !stopped_->done() && !switch_off_after_ramp_) stopped_->complete(error);
+}
+
+Pending<void> Controller::settled_waiter(std::uint64_t generation, drivers::Clock::duration timeout) {
+  Pending<void> done(io_.get_executor());
+  if (generation != generation_) {
+    done.complete(make_error(Reason::superseded, "superseded by a newer set-point before settling"));
+    return done;
+  }
+  if (failure_) {
+    done.complete(*failure_);
+    return done;
+  }
+  if (settled_) {
+    done.complete({});
+    return done;
+  }
+  auto timer = std::make_shared<drivers::Timer>(clock_, io_.get_executor());
+  timer->expires_after(timeout);
+  timer->async_wait([done, timeout](boost::system::error_code ec) {
+    if (ec) return;
+    done.complete(make_error(Reason::timeout, fmt::format("not settled within {:.3g} s",
+                                                          std::chrono::duration<double>(timeout).count())));
+  });
+  std::erase_if(waiters_, [](const Waiter& w) { return w.done.done(); });
+  waiters_.push_back(Waiter{generation, done, timer});
+  return done;
+}
+
+Outcome<SetResult> Controller::set_field(const Vec3& target_nT, Origin origin) {
+  if (auto w = check_writable(origin); !w) return w.error();
+  if (!target_nT.allFinite()) return make_error(Reason::invalid_argument, "non-finite field");
   Vec3 currents = coil_.currents_for(target_nT);
-  check_limits(currents, target_nT);
+  if (auto l = check_limits(currents, target_nT); !l) return l.error();
+  if (auto d = plan_duration(commanded_A_, currents); !d) return d.error();
   return start_ramp(currents, target_nT);
 }
 
-SetResult Controller::set_currents(const Vec3& currents_A, Origin origin) {
-  std::lock_guard lock(mutex_);
-  check_writable(origin);
-  if (!currents_A.allFinite()) throw RpcError(ErrorCode::invalid_params, "non-finite currents");
-  Vec3 field = coil_.field_from(currents_A);
-  check_limits(currents_A, field);
+Outcome<SetResult> Controller::set_currents(const Vec3& currents_A, Origin origin) {
+  if (auto w = check_writable(origin); !w) return w.error();
+  if (!currents_A.allFinite()) return make_error(Reason::invalid_argument, "non-finite currents");
+  if (auto l = check_limits(currents_A, coil_.field_from(currents_A)); !l) return l.error();
+  if (auto d = plan_duration(commanded_A_, currents_A); !d) return d.error();
   return start_ramp(currents_A, std::nullopt);
 }
 
-void Controller::validate_field(const Vec3& target_nT) const {
-  std::lock_guard lock(mutex_);
+Outcome<> Controller::validate_field(const Vec3& target_nT) const {
   Vec3 currents = coil_.currents_for(target_nT);
-  check_limits(currents, target_nT);
-  plan_duration(Vec3::Zero(), currents);
+  if (auto l = check_limits(currents, target_nT); !l) return l;
+  if (auto d = plan_duration(Vec3::Zero(), currents); !d) return d.error();
+  return {};
 }
 
-void Controller::set_background(const Vec3& background_nT) {
-  std::lock_guard lock(mutex_);
+Outcome<> Controller::set_background(const Vec3& background_nT) {
   model::CoilSystem next = coil_.with_background(background_nT);
   if (target_is_field_ && target_nT_) {
-    check_writable(Origin::client);
+    if (auto w = check_writable(Origin::client); !w) return w;
     Vec3 currents = next.currents_for(*target_nT_);
-    check_limits(currents, *target_nT_);
-    plan_duration(commanded_A_, currents);
+    if (auto l = check_limits(currents, *target_nT_); !l) return l;
+    if (auto d = plan_duration(commanded_A_, currents); !d) return d.error();
     coil_ = next;
     start_ramp(currents, *target_nT_);
   } else {
     coil_ = next;
     target_nT_ = coil_.field_from(commanded_A_);
   }
+  return {};
 }
 
-std::optional<double> Controller::readback_current(int axis,
-                                                   const std::vector<SourceSnapshot>& snaps) const {
+std::optional<double> Controller::readback_current(int axis) const {
   const auto& ref = settings_.channels[axis];
-  if (ref.worker >= snaps.size()) return std::nullopt;
-  const auto& snap = snaps[ref.worker];
+  const auto& snap = snaps_[ref.worker];
   if (!snap.adopted || !snap.connected) return std::nullopt;
   const auto& ch = snap.channels[ref.channel];
   if (ch.output_on && !*ch.output_on) return 0.0;
@@ -346,7 +541,6 @@ std::optional<double> Controller::readback_current(int axis,
 }
 
 Status Controller::status() const {
-  std::lock_guard lock(mutex_);
   Status s;
   s.state = state_;
   s.target_nT = target_nT_;
@@ -354,243 +548,101 @@ Status Controller::status() const {
   s.generation = generation_;
   s.background_nT = coil_.background_nT();
   s.faults = faults_;
-  Vec3 field_currents;
+  Vec3 readback;
   bool valid = adopted_;
   for (int a = 0; a < 3; ++a) {
     AxisStatus& ax = s.axes[a];
     ax.commanded_A = commanded_A_[a];
     ax.faulted = axis_faulted(a);
     const auto& ref = settings_.channels[a];
-    if (ref.worker < snaps_.size() && snaps_[ref.worker].adopted) {
+    if (snaps_[ref.worker].adopted) {
       const auto& ch = snaps_[ref.worker].channels[ref.channel];
       ax.setpoint_readback_A = from_device(a, ch.setpoint_A);
       ax.measured_A = ch.measured_A;
       ax.output_on = ch.output_on;
     }
-    auto rb = readback_current(a, snaps_);
+    ax.readback_A = readback_current(a);
     // The vector depends on all three coils: one unknown current makes the field unknown.
-    if (!rb || ax.faulted) valid = false;
-    else field_currents[a] = *rb;
+    if (!ax.readback_A || ax.faulted) valid = false;
+    else readback[a] = *ax.readback_A;
   }
-  if (valid) s.field_nT = coil_.field_from(field_currents);
+  if (valid) {
+    s.readback_A = readback;
+    s.field_nT = coil_.field_from(readback);
+  }
   for (std::size_t i = 0; i < workers_.size(); ++i) {
-    DeviceStatus d{workers_[i]->name(), false, {}};
-    if (i < snaps_.size()) {
-      d.connected = snaps_[i].connected;
-      d.stats = snaps_[i].stats;
-    }
-    s.devices.push_back(std::move(d));
+    s.devices.push_back(DeviceStatus{workers_[i]->name(), snaps_[i].connected, snaps_[i].stats});
   }
   return s;
 }
 
-std::vector<Fault> Controller::faults() const {
-  std::lock_guard lock(mutex_);
-  return faults_;
-}
-
-void Controller::clear_faults() {
-  std::vector<SourceSnapshot> snaps;
-  for (auto* w : workers_) snaps.push_back(w->snapshot());
-  std::lock_guard lock(mutex_);
-  if (stopping_) throw RpcError(ErrorCode::invalid_state, "coild is stopping");
+Outcome<std::size_t> Controller::clear_faults() {
+  if (stopping_) return make_error(Reason::invalid_state, "coild is stopping");
   for (std::size_t i = 0; i < workers_.size(); ++i) {
-    const auto& s = snaps[i];
+    const auto& s = snaps_[i];
     if (!s.adopted || !s.connected) {
-      throw RpcError(ErrorCode::device_unavailable,
-                     fmt::format("{} is not answering; the fault stays latched", workers_[i]->name()));
+      Error e = make_error(Reason::device_unavailable,
+                           fmt::format("{} is not answering; the fault stays latched", workers_[i]->name()));
+      e.device = workers_[i]->name();
+      return e;
     }
     for (const auto& ch : s.channels) {
       if (!ch.fault.empty()) {
-        throw RpcError(ErrorCode::device_fault,
-                       fmt::format("{} still reports a fault ({}); the fault stays latched",
-                                   workers_[i]->name(), ch.fault));
+        Error e = make_error(Reason::device_fault,
+                             fmt::format("{} still reports a fault ({}); the fault stays latched",
+                                         workers_[i]->name(), ch.fault));
+        e.device = workers_[i]->name();
+        return e;
       }
     }
-    seen_errors_[i] = s.error_count;
   }
+  std::size_t n = faults_.size();
   faults_.clear();
-  snaps_ = snaps;
   // Adopt what the devices hold now: never re-send a set-point from before the fault.
-  adopt_readback(snaps);
+  adopt(false);
   spdlog::info("faults cleared");
+  update_state();
+  return n;
 }
 
-SettleState Controller::settle_state(std::uint64_t generation) const {
-  std::lock_guard lock(mutex_);
-  SettleState s;
-  if (generation != generation_) {
-    s.superseded = true;
-    return s;
-  }
-  s.settled = settled_;
-  s.failure = failure_;
-  return s;
-}
-
-void Controller::set_sweeping(bool on) {
-  std::lock_guard lock(mutex_);
+Outcome<> Controller::set_sweeping(bool on) {
   if (on) {
-    check_writable(Origin::client);
+    if (auto w = check_writable(Origin::client); !w) return w;
   }
   sweeping_ = on;
+  update_state();
+  return {};
 }
 
-void Controller::begin_stop(Policy policy) {
-  std::lock_guard lock(mutex_);
+Pending<void> Controller::begin_stop(Policy policy) {
   stopping_ = true;
-  set_state(State::stopping);
+  stopped_.emplace(io_.get_executor());
+  Pending<void> stopped = *stopped_;
   if (policy == Policy::ramp_to_zero && adopted_) {
-    ramp_to(Vec3::Zero());
     switch_off_after_ramp_ = true;
+    ramp_to(Vec3::Zero());
   } else {
     ramp_.reset();  // hold: nothing more is written
-    settled_ = true;
+    tick_timer_.cancel();
+    stopped_->complete({});
   }
-  changed_.notify_all();
-}
-
-bool Controller::wait_stopped(std::chrono::milliseconds timeout) {
-  std::unique_lock lock(mutex_);
-  return changed_.wait_for(lock, timeout,
-                           [&] { return !ramp_ && !switch_off_after_ramp_ && settled_; });
+  update_state();
+  return stopped;
 }
 
 void Controller::apply(Policy policy, std::string_view why) {
   if (policy != Policy::ramp_to_zero) return;
-  std::lock_guard lock(mutex_);
   if (stopping_ || !adopted_ || !faults_.empty() || sweeping_) return;
   spdlog::info("{}: ramping to zero", why);
   ramp_to(Vec3::Zero());
-  set_state(State::ramping);
+  update_state();
 }
 
-void Controller::run(std::stop_token stop) {
-  const auto period = std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-      std::chrono::duration<double>(settings_.tick_s));
-  auto next = std::chrono::steady_clock::now();
-  while (!stop.stop_requested()) {
-    tick();
-    next += period;
-    auto now = std::chrono::steady_clock::now();
-    if (next < now) next = now;  // after a stall, do not try to catch up with a burst of ticks
-    std::this_thread::sleep_until(next);
-  }
-}
-
-void Controller::tick() {
-  std::vector<SourceSnapshot> snaps;
-  snaps.reserve(workers_.size());
-  for (auto* w : workers_) snaps.push_back(w->snapshot());
-
-  std::function<void(State)> state_listener;
-  std::function<void(const Fault&)> fault_listener;
-  std::vector<State> states;
-  std::vector<Fault> new_faults;
-  {
-    std::lock_guard lock(mutex_);
-    snaps_ = snaps;
-    const auto now = std::chrono::steady_clock::now();
-    heartbeat_ = now;
-    if (!adopted_) return;
-
-    for (std::size_t i = 0; i < workers_.size(); ++i) {
-      const auto& s = snaps[i];
-      if (s.error_count > seen_errors_[i]) {
-        seen_errors_[i] = s.error_count;
-        if (s.last_error) latch(workers_[i]->name(), code_for(s.last_error->code), s.last_error->message);
-      }
-      for (const auto& ch : s.channels) {
-        if (!ch.fault.empty()) {
-          latch(workers_[i]->name(), ErrorCode::device_fault,
-                fmt::format("{}: device fault: {}", workers_[i]->name(), ch.fault));
-        }
-      }
-    }
-
-    if (ramp_) {
-      double elapsed = std::chrono::duration<double>(now - ramp_->start).count();
-      double s = ramp_->duration_s > 0 ? std::min(1.0, elapsed / ramp_->duration_s) : 1.0;
-      send(ramp_->from_A + s * (ramp_->to_A - ramp_->from_A));
-      if (s >= 1.0) {
-        ramp_.reset();
-        ramp_end_ = now;
-      }
-    }
-
-    if (!ramp_ && !settled_ && !failure_) {
-      bool caught_up = true;
-      bool within = true;
-      std::string mismatch;
-      for (std::size_t i = 0; i < workers_.size(); ++i) {
-        const auto& s = snaps[i];
-        if (s.commands_done != s.commands_sent || s.read_time <= ramp_end_ || !s.connected) {
-          caught_up = false;
-        }
-      }
-      for (int a = 0; a < 3 && caught_up; ++a) {
-        if (axis_faulted(a)) continue;
-        const auto& ref = settings_.channels[a];
-        const auto& ch = snaps[ref.worker].channels[ref.channel];
-        double want_device = to_device(a, commanded_A_[a]);
-        double tol = settings_.readback_tolerance_A;
-        bool output_off = ch.output_on && !*ch.output_on;
-        double want_coil = output_off ? 0.0 : commanded_A_[a];
-        if (!output_off && std::abs(ch.setpoint_A - want_device) > tol) {
-          within = false;
-          mismatch = fmt::format("axis {}: set-point read back {:.6g} A, commanded {:.6g} A",
-                                 kAxisNames[a], ch.setpoint_A, want_device);
-        } else if (ch.measured_A && std::abs(*ch.measured_A - want_coil) > tol) {
-          within = false;
-          mismatch = fmt::format("axis {}: measured {:.6g} A, commanded {:.6g} A", kAxisNames[a],
-                                 *ch.measured_A, want_coil);
-        }
-      }
-      if (caught_up && within) {
-        settled_ = true;
-        if (switch_off_after_ramp_) {
-          // Only now, with |I| verified near zero, may the outputs go off (inductive load).
-          for (int a = 0; a < 3; ++a) {
-            if (axis_faulted(a)) continue;
-            const auto& ref = settings_.channels[a];
-            workers_[ref.worker]->command_output(ref.channel, false);
-            output_on_[a] = false;
-          }
-          switch_off_after_ramp_ = false;
-        }
-      } else if (std::chrono::duration<double>(now - ramp_end_).count() >
-                 settings_.readback_timeout_s) {
-        std::string msg = mismatch.empty() ? "read-back not received in time" : mismatch;
-        const auto& ref = settings_.channels[0];
-        std::string device = workers_[ref.worker]->name();
-        for (int a = 0; a < 3; ++a) {
-          if (mismatch.starts_with(fmt::format("axis {}", kAxisNames[a]))) {
-            device = workers_[settings_.channels[a].worker]->name();
-          }
-        }
-        failure_ = RpcError(ErrorCode::readback_mismatch,
-                            fmt::format("{}: read-back mismatch: {}", device, msg));
-        latch(device, ErrorCode::readback_mismatch, failure_->message);
-      }
-    }
-
-    State next;
-    if (stopping_) next = State::stopping;
-    else if (!faults_.empty()) next = State::fault;
-    else if (sweeping_) next = State::sweeping;
-    else if (ramp_ || !settled_) next = State::ramping;
-    else if (commanded_A_.cwiseAbs().maxCoeff() > settings_.readback_tolerance_A) next = State::holding;
-    else next = State::idle;
-    set_state(next);
-    changed_.notify_all();
-
-    states.swap(pending_states_);
-    new_faults.swap(pending_faults_);
-    state_listener = state_listener_;
-    fault_listener = fault_listener_;
-  }
-  if (state_listener) for (State s : states) state_listener(s);
-  if (fault_listener) for (const Fault& f : new_faults) fault_listener(f);
+drivers::Clock::duration Controller::report_age() const {
+  drivers::Clock::duration age{0};
+  const auto now = clock_.now();
+  for (const auto& s : snaps_) age = std::max(age, now - s.report_time);
+  return age;
 }
 
 }  // namespace coil::daemon

@@ -13,12 +13,8 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
-#include "coil/protocol/errors.hpp"
 
 namespace coil::daemon {
-
-using protocol::ErrorCode;
-using protocol::RpcError;
 
 namespace {
 
@@ -50,9 +46,12 @@ std::optional<std::string> check_log_name(const std::string& name) {
   return std::nullopt;
 }
 
-DataLog::DataLog(std::filesystem::path data_dir, std::string metadata,
+DataLog::DataLog(std::filesystem::path data_dir, std::string metadata, drivers::Clock& clock,
                  std::chrono::milliseconds flush_interval)
-    : data_dir_(std::move(data_dir)), metadata_(std::move(metadata)), flush_interval_(flush_interval) {
+    : data_dir_(std::move(data_dir)),
+      metadata_(std::move(metadata)),
+      clock_(clock),
+      flush_interval_(flush_interval) {
   thread_ = std::jthread([this](std::stop_token stop) { run(stop); });
 }
 
@@ -64,21 +63,24 @@ DataLog::~DataLog() {
   close_file();
 }
 
-std::filesystem::path DataLog::start(const std::optional<std::string>& name) {
+Outcome<std::filesystem::path> DataLog::start(const std::optional<std::string>& name) {
   std::lock_guard lock(mutex_);
   if (file_) {
-    throw RpcError(ErrorCode::invalid_state,
-                   fmt::format("a log is already open: {}", status_.path.filename().string()));
+    return make_error(Reason::invalid_state,
+                      fmt::format("a log is already open: {}", status_.path.filename().string()));
   }
+  const std::time_t now = std::chrono::system_clock::to_time_t(clock_.utc());
   std::string file_name;
   if (name) {
     if (auto why = check_log_name(*name)) {
-      throw RpcError::invalid_params(fmt::format("log name {}: {}", protocol::quote_bounded(*name), *why),
-                                     "/params/name");
+      // The name itself is not echoed: it may be long or not even valid UTF-8.
+      Error e = make_error(Reason::invalid_argument, fmt::format("bad log name: {}", *why));
+      e.path = "/params/name";
+      return e;
     }
     file_name = *name;
   } else {
-    file_name = fmt::format("coild-{:%Y%m%dT%H%M%SZ}", fmt::gmtime(std::time(nullptr)));
+    file_name = fmt::format("coild-{:%Y%m%dT%H%M%SZ}", fmt::gmtime(now));
   }
   if (!file_name.ends_with(".csv")) file_name += ".csv";
   std::error_code ec;
@@ -88,16 +90,16 @@ std::filesystem::path DataLog::start(const std::optional<std::string>& name) {
   int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
   if (fd < 0) {
     int err = errno;
-    if (err == EEXIST) {
-      throw RpcError::invalid_params(fmt::format("log {} exists already", file_name), "/params/name");
-    }
-    throw RpcError(ErrorCode::internal_error,
-                   fmt::format("cannot create {}: {}", path.string(), std::strerror(err)));
+    Error e = make_error(err == EEXIST ? Reason::invalid_argument : Reason::invalid_state,
+                         err == EEXIST ? fmt::format("log {} exists already", file_name)
+                                       : fmt::format("cannot create {}: {}", path.string(), std::strerror(err)));
+    if (err == EEXIST) e.path = "/params/name";
+    return e;
   }
   file_ = ::fdopen(fd, "w");
   std::string header = metadata_;
   fmt::format_to(std::back_inserter(header), "# started: {:%Y-%m-%dT%H:%M:%SZ}\n{}\n",
-                 fmt::gmtime(std::time(nullptr)), kColumns);
+                 fmt::gmtime(now), kColumns);
   std::fputs(header.c_str(), file_);
   std::fflush(file_);
   status_ = LogStatus{true, path, 0, 0};
@@ -105,9 +107,9 @@ std::filesystem::path DataLog::start(const std::optional<std::string>& name) {
   return path;
 }
 
-LogStatus DataLog::stop() {
+Outcome<LogStatus> DataLog::stop() {
   std::unique_lock lock(mutex_);
-  if (!file_) throw RpcError(ErrorCode::invalid_state, "no log is open");
+  if (!file_) return make_error(Reason::invalid_state, "no log is open");
   wake_.notify_all();
   drained_.wait(lock, [&] { return queue_.empty() && !writing_; });
   close_file();

@@ -1,68 +1,97 @@
-// MagnetometerWorker: the reading thread of a magnetometer.
+// MagnetometerWorker: the reading thread of a magnetometer and its control-side bookkeeping.
 #include "coil/daemon/magnetometer_worker.hpp"
 
 #include <algorithm>
+#include <condition_variable>
+#include <mutex>
 
+#include <boost/asio/post.hpp>
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 namespace coil::daemon {
 
+struct MagnetometerWorker::Collection {
+  Collection(asio::any_io_executor ex, drivers::Clock& clock) : done(ex), timer(clock, ex) {}
+  std::size_t wanted = 0;
+  std::size_t valid = 0;
+  Samples samples;
+  Pending<Samples> done;
+  drivers::Timer timer;
+};
+
 MagnetometerWorker::MagnetometerWorker(std::unique_ptr<drivers::Magnetometer> magnetometer,
+                                       asio::any_io_executor control, drivers::Clock& clock,
                                        Sink sink)
-    : magnetometer_(std::move(magnetometer)), name_(magnetometer_->name()), sink_(std::move(sink)) {
-  thread_ = std::jthread([this](std::stop_token stop) { run(stop); });
+    : magnetometer_(std::move(magnetometer)), control_(std::move(control)), clock_(clock), sink_(std::move(sink)) {
+  status_.name = magnetometer_->name();
 }
 
 MagnetometerWorker::~MagnetometerWorker() { stop(); }
 
+void MagnetometerWorker::start() {
+  thread_ = std::jthread([this](std::stop_token stop) { run(stop); });
+}
+
 void MagnetometerWorker::stop() {
+  if (!thread_.joinable()) return;
   thread_.request_stop();
-  if (thread_.joinable()) thread_.join();
+  thread_.join();
   magnetometer_->disconnect();
 }
 
-std::shared_ptr<SampleCollection> MagnetometerWorker::collect(std::size_t count) {
-  auto c = std::make_shared<SampleCollection>();
-  c->wanted = count;
-  c->samples.reserve(count);
-  std::lock_guard lock(mutex_);
-  collections_.push_back(c);
-  return c;
-}
-
-void MagnetometerWorker::cancel(const std::shared_ptr<SampleCollection>& collection) {
-  std::lock_guard lock(mutex_);
-  std::erase(collections_, collection);
-}
-
-MagnetometerSnapshot MagnetometerWorker::snapshot() const {
-  std::lock_guard lock(mutex_);
-  MagnetometerSnapshot s = snapshot_;
+MagnetometerStatus MagnetometerWorker::status() const {
+  MagnetometerStatus s = status_;
   s.stats = magnetometer_->stats();
   return s;
 }
 
-void MagnetometerWorker::deliver(const drivers::Sample& sample) {
-  {
-    std::lock_guard lock(mutex_);
-    if (snapshot_.last && sample.sequence > snapshot_.last->sequence + 1) {
-      snapshot_.lost += sample.sequence - snapshot_.last->sequence - 1;
-    }
-    snapshot_.last = sample;
-    ++snapshot_.samples;
-    if (sample.quality == drivers::SampleQuality::invalid) ++snapshot_.invalid;
-    if (sample.quality == drivers::SampleQuality::overload) ++snapshot_.overload;
-    for (auto& c : collections_) {
-      std::lock_guard clock(c->mutex);
-      c->samples.push_back(sample);
-      c->done = c->samples.size() >= c->wanted;
-    }
-    std::erase_if(collections_, [](const auto& c) {
-      std::lock_guard clock(c->mutex);
-      return c->done;
-    });
+Pending<MagnetometerWorker::Samples> MagnetometerWorker::start_collection(
+    std::size_t valid, drivers::Clock::duration timeout) {
+  auto c = std::make_shared<Collection>(control_, clock_);
+  if (!status_.connected) {
+    c->done.complete(make_error(Reason::device_unavailable, fmt::format("{} is not connected", name())));
+    return c->done;
   }
-  sink_(name_, sample);
+  c->wanted = std::max<std::size_t>(1, valid);
+  collections_.push_back(c);
+  c->timer.expires_after(timeout);
+  std::weak_ptr<Collection> weak = c;
+  c->timer.async_wait([this, weak, timeout](boost::system::error_code ec) {
+    auto c = weak.lock();
+    if (ec || !c || c->done.done()) return;
+    c->done.complete(make_error(
+        Reason::timeout, fmt::format("{}: {} of {} valid samples within {:.3g} s ({} received)", name(),
+                                     c->valid, c->wanted,
+                                     std::chrono::duration<double>(timeout).count(), c->samples.size())));
+    std::erase(collections_, c);
+  });
+  return c->done;
+}
+
+void MagnetometerWorker::set_connected(bool connected, std::string identity) {
+  status_.connected = connected;
+  if (connected) status_.identity = std::move(identity);
+}
+
+void MagnetometerWorker::deliver(const drivers::Sample& sample) {
+  if (status_.last && sample.sequence > status_.last->sequence + 1) {
+    status_.lost += sample.sequence - status_.last->sequence - 1;
+  }
+  status_.last = sample;
+  ++status_.samples;
+  if (sample.quality == drivers::SampleQuality::invalid) ++status_.invalid;
+  if (sample.quality == drivers::SampleQuality::overload) ++status_.overload;
+  for (auto& c : collections_) {
+    if (c->done.done()) continue;
+    c->samples.push_back(sample);
+    if (sample.quality == drivers::SampleQuality::valid && ++c->valid >= c->wanted) {
+      c->timer.cancel();
+      c->done.complete(std::move(c->samples));
+    }
+  }
+  std::erase_if(collections_, [](const auto& c) { return c->done.done(); });
+  sink_(name(), sample);
 }
 
 void MagnetometerWorker::run(std::stop_token stop) {
@@ -71,39 +100,37 @@ void MagnetometerWorker::run(std::stop_token stop) {
   std::chrono::milliseconds retry(100);
   bool connected = false;
   std::string last_error;
+  std::mutex mutex;
+  std::condition_variable_any stopped;
+  auto post = [this](auto f) { asio::post(control_, std::move(f)); };
   while (!stop.stop_requested()) {
     if (!connected) {
       auto r = magnetometer_->connect();
       if (!r) {
-        if (r.error().message != last_error) spdlog::warn("{}: {}", name_, r.error().message);
+        if (r.error().message != last_error) spdlog::warn("{}: {}", name(), r.error().message);
         last_error = r.error().message;
-        // Sleep in small steps so a stop request is honoured promptly.
-        auto until = std::chrono::steady_clock::now() + retry;
-        while (!stop.stop_requested() && std::chrono::steady_clock::now() < until) {
-          std::this_thread::sleep_for(std::chrono::milliseconds(20));
-        }
+        // Wait out the back-off, but wake at once for a stop request.
+        std::unique_lock lock(mutex);
+        stopped.wait_for(lock, stop, retry, [] { return false; });
         retry = std::min<std::chrono::milliseconds>(retry * 2, kMaxRetry);
         continue;
       }
       connected = true;
       retry = std::chrono::milliseconds(100);
-      std::lock_guard lock(mutex_);
-      snapshot_.connected = true;
-      snapshot_.identity = magnetometer_->identity();
-      spdlog::info("{}: connected ({})", name_, snapshot_.identity);
+      spdlog::info("{}: connected ({})", name(), magnetometer_->identity());
+      post([this, id = magnetometer_->identity()]() mutable { set_connected(true, std::move(id)); });
     }
     auto r = magnetometer_->read_sample(kReadTimeout);
     if (!r) {
       if (r.error().code == drivers::Errc::timeout) continue;  // counted in the driver's stats
-      if (r.error().message != last_error) spdlog::warn("{}: {}", name_, r.error().message);
+      if (r.error().message != last_error) spdlog::warn("{}: {}", name(), r.error().message);
       last_error = r.error().message;
       connected = false;
-      std::lock_guard lock(mutex_);
-      snapshot_.connected = false;
+      post([this] { set_connected(false, {}); });
       continue;
     }
     last_error.clear();
-    deliver(r.value());
+    post([this, s = r.value()] { deliver(s); });
   }
 }
 

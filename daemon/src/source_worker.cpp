@@ -3,164 +3,198 @@
 
 #include <algorithm>
 
+#include <boost/asio/post.hpp>
 #include <spdlog/spdlog.h>
 
 namespace coil::daemon {
 
-SourceWorker::SourceWorker(std::unique_ptr<drivers::CurrentSource> source,
-                           std::chrono::milliseconds poll)
+namespace asio = boost::asio;
+
+namespace {
+// connect() is retried with this back-off only until the device has answered once; after that
+// the driver reconnects by itself (bounded, spaced) inside its I/O calls.
+constexpr auto kMaxConnectRetry = std::chrono::seconds(5);
+}  // namespace
+
+DeviceThread::DeviceThread() : work_(io_.get_executor()), thread_([this] { io_.run(); }) {}
+
+DeviceThread::~DeviceThread() { stop(); }
+
+void DeviceThread::stop() {
+  if (!thread_.joinable()) return;
+  asio::post(io_, [this] { io_.stop(); });
+  thread_.join();
+}
+
+SourceWorker::SourceWorker(std::unique_ptr<drivers::CurrentSource> source, std::size_t index,
+                           asio::any_io_executor device, drivers::Clock& clock, drivers::Clock::duration poll)
     : source_(std::move(source)),
       name_(source_->name()),
+      index_(index),
       channel_count_(source_->channel_count()),
-      poll_(poll) {
-  snapshot_.channels.resize(channel_count_);
-  thread_ = std::jthread([this] { run(); });
-}
+      clock_(clock),
+      poll_(poll),
+      device_(device),
+      poll_timer_(clock, device),
+      connect_retry_(poll) {}
 
-SourceWorker::~SourceWorker() { stop(); }
+SourceWorker::~SourceWorker() { source_->disconnect(); }
 
-void SourceWorker::command_current(std::size_t channel, double amps) {
-  std::lock_guard lock(mutex_);
-  auto same = std::find_if(queue_.begin(), queue_.end(), [&](const Command& c) {
-    return c.channel == channel && c.amps.has_value();
+void SourceWorker::start(Listener listener) {
+  listener_ = std::move(listener);
+  asio::post(device_, [this] {
+    // The first read at once: the controller adopts what the device holds before anything else.
+    read_and_report(std::nullopt);
+    arm_poll();
   });
-  // Only a queued set-point with no later output switch on that channel may be replaced,
-  // or the order set-point → output-on would be broken.
-  bool replaceable = same != queue_.end() &&
-                     std::none_of(same + 1, queue_.end(), [&](const Command& c) {
-                       return c.channel == channel;
-                     });
-  if (replaceable) {
-    same->amps = amps;
-  } else {
-    queue_.push_back(Command{channel, amps, false});
-  }
-  ++snapshot_.commands_sent;
-  if (replaceable) ++snapshot_.commands_done;  // the replaced command will never run
-  wake_.notify_one();
-}
-
-void SourceWorker::command_output(std::size_t channel, bool on) {
-  std::lock_guard lock(mutex_);
-  queue_.push_back(Command{channel, std::nullopt, on});
-  ++snapshot_.commands_sent;
-  wake_.notify_one();
-}
-
-void SourceWorker::drop_queue() {
-  std::lock_guard lock(mutex_);
-  snapshot_.commands_done += queue_.size();
-  queue_.clear();
-}
-
-SourceSnapshot SourceWorker::snapshot() const {
-  std::lock_guard lock(mutex_);
-  SourceSnapshot s = snapshot_;
-  s.stats = source_->stats();
-  return s;
 }
 
 void SourceWorker::stop() {
-  {
-    std::lock_guard lock(mutex_);
-    if (stopping_) return;
-    stopping_ = true;
-    wake_.notify_one();
-  }
-  if (thread_.joinable()) thread_.join();
-  source_->disconnect();
+  asio::post(device_, [this] {
+    stopped_ = true;
+    poll_timer_.cancel();
+    queue_.clear();
+  });
 }
 
-void SourceWorker::note_error(drivers::Error error) {
-  std::lock_guard lock(mutex_);
-  if (!snapshot_.last_error || snapshot_.last_error->message != error.message) {
-    spdlog::warn("{}: {}", name_, error.message);  // once per change, not per poll
-  }
-  snapshot_.last_error = std::move(error);
-  ++snapshot_.error_count;
+std::uint64_t SourceWorker::command_current(std::size_t channel, double amps) {
+  Command c{next_seq_++, channel, amps, false, false};
+  post(c);
+  return c.seq;
 }
 
-void SourceWorker::execute(const Command& command) {
-  drivers::Result<void> r = command.amps ? source_->set_current(command.channel, *command.amps)
-                                         : source_->set_output(command.channel, command.output_on);
-  {
-    std::lock_guard lock(mutex_);
-    ++snapshot_.commands_done;
-    if (!r) {
-      // A failed command makes the rest of the queue stale: the controller decides anew.
-      snapshot_.commands_done += queue_.size();
-      queue_.clear();
+std::uint64_t SourceWorker::command_output(std::size_t channel, bool on) {
+  Command c{next_seq_++, channel, std::nullopt, on, false};
+  post(c);
+  return c.seq;
+}
+
+std::uint64_t SourceWorker::refresh() {
+  Command c{next_seq_++, 0, std::nullopt, false, true};
+  post(c);
+  return c.seq;
+}
+
+void SourceWorker::post(Command command) {
+  asio::post(device_, [this, command] { enqueue(command); });
+}
+
+void SourceWorker::enqueue(Command command) {
+  if (stopped_) return;
+  if (command.amps) {
+    auto same = std::find_if(queue_.begin(), queue_.end(), [&](const Command& c) {
+      return c.channel == command.channel && c.amps.has_value();
+    });
+    // Only a queued set-point with no later output switch on that channel may be replaced, or
+    // the order set-point → output-on would be broken.
+    bool replaceable = same != queue_.end() &&
+                       std::none_of(same + 1, queue_.end(), [&](const Command& c) {
+                         return c.channel == command.channel && !c.refresh;
+                       });
+    if (replaceable) {
+      same->amps = command.amps;
+      same->seq = command.seq;
+      // Keep the queue in sequence order: what was queued after the replaced one now runs first.
+      Command moved = *same;
+      queue_.erase(same);
+      queue_.push_back(moved);
+    } else {
+      queue_.push_back(command);
     }
+  } else {
+    queue_.push_back(command);
   }
-  if (!r) note_error(r.error());
+  if (!draining_) {
+    draining_ = true;
+    // Run once every command posted so far is queued, so that ramp steps still waiting
+    // collapse into one write.
+    asio::post(device_, [this] { drain(); });
+  }
 }
 
-void SourceWorker::poll_channels() {
-  std::vector<drivers::ChannelState> states;
-  states.reserve(channel_count_);
-  for (std::size_t c = 0; c < channel_count_; ++c) {
-    auto r = source_->read_channel(c);
-    if (!r) {
-      note_error(r.error());
-      std::lock_guard lock(mutex_);
-      snapshot_.connected = false;
-      return;
-    }
-    states.push_back(std::move(r).value());
+bool SourceWorker::ensure_connected(std::optional<drivers::Error>& error) {
+  if (opened_) return true;
+  if (clock_.now() < next_connect_) {
+    error = drivers::make_error(drivers::Errc::not_connected, name_ + ": not connected (waiting to retry)");
+    return false;
   }
-  std::lock_guard lock(mutex_);
-  snapshot_.channels = std::move(states);
-  snapshot_.read_time = std::chrono::steady_clock::now();
-  snapshot_.connected = true;
-  snapshot_.adopted = true;
+  auto r = source_->connect();
+  if (!r) {
+    error = r.error();
+    next_connect_ = clock_.now() + connect_retry_;
+    connect_retry_ = std::min<drivers::Clock::duration>(connect_retry_ * 2, kMaxConnectRetry);
+    return false;
+  }
+  opened_ = true;
+  spdlog::info("{}: connected", name_);
+  return true;
 }
 
-void SourceWorker::run() {
-  // connect() is retried with its own back-off only until the device has answered once; after
-  // that the driver reconnects by itself (bounded, spaced) inside its I/O calls.
-  constexpr auto kMaxConnectRetry = std::chrono::seconds(5);
-  bool opened = false;
-  std::chrono::steady_clock::duration retry = poll_;
-  auto next_poll = std::chrono::steady_clock::now();
-  for (;;) {
-    std::optional<Command> command;
-    {
-      std::unique_lock lock(mutex_);
-      wake_.wait_until(lock, next_poll, [&] { return stopping_ || (opened && !queue_.empty()); });
-      if (stopping_) return;
-      if (opened && !queue_.empty()) {
-        command = queue_.front();
-        queue_.pop_front();
-      }
-    }
-    if (!opened) {
-      auto r = source_->connect();
-      if (!r) {
-        note_error(r.error());
-        drop_queue();
-        next_poll = std::chrono::steady_clock::now() + retry;
-        retry = std::min<std::chrono::steady_clock::duration>(retry * 2, kMaxConnectRetry);
+void SourceWorker::drain() {
+  draining_ = false;
+  if (stopped_) return;
+  std::optional<drivers::Error> error;
+  if (ensure_connected(error)) {
+    while (!queue_.empty()) {
+      Command c = queue_.front();
+      queue_.pop_front();
+      if (c.refresh) {
+        done_ = c.seq;
         continue;
       }
-      opened = true;
-      spdlog::info("{}: connected", name_);
-    }
-    if (command) {
-      execute(*command);
-      continue;  // drain commands before polling: a ramp step must not wait for a full read
-    }
-    poll_channels();
-    {
-      std::lock_guard lock(mutex_);
-      if (!snapshot_.connected) {
-        // The link is down: what was queued before the loss must never reach the device after
-        // it comes back.
-        snapshot_.commands_done += queue_.size();
-        queue_.clear();
+      drivers::Result<void> r = c.amps ? source_->set_current(c.channel, *c.amps)
+                                       : source_->set_output(c.channel, c.output_on);
+      done_ = c.seq;
+      if (!r) {
+        error = r.error();
+        break;
       }
     }
-    next_poll = std::chrono::steady_clock::now() + poll_;
   }
+  // A failed command makes the rest stale: the controller decides anew.
+  if (!queue_.empty()) done_ = queue_.back().seq;
+  queue_.clear();
+  read_and_report(std::move(error));
+}
+
+void SourceWorker::arm_poll() {
+  poll_timer_.expires_after(poll_);
+  poll_timer_.async_wait([this](boost::system::error_code ec) {
+    if (ec || stopped_) return;
+    if (!draining_) read_and_report(std::nullopt);
+    arm_poll();
+  });
+}
+
+void SourceWorker::note(const drivers::Error& error) {
+  // Driver messages name the device already; log each once per change, not per poll.
+  if (error.message != last_logged_) spdlog::warn("{}", error.message);
+  last_logged_ = error.message;
+}
+
+void SourceWorker::read_and_report(std::optional<drivers::Error> error) {
+  SourceReport report;
+  report.worker = index_;
+  if (!error && ensure_connected(error)) {
+    std::vector<drivers::ChannelState> states;
+    states.reserve(channel_count_);
+    for (std::size_t c = 0; c < channel_count_ && !error; ++c) {
+      auto r = source_->read_channel(c);
+      if (r) states.push_back(std::move(r).value());
+      else error = r.error();
+    }
+    if (!error) {
+      report.channels = std::move(states);
+      report.read_time = clock_.now();
+      report.connected = true;
+      last_logged_.clear();
+    }
+  }
+  if (error) note(*error);
+  report.error = std::move(error);
+  report.done = done_;
+  report.stats = source_->stats();
+  if (listener_) listener_(std::move(report));
 }
 
 }  // namespace coil::daemon

@@ -1,63 +1,37 @@
-// SweepManager: thin-shell sweeps point by point: ramp, settle, check stability, average.
+// SweepManager: thin-shell sweeps point by point: set, settle, check stability, average.
 #include "coil/daemon/sweep.hpp"
 
 #include <cmath>
 #include <fstream>
 
-#include <fmt/chrono.h>
+#include <boost/asio/as_tuple.hpp>
+#include <boost/asio/bind_cancellation_slot.hpp>
+#include <boost/asio/co_spawn.hpp>
+#include <boost/asio/this_coro.hpp>
+#include <boost/asio/use_awaitable.hpp>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
-#include "coil/daemon/api.hpp"
+#include "coil/daemon/json.hpp"
+#include "coil/daemon/readings.hpp"
 #include "coil/model/directions.hpp"
-#include "coil/protocol/errors.hpp"
+#include "coil/model/statistics.hpp"
 
 namespace coil::daemon {
-
-using nlohmann::json;
-using protocol::ErrorCode;
-using protocol::RpcError;
 
 namespace {
 
 constexpr int kMaxStabilityTries = 5;
-constexpr auto kPoll = std::chrono::milliseconds(2);
+/// How much longer than the planned ramp a point may take to settle.
+constexpr double kSettleMargin_s = 60.0;
 
-std::string iso(std::chrono::system_clock::time_point t) {
-  auto us = std::chrono::duration_cast<std::chrono::microseconds>(t.time_since_epoch()).count();
-  auto secs = static_cast<std::time_t>(us / 1'000'000);
-  return fmt::format("{:%Y-%m-%dT%H:%M:%S}.{:06d}Z", fmt::gmtime(secs), us % 1'000'000);
+Error at_point(const SweepPoint& p, Error e) {
+  e.message = p.zero ? fmt::format("sweep point {} (zero field): {}", p.index, e.message)
+                     : fmt::format("sweep point {} (shell {:.6g} nT, direction [{:.4f}, {:.4f}, {:.4f}]): {}",
+                                   p.index, p.shell_nT, p.direction[0], p.direction[1], p.direction[2],
+                                   e.message);
+  return e;
 }
-
-Vec3 vec_from(const json& j, const std::string& path) {
-  if (!j.is_array() || j.size() != 3) throw RpcError::invalid_params("expected [x, y, z]", path);
-  Vec3 v;
-  for (int i = 0; i < 3; ++i) {
-    if (!j[i].is_number()) throw RpcError::invalid_params("expected a number", fmt::format("{}/{}", path, i));
-    v[i] = j[i].get<double>();
-    if (!std::isfinite(v[i])) throw RpcError::invalid_params("not finite", fmt::format("{}/{}", path, i));
-  }
-  return v;
-}
-
-/// Per-axis white-noise σ of the valid samples from the RMS of successive differences / √2.
-Vec3 successive_difference_noise(const std::vector<drivers::Sample>& samples) {
-  Vec3 sum_sq = Vec3::Zero();
-  std::size_t n = 0;
-  const drivers::Sample* previous = nullptr;
-  for (const auto& s : samples) {
-    if (s.quality != drivers::SampleQuality::valid) continue;
-    if (previous) {
-      for (int i = 0; i < 3; ++i) sum_sq[i] += (s.eu[i] - previous->eu[i]) * (s.eu[i] - previous->eu[i]);
-      ++n;
-    }
-    previous = &s;
-  }
-  if (n == 0) return Vec3::Zero();
-  return (sum_sq / (2.0 * static_cast<double>(n))).cwiseSqrt();
-}
-
-json optional_json(const std::optional<Vec3>& v) { return v ? vec_json(*v) : json(nullptr); }
 
 }  // namespace
 
@@ -72,45 +46,8 @@ std::string_view to_string(SweepState s) noexcept {
   return "unknown";
 }
 
-json to_json(const SweepPoint& p) {
-  return json{{"index", p.index},
-              {"shell_nT", p.shell_nT},
-              {"direction", vec_json(p.direction)},
-              {"zero", p.zero},
-              {"target_nT", vec_json(p.target_nT)},
-              {"commanded_A", vec_json(p.commanded_A)},
-              {"readback_A", optional_json(p.readback_A)},
-              {"field_nT", optional_json(p.field_nT)},
-              {"eu_mean", vec_json(p.eu_mean)},
-              {"eu_std", vec_json(p.eu_std)},
-              {"count", p.count},
-              {"temperature_C", p.temperature_C ? json(*p.temperature_C) : json(nullptr)},
-              {"t_start", iso(p.t_start)},
-              {"t_end", iso(p.t_end)}};
-}
-
-SweepPoint sweep_point_from_json(const json& j, const std::string& path) {
-  if (!j.is_object()) throw RpcError::invalid_params("a point must be an object", path);
-  SweepPoint p;
-  auto field = [&](const char* key) -> const json& {
-    auto it = j.find(key);
-    if (it == j.end()) throw RpcError::invalid_params(fmt::format("missing '{}'", key), path);
-    return *it;
-  };
-  p.target_nT = vec_from(field("target_nT"), path + "/target_nT");
-  p.eu_mean = vec_from(field("eu_mean"), path + "/eu_mean");
-  if (auto it = j.find("eu_std"); it != j.end()) p.eu_std = vec_from(*it, path + "/eu_std");
-  if (auto it = j.find("zero"); it != j.end() && it->is_boolean()) p.zero = it->get<bool>();
-  if (auto it = j.find("index"); it != j.end() && it->is_number_unsigned()) p.index = it->get<std::size_t>();
-  if (auto it = j.find("shell_nT"); it != j.end() && it->is_number()) p.shell_nT = it->get<double>();
-  else p.shell_nT = p.target_nT.norm();
-  if (auto it = j.find("field_nT"); it != j.end() && !it->is_null()) p.field_nT = vec_from(*it, path + "/field_nT");
-  if (auto it = j.find("temperature_C"); it != j.end() && it->is_number()) p.temperature_C = it->get<double>();
-  if (auto it = j.find("count"); it != j.end() && it->is_number_unsigned()) p.count = it->get<std::size_t>();
-  return p;
-}
-
 struct SweepManager::Run {
+  explicit Run(asio::any_io_executor ex) : resumed(ex) {}
   std::uint64_t id = 0;
   SweepRequest request;
   std::vector<SweepPoint> plan;  ///< targets in measuring order; filled in as measured
@@ -118,36 +55,48 @@ struct SweepManager::Run {
   SweepState state = SweepState::running;
   bool pause_requested = false;
   bool cancel_requested = false;
+  Pending<void> resumed;  ///< completed by resume() or cancel() while paused
+  asio::cancellation_signal cancel_signal;
   std::string error;
-  std::chrono::steady_clock::time_point started;
+  drivers::Clock::time_point started;
   std::chrono::system_clock::time_point started_utc;
   std::string file;
 };
 
-SweepManager::SweepManager(Controller& controller,
+SweepManager::SweepManager(asio::io_context& io, drivers::Clock& clock, Controller& controller,
                            std::vector<std::unique_ptr<MagnetometerWorker>>& mags,
                            std::filesystem::path data_dir, ProgressListener listener)
-    : controller_(controller), mags_(mags), data_dir_(std::move(data_dir)), listener_(std::move(listener)) {}
+    : io_(io),
+      clock_(clock),
+      controller_(controller),
+      mags_(mags),
+      data_dir_(std::move(data_dir)),
+      listener_(std::move(listener)) {}
 
-SweepManager::~SweepManager() { stop(); }
+SweepManager::~SweepManager() = default;
 
-void SweepManager::stop() {
-  {
-    std::lock_guard lock(mutex_);
-    for (auto& [id, run] : runs_) run->cancel_requested = true;
-    resume_.notify_all();
+MagnetometerWorker* SweepManager::magnetometer(const std::string& name) const {
+  for (auto& m : mags_) {
+    if (m->name() == name) return m.get();
   }
-  thread_.request_stop();
-  if (thread_.joinable()) thread_.join();
+  return nullptr;
 }
 
-std::uint64_t SweepManager::start(SweepRequest request) {
-  MagnetometerWorker* mag = nullptr;
-  for (auto& m : mags_) {
-    if (m->name() == request.magnetometer) mag = m.get();
+void SweepManager::stop() {
+  for (auto& [id, run] : runs_) {
+    if (run->state != SweepState::running && run->state != SweepState::paused) continue;
+    run->cancel_requested = true;
+    run->resumed.complete({});
+    run->cancel_signal.emit(asio::cancellation_type::terminal);
   }
-  if (!mag) throw RpcError::invalid_params("unknown magnetometer", "/params/magnetometer");
+}
 
+Outcome<std::uint64_t> SweepManager::start(SweepRequest request) {
+  if (!magnetometer(request.magnetometer)) {
+    Error e = make_error(Reason::invalid_argument, "unknown magnetometer");
+    e.path = "/params/magnetometer";
+    return e;
+  }
   // The plan: each shell ordered for small current steps, shells one after another, with
   // zero-field points interleaved to track the background.
   std::vector<SweepPoint> plan;
@@ -177,287 +126,214 @@ std::uint64_t SweepManager::start(SweepRequest request) {
   if (request.zero_every && !plan.back().zero) add_zero();
   for (std::size_t i = 0; i < plan.size(); ++i) {
     plan[i].index = i;
-    try {
-      controller_.validate_field(plan[i].target_nT);
-    } catch (RpcError& e) {
-      e.message = fmt::format("sweep point {} (shell {:.6g} nT, direction [{:.4f}, {:.4f}, {:.4f}]): {}", i,
-                              plan[i].shell_nT, plan[i].direction[0], plan[i].direction[1],
-                              plan[i].direction[2], e.message);
-      throw;
-    }
+    if (auto v = controller_.validate_field(plan[i].target_nT); !v) return at_point(plan[i], v.error());
   }
-
-  std::lock_guard lock(mutex_);
   for (auto& [id, run] : runs_) {
     if (run->state == SweepState::running || run->state == SweepState::paused) {
-      throw RpcError(ErrorCode::busy, fmt::format("sweep {} is still {}", id, to_string(run->state)));
+      return make_error(Reason::busy, fmt::format("sweep {} is still {}", id, to_string(run->state)));
     }
   }
-  controller_.set_sweeping(true);  // throws for a latched fault / stopping
-  if (thread_.joinable()) thread_.join();
-  auto run = std::make_unique<Run>();
+  if (auto s = controller_.set_sweeping(true); !s) return s.error();  // a latched fault, stopping
+  auto run = std::make_unique<Run>(io_.get_executor());
   run->id = next_id_++;
   run->request = std::move(request);
   run->plan = std::move(plan);
-  run->started = std::chrono::steady_clock::now();
-  run->started_utc = std::chrono::system_clock::now();
+  run->started = clock_.now();
+  run->started_utc = clock_.utc();
+  run->file = (data_dir_ / fmt::format("sweep-{}.json", run->id)).string();
   Run& r = *run;
   runs_[r.id] = std::move(run);
-  thread_ = std::jthread([this, &r](std::stop_token stop) { execute(r, stop); });
+  asio::co_spawn(io_, execute(r),
+                 asio::bind_cancellation_slot(r.cancel_signal.slot(), [id = r.id](std::exception_ptr e) {
+                   if (!e) return;
+                   try {
+                     std::rethrow_exception(e);
+                   } catch (const std::exception& x) {
+                     spdlog::error("sweep {} ended by an exception: {}", id, x.what());
+                   }
+                 }));
   spdlog::info("sweep {} started: {} points", r.id, r.plan.size());
   return r.id;
 }
 
-SweepManager::Run& SweepManager::find(std::optional<std::uint64_t> id) {
-  return const_cast<Run&>(static_cast<const SweepManager*>(this)->find(id));
-}
-
-const SweepManager::Run& SweepManager::find(std::optional<std::uint64_t> id) const {
-  if (runs_.empty()) throw RpcError(ErrorCode::invalid_state, "no sweep has been started");
-  if (!id) return *runs_.rbegin()->second;
+Outcome<SweepManager::Run*> SweepManager::find(std::optional<std::uint64_t> id) const {
+  if (runs_.empty()) return make_error(Reason::invalid_state, "no sweep has been started");
+  if (!id) return runs_.rbegin()->second.get();
   auto it = runs_.find(*id);
   if (it == runs_.end()) {
-    throw RpcError::invalid_params(fmt::format("no sweep {}", *id), "/params/sweep_id");
+    Error e = make_error(Reason::invalid_argument, fmt::format("no sweep {}", *id));
+    e.path = "/params/sweep_id";
+    return e;
   }
-  return *it->second;
+  return it->second.get();
 }
 
-SweepProgress SweepManager::progress(std::optional<std::uint64_t> id) const {
-  std::lock_guard lock(mutex_);
-  const Run& r = find(id);
+SweepProgress SweepManager::progress_of(const Run& r) const {
   SweepProgress p{r.id, r.state, r.done, r.plan.size(), 0.0, r.error};
   if (r.done > 0 && r.state == SweepState::running) {
-    double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - r.started).count();
+    double elapsed = std::chrono::duration<double>(clock_.now() - r.started).count();
     p.eta_s = elapsed / static_cast<double>(r.done) * static_cast<double>(r.plan.size() - r.done);
   }
   return p;
 }
 
-void SweepManager::pause(std::optional<std::uint64_t> id) {
-  std::lock_guard lock(mutex_);
-  Run& r = find(id);
-  if (r.state != SweepState::running) {
-    throw RpcError(ErrorCode::invalid_state, fmt::format("sweep {} is {}", r.id, to_string(r.state)));
+Outcome<SweepProgress> SweepManager::progress(std::optional<std::uint64_t> id) const {
+  auto r = find(id);
+  if (!r) return r.error();
+  return progress_of(*r.value());
+}
+
+Outcome<> SweepManager::pause(std::optional<std::uint64_t> id) {
+  auto found = find(id);
+  if (!found) return found.error();
+  Run& r = *found.value();
+  if (r.state != SweepState::running || r.pause_requested) {
+    return make_error(Reason::invalid_state, fmt::format("sweep {} is {}", r.id,
+                                                         r.pause_requested ? "pausing" : to_string(r.state)));
   }
   r.pause_requested = true;
+  return {};
 }
 
-void SweepManager::resume(std::optional<std::uint64_t> id) {
-  std::lock_guard lock(mutex_);
-  Run& r = find(id);
+Outcome<> SweepManager::resume(std::optional<std::uint64_t> id) {
+  auto found = find(id);
+  if (!found) return found.error();
+  Run& r = *found.value();
   if (r.state != SweepState::paused && !r.pause_requested) {
-    throw RpcError(ErrorCode::invalid_state, fmt::format("sweep {} is {}", r.id, to_string(r.state)));
+    return make_error(Reason::invalid_state, fmt::format("sweep {} is {}", r.id, to_string(r.state)));
   }
   r.pause_requested = false;
-  resume_.notify_all();
+  r.resumed.complete({});
+  return {};
 }
 
-void SweepManager::cancel(std::optional<std::uint64_t> id) {
-  std::lock_guard lock(mutex_);
-  Run& r = find(id);
+Outcome<> SweepManager::cancel(std::optional<std::uint64_t> id) {
+  auto found = find(id);
+  if (!found) return found.error();
+  Run& r = *found.value();
   if (r.state != SweepState::running && r.state != SweepState::paused) {
-    throw RpcError(ErrorCode::invalid_state, fmt::format("sweep {} is {}", r.id, to_string(r.state)));
+    return make_error(Reason::invalid_state, fmt::format("sweep {} is {}", r.id, to_string(r.state)));
   }
   r.cancel_requested = true;
-  resume_.notify_all();
+  r.resumed.complete({});
+  r.cancel_signal.emit(asio::cancellation_type::terminal);
+  return {};
 }
 
-std::vector<SweepPoint> SweepManager::points(std::uint64_t id) const {
-  std::lock_guard lock(mutex_);
-  const Run& r = find(id);
-  return std::vector<SweepPoint>(r.plan.begin(), r.plan.begin() + static_cast<long>(r.done));
+Outcome<std::vector<SweepPoint>> SweepManager::points(std::uint64_t id) const {
+  auto r = find(id);
+  if (!r) return r.error();
+  const Run& run = *r.value();
+  return std::vector<SweepPoint>(run.plan.begin(), run.plan.begin() + static_cast<long>(run.done));
 }
 
-std::optional<std::uint64_t> SweepManager::current_point() const {
-  auto p = current_point_.load();
-  if (p < 0) return std::nullopt;
-  return static_cast<std::uint64_t>(p);
-}
-
-json SweepManager::result(std::uint64_t id) const {
-  std::lock_guard lock(mutex_);
-  const Run& r = find(id);
-  json points = json::array();
-  for (std::size_t i = 0; i < r.done; ++i) points.push_back(to_json(r.plan[i]));
-  json shells = r.request.shells_nT;
-  return json{{"sweep_id", r.id},
-              {"state", to_string(r.state)},
-              {"error", r.error},
-              {"started", iso(r.started_utc)},
-              {"file", r.file},
-              {"request", {{"shells_nT", shells},
-                           {"directions", r.request.directions_spec},
-                           {"settle_s", r.request.settle_s},
-                           {"samples", r.request.samples},
-                           {"magnetometer", r.request.magnetometer},
-                           {"zero_every", r.request.zero_every ? json(*r.request.zero_every) : json(nullptr)}}},
-              {"total", r.plan.size()},
-              {"points", points}};
+Outcome<SweepResult> SweepManager::result(std::optional<std::uint64_t> id) const {
+  auto r = find(id);
+  if (!r) return r.error();
+  const Run& run = *r.value();
+  return SweepResult{progress_of(run), run.request, run.started_utc, run.file,
+                     std::vector<SweepPoint>(run.plan.begin(), run.plan.begin() + static_cast<long>(run.done))};
 }
 
 void SweepManager::publish(const Run& run) {
-  if (!listener_) return;
-  SweepProgress p{run.id, run.state, run.done, run.plan.size(), 0.0, run.error};
-  if (run.done > 0) {
-    double elapsed = std::chrono::duration<double>(std::chrono::steady_clock::now() - run.started).count();
-    p.eta_s = elapsed / static_cast<double>(run.done) * static_cast<double>(run.plan.size() - run.done);
-  }
-  listener_(p);
+  if (listener_) listener_(progress_of(run));
 }
 
-bool SweepManager::measure(Run& run, SweepPoint& point, std::stop_token stop) {
-  MagnetometerWorker* mag = nullptr;
-  for (auto& m : mags_) {
-    if (m->name() == run.request.magnetometer) mag = m.get();
+asio::awaitable<Outcome<>> SweepManager::measure(Run& run, SweepPoint& point) {
+  MagnetometerWorker* mag = magnetometer(run.request.magnetometer);
+  point.t_start = clock_.utc();
+  auto set = controller_.set_field(point.target_nT, Origin::sweep);
+  if (!set) co_return at_point(point, set.error());
+  const auto settle_limit = drivers::seconds(set.value().ramp_s + kSettleMargin_s);
+  Outcome<> settled = co_await controller_.async_wait_settled(set.value().generation, settle_limit,
+                                                              asio::use_awaitable);
+  if (!settled) {
+    Error e = settled.error();
+    if (e.reason == Reason::superseded) e.message = "the field was changed during the sweep";
+    co_return at_point(point, e);
   }
-  point.t_start = std::chrono::system_clock::now();
-  SetResult set = controller_.set_field(point.target_nT, Origin::sweep);
-  const auto settle_deadline = std::chrono::steady_clock::now() +
-                               std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                                   std::chrono::duration<double>(set.ramp_s + 60.0));
-  for (;;) {
-    if (stop.stop_requested()) return false;
-    SettleState s = controller_.settle_state(set.generation);
-    if (s.failure) throw *s.failure;
-    if (s.superseded) throw RpcError(ErrorCode::invalid_state, "the field was changed during the sweep");
-    if (s.settled) break;
-    if (std::chrono::steady_clock::now() > settle_deadline) {
-      throw RpcError(ErrorCode::timeout, fmt::format("point {} did not settle", point.index));
-    }
-    std::this_thread::sleep_for(kPoll);
-  }
-  auto settle_end = std::chrono::steady_clock::now() +
-                    std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                        std::chrono::duration<double>(run.request.settle_s));
-  while (std::chrono::steady_clock::now() < settle_end) {
-    if (stop.stop_requested()) return false;
-    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  if (run.request.settle_s > 0) {
+    drivers::Timer settle(clock_, co_await asio::this_coro::executor);
+    settle.expires_after(drivers::seconds(run.request.settle_s));
+    auto [ec] = co_await settle.async_wait(asio::as_tuple(asio::use_awaitable));
+    if (ec) co_return make_error(Reason::cancelled, "cancelled");
   }
   // Accept the average only once the sensor is stable: the two halves of the window must agree
   // within their noise (a coil or sensor filter still settling shows up as a drift).
+  const auto collect_limit = std::chrono::seconds(30) + std::chrono::milliseconds(20 * run.request.samples);
   Average a;
   for (int attempt = 0;; ++attempt) {
-    auto collection = mag->collect(run.request.samples);
-    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(30) +
-                          std::chrono::milliseconds(20 * run.request.samples);
-    for (;;) {
-      {
-        std::lock_guard lock(collection->mutex);
-        if (collection->done) break;
-      }
-      if (stop.stop_requested()) {
-        mag->cancel(collection);
-        return false;
-      }
-      if (std::chrono::steady_clock::now() > deadline) {
-        mag->cancel(collection);
-        throw RpcError(ErrorCode::timeout, fmt::format("{}: samples did not arrive", mag->name()));
-      }
-      std::this_thread::sleep_for(kPoll);
-    }
-    std::vector<drivers::Sample> samples;
-    {
-      std::lock_guard lock(collection->mutex);
-      samples = collection->samples;
-    }
+    auto got = co_await mag->async_collect(run.request.samples, collect_limit, asio::use_awaitable);
+    if (!got) co_return at_point(point, got.error());
+    const auto& samples = got.value();
     a = average(samples, std::nullopt);
-    if (a.count * 2 < run.request.samples) {
-      throw RpcError(ErrorCode::device_fault,
-                     fmt::format("{}: only {} of {} samples valid at point {}", mag->name(), a.count,
-                                 samples.size(), point.index));
+    if (a.count * 2 < samples.size()) {
+      co_return at_point(point, make_error(Reason::device_fault,
+                                           fmt::format("{}: only {} of {} samples valid", mag->name(),
+                                                       a.count, samples.size())));
     }
-    std::size_t half = samples.size() / 2;
-    if (half < 2 || attempt + 1 >= kMaxStabilityTries) break;
-    Average first = average({samples.begin(), samples.begin() + static_cast<long>(half)}, std::nullopt);
-    Average second = average({samples.begin() + static_cast<long>(half), samples.end()}, std::nullopt);
-    // The noise comes from successive differences, which a slow drift hardly touches (the
-    // window's std would include the drift itself and let it pass); two means of `half`
-    // samples then differ by σ·√(2/half).
-    Vec3 allowed = 4.0 * successive_difference_noise(samples) *
-                       std::sqrt(2.0 / static_cast<double>(half)) +
-                   Vec3::Constant(1e-3);
-    if (((first.eu_mean - second.eu_mean).cwiseAbs().array() <= allowed.array()).all()) break;
+    const auto eu = valid_outputs(samples);
+    if (eu.size() < 4 || attempt + 1 >= kMaxStabilityTries || model::halves_agree(eu, 1e-3)) break;
   }
-  Status st = controller_.status();
+  const Status st = controller_.status();
   for (int i = 0; i < 3; ++i) point.commanded_A[i] = st.axes[i].commanded_A;
-  Vec3 rb;
-  bool have = true;
-  for (int i = 0; i < 3; ++i) {
-    auto v = st.axes[i].measured_A ? st.axes[i].measured_A : st.axes[i].setpoint_readback_A;
-    if (v) rb[i] = *v;
-    else have = false;
-  }
-  if (have) point.readback_A = rb;
+  point.readback_A = st.readback_A;
   point.field_nT = st.field_nT;
   point.eu_mean = a.eu_mean;
   point.eu_std = a.eu_std;
   point.count = a.count;
   point.temperature_C = a.temperature_C;
-  point.t_end = std::chrono::system_clock::now();
-  return true;
+  point.t_end = clock_.utc();
+  co_return Outcome<>{};
 }
 
-void SweepManager::execute(Run& run, std::stop_token stop) {
+asio::awaitable<void> SweepManager::execute(Run& run) {
+  // Cancellation arrives as an outcome of the operation awaited, never as an exception.
+  co_await asio::this_coro::throw_if_cancelled(false);
   for (;;) {
-    std::size_t index;
-    {
-      std::unique_lock lock(mutex_);
-      if (run.pause_requested && !run.cancel_requested) {
-        run.state = SweepState::paused;
-        controller_.set_sweeping(false);
-        lock.unlock();
-        publish(run);
-        lock.lock();
-        resume_.wait(lock, [&] { return !run.pause_requested || run.cancel_requested || stop.stop_requested(); });
-        if (!run.cancel_requested && !stop.stop_requested()) {
-          try {
-            controller_.set_sweeping(true);
-            run.state = SweepState::running;
-          } catch (const RpcError& e) {
-            run.state = SweepState::failed;
-            run.error = e.message;
-          }
+    if (run.pause_requested && !run.cancel_requested) {
+      run.state = SweepState::paused;
+      run.resumed = Pending<void>(io_.get_executor());
+      (void)controller_.set_sweeping(false);  // leaving `sweeping` cannot fail
+      current_point_.reset();
+      publish(run);
+      co_await run.resumed.async_wait(asio::use_awaitable);
+      if (!run.cancel_requested) {
+        if (auto s = controller_.set_sweeping(true); !s) {
+          run.state = SweepState::failed;
+          run.error = s.error().message;
+          break;
         }
+        run.state = SweepState::running;
       }
-      if (run.cancel_requested || stop.stop_requested()) {
-        run.state = SweepState::cancelled;
-      }
-      if (run.state != SweepState::running) break;
-      if (run.done == run.plan.size()) {
-        run.state = SweepState::done;
-        break;
-      }
-      index = run.done;
     }
-    current_point_.store(static_cast<std::int64_t>(index));
-    SweepPoint point = run.plan[index];
-    bool ok = false;
-    try {
-      ok = measure(run, point, stop);
-    } catch (const RpcError& e) {
-      std::lock_guard lock(mutex_);
-      run.state = SweepState::failed;
-      run.error = e.message;
-      spdlog::error("sweep {} failed at point {}: {}", run.id, index, e.message);
+    if (run.cancel_requested) {
+      run.state = SweepState::cancelled;
       break;
     }
-    {
-      std::lock_guard lock(mutex_);
-      if (!ok) {
-        run.state = SweepState::cancelled;
-        break;
-      }
-      run.plan[index] = point;
-      ++run.done;
+    if (run.done == run.plan.size()) {
+      run.state = SweepState::done;
+      break;
     }
+    current_point_ = run.done;
+    SweepPoint point = run.plan[run.done];
+    Outcome<> measured = co_await measure(run, point);
+    if (run.cancel_requested) {
+      run.state = SweepState::cancelled;
+      break;
+    }
+    if (!measured) {
+      run.state = SweepState::failed;
+      run.error = measured.error().message;
+      spdlog::error("sweep {} failed: {}", run.id, run.error);
+      break;
+    }
+    run.plan[run.done] = point;
+    ++run.done;
     publish(run);
   }
-  current_point_.store(-1);
-  {
-    std::lock_guard lock(mutex_);
-    if (run.state != SweepState::paused) controller_.set_sweeping(false);
-    run.file = (data_dir_ / fmt::format("sweep-{}.json", run.id)).string();
-  }
+  current_point_.reset();
+  if (run.state != SweepState::paused) (void)controller_.set_sweeping(false);
   write_result(run);
   publish(run);
   spdlog::info("sweep {} {}: {} of {} points", run.id, to_string(run.state), run.done, run.plan.size());
@@ -466,9 +342,9 @@ void SweepManager::execute(Run& run, std::stop_token stop) {
 void SweepManager::write_result(const Run& run) const {
   std::error_code ec;
   std::filesystem::create_directories(data_dir_, ec);
-  json j = result(run.id);
+  auto r = result(run.id);
   std::ofstream out(run.file);
-  out << j.dump(1) << '\n';
+  out << to_json(r.value()).dump(1) << '\n';
   if (!out) spdlog::error("cannot write {}", run.file);
 }
 

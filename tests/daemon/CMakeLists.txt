@@ -1,5 +1,6 @@
-add_executable(test_daemon test_controller.cpp)
+add_executable(test_daemon test_controller.cpp test_sweep.cpp)
 target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gtest_main)
+coil_precompile(test_daemon test)
 gtest_discover_tests(test_daemon DISCOVERY_TIMEOUT 30)
 
 # End to end through the socket, with a client in Python's standard library.

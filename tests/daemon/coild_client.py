@@ -1,10 +1,28 @@
 """A JSON-RPC 2.0 line client in Python's standard library, independent of coild's C++ code."""
+import atexit
 import json
 import os
+import shutil
 import socket
 import subprocess
 import tempfile
 import time
+
+_scratch_dirs = []
+
+
+@atexit.register
+def _remove_scratch_dirs():
+    for d in _scratch_dirs:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def scratch_dir(prefix="coild-test-"):
+    """A temporary directory removed when the test process exits (tests read files in it after
+    the daemon has stopped, so it cannot go with the daemon)."""
+    d = tempfile.mkdtemp(prefix=prefix)
+    _scratch_dirs.append(d)
+    return d
 
 
 class RpcError(Exception):
@@ -83,7 +101,7 @@ class Daemon:
 
     def __init__(self, binary, args, port=None, workdir=None, wait_listen=True):
         self.port = port or free_port()
-        self.workdir = workdir or tempfile.mkdtemp(prefix="coild-test-")
+        self.workdir = workdir or scratch_dir()
         self.stderr_path = os.path.join(self.workdir, "stderr.log")
         self.stderr = open(self.stderr_path, "wb")
         self.proc = subprocess.Popen([binary, *args], cwd=self.workdir, stdout=subprocess.DEVNULL,

@@ -9,11 +9,10 @@ import os
 import signal
 import socket
 import subprocess
-import tempfile
 import time
 import unittest
 
-from coild_client import Client, Daemon, RpcError, free_port
+from coild_client import Client, Daemon, RpcError, free_port, scratch_dir
 
 COILD = os.environ["COILD"]
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -107,6 +106,43 @@ class BuiltinSimTest(unittest.TestCase):
         status = self.c.call("facility.status")
         self.assertIn(status["state"], ("holding", "idle"))
         self.assertEqual(status["target_nT"], target)
+
+    def test_a_pending_wait_does_not_hold_up_the_connection(self):
+        # Move far with the built-in slew limit (2 A/s): the wait lasts about a second.
+        start = self.c.call("facility.status")
+        target = [start["target_nT"][0] + 20000.0, 0.0, 0.0]
+        send = lambda rid, method, params=None: self.c.send_line((json.dumps(
+            {"jsonrpc": "2.0", "id": rid, "method": method, **({"params": params} if params else {})}) + "\n").encode())
+        send(101, "field.set", {"B_nT": target, "wait": True, "timeout_s": 30})
+        send(102, "facility.status")
+        replies = []
+        while len(replies) < 2:
+            m = self.c.read_message()
+            if "id" in m:
+                replies.append(m)
+        # The status comes first, while the field is still ramping; then the wait, by its id.
+        self.assertEqual(replies[0]["id"], 102)
+        self.assertEqual(replies[0]["result"]["state"], "ramping")
+        self.assertEqual(replies[1]["id"], 101)
+        self.assertTrue(replies[1]["result"]["settled"])
+
+    def test_a_batch_of_a_closed_connection_stops_and_frees_the_lock(self):
+        before = self.c.call("facility.status")
+        target = [before["target_nT"][0] + 1000.0, 1500.0, 44000.0]
+        s = socket.create_connection(("127.0.0.1", self.port))
+        s.makefile("rb").readline()  # hello
+        batch = [{"jsonrpc": "2.0", "id": 0, "method": "control.acquire"},
+                 {"jsonrpc": "2.0", "id": 1, "method": "magnetometer.read", "params": {"name": "dut", "samples": 100}},
+                 {"jsonrpc": "2.0", "id": 2, "method": "field.set", "params": {"B_nT": target}}]
+        s.sendall((json.dumps(batch) + "\n").encode())
+        time.sleep(0.3)  # the first entry is collecting samples (100 at 100 Hz take 1 s)
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
+        s.close()  # a reset
+        time.sleep(1.5)  # past when the batch would have reached field.set
+        after = self.c.call("facility.status")
+        self.assertEqual(after["target_nT"], before["target_nT"])
+        self.assertIsNone(after["control"])
+        self.c.call("field.set", {"B_nT": before["target_nT"]})  # nobody else holds the lock
 
     def test_limit_rejected_and_nothing_changes(self):
         self.c.call("field.set", {"B_nT": [100.0, 200.0, 300.0], "wait": True, "timeout_s": 20})
@@ -225,7 +261,7 @@ class CommandLineTest(unittest.TestCase):
         r = subprocess.run([COILD, "--check-config", SIM_JSON], capture_output=True, text=True)
         self.assertEqual(r.returncode, 0, r.stderr)
         self.assertIn("coil", json.loads(r.stdout))
-        workdir = tempfile.mkdtemp()
+        workdir = scratch_dir()
         cfg = load_sim()
         cfg["api"]["lisen"] = "x"
         r = subprocess.run([COILD, "--check-config", write_config(cfg, workdir)],
@@ -235,14 +271,14 @@ class CommandLineTest(unittest.TestCase):
 
     def test_refuses_non_loopback_without_token(self):
         r = subprocess.run([COILD, "--listen", "0.0.0.0:0"], capture_output=True, text=True,
-                           timeout=30, cwd=tempfile.mkdtemp())
+                           timeout=30, cwd=scratch_dir())
         self.assertEqual(r.returncode, 78)
         self.assertIn("token", r.stderr)
 
 
 def start_coild(cfg):
     """coild on a free port, running `cfg` from a scratch directory."""
-    workdir = tempfile.mkdtemp()
+    workdir = scratch_dir()
     port = free_port()
     return Daemon(COILD, ["--config", write_config(cfg, workdir), "--listen", f"127.0.0.1:{port}"],
                   port=port, workdir=workdir)
@@ -380,6 +416,14 @@ class SweepTest(unittest.TestCase):
             c.call("sweep.start", {"shells_nT": [1000], "directions": {"kind": "spiral"},
                                    "magnetometer": "dut"})
         self.assertEqual(e.exception.data["path"], "/params/directions/kind")
+        with self.assertRaises(RpcError) as e:
+            c.call("sweep.start", {"shells_nT": [1000], "directions": {"kind": "fibonacci", "count": 10},
+                                   "magnetometer": "nosuch"})
+        self.assertEqual(e.exception.data["path"], "/params/magnetometer")
+        with self.assertRaises(RpcError) as e:
+            c.call("sweep.start", {"shells_nT": [1000], "directions": {"kind": "fibonacci", "count": 0},
+                                   "magnetometer": "dut"})
+        self.assertEqual(e.exception.data["path"], "/params/directions/count")
         c.close()
 
     def test_example_script_writes_its_csv(self):
@@ -442,17 +486,16 @@ class CoilSimTest(unittest.TestCase):
     """coild driving coil-sim over Modbus TCP: adoption, device loss and return, read-back."""
 
     def setUp(self):
-        self.workdir = tempfile.mkdtemp()
+        self.workdir = scratch_dir()
         ports = [free_port() for _ in range(3)]
         self.stream_port = free_port()
         self.backdoor_port = free_port()
         self.config = write_config(modbus_config(ports, self.stream_port), self.workdir)
         self.start_sim()
+        # Cleanups, not tearDown: they also run when start_coild() fails, so no coil-sim is left.
+        self.addCleanup(lambda: self.sim.stop())
         self.start_coild()
-
-    def tearDown(self):
-        self.coild.stop()
-        self.sim.stop()
+        self.addCleanup(lambda: self.coild.stop())
 
     def start_sim(self):
         self.sim = Daemon(COIL_SIM, ["--config", self.config, "--backdoor",
@@ -546,7 +589,7 @@ class SystemdNotifyTest(unittest.TestCase):
     """sd_notify over a datagram socket of our own, as systemd would provide it."""
 
     def test_ready_status_watchdog_and_stopping(self):
-        workdir = tempfile.mkdtemp()
+        workdir = scratch_dir()
         path = os.path.join(workdir, "notify.sock")
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         sock.bind(path)

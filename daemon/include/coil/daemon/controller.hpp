@@ -1,20 +1,41 @@
 // The facility controller: the one place where a field set-point becomes coil currents.
+//
+// Threads and messages (who owns what):
+//
+//   control thread (the io_context that also runs the API server, sweeps and magnetometer
+//   bookkeeping; Controller state is touched nowhere else)
+//     │  set_field/set_currents: validate, plan, and send at once (no ramp needed) or start
+//     │  the ramp timer (ticks only while moving); waiters complete on events, never on a poll
+//     │
+//     ├──post(command)──▶ SourceWorker thread ×N (own io_context; blocking driver I/O)
+//     │                     executes in order, reads every channel back, and on its poll timer
+//     ◀──post(SourceReport)─┘ reads again; each report: channels, last command done, error
+//     │
+//     ◀──post(sample)──── MagnetometerWorker thread ×M (blocking read_sample loop)
+//     │
+//     └──push(row)──────▶ DataLog writer thread (file I/O)
+//
+// On every report the controller latches faults (applying the fault policy), updates what
+// status shows, and checks the pending write: settled once every device has done its last
+// command and read back within tolerance; a read-back timeout timer turns "not yet" into a
+// readback_mismatch fault.
 #pragma once
 
 #include <array>
 #include <chrono>
-#include <condition_variable>
 #include <cstdint>
 #include <functional>
-#include <mutex>
 #include <optional>
 #include <string>
-#include <thread>
 #include <vector>
 
+#include <boost/asio/io_context.hpp>
+
+#include "coil/daemon/error.hpp"
+#include "coil/daemon/pending.hpp"
 #include "coil/daemon/source_worker.hpp"
+#include "coil/drivers/clock.hpp"
 #include "coil/model/coil_system.hpp"
-#include "coil/protocol/errors.hpp"
 
 namespace coil::daemon {
 
@@ -47,7 +68,7 @@ struct ControllerSettings {
   Vec3 field_limit_nT = Vec3::Zero();  ///< |B_i| per coil-frame component at the centre, background included
   std::array<model::SourceCalibration, 3> calibration;
   std::array<ChannelRef, 3> channels;
-  double tick_s = 0.02;
+  double tick_s = 0.02;  ///< ramp step period
   double readback_tolerance_A = 1e-3;
   double readback_timeout_s = 2.0;
   Policy on_fault = Policy::hold;
@@ -57,7 +78,7 @@ struct ControllerSettings {
 struct Fault {
   std::uint64_t id = 0;
   std::string device;
-  protocol::ErrorCode code = protocol::ErrorCode::device_fault;
+  Reason reason = Reason::device_fault;
   std::string message;
   std::chrono::system_clock::time_point time;
 };
@@ -77,6 +98,9 @@ struct AxisStatus {
   std::optional<double> setpoint_readback_A;  ///< the device's set-point, as coil current
   std::optional<double> measured_A;
   std::optional<bool> output_on;
+  /// The coil current by the one read-back rule: 0 A while the output is off, else the
+  /// measured current where the device measures it, else the read-back set-point.
+  std::optional<double> readback_A;
   bool faulted = false;
 };
 
@@ -90,7 +114,8 @@ struct Status {
   State state = State::idle;
   std::optional<Vec3> target_nT;
   std::array<AxisStatus, 3> axes;
-  std::optional<Vec3> field_nT;  ///< eq. 8 of the read-back currents; absent when not valid
+  std::optional<Vec3> readback_A;  ///< all three axes' readback_A, when all are known
+  std::optional<Vec3> field_nT;    ///< eq. 8 of readback_A; absent when not valid
   bool settled = false;
   std::uint64_t generation = 0;
   Vec3 background_nT;
@@ -98,97 +123,133 @@ struct Status {
   std::vector<DeviceStatus> devices;
 };
 
-/// How a write the caller is waiting for ended (or not yet).
-struct SettleState {
-  bool settled = false;
-  bool superseded = false;  ///< a newer write replaced it
-  std::optional<protocol::RpcError> failure;
-};
-
 /// Who is asking for a write: the sweep engine may move the field while `sweeping`, nobody else.
 enum class Origin { client, sweep };
 
-/// Runs the control loop on its own thread at `tick_s`: plans slew- and compliance-limited
-/// ramps that are straight lines in field space (every axis arrives together), sends each step
-/// to the device workers, verifies read-back within tolerance and time, latches device faults
-/// and applies the fault policy. All public methods are thread-safe; writes validate completely
-/// and throw protocol::RpcError before anything changes.
+/// Plans slew- and compliance-limited ramps that are straight lines in field space (every axis
+/// arrives together), sends set-points to the device workers, verifies read-back within
+/// tolerance and time, latches device faults and applies the fault policy.
+///
+/// Every member is called on the control thread (the io_context given); writes validate
+/// completely and return an Error before anything changes.
 class Controller {
  public:
-  Controller(ControllerSettings settings, std::vector<SourceWorker*> workers);
+  Controller(asio::io_context& io, drivers::Clock& clock, ControllerSettings settings,
+             std::vector<SourceWorker*> workers);
   ~Controller();
   Controller(const Controller&) = delete;
   Controller& operator=(const Controller&) = delete;
 
-  /// Wait until every source has been read once and adopt what they hold (no write).
-  /// Devices that did not answer within `timeout` are latched as unavailable. Returns true
-  /// when all answered.
-  bool adopt(std::chrono::milliseconds timeout);
+  /// Start the workers; their reports come in from now on. Then wait (asynchronously) until
+  /// every source has been read once, and adopt what they hold (no write). Devices that did
+  /// not answer within `timeout` are latched as unavailable. Completes with true when all
+  /// answered.
+  template <asio::completion_token_for<void(Outcome<bool>)> Token>
+  auto async_start(drivers::Clock::duration timeout, Token&& token) {
+    return start(timeout).async_wait(std::forward<Token>(token));
+  }
 
-  SetResult set_field(const Vec3& target_nT, Origin origin = Origin::client);
-  SetResult set_currents(const Vec3& currents_A, Origin origin = Origin::client);
+  Outcome<SetResult> set_field(const Vec3& target_nT, Origin origin = Origin::client);
+  Outcome<SetResult> set_currents(const Vec3& currents_A, Origin origin = Origin::client);
   /// Replace the background; a held field target is kept (its currents re-planned).
-  void set_background(const Vec3& background_nT);
+  Outcome<> set_background(const Vec3& background_nT);
   /// Check `target_nT` against every limit without changing anything (sweep validation).
-  void validate_field(const Vec3& target_nT) const;
+  Outcome<> validate_field(const Vec3& target_nT) const;
+
+  /// Completes when write `generation` has settled, or with its failure (the latched fault,
+  /// Reason::superseded when a newer write replaced it, Reason::timeout after `timeout`).
+  template <asio::completion_token_for<void(Outcome<>)> Token>
+  auto async_wait_settled(std::uint64_t generation, drivers::Clock::duration timeout, Token&& token) {
+    return settled_waiter(generation, timeout).async_wait(std::forward<Token>(token));
+  }
 
   Status status() const;
-  std::vector<Fault> faults() const;
-  /// Unlatch every fault if all devices are healthy now; adopt the read-back as commanded.
-  void clear_faults();
+  const std::vector<Fault>& faults() const { return faults_; }
+  /// Unlatch every fault if all devices are healthy now and adopt the read-back as commanded;
+  /// returns how many were cleared.
+  Outcome<std::size_t> clear_faults();
 
-  SettleState settle_state(std::uint64_t generation) const;
-
-  /// Enter `sweeping` (or leave it, back to holding). Throws busy / invalid state.
-  void set_sweeping(bool on);
-  /// Begin shutdown: with ramp_to_zero, ramp all healthy axes to zero and switch outputs off.
-  void begin_stop(Policy policy);
-  /// Wait until the stop ramp (if any) has finished; false on timeout.
-  bool wait_stopped(std::chrono::milliseconds timeout);
+  /// Enter `sweeping` (or leave it, back to holding).
+  Outcome<> set_sweeping(bool on);
+  /// Begin shutdown: with ramp_to_zero, ramp all healthy axes to zero, verify, then switch the
+  /// outputs off. Completes when that is done (at once for hold).
+  template <asio::completion_token_for<void(Outcome<>)> Token>
+  auto async_stop(Policy policy, Token&& token) {
+    return begin_stop(policy).async_wait(std::forward<Token>(token));
+  }
   /// Apply a safety policy (client loss, start-up): ramp_to_zero ramps every axis to zero
   /// unless a fault, a sweep or the stop already decides; hold does nothing.
   void apply(Policy policy, std::string_view why);
 
-  /// When the control loop last completed a tick (for the systemd watchdog).
-  std::chrono::steady_clock::time_point heartbeat() const;
+  /// Time since the least recent report of any worker (the systemd watchdog's liveness check).
+  drivers::Clock::duration report_age() const;
 
-  model::CoilSystem coil() const;
-  /// Called from the control thread after a state change / a new fault.
-  void on_state_change(std::function<void(State)> listener);
-  void on_fault(std::function<void(const Fault&)> listener);
+  const model::CoilSystem& coil() const { return coil_; }
+  /// Called on the control thread after a state change / a new fault.
+  void on_state_change(std::function<void(State)> listener) { state_listener_ = std::move(listener); }
+  void on_fault(std::function<void(const Fault&)> listener) { fault_listener_ = std::move(listener); }
 
  private:
   struct Ramp {
     Vec3 from_A;
     Vec3 to_A;
-    std::chrono::steady_clock::time_point start;
+    drivers::Clock::time_point start;
     double duration_s = 0.0;
   };
+  struct Snapshot {
+    bool adopted = false;  ///< one full read has succeeded
+    bool connected = false;
+    std::vector<drivers::ChannelState> channels;
+    drivers::Clock::time_point read_time{};
+    drivers::Clock::time_point report_time{};
+    std::uint64_t done = 0;
+    drivers::IoStats stats;
+  };
+  struct Waiter {
+    std::uint64_t generation;
+    Pending<void> done;
+    std::shared_ptr<drivers::Timer> timer;
+  };
 
-  void run(std::stop_token stop);
-  void tick();
-  Vec3 check_limits(const Vec3& currents_A, const Vec3& field_nT) const;
-  double plan_duration(const Vec3& from_A, const Vec3& to_A) const;
-  void check_writable(Origin origin) const;
+  Pending<bool> start(drivers::Clock::duration timeout);
+  Pending<void> settled_waiter(std::uint64_t generation, drivers::Clock::duration timeout);
+  Pending<void> begin_stop(Policy policy);
+  void on_report(SourceReport report);
+  void adopt(bool at_start);
+  void finish_start();
+  Outcome<> check_limits(const Vec3& currents_A, const Vec3& field_nT) const;
+  Outcome<double> plan_duration(const Vec3& from_A, const Vec3& to_A) const;
+  Outcome<> check_writable(Origin origin) const;
   SetResult start_ramp(const Vec3& currents_A, std::optional<Vec3> target_nT);
   void ramp_to(const Vec3& currents_A);
-  void send(const Vec3& currents_A);
-  void latch(std::string device, protocol::ErrorCode code, std::string message);
+  void begin_generation();
+  void step();
+  void arm_tick();
+  void ramp_done();
+  void send(const Vec3& currents_A, bool every_axis);
+  void verify();
+  void settle();
+  void fail(const Error& error);
+  void latch(std::string device, Reason reason, std::string message, std::optional<int> axis = {});
+  bool worker_faulted(std::size_t worker) const;
   bool axis_faulted(int axis) const;
-  void set_state(State s);
-  void adopt_readback(const std::vector<SourceSnapshot>& snaps);
-  std::optional<double> readback_current(int axis, const std::vector<SourceSnapshot>& snaps) const;
+  void update_state();
+  std::optional<double> readback_current(int axis) const;
   double to_device(int axis, double coil_A) const;
   double from_device(int axis, double device_A) const;
 
+  asio::io_context& io_;
+  drivers::Clock& clock_;
   ControllerSettings settings_;
   std::vector<SourceWorker*> workers_;
-
-  mutable std::mutex mutex_;
-  std::condition_variable changed_;
   model::CoilSystem coil_;
+
+  std::vector<Snapshot> snaps_;
+  std::vector<std::uint64_t> sent_;  ///< per worker: the last command sent
   State state_ = State::idle;
   bool adopted_ = false;
+  std::optional<Pending<bool>> starting_;
+  std::unique_ptr<drivers::Timer> start_timer_;
   bool sweeping_ = false;
   bool stopping_ = false;
   std::optional<Vec3> target_nT_;
@@ -196,21 +257,21 @@ class Controller {
   Vec3 commanded_A_ = Vec3::Zero();  ///< coil currents last sent (or adopted)
   std::array<bool, 3> output_on_{true, true, true};
   std::optional<Ramp> ramp_;
+  drivers::Timer tick_timer_;
+  drivers::Clock::time_point next_tick_{};
+  drivers::Timer readback_timer_;
+  bool verifying_ = false;  ///< the ramp has ended; waiting for the read-back
+  drivers::Clock::time_point ramp_end_{};
   bool switch_off_after_ramp_ = false;
-  std::chrono::steady_clock::time_point ramp_end_{};
+  std::optional<Pending<void>> stopped_;
   std::uint64_t generation_ = 0;
   bool settled_ = false;
-  std::optional<protocol::RpcError> failure_;
+  std::optional<Error> failure_;  ///< why the present generation cannot settle
+  std::vector<Waiter> waiters_;
   std::vector<Fault> faults_;
   std::uint64_t next_fault_id_ = 1;
-  std::vector<std::uint64_t> seen_errors_;
-  std::vector<SourceSnapshot> snaps_;
-  std::chrono::steady_clock::time_point heartbeat_{};
   std::function<void(State)> state_listener_;
   std::function<void(const Fault&)> fault_listener_;
-  std::vector<State> pending_states_;
-  std::vector<Fault> pending_faults_;
-  std::jthread thread_;
 };
 
 }  // namespace coil::daemon

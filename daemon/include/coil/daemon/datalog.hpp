@@ -13,6 +13,8 @@
 #include <string>
 #include <thread>
 
+#include "coil/daemon/error.hpp"
+#include "coil/drivers/clock.hpp"
 #include "coil/drivers/magnetometer.hpp"
 
 namespace coil::daemon {
@@ -41,18 +43,18 @@ struct LogStatus {
 /// Thread-safe; push() never blocks on the disk.
 class DataLog {
  public:
-  DataLog(std::filesystem::path data_dir, std::string metadata,
+  DataLog(std::filesystem::path data_dir, std::string metadata, drivers::Clock& clock,
           std::chrono::milliseconds flush_interval = std::chrono::milliseconds(500));
   ~DataLog();
   DataLog(const DataLog&) = delete;
   DataLog& operator=(const DataLog&) = delete;
 
   /// Open a new file. `name` (letters, digits, '.', '_', '-'; no path) defaults to a UTC
-  /// timestamp; ".csv" is appended when missing. Throws protocol::RpcError: invalid params for
-  /// a bad name or an existing file, invalid state when a log is already open.
-  std::filesystem::path start(const std::optional<std::string>& name);
-  /// Flush and close; returns the final status. Throws invalid state when no log is open.
-  LogStatus stop();
+  /// timestamp; ".csv" is appended when missing. Fails with invalid_argument for a bad name or
+  /// an existing file, invalid_state when a log is already open.
+  Outcome<std::filesystem::path> start(const std::optional<std::string>& name);
+  /// Flush and close; returns the final status. Fails with invalid_state when no log is open.
+  Outcome<LogStatus> stop();
   LogStatus status() const;
   void push(LogRow row);
 
@@ -63,6 +65,7 @@ class DataLog {
 
   const std::filesystem::path data_dir_;
   const std::string metadata_;
+  drivers::Clock& clock_;
   const std::chrono::milliseconds flush_interval_;
   mutable std::mutex mutex_;
   std::condition_variable wake_;

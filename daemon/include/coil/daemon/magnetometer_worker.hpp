@@ -1,29 +1,26 @@
-// One thread per magnetometer: reads samples continuously and hands each one on.
+// One thread per magnetometer reads samples; the control thread keeps their counts and feeds
+// the waiting averages, the data log and the subscribers.
 #pragma once
 
-#include <chrono>
 #include <cstdint>
 #include <functional>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <string>
 #include <thread>
 #include <vector>
 
+#include <boost/asio/any_io_executor.hpp>
+#include <boost/asio/async_result.hpp>
+
+#include "coil/daemon/pending.hpp"
+#include "coil/drivers/clock.hpp"
 #include "coil/drivers/magnetometer.hpp"
 
 namespace coil::daemon {
 
-/// Collects the next `wanted` samples of one magnetometer for a caller that waits for them.
-struct SampleCollection {
-  std::size_t wanted = 0;
-  std::mutex mutex;
-  std::vector<drivers::Sample> samples;
-  bool done = false;
-};
-
-struct MagnetometerSnapshot {
+struct MagnetometerStatus {
+  std::string name;
   bool connected = false;
   std::string identity;
   std::optional<drivers::Sample> last;
@@ -34,37 +31,49 @@ struct MagnetometerSnapshot {
   drivers::IoStats stats;
 };
 
-/// Owns a Magnetometer and its reading thread. Every sample goes to the sink (the data log and
-/// the subscribers) and to every pending collection; none is dropped here, and gaps in the
-/// driver's sequence are counted. Thread-safe.
+/// Owns a Magnetometer and its reading thread. The thread blocks in the driver and posts
+/// every sample and every change of connection to the control executor; everything else
+/// happens there: counting, gap detection, the sink (data log, subscribers) and the averages
+/// being collected. No sample is dropped here.
 class MagnetometerWorker {
  public:
   using Sink = std::function<void(const std::string& name, const drivers::Sample&)>;
+  using Samples = std::vector<drivers::Sample>;
 
-  MagnetometerWorker(std::unique_ptr<drivers::Magnetometer> magnetometer, Sink sink);
+  MagnetometerWorker(std::unique_ptr<drivers::Magnetometer> magnetometer,
+                     asio::any_io_executor control, drivers::Clock& clock, Sink sink);
   ~MagnetometerWorker();
   MagnetometerWorker(const MagnetometerWorker&) = delete;
   MagnetometerWorker& operator=(const MagnetometerWorker&) = delete;
 
-  const std::string& name() const { return name_; }
-
-  /// Start collecting the next `count` samples (count ≥ 1).
-  std::shared_ptr<SampleCollection> collect(std::size_t count);
-  void cancel(const std::shared_ptr<SampleCollection>& collection);
-
-  MagnetometerSnapshot snapshot() const;
+  const std::string& name() const { return status_.name; }
+  void start();
   void stop();
 
- private:
-  void run(std::stop_token stop);
+  // Control thread only.
+  MagnetometerStatus status() const;
+  /// Completes with the samples that arrive from now on, once `valid` of them are valid
+  /// (invalid and overloaded ones are included, for the counts), or with Reason::timeout
+  /// after `timeout`, or Reason::device_unavailable at once when not connected.
+  template <asio::completion_token_for<void(Outcome<Samples>)> Token>
+  auto async_collect(std::size_t valid, drivers::Clock::duration timeout, Token&& token) {
+    return start_collection(valid, timeout).async_wait(std::forward<Token>(token));
+  }
+  /// What the reading thread posts (tests on a manual clock call them directly instead).
   void deliver(const drivers::Sample& sample);
+  void set_connected(bool connected, std::string identity);
+
+ private:
+  struct Collection;
+  Pending<Samples> start_collection(std::size_t valid, drivers::Clock::duration timeout);
+  void run(std::stop_token stop);
 
   std::unique_ptr<drivers::Magnetometer> magnetometer_;
-  const std::string name_;
+  asio::any_io_executor control_;
+  drivers::Clock& clock_;
   Sink sink_;
-  mutable std::mutex mutex_;
-  MagnetometerSnapshot snapshot_;
-  std::vector<std::shared_ptr<SampleCollection>> collections_;
+  MagnetometerStatus status_;  ///< control thread
+  std::vector<std::shared_ptr<Collection>> collections_;  ///< control thread
   std::jthread thread_;
 };
 

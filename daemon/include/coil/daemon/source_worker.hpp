@@ -1,87 +1,129 @@
-// One thread per current-source device: executes commands in order and polls the channels.
+// One thread per current-source device: executes commands in order, reads back, and reports.
 #pragma once
 
-#include <chrono>
-#include <condition_variable>
 #include <cstdint>
 #include <deque>
+#include <functional>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <string>
 #include <thread>
+
+#include <boost/asio/any_io_executor.hpp>
 #include <vector>
 
+#include <boost/asio/executor_work_guard.hpp>
+#include <boost/asio/io_context.hpp>
+
+#include "coil/drivers/clock.hpp"
 #include "coil/drivers/current_source.hpp"
 
 namespace coil::daemon {
 
-/// What the worker last learned from its device. Copied out under the worker's lock.
-struct SourceSnapshot {
+/// What a worker tells the controller after each batch of commands and each periodic read.
+struct SourceReport {
+  std::size_t worker = 0;
   bool connected = false;
-  bool adopted = false;  ///< at least one full read of every channel has succeeded
-  std::vector<drivers::ChannelState> channels;
-  std::chrono::steady_clock::time_point read_time{};  ///< when `channels` was read
-  std::uint64_t commands_done = 0;  ///< commands executed, counting from start
-  std::uint64_t commands_sent = 0;  ///< commands accepted by command_*()
-  /// The most recent failure (a write, a read or the connection); cleared by nothing but a new
-  /// failure, so the controller sees every one through `error_count`.
-  std::optional<drivers::Error> last_error;
-  std::uint64_t error_count = 0;
+  /// Every channel, when a full read succeeded in this batch (after its commands).
+  std::optional<std::vector<drivers::ChannelState>> channels;
+  drivers::Clock::time_point read_time{};
+  /// The sequence number of the last command executed (or dropped after a failure); the
+  /// channels above were read after it.
+  std::uint64_t done = 0;
+  /// The failure of this batch (a write, a read or the connection), if any.
+  std::optional<drivers::Error> error;
   drivers::IoStats stats;
 };
 
-/// Owns a CurrentSource and the only thread that talks to it (libmodbus contexts and serial
-/// ports are not thread-safe, and a blocking device must not stall the control loop).
+/// An io_context on a thread of its own: the executor of one device's blocking I/O.
+class DeviceThread {
+ public:
+  DeviceThread();
+  ~DeviceThread();
+  DeviceThread(const DeviceThread&) = delete;
+  DeviceThread& operator=(const DeviceThread&) = delete;
+  boost::asio::any_io_executor executor() { return io_.get_executor(); }
+  /// Finish the handler running now, drop the rest and join. Idempotent.
+  void stop();
+
+ private:
+  boost::asio::io_context io_{1};
+  boost::asio::executor_work_guard<boost::asio::io_context::executor_type> work_;
+  std::thread thread_;
+};
+
+/// Owns a CurrentSource and is the only one to talk to it, on the device's executor: a
+/// DeviceThread in coild (libmodbus contexts and serial ports are not thread-safe, and blocking
+/// device I/O must not stall the control thread), the control io_context itself in unit tests.
 ///
-/// Commands run in the order given; a new set-point for a channel replaces one still queued for
-/// it (ramp steps supersede each other). When a command fails, the queue is dropped: nothing
-/// queued before a fault is sent after it. Thread-safe.
+/// Commands arrive as posted handlers and run in order; a
+/// set-point for a channel replaces one still queued for it unless an output switch of that
+/// channel lies between them. After each batch the worker reads every channel back and
+/// reports; it also reads and reports every `poll` on its own timer. When a command fails the
+/// rest of the batch is dropped: nothing queued before a fault is sent after it.
 class SourceWorker {
  public:
-  SourceWorker(std::unique_ptr<drivers::CurrentSource> source, std::chrono::milliseconds poll);
+  using Listener = std::function<void(SourceReport)>;
+
+  SourceWorker(std::unique_ptr<drivers::CurrentSource> source, std::size_t index,
+               boost::asio::any_io_executor device, drivers::Clock& clock, drivers::Clock::duration poll);
   ~SourceWorker();
   SourceWorker(const SourceWorker&) = delete;
   SourceWorker& operator=(const SourceWorker&) = delete;
 
   const std::string& name() const { return name_; }
+  std::size_t index() const { return index_; }
   std::size_t channel_count() const { return channel_count_; }
 
-  /// Queue a set-point (A, as commanded to the device).
-  void command_current(std::size_t channel, double amps);
-  /// Queue an output switch.
-  void command_output(std::size_t channel, bool on);
-  /// Drop every queued command (e.g. when the device is declared faulted).
-  void drop_queue();
-
-  SourceSnapshot snapshot() const;
-
-  /// Stop the thread (after the command it is executing) and disconnect.
+  /// Start reading; every report goes to `listener`, called on the device executor (the
+  /// controller posts it on to its own).
+  void start(Listener listener);
+  /// Stop polling and disconnect, on the device executor; call before the executor stops.
   void stop();
+
+  // Called from the controller's thread only; each returns the command's sequence number.
+  std::uint64_t command_current(std::size_t channel, double amps);
+  std::uint64_t command_output(std::size_t channel, bool on);
+  /// A read-back and report as soon as the worker is free, with nothing written.
+  std::uint64_t refresh();
 
  private:
   struct Command {
+    std::uint64_t seq;
     std::size_t channel;
-    std::optional<double> amps;  ///< set-point, or else an output switch
+    std::optional<double> amps;  ///< set-point, or else an output switch (or a refresh)
     bool output_on = false;
+    bool refresh = false;
   };
 
-  void run();
-  void execute(const Command& command);
-  void poll_channels();
-  void note_error(drivers::Error error);
+  void post(Command command);
+  void enqueue(Command command);
+  void drain();
+  void arm_poll();
+  bool ensure_connected(std::optional<drivers::Error>& error);
+  void read_and_report(std::optional<drivers::Error> error);
+  void note(const drivers::Error& error);
 
   std::unique_ptr<drivers::CurrentSource> source_;
   const std::string name_;
+  const std::size_t index_;
   const std::size_t channel_count_;
-  const std::chrono::milliseconds poll_;
+  drivers::Clock& clock_;
+  const drivers::Clock::duration poll_;
+  Listener listener_;
+  std::uint64_t next_seq_ = 1;  ///< controller thread
 
-  mutable std::mutex mutex_;
-  std::condition_variable wake_;
+  // Device executor only.
+  boost::asio::any_io_executor device_;
+  drivers::Timer poll_timer_;
   std::deque<Command> queue_;
-  SourceSnapshot snapshot_;
-  bool stopping_ = false;
-  std::jthread thread_;
+  bool draining_ = false;
+  bool opened_ = false;
+  drivers::Clock::time_point next_connect_{};
+  drivers::Clock::duration connect_retry_;
+  std::uint64_t done_ = 0;
+  std::string last_logged_;
+  bool stopped_ = false;
 };
 
 }  // namespace coil::daemon

@@ -1,24 +1,23 @@
 // Thin-shell sweeps run inside the daemon, so a dropped client does not stop a run.
 #pragma once
 
-#include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <filesystem>
 #include <functional>
 #include <map>
 #include <memory>
-#include <mutex>
 #include <optional>
 #include <string>
-#include <thread>
 #include <vector>
 
+#include <boost/asio/awaitable.hpp>
+#include <boost/asio/cancellation_signal.hpp>
+#include <boost/asio/io_context.hpp>
 #include <nlohmann/json.hpp>
 
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
-#include "coil/model/sensor.hpp"
 
 namespace coil::daemon {
 
@@ -41,7 +40,7 @@ struct SweepPoint {
   bool zero = false;
   Vec3 target_nT = Vec3::Zero();
   Vec3 commanded_A = Vec3::Zero();
-  std::optional<Vec3> readback_A;
+  std::optional<Vec3> readback_A;  ///< by the controller's one read-back rule
   std::optional<Vec3> field_nT;
   Vec3 eu_mean = Vec3::Zero();
   Vec3 eu_std = Vec3::Zero();
@@ -63,57 +62,65 @@ struct SweepProgress {
   std::string error;
 };
 
-/// Runs one sweep at a time on its own thread and keeps the results of all sweeps of this run.
-/// Thread-safe.
+/// A sweep's request, state and the points measured so far (sweep.result, the result file).
+struct SweepResult {
+  SweepProgress progress;
+  SweepRequest request;
+  std::chrono::system_clock::time_point started;
+  std::string file;
+  std::vector<SweepPoint> points;
+};
+
+/// Runs one sweep at a time as a coroutine on the control thread and keeps the results of all
+/// sweeps of this run. Each point: set the field and await its settling, wait settle_s, then
+/// await the averages until the sensor is stable. Pause takes effect between points; cancel
+/// (and stop) aborts whatever the sweep is waiting for at once. Control thread only.
 class SweepManager {
  public:
   using ProgressListener = std::function<void(const SweepProgress&)>;
 
-  SweepManager(Controller& controller, std::vector<std::unique_ptr<MagnetometerWorker>>& mags,
-               std::filesystem::path data_dir, ProgressListener listener);
+  SweepManager(asio::io_context& io, drivers::Clock& clock, Controller& controller,
+               std::vector<std::unique_ptr<MagnetometerWorker>>& mags, std::filesystem::path data_dir,
+               ProgressListener listener);
   ~SweepManager();
   SweepManager(const SweepManager&) = delete;
   SweepManager& operator=(const SweepManager&) = delete;
 
-  /// Validate every point against the limits, order them, and start. Throws protocol::RpcError
-  /// (limit naming the first bad point, busy while another sweep runs, invalid params).
-  std::uint64_t start(SweepRequest request);
-  SweepProgress progress(std::optional<std::uint64_t> id) const;
-  void pause(std::optional<std::uint64_t> id);
-  void resume(std::optional<std::uint64_t> id);
-  void cancel(std::optional<std::uint64_t> id);
-  /// The result JSON of a finished (or running) sweep.
-  nlohmann::json result(std::uint64_t id) const;
-  /// The points of a sweep (for calibration.fit).
-  std::vector<SweepPoint> points(std::uint64_t id) const;
+  /// Validate every point against the limits, order them, and start. Fails with limit naming
+  /// the first bad point, busy while another sweep runs, invalid_argument for an unknown
+  /// magnetometer.
+  Outcome<std::uint64_t> start(SweepRequest request);
+  Outcome<SweepProgress> progress(std::optional<std::uint64_t> id) const;
+  Outcome<> pause(std::optional<std::uint64_t> id);
+  Outcome<> resume(std::optional<std::uint64_t> id);
+  Outcome<> cancel(std::optional<std::uint64_t> id);
+  Outcome<SweepResult> result(std::optional<std::uint64_t> id) const;
+  /// The measured points of a sweep (for calibration.fit).
+  Outcome<std::vector<SweepPoint>> points(std::uint64_t id) const;
   /// The point being measured now, for the data log.
-  std::optional<std::uint64_t> current_point() const;
-  /// Cancel a running sweep and wait for its thread (shutdown).
+  std::optional<std::uint64_t> current_point() const { return current_point_; }
+  /// Cancel a running sweep (shutdown); it ends at its next event.
   void stop();
 
  private:
   struct Run;
-  void execute(Run& run, std::stop_token stop);
-  bool measure(Run& run, SweepPoint& point, std::stop_token stop);
-  Run& find(std::optional<std::uint64_t> id);
-  const Run& find(std::optional<std::uint64_t> id) const;
+  asio::awaitable<void> execute(Run& run);
+  asio::awaitable<Outcome<>> measure(Run& run, SweepPoint& point);
+  Outcome<Run*> find(std::optional<std::uint64_t> id) const;
+  SweepProgress progress_of(const Run& run) const;
   void publish(const Run& run);
   void write_result(const Run& run) const;
+  MagnetometerWorker* magnetometer(const std::string& name) const;
 
+  asio::io_context& io_;
+  drivers::Clock& clock_;
   Controller& controller_;
   std::vector<std::unique_ptr<MagnetometerWorker>>& mags_;
   const std::filesystem::path data_dir_;
   ProgressListener listener_;
-  mutable std::mutex mutex_;
-  std::condition_variable resume_;
   std::map<std::uint64_t, std::unique_ptr<Run>> runs_;
   std::uint64_t next_id_ = 1;
-  std::atomic<std::int64_t> current_point_{-1};
-  std::jthread thread_;
+  std::optional<std::uint64_t> current_point_;
 };
-
-nlohmann::json to_json(const SweepPoint& p);
-/// Reads a point back from its JSON (as sweep.result or a result file gives it).
-SweepPoint sweep_point_from_json(const nlohmann::json& j, const std::string& path);
 
 }  // namespace coil::daemon

@@ -1,0 +1,34 @@
+// The JSON encoders of the daemon's values: the API's results and notifications and the sweep
+// result files are all written through these.
+#pragma once
+
+#include <chrono>
+#include <optional>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "coil/daemon/controller.hpp"
+#include "coil/daemon/readings.hpp"
+#include "coil/daemon/sweep.hpp"
+#include "coil/drivers/io_stats.hpp"
+
+namespace coil::daemon {
+
+nlohmann::json vec_json(const Vec3& v);
+nlohmann::json optional_vec(const std::optional<Vec3>& v);
+/// "2026-12-15T13:02:12.123456Z"
+std::string iso_time(std::chrono::system_clock::time_point t);
+
+nlohmann::json to_json(const Average& a);
+nlohmann::json to_json(const Fault& f);
+nlohmann::json to_json(const SetResult& r, bool settled);
+nlohmann::json to_json(const drivers::IoStats& s);
+nlohmann::json to_json(const SweepPoint& p);
+nlohmann::json to_json(const SweepProgress& p);
+nlohmann::json to_json(const SweepResult& r);
+/// A `readings` notification: one sample, with the calibrated field when there is one.
+nlohmann::json reading_json(const std::string& name, const drivers::Sample& s,
+                            const std::optional<Vec3>& calibrated);
+
+}  // namespace coil::daemon

@@ -1,0 +1,140 @@
+// Api: the control lock, the status document and the helpers every method group uses.
+#include "coil/daemon/api.hpp"
+
+#include <boost/asio/use_awaitable.hpp>
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+#include "api/errors.hpp"
+#include "coil/daemon/json.hpp"
+#include "coil/protocol/errors.hpp"
+
+namespace coil::daemon {
+
+namespace asio = boost::asio;
+using nlohmann::json;
+using protocol::ErrorCode;
+using protocol::RpcError;
+
+Api::Api(Facility facility, protocol::Dispatcher& dispatcher) : facility_(facility) {
+  add_field_methods(dispatcher);
+  add_device_methods(dispatcher);
+  add_log_methods(dispatcher);
+  add_control_methods(dispatcher);
+  add_sweep_methods(dispatcher);
+}
+
+json Api::holder_json() const {
+  if (!holder_) return nullptr;
+  return {{"session", holder_->id}, {"peer", holder_->peer}};
+}
+
+void Api::require_control(const protocol::SessionContext& session) {
+  if (!holder_) {
+    holder_ = session.info();  // nobody holds control: the first writer takes it
+    spdlog::info("control taken by session {} ({})", holder_->id, holder_->peer);
+    return;
+  }
+  if (holder_->id != session.info().id) {
+    throw RpcError(ErrorCode::locked,
+                   fmt::format("control is held by session {} ({})", holder_->id, holder_->peer),
+                   json{{"holder", holder_json()}});
+  }
+}
+
+void Api::session_closed(const protocol::SessionInfo& session) {
+  if (!holder_ || holder_->id != session.id) return;
+  holder_.reset();
+  spdlog::info("control released: session {} ({}) closed", session.id, session.peer);
+  auto policy = facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero ? Policy::ramp_to_zero
+                                                                                           : Policy::hold;
+  facility_.controller.apply(policy, "controlling client lost");
+}
+
+const config::MagnetometerEntry& Api::magnetometer_entry(const std::string& name, const std::string& path) const {
+  for (const auto& m : facility_.config.magnetometers) {
+    if (m.device.name == name) return m;
+  }
+  std::string names;
+  for (const auto& m : facility_.config.magnetometers) names += (names.empty() ? "" : ", ") + m.device.name;
+  throw RpcError::invalid_params(
+      fmt::format("no magnetometer {}; configured: {}", protocol::quote_bounded(name), names), path);
+}
+
+MagnetometerWorker& Api::magnetometer(const std::string& name) const {
+  for (auto& m : facility_.magnetometers) {
+    if (m->name() == name) return *m;
+  }
+  throw RpcError(ErrorCode::internal_error, "a configured magnetometer has no worker");
+}
+
+asio::awaitable<std::vector<drivers::Sample>> Api::collect(const std::string& name, std::size_t count,
+                                                           double timeout_s) {
+  auto got = co_await magnetometer(name).async_collect(count, drivers::seconds(timeout_s), asio::use_awaitable);
+  co_return unwrap(std::move(got));
+}
+
+asio::awaitable<json> Api::respond(const SetResult& r, bool wait, double timeout_s) {
+  if (!wait) co_return to_json(r, false);
+  Outcome<> settled =
+      co_await facility_.controller.async_wait_settled(r.generation, drivers::seconds(timeout_s), asio::use_awaitable);
+  if (!settled) {
+    RpcError e = to_rpc(settled.error());
+    // A client that timed out still learns what was commanded.
+    if (settled.error().reason == Reason::timeout) e.data["result"] = to_json(r, false);
+    throw e;
+  }
+  co_return to_json(r, true);
+}
+
+json Api::status_json() const {
+  Status s = facility_.controller.status();
+  json axes = json::array(), commanded = json::array(), readback = json::array(), measured = json::array();
+  for (int a = 0; a < 3; ++a) {
+    const auto& ax = s.axes[a];
+    commanded.push_back(ax.commanded_A);
+    readback.push_back(ax.setpoint_readback_A ? json(*ax.setpoint_readback_A) : json(nullptr));
+    measured.push_back(ax.measured_A ? json(*ax.measured_A) : json(nullptr));
+    axes.push_back({{"axis", kAxisNames[a]},
+                    {"output_on", ax.output_on ? json(*ax.output_on) : json(nullptr)},
+                    {"faulted", ax.faulted}});
+  }
+  json faults = json::array();
+  for (const auto& f : s.faults) faults.push_back(to_json(f));
+  json devices = json::array();
+  for (const auto& d : s.devices) {
+    devices.push_back({{"name", d.name}, {"kind", "current_source"}, {"connected", d.connected},
+                       {"stats", to_json(d.stats)}});
+  }
+  for (const auto& m : facility_.magnetometers) {
+    MagnetometerStatus ms = m->status();
+    devices.push_back({{"name", ms.name},
+                       {"kind", "magnetometer"},
+                       {"connected", ms.connected},
+                       {"identity", ms.identity},
+                       {"samples", ms.samples},
+                       {"invalid", ms.invalid},
+                       {"overload", ms.overload},
+                       {"lost", ms.lost},
+                       {"stats", to_json(ms.stats)}});
+  }
+  LogStatus log = facility_.log.status();
+  return json{{"state", to_string(s.state)},
+              {"target_nT", optional_vec(s.target_nT)},
+              {"commanded_A", commanded},
+              {"readback_A", readback},
+              {"measured_A", measured},
+              {"field_nT", optional_vec(s.field_nT)},
+              {"settled", s.settled},
+              {"background_nT", vec_json(s.background_nT)},
+              {"axes", axes},
+              {"faults", faults},
+              {"control", holder_json()},
+              {"devices", devices},
+              {"log", {{"active", log.active},
+                       {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},
+                       {"rows", log.rows},
+                       {"dropped", log.dropped}}}};
+}
+
+}  // namespace coil::daemon

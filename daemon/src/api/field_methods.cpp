@@ -1,0 +1,132 @@
+// field.set, field.zero, currents.set, field.get, background.set, background.measure, coil.describe.
+#include <boost/asio/use_awaitable.hpp>
+#include <fmt/format.h>
+
+#include "api/errors.hpp"
+#include "coil/config/load.hpp"
+#include "coil/daemon/api.hpp"
+#include "coil/daemon/json.hpp"
+#include "coil/daemon/readings.hpp"
+#include "coil/protocol/params.hpp"
+
+namespace coil::daemon {
+
+namespace asio = boost::asio;
+using nlohmann::json;
+using protocol::ErrorCode;
+using protocol::Params;
+using protocol::RpcError;
+using protocol::SessionContext;
+
+namespace {
+
+constexpr std::int64_t kMaxSamples = 1'000'000;
+
+Vec3 vec(const std::array<double, 3>& a) { return {a[0], a[1], a[2]}; }
+
+/// `wait` and `timeout_s` of field.set, field.zero and currents.set.
+struct WaitParams {
+  bool wait = false;
+  double timeout_s = 60.0;
+};
+
+WaitParams read_wait(Params& p) {
+  return WaitParams{p.optional_bool("wait").value_or(false),
+                    p.optional_number("timeout_s", 0.0, 86400.0).value_or(60.0)};
+}
+
+}  // namespace
+
+void Api::add_field_methods(protocol::Dispatcher& d) {
+  Controller& controller = facility_.controller;
+
+  d.add("facility.status", [this](SessionContext&, const json& params) {
+    Params(params).finish();
+    return status_json();
+  });
+
+  d.add_async("field.set", [this, &controller](SessionContext& session, const json& params) -> asio::awaitable<json> {
+    Params p(params);
+    Vec3 target = vec(p.require_vec3("B_nT"));
+    WaitParams w = read_wait(p);
+    p.finish();
+    require_control(session);
+    SetResult r = unwrap(controller.set_field(target));
+    co_return co_await respond(r, w.wait, w.timeout_s);
+  });
+
+  d.add_async("field.zero", [this, &controller](SessionContext& session, const json& params) -> asio::awaitable<json> {
+    Params p(params);
+    WaitParams w = read_wait(p);
+    p.finish();
+    require_control(session);
+    SetResult r = unwrap(controller.set_field(Vec3::Zero()));
+    co_return co_await respond(r, w.wait, w.timeout_s);
+  });
+
+  d.add_async("currents.set", [this, &controller](SessionContext& session, const json& params) -> asio::awaitable<json> {
+    Params p(params);
+    Vec3 currents = vec(p.require_vec3("I_A", 1e6));
+    WaitParams w = read_wait(p);
+    p.finish();
+    require_control(session);
+    SetResult r = unwrap(controller.set_currents(currents));
+    co_return co_await respond(r, w.wait, w.timeout_s);
+  });
+
+  d.add("field.get", [&controller](SessionContext&, const json& params) {
+    Params(params).finish();
+    Status s = controller.status();
+    return json{{"target_nT", optional_vec(s.target_nT)},
+                {"field_nT", optional_vec(s.field_nT)},
+                {"settled", s.settled},
+                {"state", to_string(s.state)}};
+  });
+
+  d.add("background.set", [this, &controller](SessionContext& session, const json& params) {
+    Params p(params);
+    Vec3 b = vec(p.require_vec3("B_nT"));
+    p.finish();
+    require_control(session);
+    unwrap(controller.set_background(b));
+    return json{{"background_nT", vec_json(b)}};
+  });
+
+  d.add_async("background.measure", [this, &controller](SessionContext& session,
+                                                        const json& params) -> asio::awaitable<json> {
+    Params p(params);
+    std::string name = p.require_string("magnetometer", 64);
+    auto samples = p.optional_int("samples", 1, kMaxSamples).value_or(100);
+    double timeout_s = p.optional_number("timeout_s", 0.0, 3600.0).value_or(30.0);
+    p.finish();
+    const auto& entry = magnetometer_entry(name, "/params/magnetometer");
+    if (!entry.calibration) {
+      throw RpcError::invalid_params(fmt::format("{} has no calibration, so its field is not known", name),
+                                     "/params/magnetometer");
+    }
+    require_control(session);
+    Status before = controller.status();
+    if (!before.field_nT) throw RpcError(ErrorCode::device_unavailable, "the coil currents are not known now");
+    auto got = co_await collect(name, static_cast<std::size_t>(samples), timeout_s);
+    // Nothing may change for a client that went away while the samples came in.
+    if (!session.open()) throw RpcError(ErrorCode::invalid_state, "the session closed");
+    Average a = average(got, entry.calibration);
+    // The coils' own contribution is what eq. 8 adds to the old background.
+    Vec3 coil_field = *before.field_nT - before.background_nT;
+    Vec3 background = *a.field_mean_nT - coil_field;
+    unwrap(controller.set_background(background));
+    co_return json{{"background_nT", vec_json(background)},
+                   {"measured_nT", vec_json(*a.field_mean_nT)},
+                   {"coil_field_nT", vec_json(coil_field)},
+                   {"samples", to_json(a)}};
+  });
+
+  d.add("coil.describe", [this, &controller](SessionContext&, const json& params) {
+    Params(params).finish();
+    json j = config::describe(facility_.config).at("coil");
+    j["background_nT"] = vec_json(controller.coil().background_nT());
+    return j;
+  });
+}
+
+}  // namespace coil::daemon

@@ -1,0 +1,123 @@
+// The JSON encoders.
+#include "coil/daemon/json.hpp"
+
+#include <fmt/chrono.h>
+#include <fmt/format.h>
+
+#include "api/errors.hpp"
+#include "coil/protocol/errors.hpp"
+
+namespace coil::daemon {
+
+using nlohmann::json;
+
+json vec_json(const Vec3& v) { return json::array({v[0], v[1], v[2]}); }
+
+json optional_vec(const std::optional<Vec3>& v) { return v ? vec_json(*v) : json(nullptr); }
+
+std::string iso_time(std::chrono::system_clock::time_point t) {
+  auto us = std::chrono::duration_cast<std::chrono::microseconds>(t.time_since_epoch()).count();
+  auto secs = static_cast<std::time_t>(us / 1'000'000);
+  return fmt::format("{:%Y-%m-%dT%H:%M:%S}.{:06d}Z", fmt::gmtime(secs), us % 1'000'000);
+}
+
+json to_json(const Average& a) {
+  json j{{"count", a.count},
+         {"invalid", a.invalid},
+         {"overload", a.overload},
+         {"eu_mean", vec_json(a.eu_mean)},
+         {"eu_std", vec_json(a.eu_std)},
+         {"temperature_C", a.temperature_C ? json(*a.temperature_C) : json(nullptr)},
+         {"field_nT", optional_vec(a.field_mean_nT)},
+         {"field_std_nT", optional_vec(a.field_std_nT)}};
+  if (a.count) {
+    j["t_first"] = iso_time(a.first);
+    j["t_last"] = iso_time(a.last);
+  }
+  return j;
+}
+
+json to_json(const Fault& f) {
+  const auto code = rpc_code(f.reason);
+  return json{{"id", f.id},
+              {"device", f.device},
+              {"code", protocol::to_int(code)},
+              {"reason", protocol::to_string(code)},
+              {"message", f.message},
+              {"time", iso_time(f.time)}};
+}
+
+json to_json(const SetResult& r, bool settled) {
+  return json{{"target_nT", vec_json(r.target_nT)},
+              {"currents_A", vec_json(r.currents_A)},
+              {"field_nT", vec_json(r.field_nT)},
+              {"ramp_s", r.ramp_s},
+              {"settled", settled}};
+}
+
+json to_json(const drivers::IoStats& s) {
+  return json{{"ok", s.ok},
+              {"errors", s.errors},
+              {"reconnects", s.reconnects},
+              {"last_io_s", s.last_io_s},
+              {"max_io_s", s.max_io_s},
+              {"connected", s.connected},
+              {"last_error", s.last_error}};
+}
+
+json to_json(const SweepPoint& p) {
+  return json{{"index", p.index},
+              {"shell_nT", p.shell_nT},
+              {"direction", vec_json(p.direction)},
+              {"zero", p.zero},
+              {"target_nT", vec_json(p.target_nT)},
+              {"commanded_A", vec_json(p.commanded_A)},
+              {"readback_A", optional_vec(p.readback_A)},
+              {"field_nT", optional_vec(p.field_nT)},
+              {"eu_mean", vec_json(p.eu_mean)},
+              {"eu_std", vec_json(p.eu_std)},
+              {"count", p.count},
+              {"temperature_C", p.temperature_C ? json(*p.temperature_C) : json(nullptr)},
+              {"t_start", iso_time(p.t_start)},
+              {"t_end", iso_time(p.t_end)}};
+}
+
+json to_json(const SweepProgress& s) {
+  json j{{"sweep_id", s.id}, {"state", to_string(s.state)}, {"point", s.point},
+         {"total", s.total}, {"eta_s", s.eta_s}};
+  if (!s.error.empty()) j["error"] = s.error;
+  return j;
+}
+
+json to_json(const SweepResult& r) {
+  json points = json::array();
+  for (const auto& p : r.points) points.push_back(to_json(p));
+  const auto& q = r.request;
+  return json{{"sweep_id", r.progress.id},
+              {"state", to_string(r.progress.state)},
+              {"error", r.progress.error},
+              {"started", iso_time(r.started)},
+              {"file", r.file},
+              {"request", {{"shells_nT", q.shells_nT},
+                           {"directions", q.directions_spec},
+                           {"settle_s", q.settle_s},
+                           {"samples", q.samples},
+                           {"magnetometer", q.magnetometer},
+                           {"zero_every", q.zero_every ? json(*q.zero_every) : json(nullptr)}}},
+              {"total", r.progress.total},
+              {"points", points}};
+}
+
+json reading_json(const std::string& name, const drivers::Sample& s, const std::optional<Vec3>& calibrated) {
+  json j{{"name", name},
+         {"sequence", s.sequence},
+         {"utc_us", std::chrono::duration_cast<std::chrono::microseconds>(s.utc.time_since_epoch()).count()},
+         {"eu", s.quality == drivers::SampleQuality::invalid ? json(nullptr)
+                                                             : json::array({s.eu[0], s.eu[1], s.eu[2]})},
+         {"quality", drivers::to_string(s.quality)}};
+  if (s.temperature_C) j["temperature_C"] = *s.temperature_C;
+  if (calibrated) j["field_nT"] = vec_json(*calibrated);
+  return j;
+}
+
+}  // namespace coil::daemon

@@ -1,0 +1,256 @@
+// sweep.start, sweep.status, sweep.pause, sweep.resume, sweep.cancel, sweep.result, calibration.fit.
+#include <cmath>
+#include <limits>
+
+#include <fmt/format.h>
+
+#include "api/errors.hpp"
+#include "coil/daemon/api.hpp"
+#include "coil/daemon/json.hpp"
+#include "coil/model/directions.hpp"
+#include "coil/model/fit.hpp"
+#include "coil/protocol/params.hpp"
+
+namespace coil::daemon {
+
+using nlohmann::json;
+using protocol::ErrorCode;
+using protocol::Params;
+using protocol::RpcError;
+using protocol::SessionContext;
+
+namespace {
+
+constexpr std::size_t kMaxSweepPoints = 20000;
+
+std::vector<double> read_shells(Params& p) {
+  const json* raw = p.optional_raw("shells_nT");
+  const std::string path = p.path("shells_nT");
+  if (!raw) throw RpcError::invalid_params("missing required parameter 'shells_nT'", path);
+  if (!raw->is_array() || raw->empty() || raw->size() > 32) {
+    throw RpcError::invalid_params("'shells_nT' must be an array of 1 to 32 field magnitudes in nT", path);
+  }
+  std::vector<double> shells;
+  for (std::size_t i = 0; i < raw->size(); ++i) {
+    const json& v = (*raw)[i];
+    if (!v.is_number() || !std::isfinite(v.get<double>()) || v.get<double>() <= 0 || v.get<double>() > 1e7) {
+      throw RpcError::invalid_params("a shell must be a number in (0, 1e7] nT", fmt::format("{}/{}", path, i));
+    }
+    shells.push_back(v.get<double>());
+  }
+  return shells;
+}
+
+std::vector<Vec3> read_direction_list(Params& d) {
+  const json* points = d.optional_raw("points");
+  const std::string path = d.path("points");
+  if (!points || !points->is_array() || points->empty() || points->size() > kMaxSweepPoints) {
+    throw RpcError::invalid_params("'points' must be an array of [x, y, z] directions", path);
+  }
+  std::vector<Vec3> dirs;
+  for (std::size_t i = 0; i < points->size(); ++i) {
+    const json& v = (*points)[i];
+    Vec3 u;
+    bool ok = v.is_array() && v.size() == 3;
+    for (int k = 0; ok && k < 3; ++k) {
+      ok = v[k].is_number() && std::isfinite(v[k].get<double>());
+      if (ok) u[k] = v[k].get<double>();
+    }
+    if (!ok || u.norm() < 1e-9) {
+      throw RpcError::invalid_params("a direction must be 3 finite numbers, not all zero",
+                                     fmt::format("{}/{}", path, i));
+    }
+    dirs.push_back(u.normalized());
+  }
+  return dirs;
+}
+
+std::vector<Vec3> read_directions(Params& p, json& spec) {
+  const json* raw = p.optional_raw("directions");
+  const std::string path = p.path("directions");
+  if (!raw) throw RpcError::invalid_params("missing required parameter 'directions'", path);
+  if (!raw->is_object()) throw RpcError::invalid_params("'directions' must be an object", path);
+  spec = *raw;
+  Params d(*raw, path);
+  std::string kind = d.require_string("kind", 32);
+  std::vector<Vec3> dirs;
+  if (kind == "fibonacci") {
+    dirs = model::fibonacci_directions(static_cast<int>(d.require_int("count", 1, kMaxSweepPoints)));
+  } else if (kind == "gauss-legendre") {
+    dirs = model::gauss_legendre_directions(static_cast<int>(d.require_int("degree", 1, 20)));
+  } else if (kind == "list") {
+    dirs = read_direction_list(d);
+  } else {
+    throw RpcError::invalid_params(fmt::format("unknown direction kind {}; allowed: fibonacci, gauss-legendre, list",
+                                               protocol::quote_bounded(kind)),
+                                   d.path("kind"));
+  }
+  d.finish();
+  return dirs;
+}
+
+std::optional<std::uint64_t> optional_sweep_id(Params& p) {
+  auto id = p.optional_int("sweep_id", 1, std::numeric_limits<std::int64_t>::max());
+  if (!id) return std::nullopt;
+  return static_cast<std::uint64_t>(*id);
+}
+
+Vec3 vec_at(const json& j, const std::string& path) {
+  if (!j.is_array() || j.size() != 3) throw RpcError::invalid_params("expected [x, y, z]", path);
+  Vec3 v;
+  for (int i = 0; i < 3; ++i) {
+    if (!j[i].is_number() || !std::isfinite(j[i].get<double>())) {
+      throw RpcError::invalid_params("expected a finite number", fmt::format("{}/{}", path, i));
+    }
+    v[i] = j[i].get<double>();
+  }
+  return v;
+}
+
+/// A point as sweep.result or a result file gives it (calibration.fit {points}).
+SweepPoint sweep_point_from_json(const json& j, const std::string& path) {
+  if (!j.is_object()) throw RpcError::invalid_params("a point must be an object", path);
+  SweepPoint p;
+  auto field = [&](const char* key) -> const json& {
+    auto it = j.find(key);
+    if (it == j.end()) throw RpcError::invalid_params(fmt::format("missing '{}'", key), path);
+    return *it;
+  };
+  p.target_nT = vec_at(field("target_nT"), path + "/target_nT");
+  p.eu_mean = vec_at(field("eu_mean"), path + "/eu_mean");
+  if (auto it = j.find("eu_std"); it != j.end()) p.eu_std = vec_at(*it, path + "/eu_std");
+  if (auto it = j.find("zero"); it != j.end() && it->is_boolean()) p.zero = it->get<bool>();
+  if (auto it = j.find("index"); it != j.end() && it->is_number_unsigned()) p.index = it->get<std::size_t>();
+  if (auto it = j.find("shell_nT"); it != j.end() && it->is_number()) p.shell_nT = it->get<double>();
+  else p.shell_nT = p.target_nT.norm();
+  if (auto it = j.find("field_nT"); it != j.end() && !it->is_null()) p.field_nT = vec_at(*it, path + "/field_nT");
+  if (auto it = j.find("temperature_C"); it != j.end() && it->is_number()) p.temperature_C = it->get<double>();
+  if (auto it = j.find("count"); it != j.end() && it->is_number_unsigned()) p.count = it->get<std::size_t>();
+  return p;
+}
+
+model::FitMethod fit_method(const std::string& name) {
+  if (name == "vector") return model::FitMethod::vector;
+  if (name == "thin-shell") return model::FitMethod::thin_shell;
+  if (name == "scalar") return model::FitMethod::scalar;
+  throw RpcError::invalid_params(
+      fmt::format("unknown method {}; allowed: vector, thin-shell, scalar", protocol::quote_bounded(name)),
+      "/params/method");
+}
+
+json fit_json(const std::string& method_name, const model::FitReport& report,
+              const std::vector<model::FitPoint>& fit_points, const std::vector<std::size_t>& index) {
+  json values = json::object();
+  for (const auto& v : model::report_values(report)) values[v.name] = {{"values", v.values}, {"unit", v.unit}};
+  const auto& lin = report.linear;
+  json residuals = json::array();
+  if (report.method == model::FitMethod::scalar) {
+    const auto r = model::scalar_residuals(report, fit_points);
+    for (std::size_t i = 0; i < r.size(); ++i) residuals.push_back(json::array({index[i], r[i]}));
+  } else {
+    const auto r = model::vector_residuals(report, fit_points);
+    for (std::size_t i = 0; i < r.size(); ++i) residuals.push_back(json::array({index[i], r[i][0], r[i][1], r[i][2]}));
+  }
+  return json{{"method", method_name},
+              {"points", report.points},
+              {"iterations", report.iterations},
+              {"downweighted_points", report.downweighted_points},
+              {"residual_rms_EU", vec_json(report.residual_rms_EU)},
+              {"scalar_residual_rms_nT", report.scalar_residual_rms_nT},
+              {"offsets_EU", vec_json(lin.offset_EU)},
+              {"p", vec_json(lin.lower.p)},
+              {"gamma", json::array({lin.lower.skew.gamma1, lin.lower.gamma2})},
+              {"xi", json::array({lin.lower.skew.xi1, lin.lower.skew.xi2, lin.lower.xi3})},
+              {"psi_arcsec", model::from_rad(lin.psi_rad, model::AngleUnit::arcsec)},
+              {"orientation_observable", lin.orientation_observable},
+              {"values", values},
+              {"residuals", residuals}};
+}
+
+}  // namespace
+
+void Api::add_sweep_methods(protocol::Dispatcher& d) {
+  SweepManager& sweeps = facility_.sweeps;
+  d.add("sweep.start", [this, &sweeps](SessionContext& session, const json& params) {
+    Params p(params);
+    SweepRequest r;
+    r.shells_nT = read_shells(p);
+    r.directions = read_directions(p, r.directions_spec);
+    r.settle_s = p.optional_number("settle_s", 0.0, 3600.0).value_or(0.0);
+    r.samples = static_cast<std::size_t>(p.optional_int("samples", 1, 100000).value_or(10));
+    r.magnetometer = p.require_string("magnetometer", 64);
+    if (auto z = p.optional_int("zero_every", 1, kMaxSweepPoints)) r.zero_every = static_cast<std::size_t>(*z);
+    p.finish();
+    magnetometer_entry(r.magnetometer, "/params/magnetometer");
+    if (r.shells_nT.size() * r.directions.size() > kMaxSweepPoints) {
+      throw RpcError::invalid_params(fmt::format("more than {} points", kMaxSweepPoints), "/params/directions");
+    }
+    require_control(session);
+    std::uint64_t id = unwrap(sweeps.start(std::move(r)));
+    return json{{"sweep_id", id}, {"total", unwrap(sweeps.progress(id)).total}};
+  });
+  d.add("sweep.status", [&sweeps](SessionContext&, const json& params) {
+    Params p(params);
+    auto id = optional_sweep_id(p);
+    p.finish();
+    return to_json(unwrap(sweeps.progress(id)));
+  });
+  auto control_method = [this, &sweeps](Outcome<> (SweepManager::*action)(std::optional<std::uint64_t>)) {
+    return [this, &sweeps, action](SessionContext& session, const json& params) {
+      Params p(params);
+      auto id = optional_sweep_id(p);
+      p.finish();
+      require_control(session);
+      unwrap((sweeps.*action)(id));
+      return to_json(unwrap(sweeps.progress(id)));
+    };
+  };
+  d.add("sweep.pause", control_method(&SweepManager::pause));
+  d.add("sweep.resume", control_method(&SweepManager::resume));
+  d.add("sweep.cancel", control_method(&SweepManager::cancel));
+  d.add("sweep.result", [&sweeps](SessionContext&, const json& params) {
+    Params p(params);
+    auto id = optional_sweep_id(p);
+    p.finish();
+    return to_json(unwrap(sweeps.result(id)));
+  });
+  d.add("calibration.fit", [&sweeps](SessionContext&, const json& params) {
+    Params p(params);
+    auto id = optional_sweep_id(p);
+    const json* raw_points = p.optional_raw("points");
+    std::string method_name = p.optional_string("method", 16).value_or("vector");
+    int degree = static_cast<int>(p.optional_int("degree", 1, 4).value_or(4));
+    p.finish();
+    if (id.has_value() == (raw_points != nullptr)) {
+      throw RpcError::invalid_params("give exactly one of 'sweep_id' and 'points'", "/params");
+    }
+    model::FitMethod method = fit_method(method_name);
+    std::vector<SweepPoint> points;
+    if (id) {
+      points = unwrap(sweeps.points(*id));
+    } else {
+      if (!raw_points->is_array() || raw_points->size() > kMaxSweepPoints) {
+        throw RpcError::invalid_params("'points' must be an array of sweep points", "/params/points");
+      }
+      for (std::size_t i = 0; i < raw_points->size(); ++i) {
+        points.push_back(sweep_point_from_json((*raw_points)[i], fmt::format("/params/points/{}", i)));
+      }
+    }
+    // Zero-field points track the background; they are not on any shell.
+    std::vector<model::FitPoint> fit_points;
+    std::vector<std::size_t> index;
+    for (const auto& sp : points) {
+      if (sp.zero) continue;
+      fit_points.push_back({sp.field_nT.value_or(sp.target_nT), sp.eu_mean});
+      index.push_back(sp.index);
+    }
+    try {
+      return fit_json(method_name, model::fit(method, fit_points, degree), fit_points, index);
+    } catch (const model::ModelError& e) {
+      throw RpcError(ErrorCode::invalid_state, fmt::format("the fit was refused: {}", e.what()),
+                     json{{"points", fit_points.size()}});
+    }
+  });
+}
+
+}  // namespace coil::daemon

@@ -1,0 +1,140 @@
+#!/usr/bin/python3
+"""bench_core: coild's control core against the floors of ../shared/bench, in one run.
+
+  1. field.set with wait through three Modbus TCP sources (three `fastmodbus` servers), slew and
+     compliance unlimited, against `mbfloor`: bare libmodbus writing and reading back the same
+     three set-points one after another, against the same servers;
+  2. field.set without wait on the simulated facility against `rpcbench`'s bare C echo;
+  3. CPU of coild holding a field with no client, over 10 s.
+
+Usage: bench_core.py COILD SHARED_BENCH_DIR   (prints a table; exits 1 if a peer fails)
+"""
+import json
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+ROUNDS = 5000
+
+
+def build_floors(src, out):
+    modbus = subprocess.check_output(["pkg-config", "--cflags", "--libs", "libmodbus"], text=True).split()
+    for name, extra in (("rpcbench", ["-lpthread"]), ("fastmodbus", modbus), ("mbfloor", modbus)):
+        subprocess.check_call(["gcc", "-O2", "-o", os.path.join(out, name), os.path.join(src, name + ".c")] + extra)
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port, proc, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"{proc.args[0]} exited with {proc.returncode}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise RuntimeError(f"nothing listens on {port}")
+
+
+def strip_comments(text):
+    return "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("//"))
+
+
+def start_coild(coild, config, tmp, name):
+    port = free_port()
+    config = dict(config)
+    config["api"] = {"listen": f"127.0.0.1:{port}", "max_clients": 16}
+    config["data_dir"] = os.path.join(tmp, name + "-data")
+    path = os.path.join(tmp, name + ".json")
+    with open(path, "w") as f:
+        json.dump(config, f)
+    proc = subprocess.Popen([coild, "--config", path], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_port(port, proc)
+    return proc, port
+
+
+def rpcbench(tool, port, request):
+    setup = json.dumps({"jsonrpc": "2.0", "id": 0, "method": "control.acquire"})
+    out = subprocess.check_output([tool, str(port), str(ROUNDS), setup, json.dumps(request)], text=True)
+    d50, d99, e50, e99, rate = (float(x) for x in out.split())
+    return d50, d99, e50, e99, rate
+
+
+def cpu_seconds(pid):
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def main():
+    coild, shared = sys.argv[1], sys.argv[2]
+    tmp = tempfile.mkdtemp(prefix="bench-core-")
+    procs = []
+    try:
+        build_floors(shared, tmp)
+        with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "../../config/sim.json")) as f:
+            sim = json.loads(strip_comments(f.read()))
+        sim["coil"]["limits"].update({"slew_A_per_s": 0.0, "compliance_V": 0.0, "inductance_H": 0.0})
+        sim["simulation"]["coil_time_constant_s"] = 0.0
+
+        # 1. Three Modbus TCP sources.
+        ports = [free_port() for _ in range(3)]
+        for p in ports:
+            procs.append(subprocess.Popen([os.path.join(tmp, "fastmodbus"), str(p)]))
+            wait_port(p, procs[-1])
+        modbus = json.loads(json.dumps(sim))
+        modbus["current_sources"] = [
+            {"name": f"psu-{axis}", "driver": "modbus-tcp", "host": "127.0.0.1", "port": p, "unit": i + 1,
+             "response_timeout_s": 0.5,
+             "channels": [{"axis": axis,
+                           "setpoint": {"table": "holding", "address": 100, "type": "float32"},
+                           "readback": {"table": "input", "address": 100, "type": "float32"}}]}
+            for i, (axis, p) in enumerate(zip("xyz", ports))]
+        coild_mb, port = start_coild(coild, modbus, tmp, "modbus")
+        procs.append(coild_mb)
+        floor = subprocess.check_output([os.path.join(tmp, "mbfloor")] + [str(p) for p in ports] + [str(ROUNDS)],
+                                        text=True)
+        f50, f99 = (float(x) for x in floor.split())
+        # The same target each time: a write re-programs every device all the same.
+        wait_req = {"jsonrpc": "2.0", "id": 1, "method": "field.set",
+                    "params": {"B_nT": [1000.0, -2000.0, 3000.0], "wait": True}}
+        m50, m99, _, _, _ = rpcbench(os.path.join(tmp, "rpcbench"), port, wait_req)
+        coild_mb.terminate()
+        coild_mb.wait()
+
+        # 2. and 3. The simulated facility.
+        coild_sim, port = start_coild(coild, sim, tmp, "sim")
+        procs.append(coild_sim)
+        nowait_req = {"jsonrpc": "2.0", "id": 1, "method": "field.set", "params": {"B_nT": [1000.0, -2000.0, 3000.0]}}
+        d50, d99, e50, e99, _ = rpcbench(os.path.join(tmp, "rpcbench"), port, nowait_req)
+        time.sleep(1.0)  # the rpcbench client has gone; let the on_client_loss policy (hold) act
+        c0, t0 = cpu_seconds(coild_sim.pid), time.monotonic()
+        time.sleep(10.0)
+        idle = (cpu_seconds(coild_sim.pid) - c0) / (time.monotonic() - t0)
+
+        print("| path | coild p50 / p99 (µs) | floor p50 / p99 (µs) | p50 ratio |")
+        print("|---|---|---|---|")
+        print(f"| field.set wait, 3 Modbus TCP sources | {m50:.1f} / {m99:.1f} | {f50:.1f} / {f99:.1f} (mbfloor) | {m50 / f50:.2f}x |")
+        print(f"| field.set no wait, simulated | {d50:.1f} / {d99:.1f} | {e50:.1f} / {e99:.1f} (C echo) | {d50 / e50:.2f}x (p99 {d99 / e99:.2f}x) |")
+        print(f"| holding, no client | {100 * idle:.2f} % of one core | | |")
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
