@@ -157,7 +157,8 @@ void Application::Impl::build() {
   server->on_session_close([this](const protocol::SessionInfo& s) { api->session_closed(s); });
   controller->on_state_change([this](State s) {
     notifier.status(fmt::format("state: {}", to_string(s)));
-    if (server) server->publish("status", "status", api->status_json());
+    // The status document costs tens of µs: build it only for someone who will get it.
+    if (server && server->has_subscribers("status")) server->publish("status", "status", api->status_json());
   });
   controller->on_fault([this](const Fault& f) {
     if (server) server->publish("faults", "fault", to_json(f));
@@ -201,7 +202,9 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
     row.sweep_point = sweeps->current_point();
     log->push(std::move(row));
   }
-  if (server && !stopping) server->publish("readings", "readings", reading_json(name, sample, calibrated));
+  if (server && !stopping && server->has_subscribers("readings")) {
+    server->publish("readings", "readings", reading_json(name, sample, calibrated));
+  }
 }
 
 void Application::Impl::arm_watchdog() {
@@ -224,7 +227,7 @@ void Application::Impl::arm_status() {
   status_timer.expires_after(std::chrono::seconds(1));
   status_timer.async_wait([this](boost::system::error_code ec) {
     if (ec) return;
-    server->publish("status", "status", api->status_json());
+    if (server->has_subscribers("status")) server->publish("status", "status", api->status_json());
     arm_status();
   });
 }

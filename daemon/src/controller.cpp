@@ -26,6 +26,11 @@ Reason reason_for(drivers::Errc e) {
   }
 }
 
+/// The read-back period while holding a settled field, s (never faster than control.tick_s).
+constexpr double kHoldPoll_s = 0.25;
+/// How long a field is held before the read-back slows to kHoldPoll_s, s.
+constexpr double kSlowDown_s = 1.0;
+
 Error limit_error(std::string message, std::string limit, int axis, double value, double max) {
   Error e = make_error(Reason::limit, std::move(message));
   e.limit = std::move(limit);
@@ -59,7 +64,8 @@ Controller::Controller(asio::io_context& io, drivers::Clock& clock, ControllerSe
       snaps_(workers_.size()),
       sent_(workers_.size(), 0),
       tick_timer_(clock, io.get_executor()),
-      readback_timer_(clock, io.get_executor()) {}
+      readback_timer_(clock, io.get_executor()),
+      slow_poll_timer_(clock, io.get_executor()) {}
 
 Controller::~Controller() = default;
 
@@ -364,11 +370,32 @@ void Controller::arm_tick() {
   });
 }
 
+void Controller::set_poll(bool fast) {
+  if (fast) {
+    slow_poll_timer_.cancel();
+    if (!fast_poll_) {
+      fast_poll_ = true;
+      for (auto* w : workers_) w->set_poll(drivers::seconds(settings_.tick_s));
+    }
+    return;
+  }
+  // While holding, the read-back only watches for faults; slow down once the field has been
+  // held a while, so a stream of writes does not toggle the pace at every one.
+  slow_poll_timer_.expires_after(drivers::seconds(kSlowDown_s));
+  slow_poll_timer_.async_wait([this](boost::system::error_code ec) {
+    if (ec || !fast_poll_ || !settled_) return;
+    fast_poll_ = false;
+    const auto period = std::max(drivers::seconds(settings_.tick_s), drivers::seconds(kHoldPoll_s));
+    for (auto* w : workers_) w->set_poll(period);
+  });
+}
+
 void Controller::ramp_done() {
   ramp_.reset();
   tick_timer_.cancel();
   ramp_end_ = clock_.now();
   verifying_ = true;
+  set_poll(true);
   // A device with nothing left to do reads back at once, so settling waits for no poll.
   for (std::size_t i = 0; i < workers_.size(); ++i) {
     if (snaps_[i].done >= sent_[i]) sent_[i] = workers_[i]->refresh();
@@ -433,6 +460,7 @@ void Controller::settle() {
   settled_ = true;
   verifying_ = false;
   readback_timer_.cancel();
+  set_poll(false);
   for (auto& w : waiters_) {
     if (w.timer) w.timer->cancel();
     w.done.complete({});

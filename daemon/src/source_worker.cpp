@@ -75,6 +75,15 @@ std::uint64_t SourceWorker::refresh() {
   return c.seq;
 }
 
+void SourceWorker::set_poll(drivers::Clock::duration period) {
+  asio::post(device_, [this, period] {
+    if (stopped_ || period == poll_) return;
+    poll_ = period;
+    poll_timer_.cancel();
+    arm_poll();
+  });
+}
+
 void SourceWorker::post(Command command) {
   asio::post(device_, [this, command] { enqueue(command); });
 }
@@ -159,8 +168,9 @@ void SourceWorker::drain() {
 
 void SourceWorker::arm_poll() {
   poll_timer_.expires_after(poll_);
-  poll_timer_.async_wait([this](boost::system::error_code ec) {
-    if (ec || stopped_) return;
+  poll_timer_.async_wait([this, armed = ++poll_generation_](boost::system::error_code ec) {
+    // A wait replaced by set_poll() may complete without an error: only the latest re-arms.
+    if (ec || stopped_ || armed != poll_generation_) return;
     if (!draining_) read_and_report(std::nullopt);
     arm_poll();
   });

@@ -854,6 +854,15 @@ std::size_t Server::publish(std::string_view topic, std::string_view method, con
   return targets.size();
 }
 
+bool Server::has_subscribers(std::string_view topic) const {
+  std::lock_guard lock(state_->mutex);
+  for (const auto& [id, weak] : state_->sessions) {
+    auto session = weak.lock();
+    if (session && session->subscribed(topic)) return true;
+  }
+  return false;
+}
+
 std::size_t Server::broadcast(std::string_view method, const json& params) {
   std::vector<std::shared_ptr<detail::Session>> targets;
   {

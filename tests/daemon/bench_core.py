@@ -85,7 +85,9 @@ def main():
         build_floors(shared, tmp)
         with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "../../config/sim.json")) as f:
             sim = json.loads(strip_comments(f.read()))
-        sim["coil"]["limits"].update({"slew_A_per_s": 0.0, "compliance_V": 0.0, "inductance_H": 0.0})
+        # Slew and compliance unlimited: every field.set is one step (no compliance key = none).
+        sim["coil"]["limits"].update({"slew_A_per_s": 0.0, "inductance_H": 0.0})
+        sim["coil"]["limits"].pop("compliance_V")
         sim["simulation"]["coil_time_constant_s"] = 0.0
 
         # 1. Three Modbus TCP sources.
@@ -101,11 +103,12 @@ def main():
                            "setpoint": {"table": "holding", "address": 100, "type": "float32"},
                            "readback": {"table": "input", "address": 100, "type": "float32"}}]}
             for i, (axis, p) in enumerate(zip("xyz", ports))]
-        coild_mb, port = start_coild(coild, modbus, tmp, "modbus")
-        procs.append(coild_mb)
+        # fastmodbus serves one client after another: the floor first, then coild.
         floor = subprocess.check_output([os.path.join(tmp, "mbfloor")] + [str(p) for p in ports] + [str(ROUNDS)],
                                         text=True)
         f50, f99 = (float(x) for x in floor.split())
+        coild_mb, port = start_coild(coild, modbus, tmp, "modbus")
+        procs.append(coild_mb)
         # The same target each time: a write re-programs every device all the same.
         wait_req = {"jsonrpc": "2.0", "id": 1, "method": "field.set",
                     "params": {"B_nT": [1000.0, -2000.0, 3000.0], "wait": True}}

@@ -86,8 +86,13 @@ TEST_F(ControllerTest, HoldingNeedsNoControllerTimer) {
   build(Policy::hold, 0.0);
   SetResult r = controller_->set_currents(Vec3(1.0, 2.0, 3.0)).value();
   ASSERT_TRUE(wait_settled(r.generation).ok());
-  // Left: the three workers' poll timers, nothing of the controller's (no tick while holding).
+  advance(2s);
+  // Left: the three workers' poll timers, nothing of the controller's (no tick while holding),
+  // and the workers read back at the holding pace, 0.25 s.
   EXPECT_EQ(clock_->pending_timers(), 3u);
+  const auto ok_before = controller_->status().devices[0].stats.ok;
+  for (int i = 0; i < 100; ++i) advance(10ms);
+  EXPECT_EQ(controller_->status().devices[0].stats.ok - ok_before, 4u);
 }
 
 TEST_F(ControllerTest, OverLimitIsRejectedAndNothingChanges) {

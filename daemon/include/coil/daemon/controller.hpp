@@ -226,6 +226,7 @@ class Controller {
   void step();
   void arm_tick();
   void ramp_done();
+  void set_poll(bool fast);
   void send(const Vec3& currents_A, bool every_axis);
   void verify();
   void settle();
@@ -260,6 +261,8 @@ class Controller {
   drivers::Timer tick_timer_;
   drivers::Clock::time_point next_tick_{};
   drivers::Timer readback_timer_;
+  drivers::Timer slow_poll_timer_;
+  bool fast_poll_ = true;  ///< workers start at tick_s
   bool verifying_ = false;  ///< the ramp has ended; waiting for the read-back
   drivers::Clock::time_point ramp_end_{};
   bool switch_off_after_ramp_ = false;

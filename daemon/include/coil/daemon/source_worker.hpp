@@ -86,6 +86,8 @@ class SourceWorker {
   std::uint64_t command_output(std::size_t channel, bool on);
   /// A read-back and report as soon as the worker is free, with nothing written.
   std::uint64_t refresh();
+  /// Read back every `period` from now on (fast while a write settles, slow while holding).
+  void set_poll(drivers::Clock::duration period);
 
  private:
   struct Command {
@@ -109,13 +111,14 @@ class SourceWorker {
   const std::size_t index_;
   const std::size_t channel_count_;
   drivers::Clock& clock_;
-  const drivers::Clock::duration poll_;
+  drivers::Clock::duration poll_;  ///< device executor
   Listener listener_;
   std::uint64_t next_seq_ = 1;  ///< controller thread
 
   // Device executor only.
   boost::asio::any_io_executor device_;
   drivers::Timer poll_timer_;
+  std::uint64_t poll_generation_ = 0;
   std::deque<Command> queue_;
   bool draining_ = false;
   bool opened_ = false;

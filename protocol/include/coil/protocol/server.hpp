@@ -151,6 +151,10 @@ class Server {
   std::size_t publish(std::string_view topic, std::string_view method,
                       const nlohmann::json& params);
 
+  /// True if some open session subscribes to `topic`, so that a publisher can skip building a
+  /// notification nobody would get. Thread-safe.
+  bool has_subscribers(std::string_view topic) const;
+
   /// Queues a notification to every open session. Thread-safe. Returns the number of sessions.
   std::size_t broadcast(std::string_view method, const nlohmann::json& params);
 
