@@ -415,27 +415,32 @@ void Controller::ramp_done() {
     }
     for (int a = 0; a < 3; ++a) {
       if (axis_faulted(a)) continue;
-      const auto& ref = settings_.channels[a];
-      const auto& ch = snaps_[ref.worker].channels[ref.channel];
-      const double tol = settings_.readback_tolerance_A;
-      const bool output_off = ch.output_on && !*ch.output_on;
-      const double want_device = to_device(a, commanded_A_[a]);
-      const double want_coil = output_off ? 0.0 : commanded_A_[a];
-      std::string what;
-      if (!output_off && std::abs(ch.setpoint_A - want_device) > tol) {
-        what = fmt::format("set-point read back {:.6g} A, commanded {:.6g} A", ch.setpoint_A, want_device);
-      } else if (ch.measured_A && std::abs(*ch.measured_A - want_coil) > tol) {
-        what = fmt::format("measured {:.6g} A, commanded {:.6g} A", *ch.measured_A, want_coil);
-      }
-      if (what.empty()) continue;
-      const std::string& device = workers_[ref.worker]->name();
+      const auto what = readback_mismatch(a);
+      if (!what) continue;
+      const std::string& device = workers_[settings_.channels[a].worker]->name();
       latch(device, Reason::readback_mismatch,
-            fmt::format("{}: read-back mismatch: axis {}: {}", device, kAxisNames[a], what), a);
+            fmt::format("{}: read-back mismatch: axis {}: {}", device, kAxisNames[a], *what), a);
       update_state();
       return;
     }
   });
   verify();
+}
+
+std::optional<std::string> Controller::readback_mismatch(int axis) const {
+  const auto& ref = settings_.channels[axis];
+  const auto& ch = snaps_[ref.worker].channels[ref.channel];
+  const double tol = settings_.readback_tolerance_A;
+  const bool output_off = ch.output_on && !*ch.output_on;
+  const double want_device = to_device(axis, commanded_A_[axis]);
+  const double want_coil = output_off ? 0.0 : commanded_A_[axis];
+  if (!output_off && std::abs(ch.setpoint_A - want_device) > tol) {
+    return fmt::format("set-point read back {:.6g} A, commanded {:.6g} A", ch.setpoint_A, want_device);
+  }
+  if (ch.measured_A && std::abs(*ch.measured_A - want_coil) > tol) {
+    return fmt::format("measured {:.6g} A, commanded {:.6g} A", *ch.measured_A, want_coil);
+  }
+  return std::nullopt;
 }
 
 void Controller::verify() {
@@ -445,13 +450,7 @@ void Controller::verify() {
     if (!worker_faulted(i) && (snaps_[i].done < sent_[i] || !snaps_[i].connected)) return;
   }
   for (int a = 0; a < 3; ++a) {
-    if (axis_faulted(a)) continue;
-    const auto& ref = settings_.channels[a];
-    const auto& ch = snaps_[ref.worker].channels[ref.channel];
-    const double tol = settings_.readback_tolerance_A;
-    const bool output_off = ch.output_on && !*ch.output_on;
-    if (!output_off && std::abs(ch.setpoint_A - to_device(a, commanded_A_[a])) > tol) return;
-    if (ch.measured_A && std::abs(*ch.measured_A - (output_off ? 0.0 : commanded_A_[a])) > tol) return;
+    if (!axis_faulted(a) && readback_mismatch(a)) return;
   }
   settle();
 }

@@ -228,6 +228,8 @@ class Controller {
   void ramp_done();
   void set_poll(bool fast);
   void send(const Vec3& currents_A, bool every_axis);
+  /// What is off on `axis` by the read-back tolerance (set-point, or measured current), if anything.
+  std::optional<std::string> readback_mismatch(int axis) const;
   void verify();
   void settle();
   void fail(const Error& error);
