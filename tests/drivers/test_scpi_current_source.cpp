@@ -68,10 +68,12 @@ struct FakeBop {
   }
 };
 
-ScpiSettings settings(Link link) {
+// A generous reply timeout by default, so a loaded machine (a clean-room build beside the tests)
+// does not turn a slow pty into a failure; the timeout test sets its own short one.
+ScpiSettings settings(Link link, double reply_timeout_s = 1.0) {
   ScpiSettings s;
   s.link = std::move(link);
-  s.reply_timeout_s = 0.15;
+  s.reply_timeout_s = reply_timeout_s;
   s.reconnect_min_s = 0.2;
   s.reconnect_max_s = 1.0;
   return s;
@@ -81,7 +83,8 @@ void exercise(ScpiCurrentSource& source, test::LineServer& server, FakeBop& bop)
   auto c = source.connect();
   ASSERT_TRUE(c) << c.error().message;
   EXPECT_EQ(source.identity(), "KEPCO,BOP 20-5M,E1234,1.0");
-  ASSERT_TRUE(source.set_current(0, 2.71));
+  auto w = source.set_current(0, 2.71);
+  ASSERT_TRUE(w) << w.error().message;
   {
     std::lock_guard lock(bop.m);
     EXPECT_DOUBLE_EQ(bop.setpoint, 2.71);
@@ -147,7 +150,7 @@ TEST(ScpiCurrentSource, ErrorQueueBecomesDeviceException) {
 TEST(ScpiCurrentSource, ReplyTimeoutThenBackOffReconnectWithoutResend) {
   FakeBop bop;
   test::LineServer server([&](const std::string& l) { return bop.handle(l); });
-  ScpiCurrentSource source("bop_to", settings(TcpEndpoint{"127.0.0.1", server.port()}));
+  ScpiCurrentSource source("bop_to", settings(TcpEndpoint{"127.0.0.1", server.port()}, 0.15));
   ASSERT_TRUE(source.connect());
   ASSERT_TRUE(source.set_current(0, 1.5));
   bop.mute_curr_query = true;
