@@ -181,15 +181,15 @@ int main() {
               static_cast<double>(min_count) / 3.0, static_cast<unsigned long long>(lost));
 
   constexpr int kSweepPoints = 200;
-  api.send(R"({"jsonrpc":"2.0","id":3,"method":"sweep.start","params":{"shells_nT":[30000],)"
-           R"("directions":{"kind":"fibonacci","count":200},"settle_s":0,"samples":1,"magnetometer":"dut"}})" "\n");
+  // The end of the sweep arrives as a sweep.progress notification: no status polling.
+  api.send(R"({"jsonrpc":"2.0","id":5,"method":"subscribe","params":{"topics":["sweep"]}})" "\n");
   api.read_line();
   auto sweep_start = Clock::now();
+  api.send(R"({"jsonrpc":"2.0","id":3,"method":"sweep.start","params":{"shells_nT":[30000],)"
+           R"("directions":{"kind":"fibonacci","count":200},"settle_s":0,"samples":1,"magnetometer":"dut"}})" "\n");
   for (;;) {
-    api.send(R"({"jsonrpc":"2.0","id":4,"method":"sweep.status"})" "\n");
-    auto reply = nlohmann::json::parse(api.read_line());
-    if (reply.contains("result") && reply["result"]["state"] != "running") break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    auto msg = nlohmann::json::parse(api.read_line());
+    if (msg.value("method", "") == "sweep.progress" && msg["params"]["state"] != "running") break;
   }
   double sweep_s = std::chrono::duration<double>(Clock::now() - sweep_start).count();
   std::printf("sweep overhead:       %.1f ms per point (%d points, settle 0, 1 sample, tick 5 ms)\n",
