@@ -2,6 +2,7 @@
 add_executable(coilctl
   main.cpp
   convert.cpp
+  interrupt.cpp
   client.cpp
   output.cpp
   remote.cpp

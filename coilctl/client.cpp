@@ -7,6 +7,12 @@
 #include <boost/asio/write.hpp>
 #include <istream>
 
+#include <pwd.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <cstring>
+
 namespace coil::coilctl {
 
 namespace asio = boost::asio;
@@ -51,7 +57,7 @@ std::string first_magnetometer(Client& client) {
 int exit_code_for(const RpcFailure& e) { return e.code == -32008 ? kExitTimeout : kExitRpc; }
 
 Client::Client(const ConnectOptions& options)
-    : buffer_(kMaxLineBytes), timeout_s_(options.timeout_s) {
+    : buffer_(kMaxLineBytes), timeout_s_(options.timeout_s), owner_(options.owner), lease_s_(options.lease_s) {
   peer_ = options.host + ":" + std::to_string(options.port);
   asio::ip::tcp::resolver resolver(io_);
   boost::system::error_code ec;
@@ -86,6 +92,22 @@ Client::Client(const ConnectOptions& options)
   }
   hello_ = hello.value("params", json::object());
   if (!options.token.empty()) call("auth", {{"token", options.token}});
+}
+
+std::string ConnectOptions::default_owner() {
+  if (const char* owner = std::getenv("COILD_OWNER"); owner && *owner) return owner;
+  std::string user = "unknown";
+  if (const passwd* pw = getpwuid(geteuid())) user = pw->pw_name;
+  char host[256] = {};
+  if (gethostname(host, sizeof host - 1) != 0) std::strcpy(host, "localhost");
+  return user + "@" + host;
+}
+
+json Client::take_control(bool force) {
+  json params{{"owner", owner_}};
+  if (lease_s_) params["lease_s"] = *lease_s_;
+  if (force) params["force"] = true;
+  return call("control.acquire", params);
 }
 
 std::optional<std::string> Client::read_line(Clock::duration wait) {

@@ -52,6 +52,12 @@ struct ConnectOptions {
   std::uint16_t port = 7700;
   std::string token;        ///< Sent with `auth` right after `hello` when not empty.
   double timeout_s = 10.0;  ///< Connect timeout and the default per-request reply timeout.
+  /// Who holds control for this operator: every coilctl call of one owner shares the lock.
+  std::string owner = default_owner();
+  std::optional<double> lease_s;  ///< the lease to ask for (none: coild's default)
+
+  /// $COILD_OWNER, else user@host.
+  static std::string default_owner();
 };
 
 /// One connection to coild. Requests are answered strictly in order, so a call reads lines until
@@ -74,6 +80,10 @@ class Client {
   /// The next queued or arriving notification, or nullopt if none arrives within `wait`.
   std::optional<nlohmann::json> next_notification(std::chrono::milliseconds wait);
 
+  /// `control.acquire {owner, lease_s}`: before a write, so that it is made as this owner (and
+  /// renews its lease). Throws RpcFailure `locked` when another owner holds control.
+  nlohmann::json take_control(bool force = false);
+
   /// The `hello` params the server sent on connect.
   const nlohmann::json& hello() const { return hello_; }
 
@@ -90,6 +100,8 @@ class Client {
   nlohmann::json hello_;
   std::string peer_;
   double timeout_s_;
+  std::string owner_;
+  std::optional<double> lease_s_;
   std::int64_t next_id_ = 1;
 };
 

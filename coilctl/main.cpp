@@ -21,6 +21,14 @@ int main(int argc, char** argv) {
   app.add_option("--port", options->connect.port, "coild TCP port")->capture_default_str();
   app.add_option("--token", options->connect.token,
                  "API token, sent with `auth` first (default: $COILD_TOKEN)");
+  app.add_option("--owner", options->connect.owner,
+                 "who holds control for writes; coilctl calls of one owner share it "
+                 "(default: $COILD_OWNER, else user@host)")
+      ->capture_default_str();
+  app.add_option("--lease", options->connect.lease_s,
+                 "seconds control lasts after this owner's last request (0: while connected; "
+                 "default: coild's, 60)")
+      ->check(CLI::Range(0.0, 86400.0));
   app.add_flag("--json", options->json, "print the raw result JSON (for scripts)");
   app.add_option("--timeout", options->connect.timeout_s,
                  "seconds to wait for the connection and for each reply")

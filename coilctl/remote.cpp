@@ -2,7 +2,6 @@
 // control lock (per connection, taken implicitly by the first write) lasts only for that command.
 #include <CLI/CLI.hpp>
 #include <array>
-#include <csignal>
 #include <ctime>
 #include <iostream>
 #include <memory>
@@ -10,6 +9,7 @@
 
 #include "client.hpp"
 #include "commands.hpp"
+#include "interrupt.hpp"
 #include "output.hpp"
 
 namespace coil::coilctl {
@@ -17,10 +17,6 @@ namespace {
 
 using nlohmann::json;
 using Options = std::shared_ptr<const GlobalOptions>;
-
-volatile std::sig_atomic_t g_interrupted = 0;
-
-void on_sigint(int) { g_interrupted = 1; }
 
 // Extra reply time beyond a daemon-side timeout, so that the daemon's own timeout error wins.
 constexpr double kReplyMargin_s = 5.0;
@@ -141,10 +137,14 @@ void print_notification(const json& n) {
 
 json vec_json(const std::array<double, 3>& v) { return json::array({v[0], v[1], v[2]}); }
 
-// Runs one command: connect, call, print the result as a table or, with --json, verbatim.
+enum class Access { read, write };
+
+// Runs one command: connect, call, print the result as a table or, with --json, verbatim. A
+// write is made as this coilctl's owner, which takes (or renews) control first.
 template <class Call, class Print>
-void run(const Options& o, Call call, Print print) {
+void run(const Options& o, Call call, Print print, Access access = Access::read) {
   Client client(o->connect);
+  if (access == Access::write) client.take_control();
   json result = call(client);
   if (o->json)
     print_json(result);
@@ -154,10 +154,10 @@ void run(const Options& o, Call call, Print print) {
 
 void add_simple(CLI::App& parent, const Options& o, const std::string& name,
                 const std::string& description, const std::string& method,
-                void (*print)(const json&)) {
-  parent.add_subcommand(name, description)->callback([o, method, print] {
+                void (*print)(const json&), Access access = Access::read) {
+  parent.add_subcommand(name, description)->callback([o, method, print, access] {
     run(
-        o, [&](Client& c) { return c.call(method); }, print);
+        o, [&](Client& c) { return c.call(method); }, print, access);
   });
 }
 
@@ -188,7 +188,7 @@ void add_set_command(CLI::App& parent, const Options& o, const std::string& name
     }
     double reply_s = std::max(o->connect.timeout_s, a->wait ? a->timeout_s + kReplyMargin_s : 0.0);
     run(
-        o, [&](Client& c) { return c.call(method, params, reply_s); }, print_set_result);
+        o, [&](Client& c) { return c.call(method, params, reply_s); }, print_set_result, Access::write);
   });
 }
 
@@ -221,7 +221,8 @@ void add_field(CLI::App& app, const Options& o) {
     if (z->wait) params = {{"wait", true}, {"timeout_s", z->timeout_s}};
     double reply_s = std::max(o->connect.timeout_s, z->wait ? z->timeout_s + kReplyMargin_s : 0.0);
     run(
-        o, [&](Client& c) { return c.call("field.zero", params, reply_s); }, print_set_result);
+        o, [&](Client& c) { return c.call("field.zero", params, reply_s); }, print_set_result,
+        Access::write);
   });
 
   auto* currents = app.add_subcommand("currents", "the coil currents directly (A)");
@@ -270,9 +271,9 @@ void add_watch(CLI::App& app, const Options& o) {
   cmd->callback([o, a] {
     Client client(o->connect);
     client.call("subscribe", {{"topics", a->topics}});
-    std::signal(SIGINT, on_sigint);
+    const InterruptCatcher ctrl_c;
     long seen = 0;
-    while (!g_interrupted && (a->count == 0 || seen < a->count)) {
+    while (!ctrl_c.pressed() && (a->count == 0 || seen < a->count)) {
       auto n = client.next_notification(std::chrono::milliseconds(200));
       if (!n) continue;
       ++seen;
@@ -282,7 +283,6 @@ void add_watch(CLI::App& app, const Options& o) {
         print_notification(*n);
       std::cout.flush();
     }
-    std::signal(SIGINT, SIG_DFL);
   });
 }
 
@@ -299,12 +299,13 @@ void add_log(CLI::App& app, const Options& o) {
         o, [&](Client& c) { return c.call("log.start", params); },
         [](const json& r) {
           std::cout << "logging to " << r.value("path", r.value("file", "")) << '\n';
-        });
+        },
+        Access::write);
   });
   add_simple(*log, o, "stop", "close the log file", "log.stop", [](const json& r) {
     std::cout << "closed " << r.value("file", "") << ": " << r["rows"].dump() << " rows, "
               << r["dropped"].dump() << " dropped\n";
-  });
+  }, Access::write);
 }
 
 void add_faults(CLI::App& app, const Options& o) {
@@ -317,7 +318,8 @@ void add_faults(CLI::App& app, const Options& o) {
   });
   add_simple(
       *faults, o, "clear", "clear the latched faults (fault.clear)", "fault.clear",
-      [](const json& r) { std::cout << "cleared " << r["cleared"].dump() << " fault(s)\n"; });
+      [](const json& r) { std::cout << "cleared " << r["cleared"].dump() << " fault(s)\n"; },
+      Access::write);
 }
 
 void add_raw(CLI::App& app, const Options& o) {
@@ -358,7 +360,8 @@ void add_background(CLI::App& app, const Options& o) {
         [](const json& r) {
           print_vec3_header(std::cout);
           print_vec3(std::cout, "background", r["background_nT"], "nT");
-        });
+        },
+        Access::write);
   });
   struct Args {
     std::string magnetometer;
@@ -386,29 +389,50 @@ void add_background(CLI::App& app, const Options& o) {
           print_vec3(std::cout, "coil field", r["coil_field_nT"], "nT");
           print_vec3(std::cout, "background", r["background_nT"], "nT");
           print_field(std::cout, "samples", r["samples"]["count"].dump());
-        });
+        },
+        Access::write);
   });
+}
+
+void print_holder(const json& r) {
+  const json& h = r["holder"];
+  std::cout << "control held by " << h.value("owner", "?") << " (session " << h["session"].dump()
+            << ", " << h.value("peer", "") << ")";
+  if (h.value("lease_s", 0.0) > 0.0) {
+    std::cout << ", lease " << h["lease_s"].dump() << " s, until " << h.value("expires", "?")
+              << " unless renewed (any request of this owner renews it)\n";
+  } else {
+    std::cout << " while its connection is open\n";
+  }
 }
 
 void add_control(CLI::App& app, const Options& o) {
   auto* control = app.add_subcommand(
-      "control", "the control lock (per connection: it ends when this command exits)");
+      "control", "the control lease (held by --owner, default $COILD_OWNER or user@host)");
   control->require_subcommand(1);
   auto force = std::make_shared<bool>(false);
   auto* acquire = control->add_subcommand("acquire", "take control (--force: from its holder)");
-  acquire->add_flag("--force", *force, "take control even if another session holds it");
+  acquire->add_flag("--force", *force, "take control even if another owner holds it");
   acquire->callback([o, force] {
-    json params = json::object();
-    if (*force) params["force"] = true;
     run(
-        o, [&](Client& c) { return c.call("control.acquire", params); },
-        [](const json& r) {
-          std::cout << "control held by session " << r["holder"]["session"].dump() << " ("
-                    << r["holder"].value("peer", "") << ") until this connection closes\n";
-        });
+        o, [&](Client& c) { return c.take_control(*force); }, print_holder);
   });
-  add_simple(*control, o, "release", "give control back", "control.release",
-             [](const json&) { std::cout << "released\n"; });
+  control->add_subcommand("renew", "renew this owner's lease")->callback([o] {
+    run(
+        o, [](Client& c) {
+          c.take_control();
+          return c.call("control.renew");
+        },
+        print_holder);
+  });
+  control->add_subcommand("release", "give control back")->callback([o] {
+    run(
+        o, [](Client& c) {
+          c.take_control();
+          return c.call("control.release");
+        },
+        [](const json&) { std::cout << "released\n"; });
+  });
 }
 
 }  // namespace

@@ -5,7 +5,6 @@
 #include <CLI/CLI.hpp>
 #include <algorithm>
 #include <cmath>
-#include <csignal>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -17,6 +16,7 @@
 
 #include "client.hpp"
 #include "commands.hpp"
+#include "interrupt.hpp"
 #include "output.hpp"
 
 namespace coil::coilctl {
@@ -24,10 +24,6 @@ namespace {
 
 using nlohmann::json;
 using Options = std::shared_ptr<const GlobalOptions>;
-
-volatile std::sig_atomic_t g_interrupted = 0;
-
-void on_sigint(int) { g_interrupted = 1; }
 
 constexpr double kRadToArcsec = 180.0 / std::numbers::pi * 3600.0;
 // Progress notifications may be dropped for a slow reader; poll sweep.status when they pause.
@@ -164,17 +160,15 @@ json directions_json(const SweepArgs& a) {
 // Follows a running sweep until it ends (or the user detaches); writes the result when done.
 void follow(Client& client, const json& sweep_id, const SweepArgs& a, bool quiet) {
   Progress progress(quiet);
-  std::signal(SIGINT, on_sigint);
+  InterruptCatcher ctrl_c;
   auto last_news = std::chrono::steady_clock::now();
   json status = client.call("sweep.status", {{"sweep_id", sweep_id}});
   progress.update(status);
   while (!finished(status.value("state", ""))) {
-    if (g_interrupted) {
-      g_interrupted = 0;
+    if (ctrl_c.take()) {
       progress.finish();
       Interrupt what = a.detach ? Interrupt::detach : ask_on_interrupt(sweep_id);
       if (what == Interrupt::detach) {
-        std::signal(SIGINT, SIG_DFL);
         std::cerr << "detached: sweep " << sweep_id.dump() << " keeps running in coild; fetch it "
                   << "with `coilctl sweep result " << sweep_id.dump() << "`\n";
         return;
@@ -194,7 +188,6 @@ void follow(Client& client, const json& sweep_id, const SweepArgs& a, bool quiet
     }
     progress.update(status);
   }
-  std::signal(SIGINT, SIG_DFL);
   progress.finish();
   const std::string state = status.value("state", "");
   if (state == "done") {
@@ -225,6 +218,7 @@ void add_sweep_control(CLI::App& sweep, const Options& o, const std::string& nam
   cmd->add_option("ID", *id, "sweep id (default: the current or last sweep)");
   cmd->callback([o, id, name] {
     Client client(o->connect);
+    if (name != "status") client.take_control();
     json params = json::object();
     if (!id->empty()) {
       json parsed = json::parse(*id, nullptr, false);
@@ -277,6 +271,7 @@ void add_sweep(CLI::App& app, const Options& o) {
     if (a->zero_every > 0) params["zero_every"] = a->zero_every;
     // Subscribe first, so that no progress notification can be missed.
     client.call("subscribe", {{"topics", {"sweep"}}});
+    client.take_control();
     json started = client.call("sweep.start", params, std::max(o->connect.timeout_s, 60.0));
     json sweep_id = started["sweep_id"];
     if (!o->json) std::cout << "sweep " << sweep_id.dump() << " started\n";

@@ -10,12 +10,14 @@ add_library(coil_daemon
   src/api/log_methods.cpp
   src/api/sweep_methods.cpp
   src/application.cpp
+  src/control_lease.cpp
   src/controller.cpp
   src/datalog.cpp
   src/error.cpp
   src/magnetometer_worker.cpp
   src/notify.cpp
   src/readings.cpp
+  src/repeated_warning.cpp
   src/source_worker.cpp
   src/sweep.cpp
 )

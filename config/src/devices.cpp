@@ -315,6 +315,7 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
     if (!refs.first_simulated) refs.first_simulated = node.path();
     source.settings = drivers::SimulatedSourceSettings{};
   }
+  read(obj, "fault_budget", source.fault_budget, NumberRule::integer_between(1, 100));
   obj.finish();
 
   const std::size_t source_index = config.current_sources.size();
@@ -448,6 +449,7 @@ void read_stream_settings(Object& obj, const drivers::MagnetometerDriverKind& ki
   } else {
     read(obj, "query", settings.query, true);
   }
+  read(obj, "rate_hz", settings.rate_hz, NumberRule::positive_up_to(1000));
   if (auto n = obj.get("range_nT")) {
     if (auto v = n->number(NumberRule::positive())) settings.range_nT = *v;
   }

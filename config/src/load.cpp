@@ -47,8 +47,20 @@ std::string fnv1a_hex(std::string_view bytes) {
   return text;
 }
 
+/// nlohmann's message without its "[json.exception.parse_error.101] " prefix.
+std::string without_prefix(const json::exception& e) {
+  std::string message = e.what();
+  if (const auto end = message.find("] ");
+      message.starts_with("[json.") && end != std::string::npos) {
+    message.erase(0, end + 2);
+  }
+  return message;
+}
+
 /// Parses the text, recording duplicate keys (which nlohmann::json would silently collapse to
-/// the last one) with their paths. Throws ConfigError on a syntax error.
+/// the last one) with their paths. Throws ConfigError on a syntax error, a number beyond double
+/// range (with the path of the value) and nesting deeper than kMaxConfigDepth: the parser keeps
+/// one path per open level, so an unbounded depth costs memory quadratic in it.
 json parse_document(std::string_view text, const std::string& source_name, Issues& issues) {
   struct Frame {
     bool array = false;
@@ -68,6 +80,13 @@ json parse_document(std::string_view text, const std::string& source_name, Issue
     switch (event) {
       case json::parse_event_t::object_start:
       case json::parse_event_t::array_start: {
+        if (stack.size() >= kMaxConfigDepth) {
+          throw ConfigError(source_name,
+                            {{container_path(), "nesting deeper than " +
+                                                    std::to_string(kMaxConfigDepth) +
+                                                    " levels; allowed: at most " +
+                                                    std::to_string(kMaxConfigDepth)}});
+        }
         Frame frame;
         frame.array = event == json::parse_event_t::array_start;
         frame.path = container_path();
@@ -98,13 +117,19 @@ json parse_document(std::string_view text, const std::string& source_name, Issue
     return json::parse(text.begin(), text.end(), callback, /*allow_exceptions=*/true,
                        /*ignore_comments=*/true);
   } catch (const json::parse_error& e) {
-    // Drop nlohmann's "[json.exception.parse_error.101] " prefix; keep "… at line L, column C".
-    std::string message = e.what();
-    if (const auto end = message.find("] ");
-        message.starts_with("[json.") && end != std::string::npos) {
-      message.erase(0, end + 2);
+    // The message says "… at line L, column C", which locates a syntax error better than a path.
+    throw ConfigError(source_name, {{"", without_prefix(e)}});
+  } catch (const json::exception& e) {
+    // A number beyond double range (out_of_range.406) fails after its key or array slot was
+    // seen, so the innermost frame names the value.
+    std::string path;
+    if (!stack.empty()) {
+      const Frame& top = stack.back();
+      path = top.array ? top.path + "/" + std::to_string(top.next_index)
+                       : top.path + "/" + detail::pointer_token(top.last_key);
     }
-    throw ConfigError(source_name, {{"", message}});
+    throw ConfigError(source_name,
+                      {{path, without_prefix(e) + "; allowed: a number within ±1.7976931348623157e308"}});
   }
 }
 
@@ -127,8 +152,9 @@ std::string_view to_string(SafePolicy policy) {
   return policy == SafePolicy::hold ? "hold" : "ramp_to_zero";
 }
 
-FacilityConfig parse(std::string_view text, std::string_view source_name) {
-  const std::string source(source_name);
+namespace {
+
+FacilityConfig parse_checked(std::string_view text, const std::string& source) {
   Issues issues;
   const json document = parse_document(text, source, issues);
   Node root(document, "", issues);
@@ -176,6 +202,19 @@ FacilityConfig parse(std::string_view text, std::string_view source_name) {
   if (!issues.empty()) throw ConfigError(source, issues.take());
   config.hash = fnv1a_hex(document.dump());
   return config;
+}
+
+}  // namespace
+
+FacilityConfig parse(std::string_view text, std::string_view source_name) {
+  const std::string source(source_name);
+  try {
+    return parse_checked(text, source);
+  } catch (const json::exception& e) {
+    // The readers check every type before they convert, so this is a defect of theirs; it
+    // still must reach the caller as a config error, never as an unknown exception.
+    throw ConfigError(source, {{"", "cannot read: " + without_prefix(e)}});
+  }
 }
 
 FacilityConfig load_file(const std::filesystem::path& path) {

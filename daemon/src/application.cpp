@@ -108,6 +108,7 @@ struct Application::Impl {
   void on_sample(const std::string& name, const drivers::Sample& sample);
   void arm_watchdog();
   void arm_status();
+  void publish_status();
   void shutdown();
   void finish_shutdown();
 };
@@ -123,7 +124,7 @@ void Application::Impl::build() {
   for (const auto& sc : config.current_sources) {
     device_threads.push_back(std::make_unique<DeviceThread>());
     sources.push_back(std::make_unique<SourceWorker>(drivers::make_current_source(sc, sim.get()), sources.size(),
-                                                     device_threads.back()->executor(), *clock, poll));
+                                                     device_threads.back()->executor(), *clock, poll, sc.fault_budget));
     workers.push_back(sources.back().get());
   }
   controller = std::make_unique<Controller>(io, *clock, controller_settings(config), workers);
@@ -137,7 +138,8 @@ void Application::Impl::build() {
                                           [this](const SweepProgress& p) {
                                             if (server) server->publish("sweep", "sweep.progress", to_json(p));
                                           });
-  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps}, dispatcher);
+  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps}, dispatcher,
+                              io.get_executor());
 
   protocol::ServerConfig sc;
   std::string listen = options.listen.value_or(config.api.listen);
@@ -157,9 +159,9 @@ void Application::Impl::build() {
   server->on_session_close([this](const protocol::SessionInfo& s) { api->session_closed(s); });
   controller->on_state_change([this](State s) {
     notifier.status(fmt::format("state: {}", to_string(s)));
-    // The status document costs tens of µs: build it only for someone who will get it.
-    if (server && server->has_subscribers("status")) server->publish("status", "status", api->status_json());
+    publish_status();
   });
+  api->on_control_change([this] { publish_status(); });
   controller->on_fault([this](const Fault& f) {
     if (server) server->publish("faults", "fault", to_json(f));
   });
@@ -223,11 +225,16 @@ void Application::Impl::arm_watchdog() {
   });
 }
 
+void Application::Impl::publish_status() {
+  // The status document costs tens of µs: build it only for someone who will get it.
+  if (server && server->has_subscribers("status")) server->publish("status", "status", api->status_json());
+}
+
 void Application::Impl::arm_status() {
   status_timer.expires_after(std::chrono::seconds(1));
   status_timer.async_wait([this](boost::system::error_code ec) {
     if (ec) return;
-    if (server->has_subscribers("status")) server->publish("status", "status", api->status_json());
+    publish_status();
     arm_status();
   });
 }

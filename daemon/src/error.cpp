@@ -15,6 +15,7 @@ std::string_view to_string(Reason r) noexcept {
     case Reason::busy: return "busy";
     case Reason::superseded: return "superseded";
     case Reason::cancelled: return "cancelled";
+    case Reason::locked: return "locked";
   }
   return "unknown";
 }

@@ -9,6 +9,8 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include "coil/daemon/repeated_warning.hpp"
+
 namespace coil::daemon {
 
 struct MagnetometerWorker::Collection {
@@ -43,6 +45,7 @@ void MagnetometerWorker::stop() {
 MagnetometerStatus MagnetometerWorker::status() const {
   MagnetometerStatus s = status_;
   s.stats = magnetometer_->stats();
+  s.missed_deadlines = missed_deadlines_.load(std::memory_order_relaxed);
   return s;
 }
 
@@ -99,16 +102,22 @@ void MagnetometerWorker::run(std::stop_token stop) {
   constexpr auto kMaxRetry = std::chrono::seconds(5);
   std::chrono::milliseconds retry(100);
   bool connected = false;
-  std::string last_error;
+  RepeatedWarning warning;
   std::mutex mutex;
   std::condition_variable_any stopped;
   auto post = [this](auto f) { asio::post(control_, std::move(f)); };
+  // Device time, not the injected clock: this thread paces real I/O.
+  using Steady = std::chrono::steady_clock;
+  const double rate_hz = magnetometer_->query_rate_hz();
+  const auto period = rate_hz > 0.0 ? std::chrono::duration_cast<Steady::duration>(
+                                          std::chrono::duration<double>(1.0 / rate_hz))
+                                    : Steady::duration::zero();
+  Steady::time_point next_query{};
   while (!stop.stop_requested()) {
     if (!connected) {
       auto r = magnetometer_->connect();
       if (!r) {
-        if (r.error().message != last_error) spdlog::warn("{}: {}", name(), r.error().message);
-        last_error = r.error().message;
+        warning.warn(name() + ": " + r.error().message);
         // Wait out the back-off, but wake at once for a stop request.
         std::unique_lock lock(mutex);
         stopped.wait_for(lock, stop, retry, [] { return false; });
@@ -119,17 +128,32 @@ void MagnetometerWorker::run(std::stop_token stop) {
       retry = std::chrono::milliseconds(100);
       spdlog::info("{}: connected ({})", name(), magnetometer_->identity());
       post([this, id = magnetometer_->identity()]() mutable { set_connected(true, std::move(id)); });
+      next_query = Steady::now();
+    }
+    if (period > Steady::duration::zero()) {
+      {
+        std::unique_lock lock(mutex);
+        stopped.wait_until(lock, stop, next_query, [] { return false; });
+      }
+      if (stop.stop_requested()) break;
+      next_query += period;
     }
     auto r = magnetometer_->read_sample(kReadTimeout);
+    if (period > Steady::duration::zero()) {
+      if (const auto now = Steady::now(); now > next_query) {
+        const auto missed = (now - next_query) / period + 1;
+        missed_deadlines_.fetch_add(static_cast<std::uint64_t>(missed), std::memory_order_relaxed);
+        next_query += missed * period;
+      }
+    }
     if (!r) {
       if (r.error().code == drivers::Errc::timeout) continue;  // counted in the driver's stats
-      if (r.error().message != last_error) spdlog::warn("{}: {}", name(), r.error().message);
-      last_error = r.error().message;
+      warning.warn(name() + ": " + r.error().message);
       connected = false;
       post([this] { set_connected(false, {}); });
       continue;
     }
-    last_error.clear();
+    warning.clear();
     post([this, s = r.value()] { deliver(s); });
   }
 }

@@ -14,6 +14,21 @@ namespace {
 // connect() is retried with this back-off only until the device has answered once; after that
 // the driver reconnects by itself (bounded, spaced) inside its I/O calls.
 constexpr auto kMaxConnectRetry = std::chrono::seconds(5);
+
+/// Failures a retry may cure. A device's refusal or a request it cannot take is final.
+bool may_pass(drivers::Errc code) {
+  switch (code) {
+    case drivers::Errc::timeout:
+    case drivers::Errc::not_connected:
+    case drivers::Errc::io_error:
+    case drivers::Errc::protocol_error: return true;
+    case drivers::Errc::device_exception:
+    case drivers::Errc::device_fault:
+    case drivers::Errc::invalid_argument:
+    case drivers::Errc::out_of_range: return false;
+  }
+  return false;
+}
 }  // namespace
 
 DeviceThread::DeviceThread() : work_(io_.get_executor()), thread_([this] { io_.run(); }) {}
@@ -27,13 +42,15 @@ void DeviceThread::stop() {
 }
 
 SourceWorker::SourceWorker(std::unique_ptr<drivers::CurrentSource> source, std::size_t index,
-                           asio::any_io_executor device, drivers::Clock& clock, drivers::Clock::duration poll)
+                           asio::any_io_executor device, drivers::Clock& clock, drivers::Clock::duration poll,
+                           int fault_budget)
     : source_(std::move(source)),
       name_(source_->name()),
       index_(index),
       channel_count_(source_->channel_count()),
       clock_(clock),
       poll_(poll),
+      fault_budget_(std::max(fault_budget, 1)),
       device_(device),
       poll_timer_(clock, device),
       connect_retry_(poll) {}
@@ -139,6 +156,18 @@ bool SourceWorker::ensure_connected(std::optional<drivers::Error>& error) {
   return true;
 }
 
+template <class Transaction>
+auto SourceWorker::within_budget(Transaction&& transaction) {
+  for (int failures = 0;;) {
+    auto r = transaction();
+    if (r) {
+      transient_errors_ += static_cast<std::uint64_t>(failures);
+      return r;
+    }
+    if (!may_pass(r.error().code) || ++failures >= fault_budget_) return r;
+  }
+}
+
 void SourceWorker::drain() {
   draining_ = false;
   if (stopped_) return;
@@ -151,8 +180,11 @@ void SourceWorker::drain() {
         done_ = c.seq;
         continue;
       }
-      drivers::Result<void> r = c.amps ? source_->set_current(c.channel, *c.amps)
-                                       : source_->set_output(c.channel, c.output_on);
+      // A set-point or switch is absolute, so sending it again is safe.
+      drivers::Result<void> r = within_budget([&] {
+        return c.amps ? source_->set_current(c.channel, *c.amps)
+                      : source_->set_output(c.channel, c.output_on);
+      });
       done_ = c.seq;
       if (!r) {
         error = r.error();
@@ -176,12 +208,6 @@ void SourceWorker::arm_poll() {
   });
 }
 
-void SourceWorker::note(const drivers::Error& error) {
-  // Driver messages name the device already; log each once per change, not per poll.
-  if (error.message != last_logged_) spdlog::warn("{}", error.message);
-  last_logged_ = error.message;
-}
-
 void SourceWorker::read_and_report(std::optional<drivers::Error> error) {
   SourceReport report;
   report.worker = index_;
@@ -189,7 +215,7 @@ void SourceWorker::read_and_report(std::optional<drivers::Error> error) {
     std::vector<drivers::ChannelState> states;
     states.reserve(channel_count_);
     for (std::size_t c = 0; c < channel_count_ && !error; ++c) {
-      auto r = source_->read_channel(c);
+      auto r = within_budget([&] { return source_->read_channel(c); });
       if (r) states.push_back(std::move(r).value());
       else error = r.error();
     }
@@ -197,13 +223,15 @@ void SourceWorker::read_and_report(std::optional<drivers::Error> error) {
       report.channels = std::move(states);
       report.read_time = clock_.now();
       report.connected = true;
-      last_logged_.clear();
+      warning_.clear();
     }
   }
-  if (error) note(*error);
+  // Driver messages name the device already.
+  if (error) warning_.warn(error->message);
   report.error = std::move(error);
   report.done = done_;
   report.stats = source_->stats();
+  report.stats.transient_errors = transient_errors_;
   if (listener_) listener_(std::move(report));
 }
 

@@ -9,17 +9,16 @@
 #include <stdexcept>
 #include <vector>
 
+#include "text.hpp"
+
 namespace coil::drivers {
 namespace {
 
-using Clock = std::chrono::steady_clock;
-constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+using detail::trim;
 
-std::string_view trim(std::string_view s) {
-  while (!s.empty() && std::isspace(static_cast<unsigned char>(s.front()))) s.remove_prefix(1);
-  while (!s.empty() && std::isspace(static_cast<unsigned char>(s.back()))) s.remove_suffix(1);
-  return s;
-}
+// Transaction durations for IoStats, in real time whatever clock the daemon runs on.
+using IoClock = std::chrono::steady_clock;
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 std::vector<std::string_view> split(std::string_view line, std::string_view sep) {
   std::vector<std::string_view> fields;
@@ -120,9 +119,9 @@ std::string LineMagnetometer::identity() const {
 }
 
 Result<void> LineMagnetometer::open_link(std::chrono::milliseconds timeout) {
-  const auto t0 = Clock::now();
+  const auto t0 = IoClock::now();
   if (auto r = link_.open(timeout); !r) {
-    stats_.record_error(Clock::now() - t0, r.error().message);
+    stats_.record_error(IoClock::now() - t0, r.error().message);
     return r;
   }
   std::string id = link_.describe();
@@ -130,13 +129,13 @@ Result<void> LineMagnetometer::open_link(std::chrono::milliseconds timeout) {
     auto w = link_.write_line(settings_.identify, timeout);
     auto reply = w ? link_.read_line(timeout) : Result<std::string>(w.error());
     if (!reply) {
-      stats_.record_error(Clock::now() - t0, reply.error().message);
+      stats_.record_error(IoClock::now() - t0, reply.error().message);
       link_.close();
       return reply.error();
     }
     id = reply.value();
   }
-  stats_.record_ok(Clock::now() - t0);
+  stats_.record_ok(IoClock::now() - t0);
   drop_partial_line_ = !query_mode() && link_.is_serial();
   std::lock_guard lock(identity_mutex_);
   identity_ = std::move(id);
@@ -174,16 +173,16 @@ Result<void> LineMagnetometer::ensure_link(std::chrono::milliseconds timeout) {
 
 Result<Sample> LineMagnetometer::read_sample(std::chrono::milliseconds timeout) {
   if (auto r = ensure_link(timeout); !r) return r.error();
-  const auto t0 = Clock::now();
+  const auto t0 = IoClock::now();
   const auto deadline = t0 + timeout;
   auto remaining = [&] {
     return std::max(std::chrono::milliseconds(0), std::chrono::duration_cast<std::chrono::milliseconds>(
-                                                      deadline - Clock::now()));
+                                                      deadline - IoClock::now()));
   };
   if (query_mode()) {
     link_.discard_input();
     if (auto w = link_.write_line(settings_.query, timeout); !w) {
-      stats_.record_error(Clock::now() - t0, w.error().message);
+      stats_.record_error(IoClock::now() - t0, w.error().message);
       lose_link();
       return w.error();
     }
@@ -193,7 +192,7 @@ Result<Sample> LineMagnetometer::read_sample(std::chrono::milliseconds timeout) 
     drop_partial_line_ = false;
     line = link_.read_line(remaining());
   }
-  const auto received = Clock::now();
+  const auto received = IoClock::now();
   if (!line) {
     stats_.record_error(received - t0, line.error().message);
     // In query mode a late reply would answer the next query; on a stream a timeout is only

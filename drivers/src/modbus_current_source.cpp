@@ -11,7 +11,8 @@
 namespace coil::drivers {
 namespace {
 
-using Clock = std::chrono::steady_clock;
+// Transaction durations for IoStats, in real time whatever clock the daemon runs on.
+using IoClock = std::chrono::steady_clock;
 
 void validate(const std::string& name, const ModbusSettings& s) {
   if (s.channels.empty()) throw std::invalid_argument(name + ": no channels in the register map");
@@ -74,9 +75,9 @@ ModbusCurrentSource::ModbusCurrentSource(std::string name, ModbusSettings settin
       backoff_(settings_.reconnect_min_s, settings_.reconnect_max_s) {}
 
 Result<void> ModbusCurrentSource::open_and_probe() {
-  const auto t0 = Clock::now();
+  const auto t0 = IoClock::now();
   if (auto r = link_.open(); !r) {
-    stats_.record_error(Clock::now() - t0, r.error().message);
+    stats_.record_error(IoClock::now() - t0, r.error().message);
     return r;
   }
   // A TCP connect or an opened serial port proves nothing about the device; one harmless read
@@ -86,7 +87,7 @@ Result<void> ModbusCurrentSource::open_and_probe() {
   std::array<std::uint16_t, 2> words{};
   auto r = link_.read(probe.table, probe.address,
                       std::span(words.data(), register_word_count(probe)));
-  const auto dt = Clock::now() - t0;
+  const auto dt = IoClock::now() - t0;
   if (!r && r.error().code != Errc::device_exception) {
     stats_.record_error(dt, r.error().message);
     link_.close();
@@ -128,9 +129,9 @@ template <class Op>
 Result<void> ModbusCurrentSource::transact(Op&& op) {
   if (auto r = ensure_link(); !r) return r;
   for (int attempt = 0;; ++attempt) {
-    const auto t0 = Clock::now();
+    const auto t0 = IoClock::now();
     Result<void> r = op();
-    const auto dt = Clock::now() - t0;
+    const auto dt = IoClock::now() - t0;
     if (r) {
       stats_.record_ok(dt);
       return r;

@@ -8,16 +8,15 @@
 #include <cstdio>
 #include <cstdlib>
 
+#include "text.hpp"
+
 namespace coil::drivers {
 namespace {
 
-using Clock = std::chrono::steady_clock;
+using detail::trim;
 
-std::string_view trim(std::string_view s) {
-  while (!s.empty() && std::isspace(static_cast<unsigned char>(s.front()))) s.remove_prefix(1);
-  while (!s.empty() && std::isspace(static_cast<unsigned char>(s.back()))) s.remove_suffix(1);
-  return s;
-}
+// Transaction durations for IoStats, in real time whatever clock the daemon runs on.
+using IoClock = std::chrono::steady_clock;
 
 std::chrono::milliseconds to_ms(double s) {
   return std::chrono::milliseconds(std::max<long long>(1, std::llround(s * 1000.0)));
@@ -68,12 +67,12 @@ ScpiCurrentSource::ScpiCurrentSource(std::string name, ScpiSettings settings)
       backoff_(settings_.reconnect_min_s, settings_.reconnect_max_s) {}
 
 Result<void> ScpiCurrentSource::open_and_identify() {
-  const auto t0 = Clock::now();
+  const auto t0 = IoClock::now();
   if (auto r = link_.open(timeout_); !r) {
-    stats_.record_error(Clock::now() - t0, r.error().message);
+    stats_.record_error(IoClock::now() - t0, r.error().message);
     return r;
   }
-  stats_.record_ok(Clock::now() - t0);
+  stats_.record_ok(IoClock::now() - t0);
   if (!settings_.commands.identify.empty()) {
     auto idn = query(settings_.commands.identify);
     if (!idn) return idn.error();
@@ -115,23 +114,23 @@ Result<void> ScpiCurrentSource::ensure_link() {
 }
 
 Result<void> ScpiCurrentSource::command(const std::string& line) {
-  const auto t0 = Clock::now();
+  const auto t0 = IoClock::now();
   auto r = link_.write_line(line, timeout_);
   if (r) {
-    stats_.record_ok(Clock::now() - t0);
+    stats_.record_ok(IoClock::now() - t0);
     return r;
   }
-  stats_.record_error(Clock::now() - t0, r.error().message);
+  stats_.record_error(IoClock::now() - t0, r.error().message);
   lose_link();
   return r;
 }
 
 Result<std::string> ScpiCurrentSource::query(const std::string& line) {
-  const auto t0 = Clock::now();
+  const auto t0 = IoClock::now();
   link_.discard_input();
   auto w = link_.write_line(line, timeout_);
   Result<std::string> reply = w ? link_.read_line(timeout_) : Result<std::string>(w.error());
-  const auto dt = Clock::now() - t0;
+  const auto dt = IoClock::now() - t0;
   if (reply) {
     stats_.record_ok(dt);
     return reply;
@@ -158,7 +157,7 @@ Result<void> ScpiCurrentSource::check_error_queue(const std::string& after) {
   if (code.value() == 0.0) return {};
   auto e = make_error(Errc::device_exception,
                       name_ + ": \"" + after + "\" refused: " + std::string(text));
-  stats_.record_error(Clock::duration::zero(), e.message);
+  stats_.record_error(IoClock::duration::zero(), e.message);
   return e;
 }
 

@@ -32,6 +32,7 @@ asio::awaitable<nlohmann::json> Dispatcher::call(SessionContext& session,
                                                  const Request& request) const {
   const auto it = handlers_.find(request.method);
   if (it == handlers_.end()) throw RpcError::method_not_found(request.method);
+  if (before_) before_(session, request);
   co_return co_await it->second(session, request.params);
 }
 

@@ -6,11 +6,16 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import tempfile
 import threading
 import time
 import unittest
 import xml.dom.minidom
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.join(REPO, "tests", "daemon"))
+from coild_client import load_config  # noqa: E402  (the shared test helpers)
 
 COILD = os.environ.get("COILD", "coild")
 COILCTL = os.environ.get("COILCTL", "coilctl")
@@ -148,6 +153,99 @@ class CoilctlTest(unittest.TestCase):
         r = self.ok("--json", "watch", "--count", "3", "--topics", "status")
         lines = [json.loads(l) for l in r.stdout.strip().splitlines()]
         self.assertEqual([l["method"] for l in lines], ["status"] * 3)
+
+
+class LeaseTest(unittest.TestCase):
+    """The control lease across coilctl calls, each its own connection, with on_client_loss
+    ramp_to_zero: the field outlives the call that set it, the owner's next call may write,
+    another owner may not, and the lease running out is the dead-man."""
+
+    def setUp(self):
+        self.tmp = tempfile.TemporaryDirectory()
+        self.addCleanup(self.tmp.cleanup)
+        cfg = load_config(os.path.join(REPO, "config", "sim.json"))
+        cfg["policy"]["on_client_loss"] = "ramp_to_zero"
+        config = os.path.join(self.tmp.name, "lease.json")
+        with open(config, "w") as f:
+            json.dump(cfg, f)
+        self.port = free_port()
+        self.log_path = os.path.join(self.tmp.name, "coild.log")
+        self.log = open(self.log_path, "w")
+        self.daemon = subprocess.Popen([COILD, "--config", config, "--listen",
+                                        f"127.0.0.1:{self.port}"], cwd=self.tmp.name,
+                                       stdout=self.log, stderr=subprocess.STDOUT)
+        self.addCleanup(self.stop)
+        self.wait_for(lambda: self.ctl("status").returncode == 0, 20)
+
+    def stop(self):
+        self.daemon.terminate()
+        self.daemon.wait(30)
+        self.log.close()
+
+    def wait_for(self, predicate, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return
+            time.sleep(0.05)
+        self.fail("condition not met in time")
+
+    def ctl(self, *args, owner=None):
+        env = dict(os.environ)
+        env.pop("COILD_OWNER", None)
+        if owner:
+            env["COILD_OWNER"] = owner
+        return subprocess.run([COILCTL, "--port", str(self.port), *args], cwd=self.tmp.name,
+                              capture_output=True, text=True, timeout=90, env=env)
+
+    def status(self):
+        r = self.ctl("--json", "status")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        return json.loads(r.stdout)
+
+    def test_lease_outlives_the_call_and_its_end_is_the_dead_man(self):
+        r = self.ctl("field", "set", "30000", "0", "0", "--wait", owner="alice@lab")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        s = self.status()  # a later call: the field is still held
+        self.assertGreater(s["commanded_A"][0], 1.0)  # 30 000 nT less the 18 000 nT background
+        self.assertEqual(s["control"]["owner"], "alice@lab")
+        self.assertEqual(s["control"]["lease_s"], 60)
+        self.assertTrue(s["control"]["expires"].endswith("Z"))
+
+        r = self.ctl("field", "set", "0", "0", "0", owner="bob@lab")
+        self.assertEqual(r.returncode, 3, r.stderr)
+        self.assertIn("-32003", r.stderr)
+        self.assertIn("alice@lab", r.stderr)
+        # The same owner from another shell shares the lock.
+        r = self.ctl("--lease", "1", "field", "set", "20000", "0", "0", "--wait",
+                     owner="alice@lab")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertEqual(self.status()["control"]["lease_s"], 1)
+
+        # Status reads of nobody in particular do not renew alice's lease: after 1 s the
+        # dead-man ramps to zero (on_client_loss) and control is free.
+        self.wait_for(lambda: self.status()["control"] is None, 10)
+        self.wait_for(lambda: max(map(abs, self.status()["commanded_A"])) == 0.0, 30)
+        with open(self.log_path) as f:
+            self.assertIn("alice@lab", [l for l in f if "lease of 1 s ran out" in l][0])
+        r = self.ctl("field", "set", "1000", "0", "0", owner="bob@lab")
+        self.assertEqual(r.returncode, 0, r.stderr)
+
+    def test_force_is_logged_as_an_audit_line(self):
+        self.assertEqual(self.ctl("control", "acquire", owner="alice@lab").returncode, 0)
+        r = self.ctl("control", "acquire", owner="bob@lab")
+        self.assertEqual(r.returncode, 3)
+        r = self.ctl("control", "acquire", "--force", owner="bob@lab")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        self.assertIn("bob@lab", r.stdout)
+        self.assertEqual(self.status()["control"]["owner"], "bob@lab")
+        with open(self.log_path) as f:
+            audit = [l for l in f if "audit: control taken by force" in l]
+        self.assertEqual(len(audit), 1)
+        self.assertIn("from alice@lab", audit[0])
+        self.assertIn("by bob@lab", audit[0])
+        self.assertEqual(self.ctl("control", "release", owner="bob@lab").returncode, 0)
+        self.assertIsNone(self.status()["control"])
 
 
 class FakeFitServer(threading.Thread):

@@ -24,6 +24,7 @@ namespace {
 
 using nlohmann::json;
 using ::testing::HasSubstr;
+using ::testing::Not;
 
 const std::filesystem::path kData = COIL_TEST_CONFIG_DATA;
 const std::filesystem::path kConfigDir = COIL_CONFIG_SOURCE_DIR;
@@ -295,6 +296,37 @@ TEST(Errors, SyntaxErrorsGiveLineAndColumn) {
   EXPECT_THAT(issues[0].message, HasSubstr("line 3, column"));
 }
 
+TEST(Errors, NumberBeyondDoubleRangeIsAConfigErrorAtItsPath) {
+  // nlohmann throws out_of_range (not parse_error) for these; each must still be a ConfigError.
+  auto issues = problems(std::string(R"({"data_dir": 1e400})"));
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/data_dir");
+  EXPECT_THAT(issues[0].message, HasSubstr("number overflow parsing '1e400'"));
+
+  issues = problems(std::string(R"({"coil": {"background_nT": [0, -2e999, 0]}})"));
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/coil/background_nT/1");
+}
+
+TEST(Errors, NestingIsBoundedBeforeTheParserGrowsWithIt) {
+  // 20 000 levels took 478 MB before the bound; now the parse stops at the first level too many.
+  const std::string deep = "{\"simulation\": " + std::string(20000, '[');
+  auto issues = problems(deep);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/simulation" + [] {
+    std::string p;
+    for (std::size_t i = 1; i < kMaxConfigDepth; ++i) p += "/0";
+    return p;
+  }());
+  EXPECT_THAT(issues[0].message, HasSubstr("nesting deeper than 32 levels"));
+  // The deepest allowed nesting is an ordinary (type) error, not a nesting one.
+  std::string allowed = "{\"data_dir\": " + std::string(kMaxConfigDepth - 1, '[') +
+                        std::string(kMaxConfigDepth - 1, ']') + "}";
+  issues = problems(allowed);
+  ASSERT_FALSE(issues.empty());
+  EXPECT_THAT(issues[0].message, Not(HasSubstr("nesting")));
+}
+
 TEST(Errors, DuplicateKeysInArrayElementsNameTheElement) {
   std::string text = minimal().dump(2);
   const std::string needle = "\"name\": \"psu-z\"";
@@ -513,6 +545,36 @@ TEST(CurrentSources, AxesByNumberOrLetterWithCalibration) {
   EXPECT_DOUBLE_EQ(c.axis_channels[0].calibration.gain, 1.001);
   EXPECT_DOUBLE_EQ(c.axis_channels[0].calibration.offset_A, -2e-4);
   EXPECT_DOUBLE_EQ(c.axis_channels[1].calibration.gain, 1.0);
+}
+
+TEST(CurrentSources, FaultBudgetDefaultsToThreeAndIsBounded) {
+  json doc = minimal();
+  EXPECT_EQ(parse_json(doc).current_sources[0].fault_budget, 3);
+  doc["current_sources"][1]["fault_budget"] = 5;
+  EXPECT_EQ(parse_json(doc).current_sources[1].fault_budget, 5);
+  doc["current_sources"][1]["fault_budget"] = 0;
+  const auto issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/current_sources/1/fault_budget");
+  EXPECT_THAT(issues[0].message, HasSubstr("allowed: 1..100"));
+}
+
+TEST(Magnetometers, QueryRateIsBoundedAndDefaultsToTen) {
+  json doc = minimal();
+  doc["magnetometers"] = json::array({{{"name", "fgm"},
+                                       {"driver", "scpi-tcp"},
+                                       {"host", "192.0.2.7"},
+                                       {"query", "FETC?"}}});
+  auto settings = [](const FacilityConfig& c) {
+    return std::get<drivers::LineMagnetometerSettings>(c.magnetometers[0].device.settings);
+  };
+  EXPECT_DOUBLE_EQ(settings(parse_json(doc)).rate_hz, 10.0);
+  doc["magnetometers"][0]["rate_hz"] = 2.5;
+  EXPECT_DOUBLE_EQ(settings(parse_json(doc)).rate_hz, 2.5);
+  doc["magnetometers"][0]["rate_hz"] = 0;
+  const auto issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/magnetometers/0/rate_hz");
 }
 
 TEST(CurrentSources, SimulatedDeviceWithChannels) {

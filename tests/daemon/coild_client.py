@@ -121,11 +121,13 @@ class Daemon:
                 time.sleep(0.05)
         raise AssertionError(f"nothing listening on {port}: {self.log()}")
 
-    def log(self):
+    def log(self, tail=4000):
+        """The process's stderr: its last `tail` characters, or all of it for None."""
         if not self.stderr.closed:
             self.stderr.flush()
         with open(self.stderr_path, "rb") as f:
-            return f.read().decode(errors="replace")[-4000:]
+            text = f.read().decode(errors="replace")
+        return text if tail is None else text[-tail:]
 
     def stop(self, sig=15, timeout=30.0):
         if self.proc.poll() is None:
@@ -137,3 +139,34 @@ class Daemon:
                 self.proc.wait()
         self.stderr.close()
         return self.proc.returncode
+
+
+def strip_comments(text):
+    """JSON with // comments (as coild accepts it) to plain JSON, minding strings."""
+    out, i, in_string = [], 0, False
+    while i < len(text):
+        ch = text[i]
+        if in_string:
+            out.append(ch)
+            if ch == "\\":
+                out.append(text[i + 1])
+                i += 1
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+            out.append(ch)
+        elif text.startswith("//", i):
+            while i < len(text) and text[i] != "\n":
+                i += 1
+            continue
+        else:
+            out.append(ch)
+        i += 1
+    return "".join(out)
+
+
+def load_config(path):
+    """A coild config file (comments allowed) as a dict."""
+    with open(path) as f:
+        return json.loads(strip_comments(f.read()))

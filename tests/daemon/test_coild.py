@@ -11,42 +11,17 @@ import socket
 import subprocess
 import time
 import unittest
+from datetime import datetime
 
-from coild_client import Client, Daemon, RpcError, free_port, scratch_dir
+from coild_client import Client, Daemon, RpcError, free_port, load_config, scratch_dir
 
 COILD = os.environ["COILD"]
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SIM_JSON = os.path.join(REPO, "config", "sim.json")
 
 
-def strip_comments(text):
-    """JSON with // comments (as coild accepts it) to plain JSON, minding strings."""
-    out, i, in_string = [], 0, False
-    while i < len(text):
-        ch = text[i]
-        if in_string:
-            out.append(ch)
-            if ch == "\\":
-                out.append(text[i + 1])
-                i += 1
-            elif ch == '"':
-                in_string = False
-        elif ch == '"':
-            in_string = True
-            out.append(ch)
-        elif text.startswith("//", i):
-            while i < len(text) and text[i] != "\n":
-                i += 1
-            continue
-        else:
-            out.append(ch)
-        i += 1
-    return "".join(out)
-
-
 def load_sim():
-    with open(SIM_JSON) as f:
-        return json.loads(strip_comments(f.read()))
+    return load_config(SIM_JSON)
 
 
 def write_config(cfg, workdir):
@@ -268,6 +243,17 @@ class CommandLineTest(unittest.TestCase):
                            capture_output=True, text=True)
         self.assertEqual(r.returncode, 2)
         self.assertIn("/api/lisen", r.stderr)
+
+    def test_number_overflow_is_a_config_error_everywhere(self):
+        # It used to escape as an uncaught exception (rc 134): a restart loop under systemd.
+        path = os.path.join(scratch_dir(), "overflow.json")
+        with open(path, "w") as f:
+            f.write('{"data_dir": 1e400}')
+        for argv, rc in (([COILD, "--check-config", path], 2), ([COILD, "--config", path], 78),
+                         ([COIL_SIM, "--config", path], 78)):
+            r = subprocess.run(argv, capture_output=True, text=True, timeout=30)
+            self.assertEqual(r.returncode, rc, f"{argv}: {r.stderr}")
+            self.assertIn("/data_dir: number overflow parsing '1e400'", r.stderr)
 
     def test_refuses_non_loopback_without_token(self):
         r = subprocess.run([COILD, "--listen", "0.0.0.0:0"], capture_output=True, text=True,
@@ -551,6 +537,11 @@ class CoilSimTest(unittest.TestCase):
         with self.assertRaises(RpcError):
             c.call("fault.clear")  # still gone
         before = self.sim_setpoints()
+        # The outage is logged per state change and reconnect attempt (back-off from 0.5 s),
+        # not per poll: that flooded about 50 lines/s.
+        self.wait_for(lambda: "reconnect attempts every 1.00 s" in self.coild.log())
+        down_lines = [l for l in self.coild.log(tail=None).splitlines() if "psu-y" in l]
+        self.assertLessEqual(len(down_lines), 8, "\n".join(down_lines))
         backdoor(self.backdoor_port, {"clear": True})
 
         self.wait_for(lambda: fault_clear_succeeds(c))
@@ -583,6 +574,35 @@ class CoilSimTest(unittest.TestCase):
         self.assertEqual(e.exception.data["reason"], "readback mismatch")
         self.assertEqual(c.call("facility.status")["state"], "fault")
         c.close()
+
+
+class PolledMagnetometerTest(unittest.TestCase):
+    """An scpi-tcp magnetometer served by coil-sim is asked rate_hz times a second, not back to
+    back (that ran at about 27 000 queries/s)."""
+
+    def test_queries_follow_rate_hz(self):
+        workdir = scratch_dir()
+        stream_port, backdoor_port = free_port(), free_port()
+        cfg = modbus_config([free_port() for _ in range(3)], stream_port)
+        cfg["magnetometers"][0].update({"driver": "scpi-tcp", "query": "FETC?", "rate_hz": 20})
+        config = write_config(cfg, workdir)
+        sim = Daemon(COIL_SIM, ["--config", config, "--backdoor", f"127.0.0.1:{backdoor_port}"],
+                     port=backdoor_port, workdir=workdir)
+        self.addCleanup(sim.stop)
+        port = free_port()
+        coild = Daemon(COILD, ["--config", config, "--listen", f"127.0.0.1:{port}"], port=port,
+                       workdir=workdir)
+        self.addCleanup(coild.stop)
+        c = Client(port)
+        self.addCleanup(c.close)
+        # Each sample waits for its slot, so 10 of them span 9 periods of 50 ms.
+        r = c.call("magnetometer.read", {"name": "dut", "samples": 10, "timeout_s": 10})
+        self.assertEqual(r["count"], 10)
+        span = (datetime.fromisoformat(r["t_last"]) - datetime.fromisoformat(r["t_first"]))
+        self.assertGreater(span.total_seconds(), 9 * 0.05 - 0.005)
+        self.assertLess(span.total_seconds(), 2.0)
+        dut = next(d for d in c.call("facility.status")["devices"] if d["name"] == "dut")
+        self.assertGreaterEqual(dut["missed_deadlines"], 0)
 
 
 class SystemdNotifyTest(unittest.TestCase):

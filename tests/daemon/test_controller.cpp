@@ -152,6 +152,34 @@ TEST_F(ControllerTest, DeviceLossLatchesAndOtherAxesHold) {
   EXPECT_DOUBLE_EQ(controller_->status().axes[1].commanded_A, 2.0);
 }
 
+TEST_F(ControllerTest, LostRepliesWithinTheFaultBudgetAreCountedNotLatched) {
+  build(Policy::hold);
+  // Budget 3: two lost replies in a row are retried at once and only counted.
+  drivers::sim::InjectedFaults transient;
+  transient.lost_replies = 2;
+  facility_->set_source_faults(1, transient);
+  SetResult r = controller_->set_currents(Vec3(1.0, 2.0, 3.0)).value();
+  ASSERT_TRUE(wait_settled(r.generation).ok());
+  EXPECT_TRUE(controller_->faults().empty());
+  EXPECT_DOUBLE_EQ(facility_->read_source(1).setpoint_A, 2.0);
+  const Status s = controller_->status();
+  EXPECT_EQ(s.devices[1].stats.transient_errors, 2u);
+  EXPECT_EQ(s.devices[1].stats.errors, 2u);
+  EXPECT_EQ(s.devices[0].stats.transient_errors, 0u);
+
+  // Three in a row exhaust it: the write fails and the fault latches, naming the device.
+  transient.lost_replies = 3;
+  facility_->set_source_faults(1, transient);
+  auto failed = controller_->set_currents(Vec3(1.0, 2.5, 3.0)).value();
+  const Outcome<> outcome = wait_settled(failed.generation);
+  ASSERT_FALSE(outcome.ok());
+  EXPECT_EQ(outcome.error().reason, Reason::timeout);
+  EXPECT_EQ(outcome.error().device, "psu-y");
+  ASSERT_EQ(controller_->faults().size(), 1u);
+  EXPECT_EQ(controller_->faults()[0].device, "psu-y");
+  EXPECT_EQ(controller_->status().devices[1].stats.transient_errors, 2u);
+}
+
 TEST_F(ControllerTest, FaultWithRampToZeroPolicyRampsTheHealthyAxes) {
   build(Policy::ramp_to_zero);
   SetResult r = controller_->set_currents(Vec3(1.0, 2.0, 3.0)).value();

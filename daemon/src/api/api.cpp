@@ -16,7 +16,17 @@ using nlohmann::json;
 using protocol::ErrorCode;
 using protocol::RpcError;
 
-Api::Api(Facility facility, protocol::Dispatcher& dispatcher) : facility_(facility) {
+Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_executor control)
+    : facility_(facility),
+      lease_(facility.clock, std::move(control), [this](const ControlLease::Holder&, std::string_view why) {
+        const auto policy = facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero
+                                ? Policy::ramp_to_zero
+                                : Policy::hold;
+        facility_.controller.apply(policy, fmt::format("controlling client lost ({})", why));
+      }) {
+  // Any request of the holder's owner renews its lease.
+  dispatcher.before_each(
+      [this](protocol::SessionContext& session, const protocol::Request&) { lease_.touch(session_of(session)); });
   add_field_methods(dispatcher);
   add_device_methods(dispatcher);
   add_log_methods(dispatcher);
@@ -24,32 +34,31 @@ Api::Api(Facility facility, protocol::Dispatcher& dispatcher) : facility_(facili
   add_sweep_methods(dispatcher);
 }
 
+ControlLease::Session Api::session_of(const protocol::SessionContext& session) {
+  return {session.info().id, session.info().peer};
+}
+
 json Api::holder_json() const {
-  if (!holder_) return nullptr;
-  return {{"session", holder_->id}, {"peer", holder_->peer}};
+  const auto& h = lease_.holder();
+  if (!h) return nullptr;
+  return {{"owner", h->owner},
+          {"session", h->session},
+          {"peer", h->peer},
+          {"lease_s", h->lease_s},
+          {"expires", h->lease_s > 0.0 ? json(iso_time(h->expires_utc)) : json(nullptr)}};
+}
+
+void Api::refuse(const Error& error) const {
+  RpcError e = to_rpc(error);
+  if (error.reason == Reason::locked) e.data["holder"] = holder_json();
+  throw e;
 }
 
 void Api::require_control(const protocol::SessionContext& session) {
-  if (!holder_) {
-    holder_ = session.info();  // nobody holds control: the first writer takes it
-    spdlog::info("control taken by session {} ({})", holder_->id, holder_->peer);
-    return;
-  }
-  if (holder_->id != session.info().id) {
-    throw RpcError(ErrorCode::locked,
-                   fmt::format("control is held by session {} ({})", holder_->id, holder_->peer),
-                   json{{"holder", holder_json()}});
-  }
+  if (auto r = lease_.require(session_of(session)); !r) refuse(r.error());
 }
 
-void Api::session_closed(const protocol::SessionInfo& session) {
-  if (!holder_ || holder_->id != session.id) return;
-  holder_.reset();
-  spdlog::info("control released: session {} ({}) closed", session.id, session.peer);
-  auto policy = facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero ? Policy::ramp_to_zero
-                                                                                           : Policy::hold;
-  facility_.controller.apply(policy, "controlling client lost");
-}
+void Api::session_closed(const protocol::SessionInfo& session) { lease_.closed(session.id); }
 
 const config::MagnetometerEntry& Api::magnetometer_entry(const std::string& name, const std::string& path) const {
   for (const auto& m : facility_.config.magnetometers) {
@@ -116,6 +125,7 @@ json Api::status_json() const {
                        {"invalid", ms.invalid},
                        {"overload", ms.overload},
                        {"lost", ms.lost},
+                       {"missed_deadlines", ms.missed_deadlines},
                        {"stats", to_json(ms.stats)}});
   }
   LogStatus log = facility_.log.status();

@@ -1,4 +1,5 @@
-// fault.list, fault.clear, control.acquire, control.release, subscribe, unsubscribe.
+// fault.list, fault.clear, control.acquire, control.renew, control.release, subscribe,
+// unsubscribe.
 #include <algorithm>
 
 #include <fmt/format.h>
@@ -55,28 +56,23 @@ void Api::add_control_methods(protocol::Dispatcher& d) {
 
   d.add("control.acquire", [this](SessionContext& session, const json& params) {
     Params p(params);
-    bool force = p.optional_bool("force").value_or(false);
+    auto owner = p.optional_string("owner", 64);
+    auto lease_s = p.optional_number("lease_s", 0.0, ControlLease::kMaxLease_s);
+    const bool force = p.optional_bool("force").value_or(false);
     p.finish();
-    if (holder_ && holder_->id != session.info().id) {
-      if (!force) {
-        throw RpcError(ErrorCode::locked,
-                       fmt::format("control is held by session {} ({}); use force to take it", holder_->id,
-                                   holder_->peer),
-                       json{{"holder", holder_json()}});
-      }
-      spdlog::warn("control taken by force from session {} ({}) by {}", holder_->id, holder_->peer,
-                   session.info().peer);
-    }
-    holder_ = session.info();
+    if (auto r = lease_.acquire(session_of(session), std::move(owner), lease_s, force); !r) refuse(r.error());
+    return json{{"holder", holder_json()}};
+  });
+
+  d.add("control.renew", [this](SessionContext& session, const json& params) {
+    Params(params).finish();
+    if (auto r = lease_.renew(session_of(session)); !r) refuse(r.error());
     return json{{"holder", holder_json()}};
   });
 
   d.add("control.release", [this](SessionContext& session, const json& params) {
     Params(params).finish();
-    if (!holder_ || holder_->id != session.info().id) {
-      throw RpcError(ErrorCode::invalid_state, "this session does not hold control");
-    }
-    holder_.reset();
+    if (auto r = lease_.release(session_of(session)); !r) refuse(r.error());
     return json{{"released", true}};
   });
 

@@ -14,6 +14,7 @@ ErrorCode rpc_code(Reason reason) noexcept {
     case Reason::readback_mismatch: return ErrorCode::readback_mismatch;
     case Reason::timeout: return ErrorCode::timeout;
     case Reason::busy: return ErrorCode::busy;
+    case Reason::locked: return ErrorCode::locked;
     case Reason::invalid_state:
     case Reason::superseded:
     case Reason::cancelled:

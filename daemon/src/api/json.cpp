@@ -59,6 +59,7 @@ json to_json(const drivers::IoStats& s) {
   return json{{"ok", s.ok},
               {"errors", s.errors},
               {"reconnects", s.reconnects},
+              {"transient_errors", s.transient_errors},
               {"last_io_s", s.last_io_s},
               {"max_io_s", s.max_io_s},
               {"connected", s.connected},

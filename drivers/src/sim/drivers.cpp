@@ -118,8 +118,7 @@ class SimCurrentSource final : public CurrentSource {
       return make_error(Errc::invalid_argument, name() + ": set-point is not finite");
     Clock::time_point start;
     const InjectedFaults f = facility_.device_faults(axes_);
-    if (auto r = link_.begin(f, timeout_, start); !r) return r;
-    if (auto r = exception(f, start); !r) return r;
+    if (auto r = begin(f, start); !r) return r;
     if (facility_.set_setpoint(axes_[channel], amps) == SetpointOutcome::out_of_range) {
       return link_.fail(start, Errc::device_exception,
                         "channel " + std::to_string(channel) + ": " + std::to_string(amps) +
@@ -135,8 +134,7 @@ class SimCurrentSource final : public CurrentSource {
       return make_error(Errc::invalid_argument, name() + ": no channel " + std::to_string(channel));
     Clock::time_point start;
     const InjectedFaults f = facility_.device_faults(axes_);
-    if (auto r = link_.begin(f, timeout_, start); !r) return r.error();
-    if (auto r = exception(f, start); !r) return r.error();
+    if (auto r = begin(f, start); !r) return r.error();
     const SourceReading s = facility_.read_source(axes_[channel]);
     ChannelState state;
     state.setpoint_A = s.setpoint_A;
@@ -153,8 +151,7 @@ class SimCurrentSource final : public CurrentSource {
       return make_error(Errc::invalid_argument, name() + ": no channel " + std::to_string(channel));
     Clock::time_point start;
     const InjectedFaults f = facility_.device_faults(axes_);
-    if (auto r = link_.begin(f, timeout_, start); !r) return r;
-    if (auto r = exception(f, start); !r) return r;
+    if (auto r = begin(f, start); !r) return r;
     facility_.set_output(axes_[channel], on);
     link_.succeed(start);
     return {};
@@ -163,7 +160,13 @@ class SimCurrentSource final : public CurrentSource {
   IoStats stats() const override { return link_.stats(); }
 
  private:
-  Result<void> exception(const InjectedFaults& f, Clock::time_point start) {
+  /// The faults a transaction meets before the device acts: the link's, a lost reply (at
+  /// once, as though the response timeout had passed), an exception reply.
+  Result<void> begin(const InjectedFaults& f, Clock::time_point& start) {
+    if (auto r = link_.begin(f, timeout_, start); !r) return r;
+    if (facility_.take_lost_reply(axes_)) {
+      return link_.fail(start, Errc::timeout, "no reply (simulated lost reply)");
+    }
     if (f.modbus_exception == 0) return {};
     return link_.fail(start, Errc::device_exception,
                       "device exception code " + std::to_string(f.modbus_exception) +

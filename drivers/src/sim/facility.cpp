@@ -301,6 +301,19 @@ InjectedFaults SimulatedFacility::source_faults(int axis) const {
   return axes_[static_cast<std::size_t>(axis)]->faults;
 }
 
+bool SimulatedFacility::take_lost_reply(std::span<const int> axes) {
+  std::lock_guard lock(mutex_);
+  for (int axis : axes) {
+    if (axis < 0 || axis > 2) continue;
+    int& left = axes_[static_cast<std::size_t>(axis)]->faults.lost_replies;
+    if (left > 0) {
+      --left;
+      return true;
+    }
+  }
+  return false;
+}
+
 InjectedFaults SimulatedFacility::device_faults(std::span<const int> axes) const {
   std::lock_guard lock(mutex_);
   InjectedFaults f;

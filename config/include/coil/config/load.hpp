@@ -1,6 +1,7 @@
 // Reading a facility config: from a file, from text, or the built-in simulated facility.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <filesystem>
 #include <optional>
@@ -13,6 +14,10 @@
 #include "coil/config/facility_config.hpp"
 
 namespace coil::config {
+
+/// The deepest nesting of objects and arrays a config may have (sim.json needs 5), as the
+/// JSON-RPC API bounds its requests.
+inline constexpr std::size_t kMaxConfigDepth = 32;
 
 /// Parses and validates the file at `path` (JSON; comments allowed). The source name in
 /// messages is the path as given. Throws ConfigError with every problem found, including an

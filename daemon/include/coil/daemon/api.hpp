@@ -1,6 +1,7 @@
 // The JSON-RPC methods of coild (see daemon/API.md), one file per method group in src/api/.
 #pragma once
 
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -10,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "coil/config/facility_config.hpp"
+#include "coil/daemon/control_lease.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
@@ -30,14 +32,16 @@ struct Facility {
   SweepManager& sweeps;
 };
 
-/// Registers every method in a Dispatcher and holds the control lock. Handlers run on the
-/// control thread, like the controller they call.
+/// Registers every method in a Dispatcher and holds the control lease. Handlers run on the
+/// control thread (`control`), like the controller they call.
 class Api {
  public:
-  Api(Facility facility, protocol::Dispatcher& dispatcher);
+  Api(Facility facility, protocol::Dispatcher& dispatcher, boost::asio::any_io_executor control);
 
-  /// The session went away: release its control, apply policy.on_client_loss.
+  /// The session went away: a lease of 0 held by it alone ends (policy.on_client_loss applies).
   void session_closed(const protocol::SessionInfo& session);
+  /// Called when the holder of control changes.
+  void on_control_change(std::function<void()> listener) { lease_.on_change(std::move(listener)); }
   nlohmann::json status_json() const;
 
  private:
@@ -47,9 +51,12 @@ class Api {
   void add_control_methods(protocol::Dispatcher& d);
   void add_sweep_methods(protocol::Dispatcher& d);
 
-  /// Refuse a write unless `session` holds control (taking it if nobody does).
+  /// Refuse a write unless `session`'s owner holds control (taking it if nobody does).
   void require_control(const protocol::SessionContext& session);
+  /// The lease's refusal as an RpcError; a `locked` one carries `data.holder`.
+  [[noreturn]] void refuse(const Error& error) const;
   nlohmann::json holder_json() const;
+  static ControlLease::Session session_of(const protocol::SessionContext& session);
   /// The configured magnetometer `name`; invalid params at `path` if there is none.
   const config::MagnetometerEntry& magnetometer_entry(const std::string& name, const std::string& path) const;
   MagnetometerWorker& magnetometer(const std::string& name) const;
@@ -60,7 +67,7 @@ class Api {
   boost::asio::awaitable<nlohmann::json> respond(const SetResult& r, bool wait, double timeout_s);
 
   Facility facility_;
-  std::optional<protocol::SessionInfo> holder_;
+  ControlLease lease_;
 };
 
 }  // namespace coil::daemon

@@ -22,6 +22,7 @@ enum class Reason {
   busy,                ///< another operation (a sweep) is in progress
   superseded,          ///< a newer write replaced the one waited for
   cancelled,           ///< the waiter went away, or the operation was cancelled
+  locked,              ///< another owner holds control
 };
 std::string_view to_string(Reason r) noexcept;
 

@@ -2,6 +2,7 @@
 // the waiting averages, the data log and the subscribers.
 #pragma once
 
+#include <atomic>
 #include <cstdint>
 #include <functional>
 #include <memory>
@@ -28,13 +29,17 @@ struct MagnetometerStatus {
   std::uint64_t invalid = 0;   ///< of those, flagged invalid
   std::uint64_t overload = 0;  ///< of those, flagged overload
   std::uint64_t lost = 0;      ///< gaps in the driver's sequence numbers
+  /// Query slots a polled instrument missed because the read before them ran over.
+  std::uint64_t missed_deadlines = 0;
   drivers::IoStats stats;
 };
 
 /// Owns a Magnetometer and its reading thread. The thread blocks in the driver and posts
 /// every sample and every change of connection to the control executor; everything else
 /// happens there: counting, gap detection, the sink (data log, subscribers) and the averages
-/// being collected. No sample is dropped here.
+/// being collected. No sample is dropped here. A polled instrument (query_rate_hz() > 0) is
+/// asked on a steady schedule, slot k at start + k/rate: a read that runs over skips the slots
+/// it missed (counted) instead of catching up in a burst.
 class MagnetometerWorker {
  public:
   using Sink = std::function<void(const std::string& name, const drivers::Sample&)>;
@@ -74,6 +79,7 @@ class MagnetometerWorker {
   Sink sink_;
   MagnetometerStatus status_;  ///< control thread
   std::vector<std::shared_ptr<Collection>> collections_;  ///< control thread
+  std::atomic<std::uint64_t> missed_deadlines_{0};  ///< reading thread writes, control reads
   std::jthread thread_;
 };
 

@@ -8,15 +8,16 @@
 #include <optional>
 #include <string>
 #include <thread>
-
-#include <boost/asio/any_io_executor.hpp>
 #include <vector>
 
+#include <boost/asio/any_io_executor.hpp>
 #include <boost/asio/executor_work_guard.hpp>
 #include <boost/asio/io_context.hpp>
 
+#include "coil/daemon/repeated_warning.hpp"
 #include "coil/drivers/clock.hpp"
 #include "coil/drivers/current_source.hpp"
+#include "coil/drivers/settings.hpp"
 
 namespace coil::daemon {
 
@@ -59,14 +60,21 @@ class DeviceThread {
 /// Commands arrive as posted handlers and run in order; a
 /// set-point for a channel replaces one still queued for it unless an output switch of that
 /// channel lies between them. After each batch the worker reads every channel back and
-/// reports; it also reads and reports every `poll` on its own timer. When a command fails the
-/// rest of the batch is dropped: nothing queued before a fault is sent after it.
+/// reports; it also reads and reports every `poll` on its own timer.
+///
+/// The fault budget: a transaction that fails in a way that may pass (a timeout, a garbled
+/// reply, a lost link) is tried again at once, and only `fault_budget` failures in a row are
+/// reported as an error (which the controller latches); the failures a retry recovered are
+/// counted as `IoStats::transient_errors`. A refusal by the device (an exception reply, a
+/// fault) is reported at once. When a command still fails the rest of the batch is dropped:
+/// nothing queued before a fault is sent after it.
 class SourceWorker {
  public:
   using Listener = std::function<void(SourceReport)>;
 
   SourceWorker(std::unique_ptr<drivers::CurrentSource> source, std::size_t index,
-               boost::asio::any_io_executor device, drivers::Clock& clock, drivers::Clock::duration poll);
+               boost::asio::any_io_executor device, drivers::Clock& clock, drivers::Clock::duration poll,
+               int fault_budget = drivers::CurrentSourceConfig::kDefaultFaultBudget);
   ~SourceWorker();
   SourceWorker(const SourceWorker&) = delete;
   SourceWorker& operator=(const SourceWorker&) = delete;
@@ -104,7 +112,8 @@ class SourceWorker {
   void arm_poll();
   bool ensure_connected(std::optional<drivers::Error>& error);
   void read_and_report(std::optional<drivers::Error> error);
-  void note(const drivers::Error& error);
+  template <class Transaction>
+  auto within_budget(Transaction&& transaction);
 
   std::unique_ptr<drivers::CurrentSource> source_;
   const std::string name_;
@@ -112,6 +121,7 @@ class SourceWorker {
   const std::size_t channel_count_;
   drivers::Clock& clock_;
   drivers::Clock::duration poll_;  ///< device executor
+  const int fault_budget_;
   Listener listener_;
   std::uint64_t next_seq_ = 1;  ///< controller thread
 
@@ -125,7 +135,8 @@ class SourceWorker {
   drivers::Clock::time_point next_connect_{};
   drivers::Clock::duration connect_retry_;
   std::uint64_t done_ = 0;
-  std::string last_logged_;
+  std::uint64_t transient_errors_ = 0;
+  RepeatedWarning warning_;
   bool stopped_ = false;
 };
 

@@ -13,6 +13,9 @@ struct IoStats {
   std::uint64_t ok = 0;          ///< transactions that succeeded
   std::uint64_t errors = 0;      ///< transactions that failed (timeouts included)
   std::uint64_t reconnects = 0;  ///< successful re-connections after a loss
+  /// Failed transactions a retry within the device's fault budget recovered (counted by the
+  /// daemon's device worker; a subset of `errors`).
+  std::uint64_t transient_errors = 0;
   double last_io_s = 0.0;        ///< duration of the last transaction
   double max_io_s = 0.0;         ///< longest transaction so far
   bool connected = false;

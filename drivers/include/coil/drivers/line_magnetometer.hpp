@@ -48,6 +48,7 @@ class LineMagnetometer final : public Magnetometer {
   Result<void> connect() override;
   void disconnect() noexcept override;
   Result<Sample> read_sample(std::chrono::milliseconds timeout) override;
+  double query_rate_hz() const noexcept override { return query_mode() ? settings_.rate_hz : 0.0; }
 
   IoStats stats() const override { return stats_.snapshot(); }
 

@@ -45,6 +45,9 @@ class Magnetometer {
   virtual Result<void> connect() = 0;
   virtual void disconnect() noexcept = 0;
   virtual Result<Sample> read_sample(std::chrono::milliseconds timeout) = 0;
+  /// How often to ask an instrument that answers queries (each read_sample() sends one), in
+  /// Hz; 0 for one that streams at its own rate, whose reader just waits for the next sample.
+  virtual double query_rate_hz() const noexcept { return 0.0; }
 
   virtual IoStats stats() const = 0;
 

@@ -68,10 +68,12 @@ Result<void> reopen_if_due(Link& link, ReconnectBackoff& backoff, IoStatsRecorde
   if (link.is_open()) return {};
   if (!backoff.enabled()) return make_error(Errc::not_connected, name + ": not connected");
   if (!backoff.due()) {
-    char wait[32];
-    std::snprintf(wait, sizeof wait, "%.2f", backoff.wait_s());
+    // The back-off, not the time left: the message changes only with an attempt, so a caller
+    // that logs each new message logs once per attempt rather than once per call.
+    char delay[32];
+    std::snprintf(delay, sizeof delay, "%.2f", backoff.delay_s());
     return make_error(Errc::not_connected,
-                      name + ": not connected (next reconnect attempt in " + wait + " s)");
+                      name + ": not connected (reconnect attempts every " + delay + " s)");
   }
   if (auto r = open(); !r) {
     link.close();

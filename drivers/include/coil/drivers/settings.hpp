@@ -109,6 +109,7 @@ struct LineMagnetometerSettings {
   std::string terminator = "\n";
   std::string query;             ///< empty: the instrument streams by itself
   std::string identify = "*IDN?";  ///< SCPI mode only
+  double rate_hz = 10.0;           ///< query mode: queries per second, on a steady schedule
   std::optional<double> range_nT;  ///< |EU| beyond this on any axis → quality overload
   double reconnect_min_s = 0.5;
   double reconnect_max_s = 20.0;
@@ -139,10 +140,14 @@ using MagnetometerSettings = std::variant<SimulatedMagnetometerSettings, LineMag
 
 /// One `current_sources[]` entry: `axes[c]` is the coil axis (0..2) that channel c drives.
 struct CurrentSourceConfig {
+  static constexpr int kDefaultFaultBudget = 3;
   std::string name;
   CurrentSourceDriver driver = CurrentSourceDriver::simulated;
   std::vector<int> axes;
   CurrentSourceSettings settings;
+  /// Transactions that may fail in a row (each with the driver's own retries) before the
+  /// failure is a fault.
+  int fault_budget = kDefaultFaultBudget;
 };
 
 struct MagnetometerConfig {

@@ -42,6 +42,9 @@ class Dispatcher {
   void add(std::string method, SyncHandler handler);
   /// Registers an asynchronous method; replaces an existing one of that name.
   void add_async(std::string method, AsyncHandler handler);
+  /// Runs `hook` before the handler of every request for a registered method (e.g. to note
+  /// that the session is alive); it may throw RpcError to refuse the request.
+  void before_each(std::function<void(SessionContext&, const Request&)> hook) { before_ = std::move(hook); }
 
   bool has(std::string_view method) const;
   /// Registered method names, sorted (for introspection).
@@ -52,6 +55,7 @@ class Dispatcher {
 
  private:
   std::map<std::string, AsyncHandler, std::less<>> handlers_;
+  std::function<void(SessionContext&, const Request&)> before_;
 };
 
 }  // namespace coil::protocol

@@ -129,6 +129,9 @@ class SimulatedFacility {
   /// (any disconnected, the longest stall, the first non-zero exception), per-channel faults
   /// (readback_frozen, status_bits) or-ed. Axes outside 0..2 are ignored.
   InjectedFaults device_faults(std::span<const int> axes) const;
+  /// Whether the transaction of a device driving `axes` loses its reply: true while one of
+  /// them has `lost_replies` left, which this takes one from.
+  bool take_lost_reply(std::span<const int> axes);
   /// std::out_of_range if `name` is unknown.
   void set_magnetometer_faults(const std::string& name, const InjectedFaults& faults);
   InjectedFaults magnetometer_faults(const std::string& name) const;

@@ -29,6 +29,7 @@ struct InjectedFaults {
   bool readback_frozen = false;     ///< set-points are acknowledged but the output does not follow
   bool overload = false;            ///< (magnetometers) every sample reports overload
   std::uint32_t status_bits = 0;    ///< (sources) latched device status bits
+  int lost_replies = 0;             ///< (sources) the next N transactions get no reply
 };
 
 /// One simulated magnetometer (`simulation.magnetometers.NAME`).
