@@ -10,13 +10,31 @@ if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
 endif()
 
 option(COIL_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(COIL_FUZZ "Build the libFuzzer harnesses of tests/fuzz (clang; implies COIL_SANITIZE)" OFF)
 option(COIL_BUILD_TESTS "Build the test suite" ON)
 option(COIL_BUILD_BENCHMARKS "Build the benchmarks" ON)
+# Unity builds: each target compiles its sources in batches of up to 8 as one translation unit,
+# so the headers every source shares (Asio, nlohmann/json, CLI11, spdlog, Eigen, GoogleTest) are
+# parsed and their inline code generated once per batch instead of once per source. Sources must
+# then not define the same internal name twice (a shared helper belongs in a header). OFF gives
+# the one-source-per-unit build, for quick rebuilds of a single edited file.
+option(COIL_UNITY_BUILD "Compile each target's sources in batches (CMake unity build)" ON)
+set(CMAKE_UNITY_BUILD ${COIL_UNITY_BUILD})
 
 add_compile_options(-Wall -Wextra -Wpedantic)
-if(COIL_SANITIZE)
+if(COIL_SANITIZE OR COIL_FUZZ)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
+endif()
+if(COIL_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "COIL_FUZZ needs clang (libFuzzer): configure with the fuzz preset")
+  endif()
+  # Coverage feedback for libFuzzer in every library the harnesses reach; only they link its main.
+  # clang 14's UBSan "function" check emits prologue data that coroutine frames split across
+  # sections cannot carry ("Cannot represent a difference across sections"); it only checks calls
+  # through mistyped function pointers, which the other checks and the type system cover here.
+  add_compile_options(-fsanitize=fuzzer-no-link -fno-sanitize=function)
 endif()
 
 include(GNUInstallDirs)
@@ -93,4 +111,7 @@ add_subdirectory(systemd)
 if(COIL_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
+endif()
+if(COIL_FUZZ)
+  add_subdirectory(tests/fuzz)
 endif()

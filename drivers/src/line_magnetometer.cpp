@@ -75,16 +75,26 @@ ParsedLine parse_magnetometer_line(std::string_view line, const LineMagnetometer
     return invalid("expected " + std::to_string(want) + " fields, got " +
                    std::to_string(fields.size()));
   }
+  // A `count` below a mapped column is refused by the constructor and the config; checked here
+  // too, so that this function reads within the line for any settings (fuzz_line_magnetometer).
+  auto column = [&](int c) -> std::optional<std::string_view> {
+    if (c < 0 || static_cast<std::size_t>(c) >= fields.size()) return std::nullopt;
+    return fields[static_cast<std::size_t>(c)];
+  };
   ParsedLine p;
   for (std::size_t axis = 0; axis < 3; ++axis) {
     double v = 0.0;
-    const auto field = fields[static_cast<std::size_t>(s.columns.xyz[axis])];
+    const auto mapped = column(s.columns.xyz[axis]);
+    if (!mapped) return invalid("column " + std::to_string(s.columns.xyz[axis]) + " is beyond the line's fields");
+    const std::string_view field = *mapped;
     if (!parse_field(field, v)) return invalid("field \"" + std::string(field) + "\" is not a number");
     p.eu[axis] = v * s.columns.scale[axis];
   }
   if (s.columns.temperature) {
     double t = 0.0;
-    const auto field = fields[static_cast<std::size_t>(*s.columns.temperature)];
+    const auto mapped = column(*s.columns.temperature);
+    if (!mapped) return invalid("column " + std::to_string(*s.columns.temperature) + " is beyond the line's fields");
+    const std::string_view field = *mapped;
     if (!parse_field(field, t)) return invalid("temperature \"" + std::string(field) + "\" is not a number");
     p.temperature_C = t * s.columns.temperature_scale;
   }

@@ -69,6 +69,20 @@ TEST(MagnetometerLineParser, ExplicitColumnCountAndRange) {
   EXPECT_EQ(over.eu[1], -100001.0);  // an overload keeps the (saturated) numbers
 }
 
+TEST(MagnetometerLineParser, AColumnBeyondTheCountIsInvalidNotARead) {
+  // fuzz_line_magnetometer found this reading past the fields: the constructor refuses such
+  // settings, but the parser is public and must stay within the line for any settings.
+  auto s = settings(TcpEndpoint{});
+  s.columns.column_count = 2;
+  s.columns.xyz = {0, 1, 4};
+  const auto p = parse_magnetometer_line("1,2", s);
+  EXPECT_EQ(p.quality, SampleQuality::invalid);
+  EXPECT_EQ(p.problem, "column 4 is beyond the line's fields");
+  s.columns.xyz = {0, 1, 0};
+  s.columns.temperature = 3;
+  EXPECT_EQ(parse_magnetometer_line("1,2", s).problem, "column 3 is beyond the line's fields");
+}
+
 TEST(LineMagnetometer, TcpStreamCountsMalformedLines) {
   test::LineServer server([](const std::string&) { return std::nullopt; });
   LineMagnetometer mag("mag_tcp", settings(TcpEndpoint{"127.0.0.1", server.port()}));
