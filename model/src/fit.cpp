@@ -24,6 +24,13 @@ using Vec4 = Eigen::Vector4d;
 using Mat9 = Eigen::Matrix<double, 9, 9>;
 using Vec9 = Eigen::Matrix<double, 9, 1>;
 
+// The decompositions run on dynamic-size matrices: every fixed size instantiates its own copy of
+// Eigen's solver templates (4×4 and 9×9 eigen solvers, LU and LDLT took most of this file's
+// build time), and at these sizes a heap-allocated matrix costs nothing measurable.
+VectorXd symmetric_eigenvalues(const MatrixXd& m) {
+  return Eigen::SelfAdjointEigenSolver<MatrixXd>(m, Eigen::EigenvaluesOnly).eigenvalues();
+}
+
 constexpr double kArcsecPerRad = 648000.0 / 3.14159265358979323846;
 constexpr double kMadToSigma = 1.4826;
 
@@ -44,9 +51,7 @@ double direction_spread(const std::vector<Vec3>& unit) {
     const Vec4 row(1.0, u.x(), u.y(), u.z());
     gram.noalias() += row * row.transpose();
   }
-  const Eigen::SelfAdjointEigenSolver<Mat4> eig(gram / static_cast<double>(unit.size()),
-                                                Eigen::EigenvaluesOnly);
-  const Vec4 ev = eig.eigenvalues().cwiseMax(0.0);
+  const VectorXd ev = symmetric_eigenvalues(gram / static_cast<double>(unit.size())).cwiseMax(0.0);
   return std::sqrt(ev.minCoeff() / ev.maxCoeff());
 }
 
@@ -387,13 +392,13 @@ FitReport fit_scalar(std::span<const Vec3> outputs_EU, std::span<const double> m
     const Mat9 h_w = js.transpose() * w.w.asDiagonal() * js;
     const Vec9 g_w = js.transpose() * w.w.cwiseProduct(r);
     const Mat9 h = js.transpose() * js;
-    const Eigen::SelfAdjointEigenSolver<Mat9> eig(h / static_cast<double>(n), Eigen::EigenvaluesOnly);
-    if (!(eig.eigenvalues().minCoeff() > 1e-12 * eig.eigenvalues().maxCoeff())) {
+    const VectorXd ev = symmetric_eigenvalues(h / static_cast<double>(n));
+    if (!(ev.minCoeff() > 1e-12 * ev.maxCoeff())) {
       throw FitRefused("scalar fit: the normal matrix is singular; the points do not determine "
                        "all nine parameters");
     }
-    const Vec9 step = col_scale.cwiseProduct(h_w.ldlt().solve(g_w));
-    cov_unit = col_scale.asDiagonal() * h.inverse() * col_scale.asDiagonal();
+    const Vec9 step = col_scale.cwiseProduct(VectorXd(MatrixXd(h_w).ldlt().solve(VectorXd(g_w))));
+    cov_unit = col_scale.asDiagonal() * MatrixXd(MatrixXd(h).inverse()) * col_scale.asDiagonal();
     theta += step;
     ++iterations;
     const Vec9 sigma = (w.variance_factor * cov_unit.diagonal()).cwiseSqrt();

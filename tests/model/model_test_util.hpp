@@ -5,16 +5,25 @@
 
 #include <Eigen/Geometry>
 #include <cmath>
+#include <limits>
 #include <numbers>
 #include <random>
 #include <sstream>
 
+#include "coil/model/triad.hpp"
 #include "coil/model/types.hpp"
 
 namespace coil::model::testing {
 
 inline constexpr double kArcsecPerRad = 648000.0 / std::numbers::pi;
 inline constexpr double kDeg = std::numbers::pi / 180.0;
+inline constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+inline constexpr double kInf = std::numeric_limits<double>::infinity();
+
+/// The sensor of the paper's Table 1 (eq. 2): scale factors, skew (rad) and offsets (nT).
+inline const Vec3 kTable1P(0.99865057, 1.00278896, 1.00441988);
+inline constexpr SkewAngles kTable1Skew{-0.00145114, 0.00047535, 0.00041433};
+inline const Vec3 kTable1Offset(-14.858, 1.287, -31.138);
 
 /// A uniformly random rotation (from a random unit quaternion).
 inline Mat3 random_rotation(std::mt19937_64& rng) {

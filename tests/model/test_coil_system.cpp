@@ -15,8 +15,8 @@ using ::testing::HasSubstr;
 using testing::kDeg;
 using testing::vec_near;
 
-constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-constexpr double kInf = std::numeric_limits<double>::infinity();
+using testing::kInf;
+using testing::kNaN;
 
 // c1 = x, c2 = (0.6, 0.8, 0) (≈36.87° skew towards c1), c3 = z; axis 3 wired backwards.
 CoilSystem hand_worked_system() {

@@ -25,9 +25,9 @@ constexpr double kScalePpm = 0.3;
 constexpr double kOffsetNt = 0.012;
 constexpr double kAngleArcsec = 0.1;
 
-const Vec3 kTable1P(0.99865057, 1.00278896, 1.00441988);
-constexpr SkewAngles kTable1Skew{-0.00145114, 0.00047535, 0.00041433};
-const Vec3 kTable1Offset(-14.858, 1.287, -31.138);
+using testing::kTable1Offset;
+using testing::kTable1P;
+using testing::kTable1Skew;
 
 // Large skew: degrees, 5 % scales, 1000 nT offsets.
 const Vec3 kLargeP(0.95, 1.05, 1.02);

@@ -15,9 +15,9 @@ namespace {
 
 using testing::kArcsecPerRad;
 
-constexpr SkewAngles kTable1{-0.00145114, 0.00047535, 0.00041433};
-const Vec3 kTable1P(0.99865057, 1.00278896, 1.00441988);
-const Vec3 kTable1Offset(-14.858, 1.287, -31.138);
+using testing::kTable1Offset;
+using testing::kTable1P;
+constexpr SkewAngles kTable1 = testing::kTable1Skew;
 
 TEST(PaperTable1Test, Gamma2AndXi3FollowFromTheSkewTerms) {
   const Triad t = Triad::from_skew(kTable1);

@@ -16,8 +16,8 @@ using ::testing::HasSubstr;
 using testing::kDeg;
 using testing::mat_near;
 
-constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-constexpr double kInf = std::numeric_limits<double>::infinity();
+using testing::kInf;
+using testing::kNaN;
 
 // The closed form of U from γ, ξ (MATH.md §2, eq. 8), written out independently.
 Mat3 u_closed_form(double g1, double g2, double x1, double x2, double x3) {
