@@ -238,8 +238,20 @@ void read_coil(const Node& node, CoilConfig& coil) {
 void read_control(const Node& node, ControlConfig& control) {
   Object obj(node);
   read(obj, "tick_s", control.tick_s, NumberRule::between(0.001, 1.0));
-  read(obj, "readback_tolerance_A", control.readback_tolerance_A, NumberRule::positive_up_to(10));
+  read(obj, "readback_tolerance_nT", control.readback_tolerance_nT, NumberRule::positive_up_to(10000));
+  if (auto n = obj.get("readback_tolerance_A")) {
+    if (obj.has("readback_tolerance_nT")) {
+      n->fail("is not allowed together with readback_tolerance_nT", "one of the two tolerances");
+    } else if (auto v = n->number(NumberRule::positive_up_to(10))) {
+      control.readback_tolerance_A = *v;
+    }
+  }
+  read(obj, "settle_time_s", control.settle_time_s, NumberRule::between(0.0, 60.0));
   read(obj, "readback_timeout_s", control.readback_timeout_s, NumberRule::positive_up_to(3600));
+  if (auto n = obj.get("settle_time_s"); n && control.settle_time_s >= control.readback_timeout_s) {
+    n->fail("is not below readback_timeout_s " + show(control.readback_timeout_s),
+            "< readback_timeout_s (a write must be able to settle before it is a fault)");
+  }
   obj.finish();
 }
 

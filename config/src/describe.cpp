@@ -154,8 +154,13 @@ json describe(const FacilityConfig& config) {
   coil["limits"] = describe_limits(config.coil.limits);
   out["coil"] = coil;
 
+  const model::Vec3 tolerance_A = config.control.tolerance_A(config.coil.scale_nT_per_A);
   out["control"] = {{"tick_s", config.control.tick_s},
-                    {"readback_tolerance_A", config.control.readback_tolerance_A},
+                    {"readback_tolerance_nT", config.control.readback_tolerance_A
+                                                  ? json(nullptr)
+                                                  : json(config.control.readback_tolerance_nT)},
+                    {"readback_tolerance_A", {tolerance_A[0], tolerance_A[1], tolerance_A[2]}},
+                    {"settle_time_s", config.control.settle_time_s},
                     {"readback_timeout_s", config.control.readback_timeout_s}};
 
   json sources = json::array();

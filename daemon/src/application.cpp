@@ -39,8 +39,8 @@ Policy to_policy(config::SafePolicy p) {
 
 ControllerSettings controller_settings(const config::FacilityConfig& c) {
   ControllerSettings s{c.coil.system(), {}, c.coil.limits.field_nT, {}, {}, c.control.tick_s,
-                       c.control.readback_tolerance_A, c.control.readback_timeout_s,
-                       to_policy(c.policy.on_fault)};
+                       c.control.tolerance_A(c.coil.scale_nT_per_A), c.control.readback_timeout_s,
+                       to_policy(c.policy.on_fault), c.control.settle_time_s};
   for (int a = 0; a < 3; ++a) {
     const auto& l = c.coil.limits;
     s.limits[a] = AxisLimits{l.current_A[a], l.slew_A_per_s[a],

@@ -202,7 +202,7 @@ void Controller::update_state() {
   else if (!faults_.empty()) next = State::fault;
   else if (sweeping_) next = State::sweeping;
   else if (ramp_ || !settled_) next = State::ramping;
-  else if (commanded_A_.cwiseAbs().maxCoeff() > settings_.readback_tolerance_A) next = State::holding;
+  else if ((commanded_A_.cwiseAbs().array() > settings_.readback_tolerance_A.array()).any()) next = State::holding;
   else next = State::idle;
   if (next == state_) return;
   state_ = next;
@@ -395,6 +395,7 @@ void Controller::ramp_done() {
   tick_timer_.cancel();
   ramp_end_ = clock_.now();
   verifying_ = true;
+  within_tolerance_since_.reset();
   set_poll(true);
   // A device with nothing left to do reads back at once, so settling waits for no poll.
   for (std::size_t i = 0; i < workers_.size(); ++i) {
@@ -430,7 +431,7 @@ void Controller::ramp_done() {
 std::optional<std::string> Controller::readback_mismatch(int axis) const {
   const auto& ref = settings_.channels[axis];
   const auto& ch = snaps_[ref.worker].channels[ref.channel];
-  const double tol = settings_.readback_tolerance_A;
+  const double tol = settings_.readback_tolerance_A[axis];
   const bool output_off = ch.output_on && !*ch.output_on;
   const double want_device = to_device(axis, commanded_A_[axis]);
   const double want_coil = output_off ? 0.0 : commanded_A_[axis];
@@ -450,8 +451,16 @@ void Controller::verify() {
     if (!worker_faulted(i) && (snaps_[i].done < sent_[i] || !snaps_[i].connected)) return;
   }
   for (int a = 0; a < 3; ++a) {
-    if (!axis_faulted(a) && readback_mismatch(a)) return;
+    if (!axis_faulted(a) && readback_mismatch(a)) {
+      within_tolerance_since_.reset();
+      return;
+    }
   }
+  // Stable for settle_time_s: read-backs come every tick while a write settles, so the first
+  // one after the window settles it.
+  const auto now = clock_.now();
+  if (!within_tolerance_since_) within_tolerance_since_ = now;
+  if (now - *within_tolerance_since_ < drivers::seconds(settings_.settle_time_s)) return;
   settle();
 }
 

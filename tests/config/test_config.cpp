@@ -113,7 +113,8 @@ const BadCase kBadCases[] = {
      "z 20.1 V); allowed: >= 20.1"},
     {"bad_control_tick", "/control/tick_s", "0 is out of range; allowed: 0.001..1"},
     {"bad_control_unknown_key", "/control/tick",
-     "unknown key; allowed: tick_s, readback_tolerance_A, readback_timeout_s"},
+     "unknown key; allowed: tick_s, readback_tolerance_nT, readback_tolerance_A, settle_time_s, "
+     "readback_timeout_s"},
     {"bad_policy_on_fault", "/policy/on_fault", "\"off\" unknown; allowed: hold, ramp_to_zero"},
     {"bad_policy_on_start", "/policy/on_start", "\"hold\" unknown; allowed: adopt, ramp_to_zero"},
     {"bad_sources_missing", "/current_sources", "missing; required"},
@@ -359,7 +360,9 @@ TEST(Defaults, MinimalConfigGetsTheDocumentedDefaults) {
   EXPECT_EQ(c.api.max_line_bytes, 65536u);
   EXPECT_EQ(c.data_dir, "coild-data");
   EXPECT_DOUBLE_EQ(c.control.tick_s, 0.02);
-  EXPECT_DOUBLE_EQ(c.control.readback_tolerance_A, 1e-3);
+  EXPECT_DOUBLE_EQ(c.control.readback_tolerance_nT, 1.0);
+  EXPECT_FALSE(c.control.readback_tolerance_A);
+  EXPECT_DOUBLE_EQ(c.control.settle_time_s, 0.0);
   EXPECT_DOUBLE_EQ(c.control.readback_timeout_s, 2.0);
   EXPECT_EQ(c.policy.on_start, StartPolicy::adopt);
   EXPECT_EQ(c.policy.on_stop, SafePolicy::hold);
@@ -509,8 +512,27 @@ TEST(Control, ValuesAreRead) {
   doc["control"] = {{"tick_s", 0.05}, {"readback_tolerance_A", 0.002}, {"readback_timeout_s", 5}};
   const auto c = parse_json(doc);
   EXPECT_DOUBLE_EQ(c.control.tick_s, 0.05);
-  EXPECT_DOUBLE_EQ(c.control.readback_tolerance_A, 0.002);
+  EXPECT_DOUBLE_EQ(*c.control.readback_tolerance_A, 0.002);
   EXPECT_DOUBLE_EQ(c.control.readback_timeout_s, 5);
+}
+
+TEST(Control, ToleranceInNanoteslaOrAmperesAndASettleTimeBelowTheTimeout) {
+  json doc = minimal();
+  doc["control"] = {{"readback_tolerance_nT", 0.5}, {"settle_time_s", 0.2}};
+  auto c = parse_json(doc);
+  EXPECT_DOUBLE_EQ(c.control.readback_tolerance_nT, 0.5);
+  EXPECT_DOUBLE_EQ(c.control.settle_time_s, 0.2);
+
+  doc["control"] = {{"readback_tolerance_nT", 0.5}, {"readback_tolerance_A", 0.001}};
+  auto issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/control/readback_tolerance_A");
+  EXPECT_THAT(issues[0].message, HasSubstr("not allowed together with readback_tolerance_nT"));
+
+  doc["control"] = {{"settle_time_s", 3.0}, {"readback_timeout_s", 2.0}};
+  issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/control/settle_time_s");
 }
 
 TEST(Policy, ValuesAreRead) {

@@ -76,7 +76,8 @@ class ControllerRig : protected VirtualTime {
                                                         a, io_.get_executor(), *clock_, kPoll));
       workers.push_back(workers_.back().get());
     }
-    ControllerSettings s{*coil_, {}, Vec3::Constant(200000), {}, {}, 0.005, 1e-6, 0.5, on_fault};
+    ControllerSettings s{*coil_, {}, Vec3::Constant(200000), {}, {}, 0.005, Vec3::Constant(1e-6), 0.5, on_fault,
+                         settle_time_s_};
     for (int a = 0; a < 3; ++a) {
       s.limits[a] = AxisLimits{10.0, slew, compliance_V, 0.5, 2.0};
       s.channels[a] = ChannelRef{static_cast<std::size_t>(a), 0};
@@ -87,6 +88,8 @@ class ControllerRig : protected VirtualTime {
     run();
     ASSERT_TRUE(started && started->ok() && started->value());
   }
+
+  double settle_time_s_ = 0.0;  ///< set before build()
 
   /// Adds to the simulation before the facility is built (magnetometers, noise).
   virtual void configure(drivers::sim::SimulationSettings&) {}

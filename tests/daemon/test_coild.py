@@ -74,10 +74,11 @@ class BuiltinSimTest(unittest.TestCase):
             self.assertAlmostEqual(r["field_nT"][i], target[i], delta=1e-6)
         got = self.c.call("field.get")
         self.assertTrue(got["settled"])
-        # Read-back currents through eq. 8: settled means each within 1 mA, i.e. 10 nT per axis
-        # at 10 000 nT/A (the coil is nearly orthogonal, so the axes barely mix).
+        # Read-back currents through eq. 8: settled means each axis within the field its
+        # control.readback_tolerance_nT (1 nT in sim.json) makes; the coil is nearly orthogonal,
+        # so the axes barely mix. (With the old 1 mA tolerance this was up to 9.7 nT off.)
         for i in range(3):
-            self.assertAlmostEqual(got["field_nT"][i], target[i], delta=10.5)
+            self.assertAlmostEqual(got["field_nT"][i], target[i], delta=1.05)
         status = self.c.call("facility.status")
         self.assertIn(status["state"], ("holding", "idle"))
         self.assertEqual(status["target_nT"], target)

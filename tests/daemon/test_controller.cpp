@@ -49,6 +49,19 @@ TEST_F(ControllerTest, StepWithinLimitsGoesOutAtOnceAndSettlesWithoutAnyTimePass
   EXPECT_EQ(s.state, State::holding);
 }
 
+TEST_F(ControllerTest, SettleTimeHoldsTheWaitUntilTheReadBackHasStayedWithinTolerance) {
+  settle_time_s_ = 0.05;
+  preset_ = Vec3(1.0, 0.0, 0.0);
+  build(Policy::hold, 20.0);
+  const auto t0 = clock_->now();
+  SetResult r = controller_->set_currents(Vec3(1.01, 0.0, 0.0)).value();
+  ASSERT_TRUE(wait_settled(r.generation).ok());
+  // Within tolerance at once (no ramp, no lag), then stable for 50 ms, seen on the next poll.
+  const double waited_s = std::chrono::duration<double>(clock_->now() - t0).count();
+  EXPECT_GE(waited_s, 0.05);
+  EXPECT_LE(waited_s, 0.05 + 2 * std::chrono::duration<double>(kPoll).count());
+}
+
 TEST_F(ControllerTest, RampIsStraightInFieldSpaceAndSlewLimited) {
   build(Policy::hold, 20.0);
   Vec3 target(-40000, 30000, 50000);

@@ -65,8 +65,20 @@ struct CoilConfig {
 struct ControlConfig {
   /// Control-loop period (ramp steps, readback polls), s, 0.001..1.
   double tick_s = 0.02;
-  /// |readback − commanded| within which a channel counts as settled, A, > 0.
-  double readback_tolerance_A = 1e-3;
+  /// |readback − commanded| within which an axis counts as settled, as the field it makes, nT
+  /// (converted per axis through the coil scale), > 0. Unless `readback_tolerance_A` is given.
+  double readback_tolerance_nT = 1.0;
+  /// The same in amperes, for devices whose resolution is coarser than any field tolerance.
+  std::optional<double> readback_tolerance_A;
+  /// How long the read-back must stay within tolerance before a write counts as settled, s.
+  double settle_time_s = 0.0;
+
+  /// The tolerance per axis in amperes: readback_tolerance_A, else the current that makes
+  /// readback_tolerance_nT on each axis.
+  model::Vec3 tolerance_A(const model::Vec3& scale_nT_per_A) const {
+    if (readback_tolerance_A) return model::Vec3::Constant(*readback_tolerance_A);
+    return readback_tolerance_nT * scale_nT_per_A.cwiseAbs().cwiseInverse();
+  }
   /// Time a channel may take to settle after a write before it is a readback fault, s, > 0.
   double readback_timeout_s = 2.0;
 };

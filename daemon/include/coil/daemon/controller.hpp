@@ -69,9 +69,12 @@ struct ControllerSettings {
   std::array<model::SourceCalibration, 3> calibration;
   std::array<ChannelRef, 3> channels;
   double tick_s = 0.02;  ///< ramp step period
-  double readback_tolerance_A = 1e-3;
+  /// Per axis: |readback − commanded| within which the axis counts as settled, A.
+  Vec3 readback_tolerance_A = Vec3::Constant(1e-4);
   double readback_timeout_s = 2.0;
   Policy on_fault = Policy::hold;
+  /// How long every axis must stay within tolerance before a write counts as settled.
+  double settle_time_s = 0.0;
 };
 
 /// A latched fault; it stays in the list until fault.clear succeeds.
@@ -266,6 +269,8 @@ class Controller {
   drivers::Timer slow_poll_timer_;
   bool fast_poll_ = true;  ///< workers start at tick_s
   bool verifying_ = false;  ///< the ramp has ended; waiting for the read-back
+  /// Since when every axis has read back within tolerance (for settle_time_s).
+  std::optional<drivers::Clock::time_point> within_tolerance_since_;
   drivers::Clock::time_point ramp_end_{};
   bool switch_off_after_ramp_ = false;
   std::optional<Pending<void>> stopped_;
