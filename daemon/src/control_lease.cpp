@@ -57,8 +57,11 @@ Outcome<ControlLease::Holder> ControlLease::acquire(const Session& session, std:
     spdlog::warn("audit: control taken by force from {} by {} ({})", describe(*holder_), owner_of(session),
                  session.peer);
   }
-  const bool named = owners_.contains(session.id);
-  take(session, lease_s.value_or(named ? kDefaultLease_s : 0.0));
+  // The holder's owner acquiring again keeps its lease unless it asks for another one.
+  const double default_lease = holds(session) ? holder_->lease_s
+                               : owners_.contains(session.id) ? kDefaultLease_s
+                                                              : 0.0;
+  take(session, lease_s.value_or(default_lease));
   return *holder_;
 }
 

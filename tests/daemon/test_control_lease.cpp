@@ -58,6 +58,9 @@ TEST_F(ControlLeaseTest, LeaseRunsOutWithoutRequestsAndEveryRequestRenewsIt) {
   EXPECT_EQ(lease_.holder()->expires, t0 + 19s);
   advance(9s);
   ASSERT_TRUE(lease_.renew(alice1_).ok());
+  // Acquiring again without a lease (each coilctl write does) keeps the 10 s.
+  ASSERT_TRUE(lease_.acquire(alice1_, "alice@lab", std::nullopt, false).ok());
+  EXPECT_DOUBLE_EQ(lease_.holder()->lease_s, 10.0);
   lease_.closed(alice1_.id);  // a lease does not depend on connections
   advance(9999ms);
   EXPECT_TRUE(lease_.holder());

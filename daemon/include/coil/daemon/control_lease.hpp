@@ -56,8 +56,9 @@ class ControlLease {
   void on_change(std::function<void()> listener) { on_change_ = std::move(listener); }
 
   /// control.acquire: `owner` names the connection's owner from now on (none: keep the name it
-  /// gave before, or its own); `lease_s` in [0, kMaxLease_s]. Reason::locked when another
-  /// owner holds control and `force` is false; with `force` the take is logged as an audit line.
+  /// gave before, or its own); `lease_s` in [0, kMaxLease_s] (none: the holder's owner keeps
+  /// its lease, others get the default). Reason::locked when another owner holds control and
+  /// `force` is false; with `force` the take is logged as an audit line.
   Outcome<Holder> acquire(const Session& session, std::optional<std::string> owner,
                           std::optional<double> lease_s, bool force);
   /// control.release: Reason::invalid_state unless the connection's owner holds control.
