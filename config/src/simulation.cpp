@@ -32,6 +32,34 @@ void read_faults(const Node& node, InjectedFaults& faults) {
   obj.finish();
 }
 
+void read_disturbance(const Node& node, drivers::sim::BackgroundDisturbance& d) {
+  using Kind = drivers::sim::BackgroundDisturbance::Kind;
+  Object obj(node, "an object { kind: \"sine\", amplitude_nT, period_s } or "
+                   "{ kind: \"step\", at_s, delta_nT }");
+  if (!obj.valid()) return;
+  auto kind_node = obj.require("kind", "sine, step");
+  const auto kind = kind_node ? choose(*kind_node, {std::pair{std::string_view("sine"), Kind::sine},
+                                                    std::pair{std::string_view("step"), Kind::step}})
+                              : std::nullopt;
+  if (!kind) {
+    obj.accept_rest();
+    return;
+  }
+  d.kind = *kind;
+  if (d.kind == Kind::sine) {
+    if (auto v = require_vec3(obj, "amplitude_nT", NumberRule::finite())) d.amplitude_nT = *v;
+    if (auto n = obj.require("period_s", "> 0, s")) {
+      if (auto v = n->number(NumberRule::positive())) d.period_s = *v;
+    }
+  } else {
+    if (auto v = require_vec3(obj, "delta_nT", NumberRule::finite())) d.delta_nT = *v;
+    if (auto n = obj.require("at_s", ">= 0, s after the start")) {
+      if (auto v = n->number(NumberRule::non_negative())) d.at_s = *v;
+    }
+  }
+  obj.finish();
+}
+
 void read_sim_magnetometer(const Node& node, SimMagnetometerSettings& sensor) {
   Object obj(node, "an object { model, p, gamma1, xi1, xi2, unit, offsets_nT, … }");
   if (!obj.valid()) return;
@@ -129,6 +157,11 @@ void read_simulation(const Node& node, const CoilConfig& coil,
   read(obj, "background_drift_nT_per_s", simulation.background_drift_nT_per_s,
        NumberRule::finite());
   read(obj, "background_noise_nT", simulation.background_noise_nT, NumberRule::non_negative());
+  if (auto n = obj.get("background_disturbances")) {
+    if (auto list = n->elements(std::nullopt, "an array of { kind: \"sine\"|\"step\", … }")) {
+      for (const auto& element : *list) read_disturbance(element, simulation.background_disturbances.emplace_back());
+    }
+  }
   read(obj, "coil_time_constant_s", simulation.coil_time_constant_s, NumberRule::between(0, 3600));
   if (auto n = obj.get("sources")) {
     Object sources(*n,

@@ -783,6 +783,31 @@ TEST(Magnetometers, SimulatedModelDefaultsToItsName) {
 
 // ---- simulation -------------------------------------------------------------------------------
 
+TEST(Simulation, BackgroundDisturbancesAreReadAndChecked) {
+  json doc = minimal();
+  doc["simulation"]["background_disturbances"] = json::array(
+      {{{"kind", "sine"}, {"amplitude_nT", {20, 0, -5}}, {"period_s", 20}},
+       {{"kind", "step"}, {"at_s", 5}, {"delta_nT", {0, 100, 0}}}});
+  const auto c = parse_json(doc);
+  const auto& d = c.simulation->background_disturbances;
+  ASSERT_EQ(d.size(), 2u);
+  EXPECT_EQ(d[0].kind, drivers::sim::BackgroundDisturbance::Kind::sine);
+  EXPECT_DOUBLE_EQ(d[0].amplitude_nT[2], -5.0);
+  EXPECT_DOUBLE_EQ(d[0].period_s, 20.0);
+  EXPECT_EQ(d[1].kind, drivers::sim::BackgroundDisturbance::Kind::step);
+  EXPECT_DOUBLE_EQ(d[1].at_s, 5.0);
+  EXPECT_DOUBLE_EQ(d[1].delta_nT[1], 100.0);
+
+  doc["simulation"]["background_disturbances"] = json::array(
+      {{{"kind", "ramp"}}, {{"kind", "sine"}, {"amplitude_nT", {1, 2, 3}}, {"period_s", 0}},
+       {{"kind", "step"}, {"delta_nT", {1, 2, 3}}, {"period_s", 1}}});
+  EXPECT_THAT(paths(problems(doc)),
+              ::testing::ElementsAre("/simulation/background_disturbances/0/kind",
+                                     "/simulation/background_disturbances/1/period_s",
+                                     "/simulation/background_disturbances/2/at_s",
+                                     "/simulation/background_disturbances/2/period_s"));
+}
+
 TEST(Simulation, TruthDefaultsToTheCalibratedCoil) {
   json doc = minimal();
   doc["coil"]["background_nT"] = {1, 2, 3};

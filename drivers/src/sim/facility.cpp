@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <numbers>
 #include <stdexcept>
 #include <utility>
 
@@ -98,6 +99,11 @@ SimulatedFacility::SimulatedFacility(SimulationSettings settings, model::CoilSys
           "sources.resolution_A must be ≥ 0");
   require(std::isfinite(src.noise_A) && src.noise_A >= 0.0, "sources.noise_A must be ≥ 0");
   require(settings_.background_noise_nT >= 0.0, "background_noise_nT must be ≥ 0");
+  for (const auto& d : settings_.background_disturbances) {
+    require(d.amplitude_nT.allFinite() && d.delta_nT.allFinite() && std::isfinite(d.at_s) &&
+                std::isfinite(d.period_s) && d.period_s > 0.0,
+            "background_disturbances: finite values and a period > 0");
+  }
   require(settings_.background_nT.allFinite() && settings_.background_drift_nT_per_s.allFinite(),
           "background_nT and background_drift_nT_per_s must be finite");
 
@@ -209,14 +215,30 @@ model::Vec3 SimulatedFacility::delivered_currents() const {
           delivered_locked(*axes_[2], t)};
 }
 
+Vec3 disturbance_at(const std::vector<BackgroundDisturbance>& disturbances, double t_s) {
+  Vec3 sum = Vec3::Zero();
+  for (const auto& d : disturbances) {
+    switch (d.kind) {
+      case BackgroundDisturbance::Kind::sine:
+        sum += d.amplitude_nT * std::sin(2.0 * std::numbers::pi * t_s / d.period_s);
+        break;
+      case BackgroundDisturbance::Kind::step:
+        if (t_s >= d.at_s) sum += d.delta_nT;
+        break;
+    }
+  }
+  return sum;
+}
+
 model::Vec3 SimulatedFacility::field_locked(Clock::time_point t, std::mt19937_64* rng) const {
   model::Vec3 currents;
   for (int i = 0; i < 3; ++i) {
     currents[i] = delivered_locked(*axes_[static_cast<std::size_t>(i)], t);
     if (rng) currents[i] += gaussian(*rng, settings_.sources.noise_A);
   }
-  model::Vec3 b = truth_.field_from(currents) +
-                  settings_.background_drift_nT_per_s * seconds_between(start_, t);
+  const double t_s = seconds_between(start_, t);
+  model::Vec3 b = truth_.field_from(currents) + settings_.background_drift_nT_per_s * t_s +
+                  disturbance_at(settings_.background_disturbances, t_s);
   if (rng) {
     for (int i = 0; i < 3; ++i) b[i] += gaussian(*rng, settings_.background_noise_nT);
   }

@@ -61,6 +61,34 @@ TEST(SimFacility, BackgroundDriftsLinearlyInClockTime) {
                   1e-9);
 }
 
+TEST(SimFacility, DisturbancesAddASineAndASteppedBackground) {
+  SimulationSettings s = skewed_settings();
+  s.background_drift_nT_per_s = Vec3(1.0, 0.0, 0.0);
+  BackgroundDisturbance sine;
+  sine.amplitude_nT = Vec3(20.0, 0.0, -5.0);
+  sine.period_s = 20.0;
+  BackgroundDisturbance step;
+  step.kind = BackgroundDisturbance::Kind::step;
+  step.at_s = 7.0;
+  step.delta_nT = Vec3(0.0, 100.0, 0.0);
+  s.background_disturbances = {sine, step};
+  auto clock = std::make_shared<ManualClock>();
+  auto f = make_facility(s, clock);
+  const double pi = 3.14159265358979323846;
+  // Independently: B(t) = background + drift·t + A·sin(2πt/T) + (t ≥ 7 s ? Δ : 0).
+  auto expected = [&](double t) {
+    return Vec3(s.background_nT + t * s.background_drift_nT_per_s + sine.amplitude_nT * std::sin(2 * pi * t / 20.0) +
+                (t >= 7.0 ? step.delta_nT : Vec3::Zero()));
+  };
+  double now_s = 0.0;
+  for (double t : {5.0, 6.999, 7.001, 12.5}) {
+    clock->advance(std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(t - now_s)));
+    now_s = t;
+    expect_vec_near(f->field_at_centre(), expected(t), 1e-6);
+  }
+  EXPECT_NEAR(disturbance_at(s.background_disturbances, 5.0)[0], 20.0, 1e-12);  // a quarter period
+}
+
 TEST(SimFacility, DeliveredCurrentFollowsTheFirstOrderTimeConstant) {
   SimulationSettings s = skewed_settings();
   s.coil_time_constant_s = 0.8;

@@ -6,6 +6,7 @@
 #include <map>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include <Eigen/Core>
 
@@ -70,12 +71,26 @@ struct SimCoilTruth {
   double gamma1 = 0.0, xi1 = 0.0, xi2 = 0.0;  ///< rad
 };
 
+/// A change of the background on top of its drift and noise: what a closed loop must reject.
+struct BackgroundDisturbance {
+  enum class Kind { sine, step };
+  Kind kind = Kind::sine;
+  Vec3 amplitude_nT = Vec3::Zero();  ///< sine: amplitude·sin(2π·t/period_s) per axis
+  double period_s = 1.0;             ///< sine, > 0
+  Vec3 delta_nT = Vec3::Zero();      ///< step: added from at_s on
+  double at_s = 0.0;                 ///< step: seconds after the facility started
+};
+
+/// The sum of the disturbances `t_s` seconds after the facility started.
+Vec3 disturbance_at(const std::vector<BackgroundDisturbance>& disturbances, double t_s);
+
 struct SimulationSettings {
   std::uint64_t seed = 1;
   std::optional<SimCoilTruth> coil;   ///< absent: the calibrated coil of the config
   Vec3 background_nT = Vec3::Zero();
   Vec3 background_drift_nT_per_s = Vec3::Zero();
   double background_noise_nT = 0.0;
+  std::vector<BackgroundDisturbance> background_disturbances;
   double coil_time_constant_s = 0.0;  ///< first-order L/R response of the coil current
   SimSourceSettings sources;
   std::array<InjectedFaults, 3> source_faults{};  ///< per coil axis
