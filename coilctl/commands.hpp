@@ -20,7 +20,7 @@ struct GlobalOptions {
 /// JSON. Errors in the given axes are thrown as std::invalid_argument from the callback.
 void add_convert_command(CLI::App& app);
 
-/// Registers the commands that talk to coild: status, field, zero, currents, read, watch, log,
+/// Registers the commands that talk to coild: status, field, zero, currents, loop, read, watch, log,
 /// faults, describe, raw, background, control. They throw ConnectError, TimeoutError or
 /// RpcFailure, which main maps to the exit codes.
 void add_remote_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);

@@ -394,6 +394,30 @@ void add_background(CLI::App& app, const Options& o) {
   });
 }
 
+void print_loop(const json& s) {
+  print_field(std::cout, "mode", s.value("mode", "?"));
+  print_field(std::cout, "state", s.value("state", "?") +
+                                      (s["reason"].is_string() ? " (" + s["reason"].get<std::string>() + ")" : ""));
+  print_field(std::cout, "settled", s.value("settled", false) ? "yes" : "no");
+  print_field(std::cout, "samples", s["samples"].dump());
+  print_vec3_header(std::cout);
+  print_vec3(std::cout, "error", s["error_nT"], "nT");
+  print_vec3(std::cout, "correction", s["correction_nT"], "nT");
+}
+
+void add_loop(CLI::App& app, const Options& o) {
+  auto* loop = app.add_subcommand("loop", "closed-loop field control on the reference magnetometer");
+  loop->require_subcommand(1);
+  for (const char* mode : {"open", "closed"}) {
+    loop->add_subcommand(mode, std::string("switch the loop ") + mode + " (bumpless)")->callback([o, mode] {
+      run(
+          o, [&](Client& c) { return c.call("loop.set", {{"mode", mode}}); },
+          [](const json& r) { std::cout << "loop " << r.value("mode", "?") << '\n'; }, Access::write);
+    });
+  }
+  add_simple(*loop, o, "status", "mode, state, error and correction of the loop", "loop.status", print_loop);
+}
+
 void print_holder(const json& r) {
   const json& h = r["holder"];
   std::cout << "control held by " << h.value("owner", "?") << " (session " << h["session"].dump()
@@ -451,6 +475,7 @@ void add_remote_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> opt
   add_raw(app, o);
   add_background(app, o);
   add_control(app, o);
+  add_loop(app, o);
 }
 
 }  // namespace coil::coilctl

@@ -14,6 +14,7 @@ add_library(coil_daemon
   src/controller.cpp
   src/datalog.cpp
   src/error.cpp
+  src/field_loop.cpp
   src/magnetometer_worker.cpp
   src/notify.cpp
   src/readings.cpp

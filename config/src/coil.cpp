@@ -248,6 +248,23 @@ void read_control(const Node& node, ControlConfig& control) {
   }
   read(obj, "settle_time_s", control.settle_time_s, NumberRule::between(0.0, 60.0));
   read(obj, "readback_timeout_s", control.readback_timeout_s, NumberRule::positive_up_to(3600));
+  if (auto n = obj.get("loop")) {
+    Object loop(*n, "an object { magnetometer, kp, ki, max_correction_nT, tolerance_nT, settle_time_s, "
+                    "stale_after_s }");
+    if (loop.valid()) {
+      LoopConfig& l = control.loop.emplace();
+      if (auto m = loop.require("magnetometer", "the name of a reference magnetometer with a calibration")) {
+        if (auto text = m->string()) l.magnetometer = *text;
+      }
+      read(loop, "kp", l.kp, NumberRule::between(0.0, 1.0));
+      read(loop, "ki", l.ki, NumberRule::between(0.0, 1000.0));
+      read(loop, "max_correction_nT", l.max_correction_nT, NumberRule::positive_up_to(1e6));
+      read(loop, "tolerance_nT", l.tolerance_nT, NumberRule::positive_up_to(1e4));
+      read(loop, "settle_time_s", l.settle_time_s, NumberRule::between(0.0, 60.0));
+      read(loop, "stale_after_s", l.stale_after_s, NumberRule::positive_up_to(60));
+      loop.finish();
+    }
+  }
   if (auto n = obj.get("settle_time_s"); n && control.settle_time_s >= control.readback_timeout_s) {
     n->fail("is not below readback_timeout_s " + show(control.readback_timeout_s),
             "< readback_timeout_s (a write must be able to settle before it is a fault)");

@@ -182,6 +182,21 @@ FacilityConfig parse_checked(std::string_view text, const std::string& source) {
   }
   obj.finish();
 
+  if (const auto& loop = config.control.loop; loop && !loop->magnetometer.empty()) {
+    const MagnetometerEntry* ref = nullptr;
+    for (const auto& m : config.magnetometers) {
+      if (m.device.name == loop->magnetometer) ref = &m;
+    }
+    const std::string path = "/control/loop/magnetometer";
+    if (!ref) {
+      issues.add(path, detail::show(json(loop->magnetometer)) + " is not in /magnetometers; allowed: the name of "
+                                                                 "a reference magnetometer there");
+    } else if (ref->role != MagnetometerRole::reference || !ref->calibration) {
+      issues.add(path, detail::show(json(loop->magnetometer)) +
+                           " is not a reference with a calibration; allowed: a magnetometer with role "
+                           "\"reference\" and a calibration into the coil frame");
+    }
+  }
   if (refs.first_simulated && !obj.has("simulation")) {
     issues.add("/simulation", "missing; required by " + *refs.first_simulated +
                                   " (driver simulated): an object { seed, coil, "

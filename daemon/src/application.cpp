@@ -92,6 +92,7 @@ struct Application::Impl {
   std::vector<std::unique_ptr<MagnetometerWorker>> magnetometers;
   std::unique_ptr<SweepManager> sweeps;
   protocol::Dispatcher dispatcher;
+  std::unique_ptr<FieldLoop> loop;
   std::unique_ptr<Api> api;
   std::unique_ptr<protocol::Server> server;
   SystemdNotifier notifier;
@@ -138,8 +139,13 @@ void Application::Impl::build() {
                                           [this](const SweepProgress& p) {
                                             if (server) server->publish("sweep", "sweep.progress", to_json(p));
                                           });
-  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps}, dispatcher,
-                              io.get_executor());
+  if (const auto& l = config.control.loop) {
+    loop = std::make_unique<FieldLoop>(
+        *controller, *clock, io.get_executor(),
+        LoopSettings{l->kp, l->ki, l->max_correction_nT, l->tolerance_nT, l->settle_time_s, l->stale_after_s});
+  }
+  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, loop.get()},
+                              dispatcher, io.get_executor());
 
   protocol::ServerConfig sc;
   std::string listen = options.listen.value_or(config.api.listen);
@@ -162,6 +168,7 @@ void Application::Impl::build() {
     publish_status();
   });
   api->on_control_change([this] { publish_status(); });
+  if (loop) loop->on_change([this] { publish_status(); });
   controller->on_fault([this](const Fault& f) {
     if (server) server->publish("faults", "fault", to_json(f));
   });
@@ -190,6 +197,7 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
       calibrated = m.calibration->field_from_output({sample.eu[0], sample.eu[1], sample.eu[2]});
     }
   }
+  if (loop && name == config.control.loop->magnetometer) loop->on_sample(sample, calibrated);
   if (log->status().active) {
     const Status s = controller->status();
     auto arr = [](const model::Vec3& v) { return std::array<double, 3>{v[0], v[1], v[2]}; };

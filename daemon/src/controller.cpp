@@ -543,6 +543,25 @@ Outcome<SetResult> Controller::set_currents(const Vec3& currents_A, Origin origi
   return start_ramp(currents_A, std::nullopt);
 }
 
+Outcome<Vec3> Controller::apply_correction(const Vec3& correction_nT) {
+  if (!faults_.empty()) return make_error(Reason::device_fault, "a device fault is latched");
+  if (!target_is_field_ || !target_nT_ || ramp_ || stopping_ || sweeping_) {
+    return make_error(Reason::invalid_state, "no field target is being held");
+  }
+  if (!correction_nT.allFinite()) return make_error(Reason::invalid_argument, "non-finite correction");
+  const Vec3 field = *target_nT_ + correction_nT;
+  const Vec3 currents = coil_.currents_for(field);
+  if (auto l = check_limits(currents, field); !l) return l.error();
+  auto d = plan_duration(commanded_A_, currents);
+  if (!d) return d.error();
+  if (d.value() > settings_.tick_s) {
+    return limit_error(fmt::format("the correction needs {:.3g} s of ramp, more than one tick", d.value()),
+                       "slew_A_per_s", -1, d.value(), settings_.tick_s);
+  }
+  send(currents, false);
+  return currents;
+}
+
 Outcome<> Controller::validate_field(const Vec3& target_nT) const {
   Vec3 currents = coil_.currents_for(target_nT);
   if (auto l = check_limits(currents, target_nT); !l) return l;

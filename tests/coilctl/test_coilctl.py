@@ -147,6 +147,16 @@ class CoilctlTest(unittest.TestCase):
         r = self.ctl("status", port=free_port(), timeout=30)
         self.assertEqual(r.returncode, 2, r.stderr)
 
+    def test_loop_closed_status_open(self):
+        self.ok("field", "set", "20000", "0", "40000", "--wait")
+        self.assertIn("loop closed", self.ok("loop", "closed").stdout)
+        try:
+            s = json.loads(self.ok("--json", "loop", "status").stdout)
+            self.assertEqual((s["mode"], s["state"]), ("closed", "running"))
+            self.assertIn("correction", self.ok("loop", "status").stdout)
+        finally:
+            self.assertIn("loop open", self.ok("loop", "open").stdout)
+
     def test_watch_count(self):
         r = self.ok("watch", "--count", "3")
         self.assertEqual(len(r.stdout.strip().splitlines()), 3, r.stdout)

@@ -516,6 +516,26 @@ TEST(Control, ValuesAreRead) {
   EXPECT_DOUBLE_EQ(c.control.readback_timeout_s, 5);
 }
 
+TEST(Control, LoopNeedsAReferenceMagnetometerWithACalibration) {
+  json doc = json::parse(read_text(kConfigDir / "sim.json"), nullptr, true, /*ignore_comments=*/true);
+  const auto c = parse_json(doc);
+  ASSERT_TRUE(c.control.loop);
+  EXPECT_EQ(c.control.loop->magnetometer, "reference");
+  EXPECT_DOUBLE_EQ(c.control.loop->ki, 20.0);
+
+  doc["control"]["loop"]["magnetometer"] = "dut";  // a DUT without calibration
+  auto issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/control/loop/magnetometer");
+  EXPECT_THAT(issues[0].message, HasSubstr("not a reference with a calibration"));
+  doc["control"]["loop"]["magnetometer"] = "nope";
+  EXPECT_THAT(problems(doc)[0].message, HasSubstr("is not in /magnetometers"));
+  doc["control"]["loop"] = {{"magnetometer", "reference"}, {"kp", 1.5}};
+  issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/control/loop/kp");
+}
+
 TEST(Control, ToleranceInNanoteslaOrAmperesAndASettleTimeBelowTheTimeout) {
   json doc = minimal();
   doc["control"] = {{"readback_tolerance_nT", 0.5}, {"settle_time_s", 0.2}};

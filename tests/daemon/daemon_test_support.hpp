@@ -65,7 +65,7 @@ class ControllerRig : protected VirtualTime {
     sim.sources.range_A = 20;
     sim.coil_time_constant_s = time_constant_s;
     configure(sim);
-    facility_ = std::make_unique<drivers::sim::SimulatedFacility>(sim, *coil_, clock_);
+    facility_ = std::make_unique<drivers::sim::SimulatedFacility>(sim, true_coil(*coil_), clock_);
     for (int a = 0; a < 3; ++a) facility_->set_output(a, true);
     for (int a = 0; a < 3; ++a) facility_->set_setpoint(a, preset_[a]);
     std::vector<SourceWorker*> workers;
@@ -90,6 +90,9 @@ class ControllerRig : protected VirtualTime {
   }
 
   double settle_time_s_ = 0.0;  ///< set before build()
+
+  /// The coil the simulation really has, given the one the controller is configured with.
+  virtual model::CoilSystem true_coil(const model::CoilSystem& configured) { return configured; }
 
   /// Adds to the simulation before the facility is built (magnetometers, noise).
   virtual void configure(drivers::sim::SimulationSettings&) {}

@@ -158,6 +158,34 @@ class BuiltinSimTest(unittest.TestCase):
         self.assertEqual(e.exception.code, -32601)
         self.assertIn("state", self.c.call("facility.status"))
 
+    def test_closed_loop_on_the_reference_settles_the_measured_field(self):
+        target = [20000.0, -10000.0, 40000.0]
+        self.c.call("field.set", {"B_nT": target, "wait": True, "timeout_s": 30})
+        self.assertEqual(self.c.call("loop.status")["state"], "off")
+        self.assertEqual(self.c.call("loop.set", {"mode": "closed"}), {"mode": "closed"})
+        # The daemon is shared by this class's tests: open the loop again even on a failure.
+        def open_loop():
+            c = Client(self.port)
+            c.call("loop.set", {"mode": "open"})
+            c.close()
+        self.addCleanup(open_loop)
+        deadline = time.monotonic() + 15
+        while not self.c.call("loop.status")["settled"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+        st = self.c.call("loop.status")
+        self.assertTrue(st["settled"], st)
+        self.assertEqual((st["mode"], st["state"], st["reason"]), ("closed", "running", None))
+        self.assertGreater(st["samples"], 10)
+        self.assertLess(st["last_sample_age_s"], 0.5)
+        self.assertLessEqual(max(map(abs, st["error_nT"])), 0.5 + 0.5)  # tolerance + reference noise
+        self.assertEqual(self.c.call("facility.status")["loop"]["mode"], "closed")
+        with self.assertRaises(RpcError) as e:
+            self.c.call("loop.set", {"mode": "sideways"})
+        self.assertEqual(e.exception.code, -32602)
+        self.assertEqual(e.exception.data["path"], "/params/mode")
+        self.assertEqual(self.c.call("loop.set", {"mode": "open"}), {"mode": "open"})
+        self.assertEqual(self.c.call("loop.status")["state"], "off")
+
     def test_control_lock_names_holder_and_frees_on_disconnect(self):
         other = Client(self.port)
         try:
@@ -458,6 +486,7 @@ def modbus_config(source_ports, stream_port):
                              "host": "127.0.0.1", "port": stream_port, "separator": ",",
                              "columns": {"x": 0, "y": 1, "z": 2, "temperature": 3}}]
     del cfg["simulation"]["magnetometers"]["reference"]
+    del cfg["control"]["loop"]  # it closes on the reference, which this facility does not have
     return cfg
 
 

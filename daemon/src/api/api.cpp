@@ -140,6 +140,7 @@ json Api::status_json() const {
               {"axes", axes},
               {"faults", faults},
               {"control", holder_json()},
+              {"loop", facility_.loop ? to_json(facility_.loop->status()) : json(nullptr)},
               {"devices", devices},
               {"log", {{"active", log.active},
                        {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},

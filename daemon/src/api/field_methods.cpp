@@ -55,6 +55,30 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     co_return co_await respond(r, w.wait, w.timeout_s);
   });
 
+  d.add("loop.set", [this](SessionContext& session, const json& params) {
+    Params p(params);
+    const std::string mode = p.require_string("mode", 16);
+    p.finish();
+    if (mode != "open" && mode != "closed") {
+      throw RpcError::invalid_params("mode " + protocol::quote_bounded(mode) + " unknown; allowed: open, closed",
+                                     "/params/mode");
+    }
+    if (!facility_.loop) {
+      throw RpcError(protocol::ErrorCode::invalid_state, "no closed loop is configured (control.loop)");
+    }
+    require_control(session);
+    const LoopMode m = unwrap(facility_.loop->set_mode(mode == "open" ? LoopMode::open : LoopMode::closed));
+    return json{{"mode", to_string(m)}};
+  });
+
+  d.add("loop.status", [this](SessionContext&, const json& params) {
+    Params(params).finish();
+    if (!facility_.loop) {
+      throw RpcError(protocol::ErrorCode::invalid_state, "no closed loop is configured (control.loop)");
+    }
+    return to_json(facility_.loop->status());
+  });
+
   d.add_async("field.zero", [this, &controller](SessionContext& session, const json& params) -> asio::awaitable<json> {
     Params p(params);
     WaitParams w = read_wait(p);

@@ -55,6 +55,19 @@ json to_json(const SetResult& r, bool settled) {
               {"settled", settled}};
 }
 
+json to_json(const LoopStatus& s) {
+  auto vec = [](const Vec3& v) { return json::array({v[0], v[1], v[2]}); };
+  return json{{"mode", to_string(s.mode)},
+              {"state", to_string(s.state)},
+              {"reason", s.reason.empty() ? json(nullptr) : json(s.reason)},
+              {"error_nT", vec(s.error_nT)},
+              {"correction_nT", vec(s.correction_nT)},
+              {"samples", s.samples},
+              {"last_sample_age_s", s.last_sample_age_s ? json(*s.last_sample_age_s) : json(nullptr)},
+              {"settled", s.settled},
+              {"latency_s", s.last_latency_s ? json(*s.last_latency_s) : json(nullptr)}};
+}
+
 json to_json(const drivers::IoStats& s) {
   return json{{"ok", s.ok},
               {"errors", s.errors},

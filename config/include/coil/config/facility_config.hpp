@@ -62,6 +62,17 @@ struct CoilConfig {
 };
 
 /// `control`: the control loop.
+/// `control.loop`: closed-loop field control on a reference magnetometer.
+struct LoopConfig {
+  std::string magnetometer;  ///< a `magnetometers[]` entry with role reference and a calibration
+  double kp = 0.5;           ///< 0..1
+  double ki = 20.0;          ///< 1/s, 0..1000
+  double max_correction_nT = 1000.0;
+  double tolerance_nT = 0.5;
+  double settle_time_s = 0.5;
+  double stale_after_s = 0.5;
+};
+
 struct ControlConfig {
   /// Control-loop period (ramp steps, readback polls), s, 0.001..1.
   double tick_s = 0.02;
@@ -72,6 +83,7 @@ struct ControlConfig {
   std::optional<double> readback_tolerance_A;
   /// How long the read-back must stay within tolerance before a write counts as settled, s.
   double settle_time_s = 0.0;
+  std::optional<LoopConfig> loop;
 
   /// The tolerance per axis in amperes: readback_tolerance_A, else the current that makes
   /// readback_tolerance_nT on each axis.

@@ -14,6 +14,7 @@
 #include "coil/daemon/control_lease.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
+#include "coil/daemon/field_loop.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/sweep.hpp"
 #include "coil/drivers/clock.hpp"
@@ -30,6 +31,7 @@ struct Facility {
   std::vector<std::unique_ptr<MagnetometerWorker>>& magnetometers;
   DataLog& log;
   SweepManager& sweeps;
+  FieldLoop* loop = nullptr;  ///< when control.loop is configured
 };
 
 /// Registers every method in a Dispatcher and holds the control lease. Handlers run on the

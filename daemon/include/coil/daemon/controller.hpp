@@ -156,6 +156,11 @@ class Controller {
   Outcome<SetResult> set_currents(const Vec3& currents_A, Origin origin = Origin::client);
   /// Replace the background; a held field target is kept (its currents re-planned).
   Outcome<> set_background(const Vec3& background_nT);
+  /// The closed loop's write: command the currents for the held field target plus
+  /// `correction_nT` (eq. 7), keeping the target and the pending wait. Only while a field target
+  /// is held and nothing ramps (Reason::invalid_state), nothing is latched (Reason::device_fault),
+  /// and the step is within every limit and fits in one tick (Reason::limit, nothing sent).
+  Outcome<Vec3> apply_correction(const Vec3& correction_nT);
   /// Check `target_nT` against every limit without changing anything (sweep validation).
   Outcome<> validate_field(const Vec3& target_nT) const;
 

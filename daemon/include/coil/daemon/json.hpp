@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "coil/daemon/controller.hpp"
+#include "coil/daemon/field_loop.hpp"
 #include "coil/daemon/readings.hpp"
 #include "coil/daemon/sweep.hpp"
 #include "coil/drivers/io_stats.hpp"
@@ -22,6 +23,7 @@ std::string iso_time(std::chrono::system_clock::time_point t);
 
 nlohmann::json to_json(const Average& a);
 nlohmann::json to_json(const Fault& f);
+nlohmann::json to_json(const LoopStatus& s);
 nlohmann::json to_json(const SetResult& r, bool settled);
 nlohmann::json to_json(const drivers::IoStats& s);
 nlohmann::json to_json(const SweepPoint& p);

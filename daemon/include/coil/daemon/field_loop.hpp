@@ -1,0 +1,89 @@
+// FieldLoop: closed-loop field control on a reference magnetometer (PI in field space).
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <optional>
+#include <string>
+#include <string_view>
+
+#include <boost/asio/any_io_executor.hpp>
+
+#include "coil/daemon/controller.hpp"
+#include "coil/daemon/error.hpp"
+#include "coil/drivers/clock.hpp"
+#include "coil/drivers/magnetometer.hpp"
+
+namespace coil::daemon {
+
+struct LoopSettings {
+  double kp = 0.5;                 ///< proportional gain, 0..1
+  double ki = 2.0;                 ///< integral gain, 1/s
+  double max_correction_nT = 1000;  ///< per axis; a larger correction suspends the loop
+  double tolerance_nT = 0.5;       ///< per axis, for "settled"
+  double settle_time_s = 0.5;      ///< within tolerance this long is settled
+  double stale_after_s = 0.5;      ///< no reference sample this long suspends the loop
+};
+
+enum class LoopMode { open, closed };
+enum class LoopState { off, running, suspended };
+std::string_view to_string(LoopMode m) noexcept;
+std::string_view to_string(LoopState s) noexcept;
+
+struct LoopStatus {
+  LoopMode mode = LoopMode::open;
+  LoopState state = LoopState::off;
+  std::string reason;  ///< why suspended: reference_stale, reference_invalid, reference_overload,
+                       ///< correction_limit, device_fault; empty otherwise
+  Vec3 error_nT = Vec3::Zero();       ///< target − measured at the last sample (coil frame)
+  Vec3 correction_nT = Vec3::Zero();  ///< what the loop adds to the target now
+  std::uint64_t samples = 0;          ///< reference samples used while running
+  std::optional<double> last_sample_age_s;
+  bool settled = false;  ///< |error| ≤ tolerance on every axis for settle_time_s
+  /// Sample arrival → write handed to the devices, of the last corrected sample, s.
+  std::optional<double> last_latency_s;
+};
+
+/// Closes the loop on every reference sample, on the controller's executor: error = target −
+/// measured (coil frame); correction = kp·error + ∫ki·error dt, sent as the currents of
+/// target + correction through U⁻¹ (Controller::apply_correction, which applies every limit).
+/// While a limit refuses a correction the integrator stands still (no windup) and the currents
+/// hold. Switching to closed starts from the present currents with a zero integrator;
+/// switching to open keeps the present currents. The loop suspends, holding the last currents
+/// and never stepping, when the reference goes stale, sends an invalid or overloaded sample,
+/// the correction would exceed max_correction_nT, or a device fault latches; only
+/// set_mode(closed) resumes it.
+/// \note Control executor only.
+class FieldLoop {
+ public:
+  FieldLoop(Controller& controller, drivers::Clock& clock, boost::asio::any_io_executor executor,
+            LoopSettings settings);
+
+  /// Reason::invalid_state when closing needs a held field target that is not there.
+  Outcome<LoopMode> set_mode(LoopMode mode);
+  /// A reference sample with its calibrated field (coil frame), none when it could not be
+  /// calibrated (invalid).
+  void on_sample(const drivers::Sample& sample, const std::optional<Vec3>& field_nT);
+  LoopStatus status() const;
+  /// Called after every change of mode or state.
+  void on_change(std::function<void()> listener) { on_change_ = std::move(listener); }
+
+ private:
+  void suspend(std::string reason);
+  void arm_stale();
+  void changed();
+
+  Controller& controller_;
+  drivers::Clock& clock_;
+  drivers::Timer stale_timer_;
+  LoopSettings settings_;
+  LoopStatus status_;
+  Vec3 integral_nT_ = Vec3::Zero();
+  std::optional<drivers::Clock::time_point> last_sample_;
+  std::optional<drivers::Clock::time_point> within_since_;
+  std::uint64_t stale_generation_ = 0;
+  std::function<void()> on_change_;
+};
+
+}  // namespace coil::daemon

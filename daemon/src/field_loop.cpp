@@ -1,0 +1,123 @@
+// FieldLoop (see field_loop.hpp).
+#include "coil/daemon/field_loop.hpp"
+
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
+
+namespace coil::daemon {
+
+std::string_view to_string(LoopMode m) noexcept { return m == LoopMode::open ? "open" : "closed"; }
+
+std::string_view to_string(LoopState s) noexcept {
+  switch (s) {
+    case LoopState::off: return "off";
+    case LoopState::running: return "running";
+    case LoopState::suspended: return "suspended";
+  }
+  return "off";
+}
+
+FieldLoop::FieldLoop(Controller& controller, drivers::Clock& clock, boost::asio::any_io_executor executor,
+                     LoopSettings settings)
+    : controller_(controller), clock_(clock), stale_timer_(clock, std::move(executor)), settings_(settings) {}
+
+Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
+  if (mode == LoopMode::open) {
+    // The present currents stay: opening the loop changes nothing on the coils.
+    status_.mode = LoopMode::open;
+    status_.state = LoopState::off;
+    status_.reason.clear();
+    ++stale_generation_;
+    stale_timer_.cancel();
+    spdlog::info("loop: open (holding the present currents)");
+    changed();
+    return mode;
+  }
+  const Status s = controller_.status();
+  if (!s.target_nT || s.state == State::fault) {
+    return make_error(Reason::invalid_state, s.state == State::fault ? "a device fault is latched"
+                                                                       : "there is no field target to hold");
+  }
+  status_.mode = LoopMode::closed;
+  status_.state = LoopState::running;
+  status_.reason.clear();
+  status_.correction_nT = Vec3::Zero();
+  status_.settled = false;
+  integral_nT_ = Vec3::Zero();
+  last_sample_.reset();
+  within_since_.reset();
+  arm_stale();
+  spdlog::info("loop: closed (kp {}, ki {} 1/s)", settings_.kp, settings_.ki);
+  changed();
+  return mode;
+}
+
+void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec3>& field_nT) {
+  const auto arrived = clock_.now();
+  const Status s = controller_.status();
+  if (field_nT && s.target_nT) status_.error_nT = *s.target_nT - *field_nT;
+  if (status_.state != LoopState::running) {
+    last_sample_ = arrived;
+    return;
+  }
+  if (sample.quality == drivers::SampleQuality::overload) return suspend("reference_overload");
+  if (sample.quality != drivers::SampleQuality::valid || !field_nT) return suspend("reference_invalid");
+  if (s.state == State::fault) return suspend("device_fault");
+  arm_stale();
+  const double dt = last_sample_ ? std::min(std::chrono::duration<double>(arrived - *last_sample_).count(),
+                                            settings_.stale_after_s)
+                                 : 0.0;
+  last_sample_ = arrived;
+  ++status_.samples;
+  const Vec3& e = status_.error_nT;
+  const Vec3 integral = integral_nT_ + settings_.ki * dt * e;
+  const Vec3 correction = settings_.kp * e + integral;
+  if (correction.cwiseAbs().maxCoeff() > settings_.max_correction_nT) return suspend("correction_limit");
+  // A new target is still ramping, or a limit refuses the step: hold the currents and the
+  // integrator (no windup).
+  if (auto r = controller_.apply_correction(correction); r) {
+    integral_nT_ = integral;
+    status_.correction_nT = correction;
+    status_.last_latency_s = std::chrono::duration<double>(clock_.now() - arrived).count();
+  } else if (r.error().reason == Reason::device_fault) {
+    return suspend("device_fault");
+  }
+  const bool within = (e.cwiseAbs().array() <= settings_.tolerance_nT).all();
+  if (!within) {
+    within_since_.reset();
+    status_.settled = false;
+  } else {
+    if (!within_since_) within_since_ = arrived;
+    status_.settled = arrived - *within_since_ >= drivers::seconds(settings_.settle_time_s);
+  }
+}
+
+LoopStatus FieldLoop::status() const {
+  LoopStatus s = status_;
+  if (last_sample_) s.last_sample_age_s = std::chrono::duration<double>(clock_.now() - *last_sample_).count();
+  return s;
+}
+
+void FieldLoop::suspend(std::string reason) {
+  status_.state = LoopState::suspended;
+  status_.reason = std::move(reason);
+  status_.settled = false;
+  ++stale_generation_;
+  stale_timer_.cancel();
+  spdlog::warn("loop: suspended ({}), holding the present currents", status_.reason);
+  changed();
+}
+
+void FieldLoop::arm_stale() {
+  stale_timer_.expires_after(drivers::seconds(settings_.stale_after_s));
+  stale_timer_.async_wait([this, generation = ++stale_generation_](boost::system::error_code ec) {
+    if (ec || generation != stale_generation_ || status_.state != LoopState::running) return;
+    suspend("reference_stale");
+  });
+}
+
+void FieldLoop::changed() {
+  if (on_change_) on_change_();
+}
+
+}  // namespace coil::daemon

@@ -1,0 +1,171 @@
+// FieldLoop in virtual time against the simulated facility: a coil whose truth differs from the
+// configured one (0.1 % scale, 300" axis), drifting background and a 0.05 Hz sine, a reference
+// magnetometer with 0.1 nT noise at 100 Hz. The truth is the noiseless field at the centre.
+#include "coil/daemon/field_loop.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <memory>
+
+#include "daemon_test_support.hpp"
+
+namespace coil::daemon {
+namespace {
+
+using namespace std::chrono_literals;
+
+constexpr auto kSample = 10ms;  // the reference's 100 Hz
+
+class FieldLoopTest : public ::testing::Test, protected ControllerRig {
+ protected:
+  void configure(drivers::sim::SimulationSettings& sim) override {
+    drivers::sim::SimMagnetometerSettings ref;
+    ref.rate_hz = 100;
+    ref.range_nT = 200000;
+    ref.noise_nT = 0.1;
+    sim.magnetometers["ref"] = ref;
+    sim.background_drift_nT_per_s = Vec3(1.0, 1.0, 1.0);
+    drivers::sim::BackgroundDisturbance sine;
+    sine.amplitude_nT = Vec3(20.0, 20.0, 20.0);
+    sine.period_s = 20.0;
+    sim.background_disturbances = {sine};
+  }
+
+  // The truth: 0.1 % more field per ampere on every axis and one axis 300" off.
+  model::CoilSystem true_coil(const model::CoilSystem& configured) override {
+    const model::Triad skewed = model::Triad::from_skew({330 * kArcsec, -12 * kArcsec, 45 * kArcsec});
+    return {skewed, configured.scale_nT_per_A() * 1.001, configured.background_nT()};
+  }
+
+  void SetUp() override {
+    build(Policy::hold, 0.0, 0.0, 0.0);
+    LoopSettings s;
+    s.kp = 0.5;
+    s.ki = 40.0;
+    s.tolerance_nT = 0.5;
+    s.settle_time_s = 0.5;
+    s.stale_after_s = 0.5;
+    loop_ = std::make_unique<FieldLoop>(*controller_, *clock_, io_.get_executor(), s);
+    ASSERT_TRUE(wait_settled(controller_->set_field(target_).value().generation).ok());
+  }
+
+  /// One reference sample: the facility's reading (an identity sensor) goes to the loop.
+  void sample() {
+    advance(kSample);
+    const auto m = facility_->sample_magnetometer("ref");
+    drivers::Sample s;
+    s.eu = m.eu;
+    s.quality = drivers::SampleQuality::valid;
+    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]));
+    run();
+  }
+
+  /// The true field's error from the target (noiseless: the facility has no background noise).
+  Vec3 true_error() { return target_ - facility_->field_at_centre(); }
+
+  /// RMS over every axis and sample of the true error while holding for `d`.
+  double hold_rms(std::chrono::milliseconds d) {
+    double sum = 0.0;
+    long n = 0;
+    for (auto t = 0ms; t < d; t += kSample) {
+      sample();
+      sum += true_error().squaredNorm();
+      n += 3;
+    }
+    return std::sqrt(sum / static_cast<double>(n));
+  }
+
+  const Vec3 target_{20000.0, -10000.0, 40000.0};
+  std::unique_ptr<FieldLoop> loop_;
+};
+
+TEST_F(FieldLoopTest, ClosedLoopHoldsTheTrueFieldWhereOpenLoopIsOffByTheCoilError) {
+  const double open_rms = hold_rms(30s);
+  EXPECT_GT(open_rms, 20.0);
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample();
+  ASSERT_TRUE(loop_->status().settled);
+  const double closed_rms = hold_rms(30s);
+  EXPECT_LE(closed_rms, 0.5);
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+  RecordProperty("open_rms_nT", std::to_string(open_rms));
+  RecordProperty("closed_rms_nT", std::to_string(closed_rms));
+}
+
+TEST_F(FieldLoopTest, AStepOfTheBackgroundIsCorrectedWithinOneSecond) {
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample();
+  ASSERT_TRUE(loop_->status().settled);
+  // 100 nT on every axis from now on: a step disturbance of the ambient field.
+  const Vec3 step = Vec3::Constant(100.0);
+  const auto applied = clock_->now();
+  Vec3 offset = Vec3::Zero();
+  for (auto t = 0ms; t < 1000ms; t += kSample) {
+    advance(kSample);
+    const auto m = facility_->sample_magnetometer("ref");
+    drivers::Sample s;
+    s.eu = m.eu;
+    s.quality = drivers::SampleQuality::valid;
+    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]) + step);
+    run();
+    offset = true_error() - step;  // the loop sees the stepped field; the truth is its error
+  }
+  EXPECT_LT((clock_->now() - applied), 1001ms);
+  EXPECT_LT(offset.cwiseAbs().maxCoeff(), 1.0) << offset.transpose();
+}
+
+TEST_F(FieldLoopTest, SwitchingStepsTheCurrentsByNoMoreThanOneCorrection) {
+  const Vec3 before = controller_->status().axes[0].commanded_A * Vec3::UnitX() +
+                      controller_->status().axes[1].commanded_A * Vec3::UnitY() +
+                      controller_->status().axes[2].commanded_A * Vec3::UnitZ();
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  sample();
+  const auto s = loop_->status();
+  auto commanded = [&] {
+    const Status st = controller_->status();
+    return Vec3(st.axes[0].commanded_A, st.axes[1].commanded_A, st.axes[2].commanded_A);
+  };
+  // The first step is the first correction, and nothing more.
+  const Vec3 first_step_nT = coil_->field_from(commanded()) - coil_->field_from(before);
+  EXPECT_LT((first_step_nT - s.correction_nT).norm(), 1e-6);
+  for (int i = 0; i < 200; ++i) sample();
+  const Vec3 held = commanded();
+  ASSERT_TRUE(loop_->set_mode(LoopMode::open).ok());
+  for (int i = 0; i < 10; ++i) sample();
+  EXPECT_EQ(commanded(), held);  // opening keeps the present currents
+  EXPECT_EQ(loop_->status().state, LoopState::off);
+}
+
+TEST_F(FieldLoopTest, ReferenceLossSuspendsWithinStaleAfterAndHoldsTheCurrents) {
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 100; ++i) sample();
+  const Status held = controller_->status();
+  advance(499ms);
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+  advance(2ms);
+  EXPECT_EQ(loop_->status().state, LoopState::suspended);
+  EXPECT_EQ(loop_->status().reason, "reference_stale");
+  // Samples that come back do not resume it; only closing again does.
+  for (int i = 0; i < 10; ++i) sample();
+  EXPECT_EQ(loop_->status().state, LoopState::suspended);
+  for (int a = 0; a < 3; ++a) EXPECT_EQ(controller_->status().axes[a].commanded_A, held.axes[a].commanded_A);
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+}
+
+TEST_F(FieldLoopTest, AnInvalidOrOverloadedSampleSuspendsWithItsReason) {
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  sample();
+  drivers::Sample bad;
+  bad.quality = drivers::SampleQuality::overload;
+  loop_->on_sample(bad, Vec3::Zero());
+  EXPECT_EQ(loop_->status().reason, "reference_overload");
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  bad.quality = drivers::SampleQuality::invalid;
+  loop_->on_sample(bad, std::nullopt);
+  EXPECT_EQ(loop_->status().reason, "reference_invalid");
+}
+
+}  // namespace
+}  // namespace coil::daemon
