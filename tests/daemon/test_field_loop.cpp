@@ -115,6 +115,54 @@ TEST_F(FieldLoopTest, AStepOfTheBackgroundIsCorrectedWithinOneSecond) {
   EXPECT_LT(offset.cwiseAbs().maxCoeff(), 1.0) << offset.transpose();
 }
 
+/// The same facility with a slew limit of 2 A/s: a correction step beyond 10 mA per 5 ms tick
+/// (about 100 nT) is refused.
+class SlewLimitedFieldLoopTest : public FieldLoopTest {
+ protected:
+  void SetUp() override {
+    build(Policy::hold, 2.0, 0.0, 0.0);
+    LoopSettings s;
+    s.kp = 0.5;
+    s.ki = 40.0;
+    s.max_correction_nT = 1e5;
+    loop_ = std::make_unique<FieldLoop>(*controller_, *clock_, io_.get_executor(), s);
+    ASSERT_TRUE(controller_->set_field(target_).ok());  // a ramp at 2 A/s
+    run_until([&] { return controller_->status().settled; });
+    ASSERT_TRUE(controller_->status().settled);
+  }
+
+  void sample_with(const Vec3& offset_nT) {
+    advance(kSample);
+    const auto m = facility_->sample_magnetometer("ref");
+    drivers::Sample s;
+    s.eu = m.eu;
+    s.quality = drivers::SampleQuality::valid;
+    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]) + offset_nT);
+    run();
+  }
+};
+
+TEST_F(SlewLimitedFieldLoopTest, ALimitStopsTheIntegratorAndNothingOvershootsWhenItClears) {
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample_with(Vec3::Zero());
+  ASSERT_TRUE(loop_->status().settled);
+  const Vec3 before = loop_->status().correction_nT;
+  // A 5000 nT error needs steps the slew limit refuses: for 1 s nothing may wind up.
+  for (int i = 0; i < 100; ++i) sample_with(Vec3(5000.0, 0.0, 0.0));
+  EXPECT_LT((loop_->status().correction_nT - before).norm(), 1e-9);
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+  // The limit clears with the error: the field comes back within tolerance, never beyond 2×.
+  double worst = 0.0;
+  bool settled = false;
+  for (int i = 0; i < 300; ++i) {
+    sample_with(Vec3::Zero());
+    worst = std::max(worst, true_error().cwiseAbs().maxCoeff());
+    settled = settled || loop_->status().settled;
+  }
+  EXPECT_TRUE(settled);
+  EXPECT_LE(worst, 2 * 0.5);
+}
+
 TEST_F(FieldLoopTest, SwitchingStepsTheCurrentsByNoMoreThanOneCorrection) {
   const Vec3 before = controller_->status().axes[0].commanded_A * Vec3::UnitX() +
                       controller_->status().axes[1].commanded_A * Vec3::UnitY() +
