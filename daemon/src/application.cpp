@@ -210,6 +210,12 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
     if (s.readback_A) row.readback_A = arr(*s.readback_A);
     if (s.field_nT) row.field_nT = arr(*s.field_nT);
     row.sweep_point = sweeps->current_point();
+    if (loop) {
+      const LoopStatus l = loop->status();
+      row.loop_mode = to_string(l.mode);
+      row.loop_state = to_string(l.state);
+      row.correction_nT = arr(l.correction_nT);
+    }
     log->push(std::move(row));
   }
   if (server && !stopping && server->has_subscribers("readings")) {

@@ -249,6 +249,9 @@ class BuiltinSimTest(unittest.TestCase):
         first = dict(zip(columns, rows[0].split(",")))
         self.assertAlmostEqual(int(first["utc_us"]) / 1e6, time.time(), delta=30)
         self.assertIn(first["quality"], ("valid", "invalid", "overload"))
+        # sim.json configures a loop, so every row says its mode, state and correction.
+        self.assertEqual((first["loop_mode"], first["loop_state"]), ("open", "off"))
+        self.assertTrue(math.isfinite(float(first["correction_x_nT"])))
         with self.assertRaises(RpcError) as e:
             self.c.call("log.start", {"name": "../escape"})
         self.assertEqual(e.exception.code, -32602)

@@ -29,6 +29,10 @@ struct LogRow {
   std::optional<std::array<double, 3>> readback_A;
   std::optional<std::array<double, 3>> field_nT;
   std::optional<std::uint64_t> sweep_point;
+  /// The closed loop's mode and state (static strings) and correction, when one is configured.
+  std::string_view loop_mode;
+  std::string_view loop_state;
+  std::optional<std::array<double, 3>> correction_nT;
 };
 
 struct LogStatus {
