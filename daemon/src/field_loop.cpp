@@ -19,7 +19,37 @@ std::string_view to_string(LoopState s) noexcept {
 
 FieldLoop::FieldLoop(Controller& controller, drivers::Clock& clock, boost::asio::any_io_executor executor,
                      LoopSettings settings)
-    : controller_(controller), clock_(clock), stale_timer_(clock, std::move(executor)), settings_(settings) {}
+    : controller_(controller), clock_(clock), stale_timer_(clock, executor), settings_(settings),
+      executor_(executor) {}
+
+Pending<void> FieldLoop::settled_waiter(drivers::Clock::duration timeout) {
+  Pending<void> done(executor_);
+  if (status_.settled && controller_.status().target_nT == settled_target_) {
+    done.complete({});
+    return done;
+  }
+  if (!governs()) {
+    done.complete(make_error(Reason::invalid_state, "the loop is not running"));
+    return done;
+  }
+  auto timer = std::make_shared<drivers::Timer>(clock_, executor_);
+  timer->expires_after(timeout);
+  timer->async_wait([done, timeout](boost::system::error_code ec) {
+    if (ec) return;
+    done.complete(make_error(Reason::timeout, fmt::format("the loop did not settle within {:.3g} s",
+                                                          std::chrono::duration<double>(timeout).count())));
+  });
+  waiters_.push_back(Waiter{done, timer});
+  return done;
+}
+
+void FieldLoop::finish_waiters(Outcome<> outcome) {
+  for (auto& w : waiters_) {
+    w.timer->cancel();
+    w.done.complete(outcome);
+  }
+  waiters_.clear();
+}
 
 Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
   if (mode == LoopMode::open) {
@@ -30,6 +60,7 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
     ++stale_generation_;
     stale_timer_.cancel();
     spdlog::info("loop: open (holding the present currents)");
+    finish_waiters(make_error(Reason::invalid_state, "the loop was opened"));
     changed();
     return mode;
   }
@@ -69,6 +100,12 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
                                  : 0.0;
   last_sample_ = arrived;
   ++status_.samples;
+  if (s.target_nT != settled_target_) {
+    // A new target: settled again only once its own error has stayed within tolerance.
+    settled_target_ = s.target_nT;
+    within_since_.reset();
+    status_.settled = false;
+  }
   const Vec3& e = status_.error_nT;
   const Vec3 integral = integral_nT_ + settings_.ki * dt * e;
   const Vec3 correction = settings_.kp * e + integral;
@@ -89,6 +126,7 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
   } else {
     if (!within_since_) within_since_ = arrived;
     status_.settled = arrived - *within_since_ >= drivers::seconds(settings_.settle_time_s);
+    if (status_.settled) finish_waiters({});
   }
 }
 
@@ -105,6 +143,7 @@ void FieldLoop::suspend(std::string reason) {
   ++stale_generation_;
   stale_timer_.cancel();
   spdlog::warn("loop: suspended ({}), holding the present currents", status_.reason);
+  finish_waiters(make_error(Reason::invalid_state, "the loop suspended (" + status_.reason + ")"));
   changed();
 }
 

@@ -179,6 +179,12 @@ class BuiltinSimTest(unittest.TestCase):
         self.assertLess(st["last_sample_age_s"], 0.5)
         self.assertLessEqual(max(map(abs, st["error_nT"])), 0.5 + 0.5)  # tolerance + reference noise
         self.assertEqual(self.c.call("facility.status")["loop"]["mode"], "closed")
+        # Closed, a wait ends when the measured field has settled on the new target.
+        self.c.call("field.set", {"B_nT": [20000.0, -10000.0, 39000.0], "wait": True,
+                                  "timeout_s": 30})
+        st = self.c.call("loop.status")
+        self.assertTrue(st["settled"], st)
+        self.assertLessEqual(max(map(abs, st["error_nT"])), 0.5 + 0.5)
         with self.assertRaises(RpcError) as e:
             self.c.call("loop.set", {"mode": "sideways"})
         self.assertEqual(e.exception.code, -32602)

@@ -93,6 +93,29 @@ TEST_F(FieldLoopTest, ClosedLoopHoldsTheTrueFieldWhereOpenLoopIsOffByTheCoilErro
   RecordProperty("closed_rms_nT", std::to_string(closed_rms));
 }
 
+TEST_F(FieldLoopTest, WaitingForSettledMeansTheLoopErrorOfTheNewTarget) {
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample();
+  ASSERT_TRUE(loop_->status().settled);
+  // A new target: the old "settled" does not count for it.
+  ASSERT_TRUE(controller_->set_field(target_ + Vec3(0, 0, -1000)).ok());
+  std::optional<Outcome<>> done;
+  loop_->async_wait_settled(5s, [&](Outcome<> r) { done.emplace(std::move(r)); });
+  run();
+  EXPECT_FALSE(done);
+  for (int i = 0; i < 500 && !done; ++i) sample();
+  ASSERT_TRUE(done && done->ok());
+  const Vec3 off = (target_ + Vec3(0, 0, -1000)) - facility_->field_at_centre();
+  EXPECT_LT(off.cwiseAbs().maxCoeff(), 1.0) << off.transpose();
+  // A suspension ends a wait with its reason.
+  ASSERT_TRUE(controller_->set_field(target_).ok());
+  std::optional<Outcome<>> cut;
+  loop_->async_wait_settled(5s, [&](Outcome<> r) { cut.emplace(std::move(r)); });
+  advance(600ms);  // no samples: the reference goes stale
+  ASSERT_TRUE(cut && !cut->ok());
+  EXPECT_EQ(cut->error().reason, Reason::invalid_state);
+}
+
 TEST_F(FieldLoopTest, AStepOfTheBackgroundIsCorrectedWithinOneSecond) {
   ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
   for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample();

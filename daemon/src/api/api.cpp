@@ -93,6 +93,15 @@ asio::awaitable<json> Api::respond(const SetResult& r, bool wait, double timeout
     if (settled.error().reason == Reason::timeout) e.data["result"] = to_json(r, false);
     throw e;
   }
+  // With the loop closed, settled means the field the reference measures, not the read-back.
+  if (facility_.loop && facility_.loop->governs()) {
+    Outcome<> field = co_await facility_.loop->async_wait_settled(drivers::seconds(timeout_s), asio::use_awaitable);
+    if (!field) {
+      RpcError e = to_rpc(field.error());
+      e.data["result"] = to_json(r, false);
+      throw e;
+    }
+  }
   co_return to_json(r, true);
 }
 

@@ -4,14 +4,17 @@
 #include <chrono>
 #include <cstdint>
 #include <functional>
+#include <memory>
 #include <optional>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include <boost/asio/any_io_executor.hpp>
 
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/error.hpp"
+#include "coil/daemon/pending.hpp"
 #include "coil/drivers/clock.hpp"
 #include "coil/drivers/magnetometer.hpp"
 
@@ -66,10 +69,20 @@ class FieldLoop {
   /// calibrated (invalid).
   void on_sample(const drivers::Sample& sample, const std::optional<Vec3>& field_nT);
   LoopStatus status() const;
+  /// Whether the loop is closed and running: then "settled" means its error, not the read-back.
+  bool governs() const { return status_.mode == LoopMode::closed && status_.state == LoopState::running; }
+  /// Completes when the loop is settled (at once if it is), with Reason::timeout after
+  /// `timeout`, or with Reason::invalid_state when it suspends or opens first.
+  template <asio::completion_token_for<void(Outcome<>)> Token>
+  auto async_wait_settled(drivers::Clock::duration timeout, Token&& token) {
+    return settled_waiter(timeout).async_wait(std::forward<Token>(token));
+  }
   /// Called after every change of mode or state.
   void on_change(std::function<void()> listener) { on_change_ = std::move(listener); }
 
  private:
+  Pending<void> settled_waiter(drivers::Clock::duration timeout);
+  void finish_waiters(Outcome<> outcome);
   void suspend(std::string reason);
   void arm_stale();
   void changed();
@@ -82,8 +95,15 @@ class FieldLoop {
   Vec3 integral_nT_ = Vec3::Zero();
   std::optional<drivers::Clock::time_point> last_sample_;
   std::optional<drivers::Clock::time_point> within_since_;
+  std::optional<Vec3> settled_target_;  ///< the target the settled flag is about
   std::uint64_t stale_generation_ = 0;
   std::function<void()> on_change_;
+  boost::asio::any_io_executor executor_;
+  struct Waiter {
+    Pending<void> done;
+    std::shared_ptr<drivers::Timer> timer;
+  };
+  std::vector<Waiter> waiters_;
 };
 
 }  // namespace coil::daemon
