@@ -50,14 +50,15 @@ class FieldLoopTest : public ::testing::Test, protected ControllerRig {
     ASSERT_TRUE(wait_settled(controller_->set_field(target_).value().generation).ok());
   }
 
-  /// One reference sample: the facility's reading (an identity sensor) goes to the loop.
-  void sample() {
+  /// One reference sample: the facility's reading (an identity sensor), plus `offset_nT` the
+  /// loop sees and the truth does not, goes to the loop.
+  void sample(const Vec3& offset_nT = Vec3::Zero()) {
     advance(kSample);
     const auto m = facility_->sample_magnetometer("ref");
     drivers::Sample s;
     s.eu = m.eu;
     s.quality = drivers::SampleQuality::valid;
-    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]));
+    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]) + offset_nT);
     run();
   }
 
@@ -125,13 +126,7 @@ TEST_F(FieldLoopTest, AStepOfTheBackgroundIsCorrectedWithinOneSecond) {
   const auto applied = clock_->now();
   Vec3 offset = Vec3::Zero();
   for (auto t = 0ms; t < 1000ms; t += kSample) {
-    advance(kSample);
-    const auto m = facility_->sample_magnetometer("ref");
-    drivers::Sample s;
-    s.eu = m.eu;
-    s.quality = drivers::SampleQuality::valid;
-    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]) + step);
-    run();
+    sample(step);
     offset = true_error() - step;  // the loop sees the stepped field; the truth is its error
   }
   EXPECT_LT((clock_->now() - applied), 1001ms);
@@ -153,32 +148,22 @@ class SlewLimitedFieldLoopTest : public FieldLoopTest {
     run_until([&] { return controller_->status().settled; });
     ASSERT_TRUE(controller_->status().settled);
   }
-
-  void sample_with(const Vec3& offset_nT) {
-    advance(kSample);
-    const auto m = facility_->sample_magnetometer("ref");
-    drivers::Sample s;
-    s.eu = m.eu;
-    s.quality = drivers::SampleQuality::valid;
-    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]) + offset_nT);
-    run();
-  }
 };
 
 TEST_F(SlewLimitedFieldLoopTest, ALimitStopsTheIntegratorAndNothingOvershootsWhenItClears) {
   ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
-  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample_with(Vec3::Zero());
+  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample(Vec3::Zero());
   ASSERT_TRUE(loop_->status().settled);
   const Vec3 before = loop_->status().correction_nT;
   // A 5000 nT error needs steps the slew limit refuses: for 1 s nothing may wind up.
-  for (int i = 0; i < 100; ++i) sample_with(Vec3(5000.0, 0.0, 0.0));
+  for (int i = 0; i < 100; ++i) sample(Vec3(5000.0, 0.0, 0.0));
   EXPECT_LT((loop_->status().correction_nT - before).norm(), 1e-9);
   EXPECT_EQ(loop_->status().state, LoopState::running);
   // The limit clears with the error: the field comes back within tolerance, never beyond 2×.
   double worst = 0.0;
   bool settled = false;
   for (int i = 0; i < 300; ++i) {
-    sample_with(Vec3::Zero());
+    sample(Vec3::Zero());
     worst = std::max(worst, true_error().cwiseAbs().maxCoeff());
     settled = settled || loop_->status().settled;
   }
