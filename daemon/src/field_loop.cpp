@@ -24,7 +24,7 @@ FieldLoop::FieldLoop(Controller& controller, drivers::Clock& clock, boost::asio:
 
 Pending<void> FieldLoop::settled_waiter(drivers::Clock::duration timeout) {
   Pending<void> done(executor_);
-  if (status_.settled && controller_.status().target_nT == settled_target_) {
+  if (status_.settled && controller_.target_nT() == settled_target_) {
     done.complete({});
     return done;
   }
@@ -64,10 +64,10 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
     changed();
     return mode;
   }
-  const Status s = controller_.status();
-  if (!s.target_nT || s.state == State::fault) {
-    return make_error(Reason::invalid_state, s.state == State::fault ? "a device fault is latched"
-                                                                       : "there is no field target to hold");
+  if (!controller_.target_nT() || controller_.state() == State::fault) {
+    return make_error(Reason::invalid_state, controller_.state() == State::fault
+                                                 ? "a device fault is latched"
+                                                 : "there is no field target to hold");
   }
   status_.mode = LoopMode::closed;
   status_.state = LoopState::running;
@@ -85,24 +85,25 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
 
 void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec3>& field_nT) {
   const auto arrived = clock_.now();
-  const Status s = controller_.status();
-  if (field_nT && s.target_nT) status_.error_nT = *s.target_nT - *field_nT;
+  // Every sample at 100 Hz comes here: read the two facts, not a whole Status.
+  const std::optional<Vec3>& target = controller_.target_nT();
+  if (field_nT && target) status_.error_nT = *target - *field_nT;
   if (status_.state != LoopState::running) {
     last_sample_ = arrived;
     return;
   }
   if (sample.quality == drivers::SampleQuality::overload) return suspend("reference_overload");
   if (sample.quality != drivers::SampleQuality::valid || !field_nT) return suspend("reference_invalid");
-  if (s.state == State::fault) return suspend("device_fault");
+  if (controller_.state() == State::fault) return suspend("device_fault");
   arm_stale();
   const double dt = last_sample_ ? std::min(std::chrono::duration<double>(arrived - *last_sample_).count(),
                                             settings_.stale_after_s)
                                  : 0.0;
   last_sample_ = arrived;
   ++status_.samples;
-  if (s.target_nT != settled_target_) {
+  if (target != settled_target_) {
     // A new target: settled again only once its own error has stayed within tolerance.
-    settled_target_ = s.target_nT;
+    settled_target_ = target;
     within_since_.reset();
     status_.settled = false;
   }

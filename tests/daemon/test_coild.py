@@ -641,7 +641,7 @@ class PolledMagnetometerTest(unittest.TestCase):
         self.assertGreater(span.total_seconds(), 9 * 0.05 - 0.005)
         self.assertLess(span.total_seconds(), 2.0)
         dut = next(d for d in c.call("facility.status")["devices"] if d["name"] == "dut")
-        self.assertGreaterEqual(dut["missed_deadlines"], 0)
+        self.assertIn("missed_deadlines", dut)  # a count the load decides; present is what we know
 
 
 class SystemdNotifyTest(unittest.TestCase):

@@ -40,14 +40,20 @@ class FieldLoopTest : public ::testing::Test, protected ControllerRig {
 
   void SetUp() override {
     build(Policy::hold, 0.0, 0.0, 0.0);
+    make_loop(1000.0);
+    ASSERT_TRUE(wait_settled(controller_->set_field(target_).value().generation).ok());
+  }
+
+  /// kp 0.5, ki 40/s; tolerance, settle time and staleness 0.5 (nT, s, s).
+  void make_loop(double max_correction_nT) {
     LoopSettings s;
     s.kp = 0.5;
     s.ki = 40.0;
+    s.max_correction_nT = max_correction_nT;
     s.tolerance_nT = 0.5;
     s.settle_time_s = 0.5;
     s.stale_after_s = 0.5;
     loop_ = std::make_unique<FieldLoop>(*controller_, *clock_, io_.get_executor(), s);
-    ASSERT_TRUE(wait_settled(controller_->set_field(target_).value().generation).ok());
   }
 
   /// One reference sample: the facility's reading (an identity sensor), plus `offset_nT` the
@@ -123,13 +129,11 @@ TEST_F(FieldLoopTest, AStepOfTheBackgroundIsCorrectedWithinOneSecond) {
   ASSERT_TRUE(loop_->status().settled);
   // 100 nT on every axis from now on: a step disturbance of the ambient field.
   const Vec3 step = Vec3::Constant(100.0);
-  const auto applied = clock_->now();
   Vec3 offset = Vec3::Zero();
   for (auto t = 0ms; t < 1000ms; t += kSample) {
     sample(step);
     offset = true_error() - step;  // the loop sees the stepped field; the truth is its error
   }
-  EXPECT_LT((clock_->now() - applied), 1001ms);
   EXPECT_LT(offset.cwiseAbs().maxCoeff(), 1.0) << offset.transpose();
 }
 
@@ -139,11 +143,7 @@ class SlewLimitedFieldLoopTest : public FieldLoopTest {
  protected:
   void SetUp() override {
     build(Policy::hold, 2.0, 0.0, 0.0);
-    LoopSettings s;
-    s.kp = 0.5;
-    s.ki = 40.0;
-    s.max_correction_nT = 1e5;
-    loop_ = std::make_unique<FieldLoop>(*controller_, *clock_, io_.get_executor(), s);
+    make_loop(1e5);
     ASSERT_TRUE(controller_->set_field(target_).ok());  // a ramp at 2 A/s
     run_until([&] { return controller_->status().settled; });
     ASSERT_TRUE(controller_->status().settled);

@@ -172,6 +172,9 @@ class Controller {
   }
 
   Status status() const;
+  /// The two facts the closed loop needs on every sample, without building a Status.
+  State state() const { return state_; }
+  const std::optional<Vec3>& target_nT() const { return target_nT_; }
   const std::vector<Fault>& faults() const { return faults_; }
   /// Unlatch every fault if all devices are healthy now and adopt the read-back as commanded;
   /// returns how many were cleared.
