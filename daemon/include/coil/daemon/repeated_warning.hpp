@@ -18,8 +18,6 @@ class RepeatedWarning {
   /// The condition is over (the device answered): report the repeats and forget the message.
   void clear();
 
-  std::uint64_t repeats() const noexcept { return repeats_; }
-
  private:
   void report_repeats();
 
