@@ -48,6 +48,10 @@ find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(MODBUS REQUIRED IMPORTED_TARGET libmodbus>=3.1)
+# GeographicLib (IGRF synthesis, WGS84 geodetic frames): Debian ships a pkg-config module but no
+# CMake package config, only a FindGeographicLib.cmake outside CMake's module path that makes
+# no imported target.
+pkg_check_modules(GEOGRAPHICLIB REQUIRED IMPORTED_TARGET geographiclib>=2.1)
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 if(COIL_BUILD_TESTS)
   find_package(GTest REQUIRED)

@@ -5,8 +5,9 @@ set(COIL_SIM_JSON_CPP ${CMAKE_CURRENT_BINARY_DIR}/builtin_sim_json.cpp)
 add_custom_command(
   OUTPUT ${COIL_SIM_JSON_CPP}
   COMMAND ${CMAKE_COMMAND} -DINPUT=${COIL_SIM_JSON} -DOUTPUT=${COIL_SIM_JSON_CPP}
-          -P ${CMAKE_CURRENT_SOURCE_DIR}/embed.cmake
-  DEPENDS ${COIL_SIM_JSON} ${CMAKE_CURRENT_SOURCE_DIR}/embed.cmake
+          -DHEADER=coil/config/load.hpp -DNAMESPACE=coil::config -DFUNCTION=builtin_sim_json
+          -DDELIMITER=coil_sim_json -P ${PROJECT_SOURCE_DIR}/model/embed.cmake
+  DEPENDS ${COIL_SIM_JSON} ${PROJECT_SOURCE_DIR}/model/embed.cmake
   COMMENT "Embedding config/sim.json"
   VERBATIM)
 

@@ -4,7 +4,10 @@ add_executable(test_model
   test_conventions.cpp
   test_decompose.cpp
   test_fit.cpp
+  test_igrf.cpp
+  test_orbit.cpp
   test_paper.cpp
+  test_profile_generators.cpp
   test_sensor.cpp
   test_triad.cpp
   test_types.cpp

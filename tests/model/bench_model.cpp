@@ -1,7 +1,9 @@
-// Benchmark: field → currents through CoilSystem against a bare 3×3 back substitution.
+// Benchmarks: field → currents through CoilSystem against a bare 3×3 back substitution; an
+// IGRF-14 orbit profile.
 #include <benchmark/benchmark.h>
 
 #include "coil/model/coil_system.hpp"
+#include "coil/model/profile.hpp"
 
 namespace {
 
@@ -55,6 +57,20 @@ void BM_CoilSystemFieldFrom(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_CoilSystemFieldFrom);
+
+// A 90-minute orbit at 10 Hz (54 001 points), the IGRF-14 field to degree 13 at each, in NED.
+void BM_OrbitProfile90min10Hz(benchmark::State& state) {
+  using namespace coil::model;
+  const KeplerElements iss_like{kEarthEquatorialRadius_km + 420.0, 0.0005, 0.9012, 1.0, 0.5, 0.0};
+  const OrbitProfile profile{iss_like, 1742515200.0, 5400.0, 0.1, true, FieldFrame::ned, 1.0};
+  const Igrf& igrf = Igrf::igrf14();
+  for (auto _ : state) {
+    std::vector<ProfilePoint> points = generate(profile, igrf);
+    benchmark::DoNotOptimize(points.data());
+  }
+  state.SetItemsProcessed(state.iterations() * 54001);
+}
+BENCHMARK(BM_OrbitProfile90min10Hz)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 

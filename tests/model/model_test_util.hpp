@@ -9,6 +9,7 @@
 #include <numbers>
 #include <random>
 #include <sstream>
+#include <string>
 
 #include "coil/model/triad.hpp"
 #include "coil/model/types.hpp"
@@ -69,6 +70,18 @@ inline ::testing::AssertionResult vec_near(const Vec3& a, const Vec3& b, double 
   os << "max |a - b| = " << err << " > " << tol << "\na = " << a.transpose()
      << "\nb = " << b.transpose();
   return ::testing::AssertionFailure() << os.str();
+}
+
+/// The message of the ModelError f() throws; a test failure (and "") if it throws none.
+template <typename F>
+std::string model_error_message(F&& f) {
+  try {
+    f();
+  } catch (const ModelError& e) {
+    return e.what();
+  }
+  ADD_FAILURE() << "no ModelError thrown";
+  return "";
 }
 
 /// True if m is upper triangular (entries below the diagonal are exactly zero or below tol).
