@@ -5,7 +5,9 @@ add_executable(coilctl
   interrupt.cpp
   client.cpp
   output.cpp
+  profile.cpp
   remote.cpp
+  svg.cpp
   sweep.cpp
 )
 target_link_libraries(coilctl PRIVATE coil::model CLI11::CLI11 nlohmann_json::nlohmann_json

@@ -29,4 +29,8 @@ void add_remote_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> opt
 /// result) and `coilctl calibrate FILE` (fit a sweep result, write a report and an SVG plot).
 void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
 
+/// Registers `coilctl profile` (load, generate, list, play and follow, pause, resume, stop,
+/// status, result, plot, delete).
+void add_profile_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
+
 }  // namespace coil::coilctl

@@ -18,6 +18,7 @@
 #include "commands.hpp"
 #include "interrupt.hpp"
 #include "output.hpp"
+#include "svg.hpp"
 
 namespace coil::coilctl {
 namespace {
@@ -296,131 +297,34 @@ void add_sweep(CLI::App& app, const Options& o) {
 
 // ---- calibrate ----
 
-std::string svg_escape(const std::string& s) {
-  std::string out;
-  for (char c : s) {
-    if (c == '<')
-      out += "&lt;";
-    else if (c == '>')
-      out += "&gt;";
-    else if (c == '&')
-      out += "&amp;";
-    else
-      out += c;
-  }
-  return out;
-}
-
-// A 1-2-5 step giving about `target` intervals over `span`.
-double nice_step(double span, int target) {
-  double raw = span / target;
-  double mag = std::pow(10.0, std::floor(std::log10(raw)));
-  for (double m : {1.0, 2.0, 5.0, 10.0}) {
-    if (raw <= m * mag) return m * mag;
-  }
-  return 10.0 * mag;
-}
-
-std::string fmt(double v, const char* format = "%g") {
-  char buf[48];
-  std::snprintf(buf, sizeof buf, format, v);
-  return buf;
-}
-
-/// Residual per channel vs point index: one polyline with markers per channel, gridlines, ticks,
-/// axis labels and a legend.
+/// Residual per channel vs point index.
 std::string residual_svg(const json& residuals, const std::string& title, const std::string& unit) {
-  constexpr double kW = 960, kH = 540, kLeft = 80, kRight = 140, kTop = 50, kBottom = 60;
   const char* colors[] = {"#d62728", "#2ca02c", "#1f77b4"};
+  const char* names[] = {"r_x", "r_y", "r_z"};
   std::size_t channels = 0;
-  double xmin = 1e300, xmax = -1e300, ymin = 0, ymax = 0;
   for (const auto& r : residuals) {
-    if (!r.is_array() || r.size() < 2) continue;
-    channels = std::max(channels, std::min<std::size_t>(r.size() - 1, 3));
-    double x = r[0].get<double>();
-    xmin = std::min(xmin, x);
-    xmax = std::max(xmax, x);
-    for (std::size_t c = 1; c < r.size() && c <= 3; ++c) {
-      if (!r[c].is_number()) continue;
-      ymin = std::min(ymin, r[c].get<double>());
-      ymax = std::max(ymax, r[c].get<double>());
-    }
+    if (r.is_array() && r.size() >= 2) channels = std::max(channels, std::min<std::size_t>(r.size() - 1, 3));
   }
-  if (channels == 0) xmin = 0, xmax = 1;
-  if (xmax <= xmin) xmax = xmin + 1;
-  if (ymax - ymin < 1e-12) ymin -= 1, ymax += 1;
-  double ypad = 0.05 * (ymax - ymin);
-  ymin -= ypad;
-  ymax += ypad;
-  const double pw = kW - kLeft - kRight, ph = kH - kTop - kBottom;
-  auto sx = [&](double x) { return kLeft + (x - xmin) / (xmax - xmin) * pw; };
-  auto sy = [&](double y) { return kTop + (ymax - y) / (ymax - ymin) * ph; };
-
-  std::ostringstream svg;
-  svg << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
-      << "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"" << kW << "\" height=\"" << kH
-      << "\" viewBox=\"0 0 " << kW << ' ' << kH
-      << "\" font-family=\"sans-serif\" font-size=\"13\">\n"
-      << "<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
-      << "<text x=\"" << kW / 2 << "\" y=\"28\" text-anchor=\"middle\" font-size=\"16\">"
-      << svg_escape(title) << "</text>\n";
-  double ystep = nice_step(ymax - ymin, 8);
-  for (double y = std::ceil(ymin / ystep) * ystep; y <= ymax; y += ystep) {
-    double v = std::abs(y) < ystep * 1e-9 ? 0.0 : y;
-    svg << "<line x1=\"" << kLeft << "\" x2=\"" << kLeft + pw << "\" y1=\"" << sy(v) << "\" y2=\""
-        << sy(v) << "\" stroke=\"" << (v == 0.0 ? "#888" : "#e5e5e5") << "\"/>\n"
-        << "<text x=\"" << kLeft - 8 << "\" y=\"" << sy(v) + 4 << "\" text-anchor=\"end\">"
-        << fmt(v) << "</text>\n";
-  }
-  double xstep = std::max(1.0, nice_step(xmax - xmin, 10));
-  for (double x = std::ceil(xmin / xstep) * xstep; x <= xmax; x += xstep) {
-    svg << "<line x1=\"" << sx(x) << "\" x2=\"" << sx(x) << "\" y1=\"" << kTop + ph << "\" y2=\""
-        << kTop + ph + 5 << "\" stroke=\"black\"/>\n"
-        << "<text x=\"" << sx(x) << "\" y=\"" << kTop + ph + 20 << "\" text-anchor=\"middle\">"
-        << fmt(x) << "</text>\n";
-  }
-  svg << "<rect x=\"" << kLeft << "\" y=\"" << kTop << "\" width=\"" << pw << "\" height=\"" << ph
-      << "\" fill=\"none\" stroke=\"black\"/>\n"
-      << "<text x=\"" << kLeft + pw / 2 << "\" y=\"" << kH - 15
-      << "\" text-anchor=\"middle\">point index</text>\n"
-      << "<text transform=\"translate(22," << kTop + ph / 2
-      << ") rotate(-90)\" text-anchor=\"middle\">residual (" << unit << ")</text>\n";
-  const char* names3[] = {"x", "y", "z"};
+  Panel panel{"residual (" + unit + ")", {}};
   for (std::size_t c = 0; c < channels; ++c) {
-    svg << "<g stroke=\"" << colors[c] << "\" fill=\"" << colors[c]
-        << "\">\n<polyline fill=\"none\" "
-        << "stroke-width=\"1\" stroke-opacity=\"0.6\" points=\"";
+    Series s{channels == 1 ? "|B| residual" : names[c], colors[c], {}, true, false};
     for (const auto& r : residuals) {
       if (r.is_array() && r.size() > c + 1 && r[c + 1].is_number()) {
-        svg << fmt(sx(r[0].get<double>()), "%.2f") << ',' << fmt(sy(r[c + 1].get<double>()), "%.2f")
-            << ' ';
+        s.points.emplace_back(r[0].get<double>(), r[c + 1].get<double>());
       }
     }
-    svg << "\"/>\n";
-    for (const auto& r : residuals) {
-      if (r.is_array() && r.size() > c + 1 && r[c + 1].is_number()) {
-        svg << "<circle r=\"2\" cx=\"" << fmt(sx(r[0].get<double>()), "%.2f") << "\" cy=\""
-            << fmt(sy(r[c + 1].get<double>()), "%.2f") << "\"/>\n";
-      }
-    }
-    svg << "</g>\n";
-    double ly = kTop + 20 + 22.0 * static_cast<double>(c);
-    svg << "<line x1=\"" << kLeft + pw + 15 << "\" x2=\"" << kLeft + pw + 45 << "\" y1=\"" << ly
-        << "\" y2=\"" << ly << "\" stroke=\"" << colors[c] << "\" stroke-width=\"3\"/>\n"
-        << "<text x=\"" << kLeft + pw + 52 << "\" y=\"" << ly + 4 << "\">"
-        << (channels == 1 ? "|B| residual" : std::string("r_") + names3[c]) << "</text>\n";
+    panel.series.push_back(std::move(s));
   }
-  svg << "</svg>\n";
-  return svg.str();
+  return line_chart(Chart{title, "point index", {panel}, true});
 }
 
 std::string join(const json& v, double scale, double offset, const char* format) {
-  if (v.is_number()) return fmt((v.get<double>() - offset) * scale, format);
+  if (v.is_number()) return number((v.get<double>() - offset) * scale, format);
   if (!v.is_array()) return v.dump();
   std::string out;
   for (const auto& x : v) {
     out += (out.empty() ? "" : "  ") +
-           (x.is_number() ? fmt((x.get<double>() - offset) * scale, format) : x.dump());
+           (x.is_number() ? number((x.get<double>() - offset) * scale, format) : x.dump());
   }
   return out;
 }

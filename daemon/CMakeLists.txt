@@ -8,6 +8,7 @@ add_library(coil_daemon
   src/api/field_methods.cpp
   src/api/json.cpp
   src/api/log_methods.cpp
+  src/api/profile_methods.cpp
   src/api/sweep_methods.cpp
   src/application.cpp
   src/control_lease.cpp
@@ -17,6 +18,7 @@ add_library(coil_daemon
   src/field_loop.cpp
   src/magnetometer_worker.cpp
   src/notify.cpp
+  src/profile.cpp
   src/readings.cpp
   src/repeated_warning.cpp
   src/source_worker.cpp
@@ -26,7 +28,7 @@ add_library(coil::daemon ALIAS coil_daemon)
 target_include_directories(coil_daemon PUBLIC include ${CMAKE_CURRENT_BINARY_DIR}/include PRIVATE src)
 target_link_libraries(coil_daemon
   PUBLIC coil::config coil::drivers coil::model coil::protocol Boost::headers nlohmann_json::nlohmann_json
-  PRIVATE spdlog::spdlog PkgConfig::SYSTEMD Threads::Threads)
+  PRIVATE spdlog::spdlog PkgConfig::SYSTEMD OpenSSL::Crypto Threads::Threads)
 
 coil_precompile(coil_daemon core)
 

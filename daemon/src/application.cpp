@@ -18,6 +18,7 @@
 #include "coil/daemon/json.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/notify.hpp"
+#include "coil/daemon/profile.hpp"
 #include "coil/daemon/source_worker.hpp"
 #include "coil/daemon/sweep.hpp"
 #include "coil/daemon/version.hpp"
@@ -91,6 +92,11 @@ struct Application::Impl {
   std::unique_ptr<DataLog> log;
   std::vector<std::unique_ptr<MagnetometerWorker>> magnetometers;
   std::unique_ptr<SweepManager> sweeps;
+  std::unique_ptr<ProfileManager> profiles;
+  /// The reference magnetometer (the loop's, else the first with role reference) and its latest
+  /// calibrated reading, for the profile records.
+  std::string reference_name;
+  std::optional<model::Vec3> reference_nT;
   protocol::Dispatcher dispatcher;
   std::unique_ptr<FieldLoop> loop;
   std::unique_ptr<Api> api;
@@ -139,12 +145,26 @@ void Application::Impl::build() {
                                           [this](const SweepProgress& p) {
                                             if (server) server->publish("sweep", "sweep.progress", to_json(p));
                                           });
+  if (config.control.loop) {
+    reference_name = config.control.loop->magnetometer;
+  } else {
+    for (const auto& m : config.magnetometers) {
+      if (m.role == config::MagnetometerRole::reference && m.calibration && reference_name.empty()) {
+        reference_name = m.device.name;
+      }
+    }
+  }
+  profiles = std::make_unique<ProfileManager>(
+      io, *clock, *controller, config.control.tick_s, config.data_dir, [this] { return reference_nT; },
+      [this](const ProfileStatus& s) {
+        if (server) server->publish("profile", "profile.progress", to_json(s));
+      });
   if (const auto& l = config.control.loop) {
     loop = std::make_unique<FieldLoop>(
         *controller, *clock, io.get_executor(),
         LoopSettings{l->kp, l->ki, l->max_correction_nT, l->tolerance_nT, l->settle_time_s, l->stale_after_s});
   }
-  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, loop.get()},
+  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, loop.get()},
                               dispatcher, io.get_executor());
 
   protocol::ServerConfig sc;
@@ -197,6 +217,7 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
       calibrated = m.calibration->field_from_output({sample.eu[0], sample.eu[1], sample.eu[2]});
     }
   }
+  if (name == reference_name) reference_nT = calibrated;
   if (loop && name == config.control.loop->magnetometer) loop->on_sample(sample, calibrated);
   if (log->status().active) {
     const Status s = controller->status();
@@ -210,6 +231,7 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
     if (s.readback_A) row.readback_A = arr(*s.readback_A);
     if (s.field_nT) row.field_nT = arr(*s.field_nT);
     row.sweep_point = sweeps->current_point();
+    row.profile_point = profiles->current_point();
     if (loop) {
       const LoopStatus l = loop->status();
       row.loop_mode = to_string(l.mode);
@@ -262,6 +284,7 @@ void Application::Impl::shutdown() {
   watchdog_timer.cancel();
   status_timer.cancel();
   sweeps->stop();
+  profiles->shutdown();
   stop_timer.expires_after(std::chrono::seconds(120));
   stop_timer.async_wait([this](boost::system::error_code ec) {
     if (ec) return;
@@ -291,6 +314,7 @@ Application::Application(config::FacilityConfig config, ApplicationOptions optio
 Application::~Application() {
   if (impl_->server) impl_->server->stop();
   impl_->sweeps->stop();
+  impl_->profiles->shutdown();
   for (auto& m : impl_->magnetometers) m->stop();
   for (auto& s : impl_->sources) s->stop();
   for (auto& t : impl_->device_threads) t->stop();

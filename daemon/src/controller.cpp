@@ -48,6 +48,7 @@ std::string_view to_string(State s) noexcept {
     case State::holding: return "holding";
     case State::ramping: return "ramping";
     case State::sweeping: return "sweeping";
+    case State::playing: return "playing";
     case State::fault: return "fault";
     case State::stopping: return "stopping";
   }
@@ -200,7 +201,7 @@ void Controller::update_state() {
   State next;
   if (stopping_) next = State::stopping;
   else if (!faults_.empty()) next = State::fault;
-  else if (sweeping_) next = State::sweeping;
+  else if (program_) next = *program_ == Origin::sweep ? State::sweeping : State::playing;
   else if (ramp_ || !settled_) next = State::ramping;
   else if ((commanded_A_.cwiseAbs().array() > settings_.readback_tolerance_A.array()).any()) next = State::holding;
   else next = State::idle;
@@ -239,25 +240,30 @@ Outcome<> Controller::check_limits(const Vec3& currents_A, const Vec3& field_nT)
   return {};
 }
 
+Outcome<double> Controller::max_rate(int a, double i_max) const {
+  const AxisLimits& l = settings_.limits[a];
+  double rate = l.slew_A_per_s > 0 ? l.slew_A_per_s : std::numeric_limits<double>::infinity();
+  if (l.inductance_H > 0 && l.compliance_V > 0) {
+    const double headroom = l.compliance_V - l.resistance_ohm * i_max;
+    if (headroom <= 0) {
+      return limit_error(fmt::format("axis {}: no compliance headroom left for a ramp at {:.6g} A",
+                                     kAxisNames[a], i_max),
+                         "compliance_V", a, l.resistance_ohm * i_max, l.compliance_V);
+    }
+    rate = std::min(rate, headroom / l.inductance_H);
+  }
+  return rate;
+}
+
 Outcome<double> Controller::plan_duration(const Vec3& from_A, const Vec3& to_A) const {
   double duration = 0.0;
   for (int a = 0; a < 3; ++a) {
-    double step = std::abs(to_A[a] - from_A[a]);
+    const double step = std::abs(to_A[a] - from_A[a]);
     if (step == 0.0) continue;
-    const AxisLimits& l = settings_.limits[a];
-    double rate = l.slew_A_per_s > 0 ? l.slew_A_per_s : std::numeric_limits<double>::infinity();
-    if (l.inductance_H > 0 && l.compliance_V > 0) {
-      // L·dI/dt + R·I ≤ V along the whole path; |I| is largest at one end of a straight ramp.
-      double i_max = std::max(std::abs(from_A[a]), std::abs(to_A[a]));
-      double headroom = l.compliance_V - l.resistance_ohm * i_max;
-      if (headroom <= 0) {
-        return limit_error(fmt::format("axis {}: no compliance headroom left for a ramp at {:.6g} A",
-                                       kAxisNames[a], i_max),
-                           "compliance_V", a, l.resistance_ohm * i_max, l.compliance_V);
-      }
-      rate = std::min(rate, headroom / l.inductance_H);
-    }
-    if (std::isfinite(rate)) duration = std::max(duration, step / rate);
+    // L·dI/dt + R·I ≤ V along the whole path; |I| is largest at one end of a straight ramp.
+    auto rate = max_rate(a, std::max(std::abs(from_A[a]), std::abs(to_A[a])));
+    if (!rate) return rate.error();
+    if (std::isfinite(rate.value())) duration = std::max(duration, step / rate.value());
   }
   return duration;
 }
@@ -271,8 +277,9 @@ Outcome<> Controller::check_writable(Origin origin) const {
     e.faults = faults_.size();
     return e;
   }
-  if (sweeping_ && origin == Origin::client) {
-    return make_error(Reason::busy, "a sweep is running; pause or cancel it first");
+  if (program_ && origin != *program_) {
+    return make_error(Reason::busy, *program_ == Origin::sweep ? "a sweep is running; pause or cancel it first"
+                                                               : "a profile is playing; pause or stop it first");
   }
   return {};
 }
@@ -529,9 +536,12 @@ Pending<void> Controller::settled_waiter(std::uint64_t generation, drivers::Cloc
 Outcome<SetResult> Controller::set_field(const Vec3& target_nT, Origin origin) {
   if (auto w = check_writable(origin); !w) return w.error();
   if (!target_nT.allFinite()) return make_error(Reason::invalid_argument, "non-finite field");
-  Vec3 currents = coil_.currents_for(target_nT);
-  if (auto l = check_limits(currents, target_nT); !l) return l.error();
+  const Vec3 correction = write_correction();
+  const Vec3 field = target_nT + correction;
+  Vec3 currents = coil_.currents_for(field);
+  if (auto l = check_limits(currents, field); !l) return l.error();
   if (auto d = plan_duration(commanded_A_, currents); !d) return d.error();
+  correction_nT_ = correction;
   return start_ramp(currents, target_nT);
 }
 
@@ -540,12 +550,13 @@ Outcome<SetResult> Controller::set_currents(const Vec3& currents_A, Origin origi
   if (!currents_A.allFinite()) return make_error(Reason::invalid_argument, "non-finite currents");
   if (auto l = check_limits(currents_A, coil_.field_from(currents_A)); !l) return l.error();
   if (auto d = plan_duration(commanded_A_, currents_A); !d) return d.error();
+  correction_nT_ = Vec3::Zero();
   return start_ramp(currents_A, std::nullopt);
 }
 
 Outcome<Vec3> Controller::apply_correction(const Vec3& correction_nT) {
   if (!faults_.empty()) return make_error(Reason::device_fault, "a device fault is latched");
-  if (!target_is_field_ || !target_nT_ || ramp_ || stopping_ || sweeping_) {
+  if (!target_is_field_ || !target_nT_ || ramp_ || stopping_ || program_ == Origin::sweep) {
     return make_error(Reason::invalid_state, "no field target is being held");
   }
   if (!correction_nT.allFinite()) return make_error(Reason::invalid_argument, "non-finite correction");
@@ -559,6 +570,7 @@ Outcome<Vec3> Controller::apply_correction(const Vec3& correction_nT) {
                        "slew_A_per_s", -1, d.value(), settings_.tick_s);
   }
   send(currents, false);
+  correction_nT_ = correction_nT;
   return currents;
 }
 
@@ -569,14 +581,73 @@ Outcome<> Controller::validate_field(const Vec3& target_nT) const {
   return {};
 }
 
+Outcome<> Controller::validate_profile(std::span<const model::ProfilePoint> points, double speed, bool loop) const {
+  auto at = [](Error e, std::size_t index) {
+    e.message = fmt::format("point {}: {}", index, e.message);
+    e.index = index;
+    return e;
+  };
+  // A step must complete within its segment's dt: for each axis the rate it needs against the
+  // fastest the slew and compliance limits allow at the larger |I| of its two ends.
+  auto check_step = [&](const Vec3& from_A, const Vec3& to_A, double dt_s) -> Outcome<> {
+    for (int a = 0; a < 3; ++a) {
+      const double step = std::abs(to_A[a] - from_A[a]);
+      if (step == 0.0) continue;
+      const double i_max = std::max(std::abs(from_A[a]), std::abs(to_A[a]));
+      auto rate = max_rate(a, i_max);
+      if (!rate) return rate.error();
+      const double needed = step / dt_s;
+      if (needed <= rate.value() * (1 + 1e-12)) continue;
+      const AxisLimits& l = settings_.limits[a];
+      if (l.slew_A_per_s > 0 && needed > l.slew_A_per_s) {
+        return limit_error(fmt::format("axis {} needs {:.6g} A/s over {:.6g} s, more than the slew limit {:.6g} A/s",
+                                       kAxisNames[a], needed, dt_s, l.slew_A_per_s),
+                           "slew_A_per_s", a, needed, l.slew_A_per_s);
+      }
+      const double volts = l.inductance_H * needed + l.resistance_ohm * i_max;
+      return limit_error(fmt::format("axis {} needs L·dI/dt + R·I = {:.6g} V over {:.6g} s, more than the compliance {:.6g} V",
+                                     kAxisNames[a], volts, dt_s, l.compliance_V),
+                         "compliance_V", a, volts, l.compliance_V);
+    }
+    return {};
+  };
+  const Vec3 correction = write_correction();
+  Vec3 previous_A = Vec3::Zero();
+  for (std::size_t k = 0; k < points.size(); ++k) {
+    const Vec3 field = points[k].B_nT + correction;
+    const Vec3 currents = coil_.currents_for(field);
+    if (auto l = check_limits(currents, field); !l) return at(l.error(), k);
+    if (k > 0) {
+      if (auto s = check_step(previous_A, currents, (points[k].t_s - points[k - 1].t_s) / speed); !s) {
+        return at(s.error(), k);
+      }
+    }
+    previous_A = currents;
+  }
+  if (loop && points.size() >= 2) {
+    const std::size_t n = points.size();
+    const Vec3 from = coil_.currents_for(points[n > 2 ? n - 2 : 0].B_nT + correction);
+    const Vec3 to = coil_.currents_for(points[0].B_nT + correction);
+    if (auto s = check_step(from, to, (points[n - 1].t_s - points[n - 2].t_s) / speed); !s) {
+      Error e = at(s.error(), 0);
+      e.message += " (the wrap from the end of one pass to the start of the next)";
+      return e;
+    }
+  }
+  return {};
+}
+
 Outcome<> Controller::set_background(const Vec3& background_nT) {
   model::CoilSystem next = coil_.with_background(background_nT);
   if (target_is_field_ && target_nT_) {
     if (auto w = check_writable(Origin::client); !w) return w;
-    Vec3 currents = next.currents_for(*target_nT_);
-    if (auto l = check_limits(currents, *target_nT_); !l) return l;
+    const Vec3 correction = write_correction();
+    const Vec3 field = *target_nT_ + correction;
+    Vec3 currents = next.currents_for(field);
+    if (auto l = check_limits(currents, field); !l) return l;
     if (auto d = plan_duration(commanded_A_, currents); !d) return d.error();
     coil_ = next;
+    correction_nT_ = correction;
     start_ramp(currents, *target_nT_);
   } else {
     coil_ = next;
@@ -593,6 +664,16 @@ std::optional<double> Controller::readback_current(int axis) const {
   if (ch.output_on && !*ch.output_on) return 0.0;
   if (ch.measured_A) return *ch.measured_A;
   return from_device(axis, ch.setpoint_A);
+}
+
+std::optional<Vec3> Controller::readback_A() const {
+  Vec3 readback;
+  for (int a = 0; a < 3; ++a) {
+    auto r = readback_current(a);
+    if (!r) return std::nullopt;
+    readback[a] = *r;
+  }
+  return readback;
 }
 
 Status Controller::status() const {
@@ -660,11 +741,13 @@ Outcome<std::size_t> Controller::clear_faults() {
   return n;
 }
 
-Outcome<> Controller::set_sweeping(bool on) {
+Outcome<> Controller::set_program(Origin program, bool on) {
   if (on) {
-    if (auto w = check_writable(Origin::client); !w) return w;
+    if (auto w = check_writable(program); !w) return w;
+    program_ = program;
+  } else if (program_ == program) {
+    program_.reset();
   }
-  sweeping_ = on;
   update_state();
   return {};
 }
@@ -687,7 +770,7 @@ Pending<void> Controller::begin_stop(Policy policy) {
 
 void Controller::apply(Policy policy, std::string_view why) {
   if (policy != Policy::ramp_to_zero) return;
-  if (stopping_ || !adopted_ || !faults_.empty() || sweeping_) return;
+  if (stopping_ || !adopted_ || !faults_.empty() || program_) return;
   spdlog::info("{}: ramping to zero", why);
   ramp_to(Vec3::Zero());
   update_state();

@@ -25,7 +25,7 @@ constexpr const char* kColumns =
     "Bcal_x_nT,Bcal_y_nT,Bcal_z_nT,target_x_nT,target_y_nT,target_z_nT,"
     "commanded_x_A,commanded_y_A,commanded_z_A,readback_x_A,readback_y_A,readback_z_A,"
     "field_x_nT,field_y_nT,field_z_nT,sweep_point,loop_mode,loop_state,"
-    "correction_x_nT,correction_y_nT,correction_z_nT";
+    "correction_x_nT,correction_y_nT,correction_z_nT,profile_id,profile_index";
 
 void append3(std::string& out, const std::optional<std::array<double, 3>>& v) {
   for (int i = 0; i < 3; ++i) {
@@ -168,6 +168,9 @@ void DataLog::write_row(const LogRow& row) {
   if (row.sweep_point) line += std::to_string(*row.sweep_point);
   fmt::format_to(std::back_inserter(line), ",{},{}", row.loop_mode, row.loop_state);
   append3(line, row.correction_nT);
+  line += ',';
+  if (row.profile_point) fmt::format_to(std::back_inserter(line), "{},{}", row.profile_point->first, row.profile_point->second);
+  else line += ',';
   line += '\n';
   std::fputs(line.c_str(), file_);
 }

@@ -59,6 +59,7 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
     status_.reason.clear();
     ++stale_generation_;
     stale_timer_.cancel();
+    controller_.keep_correction(false);
     spdlog::info("loop: open (holding the present currents)");
     finish_waiters(make_error(Reason::invalid_state, "the loop was opened"));
     changed();
@@ -72,9 +73,12 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
   status_.mode = LoopMode::closed;
   status_.state = LoopState::running;
   status_.reason.clear();
-  status_.correction_nT = Vec3::Zero();
+  // Bumpless: the integrator starts from the correction the present currents carry (zero
+  // unless the loop ran before and nothing has been written since).
+  status_.correction_nT = controller_.correction_nT();
   status_.settled = false;
-  integral_nT_ = Vec3::Zero();
+  integral_nT_ = controller_.correction_nT();
+  controller_.keep_correction(true);
   last_sample_.reset();
   within_since_.reset();
   arm_stale();

@@ -133,7 +133,7 @@ Outcome<std::uint64_t> SweepManager::start(SweepRequest request) {
       return make_error(Reason::busy, fmt::format("sweep {} is still {}", id, to_string(run->state)));
     }
   }
-  if (auto s = controller_.set_sweeping(true); !s) return s.error();  // a latched fault, stopping
+  if (auto s = controller_.set_program(Origin::sweep, true); !s) return s.error();  // a latched fault, stopping
   auto run = std::make_unique<Run>(io_.get_executor());
   run->id = next_id_++;
   run->request = std::move(request);
@@ -294,12 +294,12 @@ asio::awaitable<void> SweepManager::execute(Run& run) {
     if (run.pause_requested && !run.cancel_requested) {
       run.state = SweepState::paused;
       run.resumed = Pending<void>(io_.get_executor());
-      (void)controller_.set_sweeping(false);  // leaving `sweeping` cannot fail
+      (void)controller_.set_program(Origin::sweep, false);  // leaving `sweeping` cannot fail
       current_point_.reset();
       publish(run);
       co_await run.resumed.async_wait(asio::use_awaitable);
       if (!run.cancel_requested) {
-        if (auto s = controller_.set_sweeping(true); !s) {
+        if (auto s = controller_.set_program(Origin::sweep, true); !s) {
           run.state = SweepState::failed;
           run.error = s.error().message;
           break;
@@ -333,7 +333,7 @@ asio::awaitable<void> SweepManager::execute(Run& run) {
     publish(run);
   }
   current_point_.reset();
-  if (run.state != SweepState::paused) (void)controller_.set_sweeping(false);
+  if (run.state != SweepState::paused) (void)controller_.set_program(Origin::sweep, false);
   write_result(run);
   publish(run);
   spdlog::info("sweep {} {}: {} of {} points", run.id, to_string(run.state), run.done, run.plan.size());

@@ -64,6 +64,15 @@ def start_coild(coild, config, tmp, name):
     return proc, port
 
 
+def stop_all(procs, tmp):
+    """Terminates what still runs of `procs` and removes the scratch directory."""
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+            p.wait()
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
 def rpcbench(tool, port, request):
     setup = json.dumps({"jsonrpc": "2.0", "id": 0, "method": "control.acquire"})
     out = subprocess.check_output([tool, str(port), str(ROUNDS), setup, json.dumps(request)], text=True)
@@ -132,11 +141,7 @@ def main():
         print(f"| field.set no wait, simulated | {d50:.1f} / {d99:.1f} | {e50:.1f} / {e99:.1f} (C echo) | {d50 / e50:.2f}x (p99 {d99 / e99:.2f}x) |")
         print(f"| holding, no client | {100 * idle:.2f} % of one core | | |")
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                p.wait()
-        shutil.rmtree(tmp, ignore_errors=True)
+        stop_all(procs, tmp)
 
 
 if __name__ == "__main__":

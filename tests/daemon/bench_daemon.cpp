@@ -3,9 +3,11 @@
 // 1. field.set round trip (p50/p99) against a bare TCP echo of the same bytes, same run;
 // 2. pipelined facility.status requests per second;
 // 3. readings at 1 kHz delivered to 50 subscribers: every sequence number must arrive;
-// 4. sweep overhead per point with settle 0 (1 sample per point, instant coil response).
+// 4. sweep overhead per point with settle 0 (1 sample per point, instant coil response);
+// 5. profile.seal of a 10^6-point profile: every point and segment validated, and hashed.
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <map>
 #include <string>
@@ -13,6 +15,7 @@
 #include <vector>
 
 #include <boost/asio.hpp>
+#include <fmt/format.h>
 #include <nlohmann/json.hpp>
 #include <spdlog/spdlog.h>
 
@@ -101,6 +104,7 @@ int main() {
   json["simulation"]["magnetometers"]["dut"]["rate_hz"] = 1000.0;
   json["simulation"]["magnetometers"].erase("reference");
   json["magnetometers"].erase(1);
+  json["control"].erase("loop");  // it closes on the reference, removed above
   json["api"]["max_clients"] = 64;
   json["data_dir"] = "/tmp/coild-bench";
   auto config = coil::config::parse(json.dump(), "bench");
@@ -194,7 +198,32 @@ int main() {
   double sweep_s = std::chrono::duration<double>(Clock::now() - sweep_start).count();
   std::printf("sweep overhead:       %.1f ms per point (%d points, settle 0, 1 sample, tick 5 ms)\n",
               1000.0 * sweep_s / kSweepPoints, kSweepPoints);
+  // A profile of 10^6 points (100 Hz for 2.8 h, a slow circle well inside every limit), sent in
+  // chunks of whole lines; profile.seal validates every point and segment and hashes the list.
+  constexpr int kProfilePoints = 1'000'000;
+  constexpr int kChunk = 1000;
+  auto csv_line = [](int k) {
+    const double t = k / 100.0, phase = t / 600.0;
+    return fmt::format("{},{:.3f},{:.3f},-5000\n", t, 10000 + 2000 * std::cos(phase), 2000 * std::sin(phase));
+  };
+  for (int k = 0; k < kProfilePoints; k += kChunk) {
+    std::string csv;
+    for (int i = k; i < k + kChunk; ++i) csv += csv_line(i);
+    nlohmann::json params{{"csv", csv}};
+    if (k == 0) params["sealed"] = false;
+    else params["profile_id"] = 1;
+    nlohmann::json request{{"jsonrpc", "2.0"}, {"id", 6}, {"method", k == 0 ? "profile.load" : "profile.append"},
+                           {"params", params}};
+    api.send(request.dump() + "\n");
+    api.read_line();
+  }
+  auto seal_start = Clock::now();
+  api.send(R"({"jsonrpc":"2.0","id":7,"method":"profile.seal","params":{"profile_id":1}})" "\n");
+  const auto sealed = nlohmann::json::parse(api.read_line());
+  const double seal_s = std::chrono::duration<double>(Clock::now() - seal_start).count();
+  std::printf("profile.seal:         %.0f ms for %d points (validation and SHA-256), %s\n", 1000.0 * seal_s,
+              kProfilePoints, sealed.contains("result") ? "sealed" : sealed.dump().c_str());
   app.stop();
   server.join();
-  return lost == 0 ? 0 : 1;
+  return lost == 0 && sealed.contains("result") ? 0 : 1;
 }

@@ -3,11 +3,13 @@
 Environment: COILD, COILCTL and COIL_SIM name the binaries; run with /usr/bin/python3.
 """
 import csv
+import hashlib
 import json
 import math
 import os
 import signal
 import socket
+import struct
 import subprocess
 import time
 import unittest
@@ -39,8 +41,9 @@ def solve_currents(describe, target, background):
     return [sum(u_inv[i][j] * d[j] for j in range(3)) / s[i] for i in range(3)]
 
 
-class BuiltinSimTest(unittest.TestCase):
-    """coild with no --config: the built-in simulated facility."""
+class BuiltinDaemon(unittest.TestCase):
+    """One coild with no --config (the built-in simulated facility) per test class, and a
+    client per test."""
 
     @classmethod
     def setUpClass(cls):
@@ -52,10 +55,14 @@ class BuiltinSimTest(unittest.TestCase):
         cls.daemon.stop()
 
     def setUp(self):
-        self.c = Client(self.port)
+        self.c = Client(self.port, timeout=30.0)
 
     def tearDown(self):
         self.c.close()
+
+
+class BuiltinSimTest(BuiltinDaemon):
+    """coild with no --config: the built-in simulated facility."""
 
     def test_hello_names_api_and_version(self):
         self.assertEqual(self.c.hello["method"], "hello")
@@ -267,6 +274,125 @@ class BuiltinSimTest(unittest.TestCase):
         d = self.c.call("coil.describe")
         self.assertEqual(len(d["U_inv"]), 3)
         self.assertIn("conventions", d)
+
+
+def profile_sha256(points):
+    """The canonical digest, computed here: t, Bx, By, Bz as little-endian doubles per point."""
+    return hashlib.sha256(b"".join(struct.pack("<4d", t, *b) for t, b in points)).hexdigest()
+
+
+class ProfileTest(BuiltinDaemon):
+    """Profiles on the built-in simulated facility: chunked upload, validation, playback."""
+
+    @staticmethod
+    def circle(hz, duration_s):
+        n = round(duration_s * hz)
+        return [(k / hz, [10000.0 + 500.0 * math.cos(k / hz), 500.0 * math.sin(k / hz), -3000.0 + k / 100.0])
+                for k in range(n + 1)]
+
+    def load_in_chunks(self, points, per_chunk):
+        lines = [f"{t!r},{b[0]!r},{b[1]!r},{b[2]!r}" for t, b in points]
+        chunks = ["\n".join(lines[i:i + per_chunk]) + "\n" for i in range(0, len(lines), per_chunk)]
+        first = self.c.call("profile.load", {"csv": "t_s,Bx_nT,By_nT,Bz_nT\n" + chunks[0], "sealed": False,
+                                             "name": "circle"})
+        for chunk in chunks[1:]:
+            self.c.call("profile.append", {"profile_id": first["profile_id"], "csv": chunk})
+        return self.c.call("profile.seal", {"profile_id": first["profile_id"]})
+
+    def test_chunked_upload_is_hash_verified_and_plays_on_schedule(self):
+        points = self.circle(100.0, 3.0)
+        loaded = self.load_in_chunks(points, 120)
+        self.assertEqual(loaded["points"], len(points))
+        self.assertEqual(loaded["duration_s"], 3.0)
+        self.assertEqual(loaded["sha256"], profile_sha256(points))
+        describe = self.c.call("coil.describe")
+        self.c.call("subscribe", {"topics": ["profile"]})
+        started = time.monotonic()
+        self.c.call("profile.play", {"profile_id": loaded["profile_id"]})
+        notes = []
+        while not notes or notes[-1]["params"]["state"] == "playing":
+            notes.append(self.c.wait_notification("profile.progress", timeout=15.0))
+        elapsed = time.monotonic() - started
+        self.assertEqual(notes[-1]["params"]["state"], "done")
+        self.assertLessEqual(len(notes), 10 * elapsed + 1)
+        result = self.c.call("profile.result", {"profile_id": loaded["profile_id"]})
+        records = result["records"]
+        self.assertEqual([r["index"] for r in records], list(range(len(points))))
+        background = self.c.call("facility.status")["background_nT"]
+        lags = sorted(abs(r["t_applied_s"] - r["t_scheduled_s"]) for r in records)
+        # A loaded CI machine, not the benchmark (bench_profile quotes the timing): 20 ms at p99.
+        self.assertLess(lags[int(0.99 * len(lags))], 0.02)
+        for r, (t, b) in zip(records, points):
+            self.assertAlmostEqual(r["t_scheduled_s"], t, places=12)
+            self.assertEqual(r["B_nT"], b)
+            for got, want in zip(r["I_A"], solve_currents(describe, b, background)):
+                self.assertAlmostEqual(got, want, places=9)
+            self.assertIsNotNone(r["readback_A"])
+            self.assertIsNotNone(r["reference_nT"])
+        # The reference sees the profile: the last point's field, within the simulation's errors.
+        last = records[-1]
+        self.assertLess(max(abs(m - t) for m, t in zip(last["reference_nT"], last["B_nT"])), 100.0)
+        self.assertTrue(os.path.exists(result["file"]))
+        status = self.c.call("profile.status")
+        self.assertEqual((status["state"], status["index"]), ("done", len(points) - 1))
+
+    def test_a_profile_beyond_a_limit_is_refused_naming_the_point(self):
+        before = self.c.call("facility.status")
+        points = [{"t_s": 0.0, "B_nT": [0, 0, 0]}, {"t_s": 1.0, "B_nT": [1000, 0, 0]},
+                  {"t_s": 2.0, "B_nT": [1e6, 0, 0]}]
+        with self.assertRaises(RpcError) as e:
+            self.c.call("profile.load", {"points": points})
+        self.assertEqual(e.exception.code, -32004)
+        self.assertEqual(e.exception.data["index"], 2)
+        self.assertIn(e.exception.data["limit"], ("field_nT", "current_A"))
+        self.assertIn("point 2", e.exception.message)
+        with self.assertRaises(RpcError) as e:
+            self.c.call("profile.load", {"points": [{"t_s": 0.0, "B_nT": [0, 0, 0]}, {"t_s": 0.001, "B_nT": [50000, 0, 0]}]})
+        self.assertEqual(e.exception.data["limit"], "slew_A_per_s")
+        self.assertEqual(e.exception.data["index"], 1)
+        after = self.c.call("facility.status")
+        self.assertEqual(after["commanded_A"], before["commanded_A"])
+        self.assertNotIn("refused", [p["name"] for p in self.c.call("profile.list")["profiles"]])
+
+    def test_orbit_generation_is_igrf_along_a_polar_orbit(self):
+        r = self.c.call("profile.generate", {"kind": "orbit", "altitude_km": 500, "inclination_deg": 90,
+                                             "epoch": "2026-12-16T00:00:00Z", "duration_s": 5676,
+                                             "step_s": 20, "frame": "ned"})
+        self.assertEqual(r["points"], 5676 // 20 + 1)
+        points = self.c.call("profile.result", {"profile_id": r["profile_id"]})["records"]
+        magnitudes = [math.sqrt(sum(x * x for x in p["B_nT"])) for p in points]
+        self.assertGreater(min(magnitudes), 18000)
+        self.assertLess(max(magnitudes), 65000)
+        self.assertLess(min(magnitudes), 25000)  # over the South Atlantic / the equator
+        self.assertGreater(max(magnitudes), 45000)  # over the poles
+        with self.assertRaises(RpcError) as e:
+            self.c.call("profile.generate", {"kind": "orbit", "altitude_km": 500, "inclination_deg": 90,
+                                             "epoch": "2026-02-30T00:00:00Z", "duration_s": 10, "step_s": 1})
+        self.assertEqual(e.exception.data["path"], "/params/epoch")
+
+    def test_coilctl_loads_plays_and_plots(self):
+        coilctl = os.environ["COILCTL"]
+        tmp = scratch_dir("coilctl-profile")
+        csv_path, svg = os.path.join(tmp, "p.csv"), os.path.join(tmp, "p.svg")
+        with open(csv_path, "w") as f:
+            f.write("t_s,Bx_nT,By_nT,Bz_nT\n")
+            for t, b in self.circle(20.0, 1.0):
+                f.write(f"{t},{b[0]},{b[1]},{b[2]}\n")
+        env = dict(os.environ, COILD_OWNER="profile-test")
+        run = lambda *a: subprocess.run([coilctl, "--port", str(self.port), "--json", *a], env=env,
+                                        capture_output=True, text=True, timeout=60)
+        loaded = run("profile", "load", csv_path)
+        self.assertEqual(loaded.returncode, 0, loaded.stderr)
+        pid = str(json.loads(loaded.stdout)["profile_id"])
+        played = run("profile", "play", pid)
+        self.assertEqual(played.returncode, 0, played.stderr)
+        self.assertEqual(json.loads(played.stdout)["state"], "done")
+        plotted = run("profile", "plot", pid, "--out", svg)
+        self.assertEqual(plotted.returncode, 0, plotted.stderr)
+        with open(svg) as f:
+            text = f.read()
+        self.assertIn("B_z (nT)", text)
+        self.assertEqual(text.count("<polyline"), 9)  # target, applied, reference on each axis
 
 
 class CommandLineTest(unittest.TestCase):

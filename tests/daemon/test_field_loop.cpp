@@ -2,10 +2,12 @@
 // configured one (0.1 % scale, 300" axis), drifting background and a 0.05 Hz sine, a reference
 // magnetometer with 0.1 nT noise at 100 Hz. The truth is the noiseless field at the centre.
 #include "coil/daemon/field_loop.hpp"
+#include "coil/daemon/profile.hpp"
 
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <filesystem>
 #include <memory>
 
 #include "daemon_test_support.hpp"
@@ -221,6 +223,43 @@ TEST_F(FieldLoopTest, AnInvalidOrOverloadedSampleSuspendsWithItsReason) {
   bad.quality = drivers::SampleQuality::invalid;
   loop_->on_sample(bad, std::nullopt);
   EXPECT_EQ(loop_->status().reason, "reference_invalid");
+}
+
+TEST_F(FieldLoopTest, TheClosedLoopTracksAPlayingProfile) {
+  // A circle of 2000 nT about the held target in 20 s, at 100 Hz: the target moves every sample.
+  std::vector<model::ProfilePoint> points;
+  for (int k = 0; k <= 2000; ++k) {
+    const double t = k / 100.0, phase = 2 * M_PI * t / 20.0;
+    points.push_back({t, target_ + 2000.0 * Vec3(std::cos(phase) - 1.0, std::sin(phase), 0.0)});
+  }
+  const auto data_dir = std::filesystem::temp_directory_path() /
+                        ("coild-loop-profile-" + std::to_string(::testing::UnitTest::GetInstance()->random_seed()));
+  ProfileManager profiles(io_, *clock_, *controller_, 0.005, data_dir, {}, {});
+  const std::uint64_t id = profiles.load({}, points, Interpolation::hold, false, true).value().profile_id;
+  // RMS of the true field's error from the moving target, over the playback after its first 2 s.
+  auto play_rms = [&] {
+    EXPECT_TRUE(profiles.play(id, 1.0, OnEnd::hold).ok());
+    double sum = 0.0;
+    long n = 0;
+    while (profiles.status().value().state == ProfileState::playing) {
+      sample();
+      if (profiles.status().value().t_s < 2.0) continue;
+      sum += (*controller_->target_nT() - facility_->field_at_centre()).squaredNorm();
+      n += 3;
+    }
+    return std::sqrt(sum / static_cast<double>(n));
+  };
+  const double open_rms = play_rms();
+  ASSERT_TRUE(controller_->set_field(target_).ok());
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample();
+  const double closed_rms = play_rms();
+  std::filesystem::remove_all(data_dir);
+  EXPECT_GT(open_rms, 20.0);
+  EXPECT_LE(closed_rms, 0.5);
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+  RecordProperty("open_rms_nT", std::to_string(open_rms));
+  RecordProperty("closed_rms_nT", std::to_string(closed_rms));
 }
 
 }  // namespace

@@ -32,6 +32,7 @@ Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_execu
   add_log_methods(dispatcher);
   add_control_methods(dispatcher);
   add_sweep_methods(dispatcher);
+  add_profile_methods(dispatcher);
 }
 
 ControlLease::Session Api::session_of(const protocol::SessionContext& session) {
@@ -138,6 +139,7 @@ json Api::status_json() const {
                        {"stats", to_json(ms.stats)}});
   }
   LogStatus log = facility_.log.status();
+  auto profile = facility_.profiles.status();
   return json{{"state", to_string(s.state)},
               {"target_nT", optional_vec(s.target_nT)},
               {"commanded_A", commanded},
@@ -150,6 +152,7 @@ json Api::status_json() const {
               {"faults", faults},
               {"control", holder_json()},
               {"loop", facility_.loop ? to_json(facility_.loop->status()) : json(nullptr)},
+              {"profile", profile ? to_json(profile.value()) : json(nullptr)},
               {"devices", devices},
               {"log", {{"active", log.active},
                        {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},

@@ -20,7 +20,7 @@ using protocol::SessionContext;
 
 namespace {
 
-const char* const kTopics[] = {"status", "readings", "faults", "sweep"};
+const char* const kTopics[] = {"status", "readings", "faults", "sweep", "profile"};
 
 std::vector<std::string> topics_of(const json& params) {
   Params p(params);

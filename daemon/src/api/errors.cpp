@@ -36,6 +36,7 @@ protocol::RpcError to_rpc(const Error& e) {
   if (e.axis) data["axis"] = kAxisNames[*e.axis];
   if (!e.device.empty()) data["device"] = e.device;
   if (e.faults) data["faults"] = e.faults;
+  if (e.index) data["index"] = *e.index;
   return protocol::RpcError(rpc_code(e.reason), e.message, std::move(data));
 }
 

@@ -1,6 +1,9 @@
-// Domain errors → JSON-RPC errors: the one mapping.
+// Domain errors → JSON-RPC errors: the one mapping; and the params' vectors as Vec3.
 #pragma once
 
+#include <array>
+
+#include "coil/daemon/controller.hpp"
 #include "coil/daemon/error.hpp"
 #include "coil/protocol/errors.hpp"
 
@@ -18,5 +21,8 @@ T unwrap(Outcome<T> outcome) {
 inline void unwrap(const Outcome<>& outcome) {
   if (!outcome) throw to_rpc(outcome.error());
 }
+
+/// A params vector (Params::require_vec3) as the Vec3 the daemon computes with.
+inline Vec3 vec(const std::array<double, 3>& a) { return {a[0], a[1], a[2]}; }
 
 }  // namespace coil::daemon

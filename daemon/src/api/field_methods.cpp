@@ -22,8 +22,6 @@ namespace {
 
 constexpr std::int64_t kMaxSamples = 1'000'000;
 
-Vec3 vec(const std::array<double, 3>& a) { return {a[0], a[1], a[2]}; }
-
 /// `wait` and `timeout_s` of field.set, field.zero and currents.set.
 struct WaitParams {
   bool wait = false;

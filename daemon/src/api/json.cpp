@@ -37,6 +37,42 @@ json to_json(const Average& a) {
   return j;
 }
 
+json to_json(const ProfileInfo& p) {
+  return json{{"profile_id", p.profile_id},  {"name", p.name},
+              {"points", p.points},          {"duration_s", p.duration_s},
+              {"interpolation", to_string(p.interpolation)}, {"loop", p.loop},
+              {"sealed", p.sealed},          {"sha256", p.sealed ? json(p.sha256) : json(nullptr)}};
+}
+
+json to_json(const ProfileStatus& s) {
+  json j{{"profile_id", s.profile_id}, {"state", to_string(s.state)}, {"index", s.index},
+         {"t_s", s.t_s},               {"lag_s", s.lag_s},              {"loops_done", s.loops_done},
+         {"speed", s.speed},           {"lead_in", s.lead_in}};
+  if (!s.error.empty()) j["error"] = s.error;
+  return j;
+}
+
+json to_json(const ProfileRecord& r) {
+  json j{{"index", r.index}, {"t_scheduled_s", r.t_scheduled_s}, {"B_nT", vec_json(r.B_nT)}};
+  if (r.t_applied_s) {
+    j["pass"] = r.pass;
+    j["t_applied_s"] = *r.t_applied_s;
+    j["I_A"] = optional_vec(r.I_A);
+    j["readback_A"] = optional_vec(r.readback_A);
+    j["reference_nT"] = optional_vec(r.reference_nT);
+  }
+  return j;
+}
+
+json to_json(const ProfileResult& r) {
+  json records = json::array();
+  for (const auto& rec : r.records) records.push_back(to_json(rec));
+  json j{{"profile_id", r.profile_id}, {"state", to_string(r.state)}, {"total_records", r.total_records},
+         {"records", std::move(records)}};
+  if (!r.file.empty()) j["file"] = r.file;
+  return j;
+}
+
 json to_json(const Fault& f) {
   const auto code = rpc_code(f.reason);
   return json{{"id", f.id},

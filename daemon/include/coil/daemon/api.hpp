@@ -16,6 +16,7 @@
 #include "coil/daemon/datalog.hpp"
 #include "coil/daemon/field_loop.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
+#include "coil/daemon/profile.hpp"
 #include "coil/daemon/sweep.hpp"
 #include "coil/drivers/clock.hpp"
 #include "coil/protocol/dispatcher.hpp"
@@ -31,6 +32,7 @@ struct Facility {
   std::vector<std::unique_ptr<MagnetometerWorker>>& magnetometers;
   DataLog& log;
   SweepManager& sweeps;
+  ProfileManager& profiles;
   FieldLoop* loop = nullptr;  ///< when control.loop is configured
 };
 
@@ -52,6 +54,7 @@ class Api {
   void add_log_methods(protocol::Dispatcher& d);
   void add_control_methods(protocol::Dispatcher& d);
   void add_sweep_methods(protocol::Dispatcher& d);
+  void add_profile_methods(protocol::Dispatcher& d);
 
   /// Refuse a write unless `session`'s owner holds control (taking it if nobody does).
   void require_control(const protocol::SessionContext& session);

@@ -2,8 +2,8 @@
 //
 // Threads and messages (who owns what):
 //
-//   control thread (the io_context that also runs the API server, sweeps and magnetometer
-//   bookkeeping; Controller state is touched nowhere else)
+//   control thread (the io_context that also runs the API server, sweeps, profile playback and
+//   magnetometer bookkeeping; Controller state is touched nowhere else)
 //     │  set_field/set_currents: validate, plan, and send at once (no ramp needed) or start
 //     │  the ramp timer (ticks only while moving); waiters complete on events, never on a poll
 //     │
@@ -26,6 +26,7 @@
 #include <cstdint>
 #include <functional>
 #include <optional>
+#include <span>
 #include <string>
 #include <vector>
 
@@ -36,12 +37,13 @@
 #include "coil/daemon/source_worker.hpp"
 #include "coil/drivers/clock.hpp"
 #include "coil/model/coil_system.hpp"
+#include "coil/model/profile.hpp"
 
 namespace coil::daemon {
 
 using model::Vec3;
 
-enum class State { idle, holding, ramping, sweeping, fault, stopping };
+enum class State { idle, holding, ramping, sweeping, playing, fault, stopping };
 std::string_view to_string(State s) noexcept;
 
 /// What the other channels do when a device faults, or all of them on SIGTERM / client loss.
@@ -126,8 +128,9 @@ struct Status {
   std::vector<DeviceStatus> devices;
 };
 
-/// Who is asking for a write: the sweep engine may move the field while `sweeping`, nobody else.
-enum class Origin { client, sweep };
+/// Who is asking for a write. While a program runs (a sweep: `sweeping`; a profile: `playing`)
+/// only that program may move the field.
+enum class Origin { client, sweep, profile };
 
 /// Plans slew- and compliance-limited ramps that are straight lines in field space (every axis
 /// arrives together), sends set-points to the device workers, verifies read-back within
@@ -159,10 +162,22 @@ class Controller {
   /// The closed loop's write: command the currents for the held field target plus
   /// `correction_nT` (eq. 7), keeping the target and the pending wait. Only while a field target
   /// is held and nothing ramps (Reason::invalid_state), nothing is latched (Reason::device_fault),
-  /// and the step is within every limit and fits in one tick (Reason::limit, nothing sent).
+  /// and the step is within every limit and fits in one tick (Reason::limit, nothing sent). The
+  /// correction then stays part of the currents. While kept (the loop is closed) it is part of
+  /// every later field write, so a new or moving target (a profile) keeps it; otherwise the
+  /// next field write drops it.
   Outcome<Vec3> apply_correction(const Vec3& correction_nT);
+  void keep_correction(bool kept) { keep_correction_ = kept; }
+  /// The correction the present currents carry (zero after a write that dropped it).
+  const Vec3& correction_nT() const { return correction_nT_; }
   /// Check `target_nT` against every limit without changing anything (sweep validation).
   Outcome<> validate_field(const Vec3& target_nT) const;
+  /// Check a field profile as played at `speed` without changing anything: every point within
+  /// the current, compliance and field limits, and every step between points within slew and
+  /// compliance in its own dt (t_k − t_{k−1})/speed. With `loop`, the wrap from the last point
+  /// but one to the first (the first point replaces the last at the shared instant). The
+  /// error's `index` names the first point that fails.
+  Outcome<> validate_profile(std::span<const model::ProfilePoint> points, double speed, bool loop) const;
 
   /// Completes when write `generation` has settled, or with its failure (the latched fault,
   /// Reason::superseded when a newer write replaced it, Reason::timeout after `timeout`).
@@ -176,12 +191,16 @@ class Controller {
   State state() const { return state_; }
   const std::optional<Vec3>& target_nT() const { return target_nT_; }
   const std::vector<Fault>& faults() const { return faults_; }
+  /// All three axes' coil currents by the one read-back rule, when all are known (cheaper than
+  /// status() for a caller on every point).
+  std::optional<Vec3> readback_A() const;
   /// Unlatch every fault if all devices are healthy now and adopt the read-back as commanded;
   /// returns how many were cleared.
   Outcome<std::size_t> clear_faults();
 
-  /// Enter `sweeping` (or leave it, back to holding).
-  Outcome<> set_sweeping(bool on);
+  /// Start running `program` (sweep or profile; fails unless writable), or end it (back to
+  /// holding). While it runs, writes of any other origin are refused as busy.
+  Outcome<> set_program(Origin program, bool on);
   /// Begin shutdown: with ramp_to_zero, ramp all healthy axes to zero, verify, then switch the
   /// outputs off. Completes when that is done (at once for hold).
   template <asio::completion_token_for<void(Outcome<>)> Token>
@@ -230,7 +249,12 @@ class Controller {
   void finish_start();
   Outcome<> check_limits(const Vec3& currents_A, const Vec3& field_nT) const;
   Outcome<double> plan_duration(const Vec3& from_A, const Vec3& to_A) const;
+  /// The fastest |dI/dt| axis `a` may ramp at while |I| stays ≤ `i_max`: the slew limit, and
+  /// L·dI/dt + R·I ≤ V; +inf when neither applies.
+  Outcome<double> max_rate(int a, double i_max) const;
   Outcome<> check_writable(Origin origin) const;
+  /// The closed loop's correction a field write includes now: the present one while kept.
+  Vec3 write_correction() const { return keep_correction_ ? correction_nT_ : Vec3::Zero(); }
   SetResult start_ramp(const Vec3& currents_A, std::optional<Vec3> target_nT);
   void ramp_to(const Vec3& currents_A);
   void begin_generation();
@@ -264,11 +288,13 @@ class Controller {
   bool adopted_ = false;
   std::optional<Pending<bool>> starting_;
   std::unique_ptr<drivers::Timer> start_timer_;
-  bool sweeping_ = false;
+  std::optional<Origin> program_;  ///< the sweep or profile that owns the field, if any
   bool stopping_ = false;
   std::optional<Vec3> target_nT_;
   bool target_is_field_ = false;
   Vec3 commanded_A_ = Vec3::Zero();  ///< coil currents last sent (or adopted)
+  Vec3 correction_nT_ = Vec3::Zero();  ///< the closed loop's, added to the field target
+  bool keep_correction_ = false;
   std::array<bool, 3> output_on_{true, true, true};
   std::optional<Ramp> ramp_;
   drivers::Timer tick_timer_;

@@ -11,6 +11,7 @@
 #include <mutex>
 #include <optional>
 #include <string>
+#include <utility>
 #include <thread>
 
 #include "coil/daemon/error.hpp"
@@ -33,6 +34,8 @@ struct LogRow {
   std::string_view loop_mode;
   std::string_view loop_state;
   std::optional<std::array<double, 3>> correction_nT;
+  /// The profile and its point being played (its record is in the profile's result file).
+  std::optional<std::pair<std::uint64_t, std::size_t>> profile_point;
 };
 
 struct LogStatus {

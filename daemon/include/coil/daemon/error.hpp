@@ -19,7 +19,7 @@ enum class Reason {
   readback_mismatch,   ///< a read-back did not come within tolerance in time
   timeout,             ///< an operation did not complete in time
   invalid_state,       ///< not allowed in the present state
-  busy,                ///< another operation (a sweep) is in progress
+  busy,                ///< another operation (a sweep, a profile) is in progress
   superseded,          ///< a newer write replaced the one waited for
   cancelled,           ///< the waiter went away, or the operation was cancelled
   locked,              ///< another owner holds control
@@ -37,6 +37,7 @@ struct Error {
   double max = 0.0;         ///< for Reason::limit: the limit
   std::string path;         ///< for Reason::invalid_argument: the parameter, as "/params/..."
   std::size_t faults = 0;   ///< for a refusal because faults are latched: how many
+  std::optional<std::size_t> index;  ///< the point (of a profile) concerned, if any
 };
 
 /// A value or a domain Error.
@@ -44,7 +45,7 @@ template <class T = void>
 using Outcome = drivers::Result<T, Error>;
 
 inline Error make_error(Reason reason, std::string message) {
-  return Error{reason, std::move(message), {}, {}, {}, 0.0, 0.0, {}, 0};
+  return Error{reason, std::move(message), {}, {}, {}, 0.0, 0.0, {}, 0, {}};
 }
 
 /// Axis names in messages and in error data.

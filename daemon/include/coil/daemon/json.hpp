@@ -10,6 +10,7 @@
 
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/field_loop.hpp"
+#include "coil/daemon/profile.hpp"
 #include "coil/daemon/readings.hpp"
 #include "coil/daemon/sweep.hpp"
 #include "coil/drivers/io_stats.hpp"
@@ -24,6 +25,10 @@ std::string iso_time(std::chrono::system_clock::time_point t);
 nlohmann::json to_json(const Average& a);
 nlohmann::json to_json(const Fault& f);
 nlohmann::json to_json(const LoopStatus& s);
+nlohmann::json to_json(const ProfileInfo& p);
+nlohmann::json to_json(const ProfileStatus& s);
+nlohmann::json to_json(const ProfileRecord& r);
+nlohmann::json to_json(const ProfileResult& r);
 nlohmann::json to_json(const SetResult& r, bool settled);
 nlohmann::json to_json(const drivers::IoStats& s);
 nlohmann::json to_json(const SweepPoint& p);

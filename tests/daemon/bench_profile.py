@@ -1,0 +1,145 @@
+#!/usr/bin/python3
+"""bench_profile: how well coild keeps a profile's schedule, against the machine's timer floor.
+
+For each case a profile of a slow circle is played in real time and profile.result gives every
+point's t_applied − t_scheduled (from the steady clock, the instant the set-point left for the
+devices). Reported: p50/p99 of |error|, and the drift: the mean error of the last tenth of the
+points minus that of the first tenth (a schedule that accumulated sleeps would drift by their
+sum). The floor is timer_floor.c: a bare clock_nanosleep loop to absolute deadlines, same rate,
+same run.
+
+  1. simulated facility, 100 Hz;
+  2. simulated facility, 1 kHz;
+  3. coil-sim over Modbus TCP (three sources), 100 Hz.
+
+Usage: bench_profile.py COILD COIL_SIM [SECONDS]   (default 60 s per case; the issue's target
+is quoted for 600 s: 10 min of playback)
+"""
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+
+from bench_core import free_port, start_coild, stop_all, strip_comments, wait_port
+
+
+class Client:
+    def __init__(self, port):
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=60)
+        self.file = self.sock.makefile("rb")
+        self.file.readline()  # hello
+        self.next_id = 1
+
+    def call(self, method, params=None):
+        msg = {"jsonrpc": "2.0", "id": self.next_id, "method": method}
+        if params is not None:
+            msg["params"] = params
+        self.next_id += 1
+        self.sock.sendall((json.dumps(msg) + "\n").encode())
+        while True:
+            reply = json.loads(self.file.readline())
+            if reply.get("id") == msg["id"]:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply["result"]
+
+
+def circle_csv(hz, seconds):
+    # 2000 nT turning once a minute about (10, 0, -5) µT: well inside the slew limit at 1 kHz.
+    lines = []
+    for k in range(int(hz * seconds) + 1):
+        t = k / hz
+        phase = 2 * math.pi * t / 60.0
+        lines.append(f"{t!r},{10000 + 2000 * math.cos(phase)!r},{2000 * math.sin(phase)!r},-5000.0\n")
+    return lines
+
+
+def play(port, hz, seconds):
+    c = Client(port)
+    lines = circle_csv(hz, seconds)
+    chunk = 1000
+    r = c.call("profile.load", {"csv": "".join(lines[:chunk]), "sealed": len(lines) <= chunk})
+    pid = r["profile_id"]
+    for i in range(chunk, len(lines), chunk):
+        c.call("profile.append", {"profile_id": pid, "csv": "".join(lines[i:i + chunk])})
+    if len(lines) > chunk:
+        c.call("profile.seal", {"profile_id": pid})
+    c.call("control.acquire")
+    c.call("profile.play", {"profile_id": pid})
+    while c.call("profile.status")["state"] == "playing":
+        time.sleep(0.5)
+    errors = []
+    while len(errors) < len(lines):
+        page = c.call("profile.result", {"profile_id": pid, "from": len(errors), "count": 20000})["records"]
+        if not page:
+            break
+        errors += [r["t_applied_s"] - r["t_scheduled_s"] for r in page]
+    if len(errors) != len(lines):
+        raise RuntimeError(f"{len(errors)} records for {len(lines)} points")
+    tenth = max(1, len(errors) // 10)
+    drift = sum(errors[-tenth:]) / tenth - sum(errors[:tenth]) / tenth
+    lags = sorted(abs(e) for e in errors)
+    return lags[len(lags) // 2] * 1e6, lags[int(0.99 * len(lags))] * 1e6, drift * 1e6, len(errors)
+
+
+def floor(tool, hz, seconds):
+    p50, p99 = (float(x) for x in subprocess.check_output([tool, str(hz), str(min(seconds, 60))], text=True).split())
+    return p50, p99
+
+
+def main():
+    coild, coil_sim = sys.argv[1], sys.argv[2]
+    seconds = float(sys.argv[3]) if len(sys.argv) > 3 else 60.0
+    here = os.path.dirname(os.path.abspath(__file__))
+    tmp = tempfile.mkdtemp(prefix="bench-profile-")
+    procs = []
+    rows = []
+    try:
+        tool = os.path.join(tmp, "timer_floor")
+        subprocess.check_call(["gcc", "-O2", "-o", tool, os.path.join(here, "timer_floor.c")])
+        with open(os.path.join(here, "../../config/sim.json")) as f:
+            sim = json.loads(strip_comments(f.read()))
+        for hz in (100, 1000):
+            proc, port = start_coild(coild, sim, tmp, f"sim-{hz}")
+            procs.append(proc)
+            rows.append((f"simulated, {hz} Hz", play(port, hz, seconds), floor(tool, hz, seconds)))
+            proc.terminate()
+            proc.wait()
+        # coil-sim serving the three sources over Modbus TCP.
+        mb = json.loads(json.dumps(sim))
+        ports = [free_port() for _ in range(3)]
+        f32 = {"table": "holding", "address": 0, "type": "float32", "word_order": "big"}
+        mb["current_sources"] = [
+            {"name": f"psu-{a}", "axis": a, "driver": "modbus-tcp", "host": "127.0.0.1", "port": p, "unit": 1,
+             "response_timeout_s": 0.2, "setpoint": f32, "readback": f32,
+             "measured": {"table": "input", "address": 0, "type": "float32", "word_order": "big"},
+             "output": {"table": "coil", "address": 0}}
+            for a, p in zip("xyz", ports)]
+        del mb["control"]["loop"]  # on a reference this facility does not have
+        mb["magnetometers"] = []
+        mb["simulation"]["magnetometers"] = {}
+        path = os.path.join(tmp, "coil-sim.json")
+        with open(path, "w") as f:
+            json.dump(mb, f)
+        procs.append(subprocess.Popen([coil_sim, "--config", path], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        for p in ports:
+            wait_port(p, procs[-1])
+        proc, port = start_coild(coild, mb, tmp, "modbus")
+        procs.append(proc)
+        rows.append(("coil-sim Modbus TCP x3, 100 Hz", play(port, 100, seconds), floor(tool, 100, seconds)))
+
+        print(f"profile playback, {seconds:g} s per case")
+        print("| case | points | coild |error| p50 / p99 (µs) | drift (µs) | timer floor p50 / p99 (µs) |")
+        print("|---|---|---|---|---|")
+        for name, (p50, p99, drift, n), (f50, f99) in rows:
+            print(f"| {name} | {n} | {p50:.1f} / {p99:.1f} | {drift:+.1f} | {f50:.1f} / {f99:.1f} |")
+    finally:
+        stop_all(procs, tmp)
+
+
+if __name__ == "__main__":
+    main()
