@@ -141,7 +141,12 @@ void Application::Impl::build() {
         drivers::make_magnetometer(m.device, sim.get()), io.get_executor(), *clock,
         [this](const std::string& name, const drivers::Sample& s) { on_sample(name, s); }));
   }
-  sweeps = std::make_unique<SweepManager>(io, *clock, *controller, magnetometers, config.data_dir,
+  if (const auto& l = config.control.loop) {
+    loop = std::make_unique<FieldLoop>(
+        *controller, *clock, io.get_executor(),
+        LoopSettings{l->kp, l->ki, l->max_correction_nT, l->tolerance_nT, l->settle_time_s, l->stale_after_s});
+  }
+  sweeps = std::make_unique<SweepManager>(io, *clock, *controller, magnetometers, loop.get(), config.data_dir,
                                           [this](const SweepProgress& p) {
                                             if (server) server->publish("sweep", "sweep.progress", to_json(p));
                                           });
@@ -159,11 +164,6 @@ void Application::Impl::build() {
       [this](const ProfileStatus& s) {
         if (server) server->publish("profile", "profile.progress", to_json(s));
       });
-  if (const auto& l = config.control.loop) {
-    loop = std::make_unique<FieldLoop>(
-        *controller, *clock, io.get_executor(),
-        LoopSettings{l->kp, l->ki, l->max_correction_nT, l->tolerance_nT, l->settle_time_s, l->stale_after_s});
-  }
   api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, loop.get()},
                               dispatcher, io.get_executor());
 

@@ -556,7 +556,7 @@ Outcome<SetResult> Controller::set_currents(const Vec3& currents_A, Origin origi
 
 Outcome<Vec3> Controller::apply_correction(const Vec3& correction_nT) {
   if (!faults_.empty()) return make_error(Reason::device_fault, "a device fault is latched");
-  if (!target_is_field_ || !target_nT_ || ramp_ || stopping_ || program_ == Origin::sweep) {
+  if (!target_is_field_ || !target_nT_ || ramp_ || stopping_) {
     return make_error(Reason::invalid_state, "no field target is being held");
   }
   if (!correction_nT.allFinite()) return make_error(Reason::invalid_argument, "non-finite correction");

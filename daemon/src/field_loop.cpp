@@ -1,6 +1,8 @@
 // FieldLoop (see field_loop.hpp).
 #include "coil/daemon/field_loop.hpp"
 
+#include <algorithm>
+
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
@@ -100,6 +102,14 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
   if (sample.quality != drivers::SampleQuality::valid || !field_nT) return suspend("reference_invalid");
   if (controller_.state() == State::fault) return suspend("device_fault");
   arm_stale();
+  if (controller_.ramping()) {
+    // The feed-forward is still on its way to a new target: the error is the ramp, not a
+    // disturbance. Hold the integrator and the currents, and do not judge the correction.
+    last_sample_ = arrived;
+    within_since_.reset();
+    status_.settled = false;
+    return;
+  }
   const double dt = last_sample_ ? std::min(std::chrono::duration<double>(arrived - *last_sample_).count(),
                                             settings_.stale_after_s)
                                  : 0.0;
@@ -121,6 +131,7 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
     integral_nT_ = integral;
     status_.correction_nT = correction;
     status_.last_latency_s = std::chrono::duration<double>(clock_.now() - arrived).count();
+    latencies_[latency_count_++ % latencies_.size()] = *status_.last_latency_s;
   } else if (r.error().reason == Reason::device_fault) {
     return suspend("device_fault");
   }
@@ -139,6 +150,18 @@ LoopStatus FieldLoop::status() const {
   LoopStatus s = status_;
   if (last_sample_) s.last_sample_age_s = std::chrono::duration<double>(clock_.now() - *last_sample_).count();
   return s;
+}
+
+LoopLatency FieldLoop::latency() const {
+  LoopLatency l;
+  l.count = std::min(latency_count_, latencies_.size());
+  if (l.count == 0) return l;
+  std::vector<double> v(latencies_.begin(), latencies_.begin() + static_cast<std::ptrdiff_t>(l.count));
+  std::sort(v.begin(), v.end());
+  l.p50_s = v[v.size() / 2];
+  l.p99_s = v[static_cast<std::size_t>(0.99 * static_cast<double>(v.size() - 1))];
+  l.max_s = v.back();
+  return l;
 }
 
 void FieldLoop::suspend(std::string reason) {

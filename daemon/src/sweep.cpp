@@ -64,12 +64,13 @@ struct SweepManager::Run {
 };
 
 SweepManager::SweepManager(asio::io_context& io, drivers::Clock& clock, Controller& controller,
-                           std::vector<std::unique_ptr<MagnetometerWorker>>& mags,
+                           std::vector<std::unique_ptr<MagnetometerWorker>>& mags, FieldLoop* loop,
                            std::filesystem::path data_dir, ProgressListener listener)
     : io_(io),
       clock_(clock),
       controller_(controller),
       mags_(mags),
+      loop_(loop),
       data_dir_(std::move(data_dir)),
       listener_(std::move(listener)) {}
 
@@ -251,6 +252,10 @@ asio::awaitable<Outcome<>> SweepManager::measure(Run& run, SweepPoint& point) {
     Error e = settled.error();
     if (e.reason == Reason::superseded) e.message = "the field was changed during the sweep";
     co_return at_point(point, e);
+  }
+  if (loop_ && loop_->governs()) {
+    Outcome<> field = co_await loop_->async_wait_settled(settle_limit, asio::use_awaitable);
+    if (!field) co_return at_point(point, field.error());
   }
   if (run.request.settle_s > 0) {
     drivers::Timer settle(clock_, co_await asio::this_coro::executor);

@@ -192,6 +192,20 @@ class BuiltinSimTest(BuiltinDaemon):
         st = self.c.call("loop.status")
         self.assertTrue(st["settled"], st)
         self.assertLessEqual(max(map(abs, st["error_nT"])), 0.5 + 0.5)
+        self.assertGreater(st["latency"]["samples"], 10)
+        self.assertLess(st["latency"]["p50_s"], 0.005)  # sample to write, on the control thread
+        # A sweep with the loop closed: each point waits for the loop's settling too.
+        self.c.call("subscribe", {"topics": ["sweep"]})
+        started = self.c.call("sweep.start", {"shells_nT": [40000.0], "magnetometer": "dut", "samples": 5,
+                                              "directions": {"kind": "fibonacci", "count": 4}})
+        while True:
+            n = self.c.wait_notification("sweep.progress", timeout=60)["params"]
+            if n["sweep_id"] == started["sweep_id"] and n["state"] != "running":
+                break
+        self.assertEqual(n["state"], "done", n)
+        st = self.c.call("loop.status")
+        self.assertEqual((st["state"], st["reason"]), ("running", None))
+        self.c.call("unsubscribe", {"topics": ["sweep"]})
         with self.assertRaises(RpcError) as e:
             self.c.call("loop.set", {"mode": "sideways"})
         self.assertEqual(e.exception.code, -32602)

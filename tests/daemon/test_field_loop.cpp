@@ -6,6 +6,8 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Dense>
+
 #include <cmath>
 #include <filesystem>
 #include <memory>
@@ -223,6 +225,72 @@ TEST_F(FieldLoopTest, AnInvalidOrOverloadedSampleSuspendsWithItsReason) {
   bad.quality = drivers::SampleQuality::invalid;
   loop_->on_sample(bad, std::nullopt);
   EXPECT_EQ(loop_->status().reason, "reference_invalid");
+}
+
+TEST_F(FieldLoopTest, ACorrectionBeyondItsLimitSuspendsAndHoldsTheCurrents) {
+  make_loop(150.0);  // the coil error needs about 60 nT
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample();
+  ASSERT_EQ(loop_->status().state, LoopState::running);
+  const Vec3 held = commanded();
+  sample(Vec3(400.0, 0.0, 0.0));  // kp alone adds 200 nT to it, beyond the 150 nT allowed
+  EXPECT_EQ(loop_->status().state, LoopState::suspended);
+  EXPECT_EQ(loop_->status().reason, "correction_limit");
+  for (int i = 0; i < 10; ++i) sample();
+  EXPECT_EQ(commanded(), held);
+}
+
+TEST_F(FieldLoopTest, ALatchedDeviceFaultSuspendsTheLoop) {
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 50; ++i) sample();
+  drivers::sim::InjectedFaults lost;
+  lost.disconnected = true;
+  facility_->set_source_faults(1, lost);
+  for (int i = 0; i < 300 && controller_->state() != State::fault; ++i) sample();
+  ASSERT_EQ(controller_->state(), State::fault);
+  sample();
+  EXPECT_EQ(loop_->status().state, LoopState::suspended);
+  EXPECT_EQ(loop_->status().reason, "device_fault");
+  EXPECT_EQ(loop_->set_mode(LoopMode::closed).error().reason, Reason::invalid_state);
+}
+
+/// Per axis, the amplitude of the `period_s` sine in `e` (sampled every kSample), fitted by
+/// least squares together with an offset and a drift so that neither leaks into it.
+Vec3 sine_amplitude(const std::vector<Vec3>& e, double period_s) {
+  const auto n = static_cast<Eigen::Index>(e.size());
+  Eigen::MatrixXd design(n, 4);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const double t = static_cast<double>(i) * 0.01, w = 2 * M_PI / period_s;
+    design.row(i) << 1.0, t, std::sin(w * t), std::cos(w * t);
+  }
+  Vec3 amplitude;
+  for (int a = 0; a < 3; ++a) {
+    Eigen::VectorXd y(n);
+    for (Eigen::Index i = 0; i < n; ++i) y[i] = e[static_cast<std::size_t>(i)][a];
+    const Eigen::Vector4d c = design.colPivHouseholderQr().solve(y);
+    amplitude[a] = std::hypot(c[2], c[3]);
+  }
+  return amplitude;
+}
+
+TEST_F(FieldLoopTest, TheLoopAttenuatesTheSlowSineDisturbance) {
+  // Two periods of the 20 nT, 0.05 Hz ambient sine, open and then closed.
+  auto record = [&] {
+    std::vector<Vec3> e;
+    for (auto t = 0ms; t < 40s; t += kSample) {
+      sample();
+      e.push_back(true_error());
+    }
+    return sine_amplitude(e, 20.0);
+  };
+  const Vec3 open = record();
+  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample();
+  const Vec3 closed = record();
+  for (int a = 0; a < 3; ++a) EXPECT_NEAR(open[a], 20.0, 1.0) << "axis " << a;  // the disturbance itself
+  const double attenuation_dB = 20 * std::log10(open.minCoeff() / closed.maxCoeff());
+  EXPECT_GE(attenuation_dB, 40.0) << "closed " << closed.transpose();
+  RecordProperty("attenuation_dB", std::to_string(attenuation_dB));
 }
 
 TEST_F(FieldLoopTest, TheClosedLoopTracksAPlayingProfile) {

@@ -35,7 +35,7 @@ class SweepTest : public ::testing::Test, protected ControllerRig {
     data_dir_ = std::filesystem::temp_directory_path() /
                 ("coild-sweep-test-" + std::to_string(::testing::UnitTest::GetInstance()->random_seed()) + "-" +
                  ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    sweeps_ = std::make_unique<SweepManager>(io_, *clock_, *controller_, mags_, data_dir_,
+    sweeps_ = std::make_unique<SweepManager>(io_, *clock_, *controller_, mags_, nullptr, data_dir_,
                                              [this](const SweepProgress& p) { progress_.push_back(p); });
     pump_ = std::make_unique<drivers::Timer>(*clock_, io_.get_executor());
     arm_pump();

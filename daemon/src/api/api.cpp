@@ -151,7 +151,7 @@ json Api::status_json() const {
               {"axes", axes},
               {"faults", faults},
               {"control", holder_json()},
-              {"loop", facility_.loop ? to_json(facility_.loop->status()) : json(nullptr)},
+              {"loop", facility_.loop ? to_json(facility_.loop->status(), facility_.loop->latency()) : json(nullptr)},
               {"profile", profile ? to_json(profile.value()) : json(nullptr)},
               {"devices", devices},
               {"log", {{"active", log.active},

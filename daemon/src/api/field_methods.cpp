@@ -74,7 +74,7 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     if (!facility_.loop) {
       throw RpcError(protocol::ErrorCode::invalid_state, "no closed loop is configured (control.loop)");
     }
-    return to_json(facility_.loop->status());
+    return to_json(facility_.loop->status(), facility_.loop->latency());
   });
 
   d.add_async("field.zero", [this, &controller](SessionContext& session, const json& params) -> asio::awaitable<json> {

@@ -91,7 +91,7 @@ json to_json(const SetResult& r, bool settled) {
               {"settled", settled}};
 }
 
-json to_json(const LoopStatus& s) {
+json to_json(const LoopStatus& s, const LoopLatency& latency) {
   auto vec = [](const Vec3& v) { return json::array({v[0], v[1], v[2]}); };
   return json{{"mode", to_string(s.mode)},
               {"state", to_string(s.state)},
@@ -101,7 +101,12 @@ json to_json(const LoopStatus& s) {
               {"samples", s.samples},
               {"last_sample_age_s", s.last_sample_age_s ? json(*s.last_sample_age_s) : json(nullptr)},
               {"settled", s.settled},
-              {"latency_s", s.last_latency_s ? json(*s.last_latency_s) : json(nullptr)}};
+              {"latency_s", s.last_latency_s ? json(*s.last_latency_s) : json(nullptr)},
+              {"latency", latency.count ? json{{"samples", latency.count},
+                                               {"p50_s", latency.p50_s},
+                                               {"p99_s", latency.p99_s},
+                                               {"max_s", latency.max_s}}
+                                        : json(nullptr)}};
 }
 
 json to_json(const drivers::IoStats& s) {

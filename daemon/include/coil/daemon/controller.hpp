@@ -189,6 +189,8 @@ class Controller {
   Status status() const;
   /// The two facts the closed loop needs on every sample, without building a Status.
   State state() const { return state_; }
+  /// A write is still ramping toward its target (longer than one tick).
+  bool ramping() const { return ramp_.has_value(); }
   const std::optional<Vec3>& target_nT() const { return target_nT_; }
   const std::vector<Fault>& faults() const { return faults_; }
   /// All three axes' coil currents by the one read-back rule, when all are known (cheaper than

@@ -1,6 +1,7 @@
 // FieldLoop: closed-loop field control on a reference magnetometer (PI in field space).
 #pragma once
 
+#include <array>
 #include <chrono>
 #include <cstdint>
 #include <functional>
@@ -48,12 +49,21 @@ struct LoopStatus {
   std::optional<double> last_latency_s;
 };
 
+/// The sample → write latency over the last kWindow corrected samples (loop.status).
+struct LoopLatency {
+  static constexpr std::size_t kWindow = 1024;
+  std::size_t count = 0;  ///< samples in the window
+  double p50_s = 0.0;
+  double p99_s = 0.0;
+  double max_s = 0.0;
+};
+
 /// Closes the loop on every reference sample, on the controller's executor: error = target −
 /// measured (coil frame); correction = kp·error + ∫ki·error dt, sent as the currents of
 /// target + correction through U⁻¹ (Controller::apply_correction, which applies every limit).
 /// While a limit refuses a correction the integrator stands still (no windup) and the currents
-/// hold. Switching to closed starts from the present currents with a zero integrator;
-/// switching to open keeps the present currents. The loop suspends, holding the last currents
+/// hold; so do they while the controller ramps to a new target (that error is the ramp's). Switching to closed starts from the present currents, its integrator from the
+/// correction they carry; switching to open keeps the present currents. The loop suspends, holding the last currents
 /// and never stepping, when the reference goes stale, sends an invalid or overloaded sample,
 /// the correction would exceed max_correction_nT, or a device fault latches; only
 /// set_mode(closed) resumes it.
@@ -69,6 +79,8 @@ class FieldLoop {
   /// calibrated (invalid).
   void on_sample(const drivers::Sample& sample, const std::optional<Vec3>& field_nT);
   LoopStatus status() const;
+  /// Percentiles of the latency window (sorts it: for loop.status, not every sample).
+  LoopLatency latency() const;
   /// Whether the loop is closed and running: then "settled" means its error, not the read-back.
   bool governs() const { return status_.mode == LoopMode::closed && status_.state == LoopState::running; }
   /// Completes when the loop is settled (at once if it is), with Reason::timeout after
@@ -93,6 +105,8 @@ class FieldLoop {
   LoopSettings settings_;
   LoopStatus status_;
   Vec3 integral_nT_ = Vec3::Zero();
+  std::array<double, LoopLatency::kWindow> latencies_{};  ///< a ring, the newest at latency_count_ − 1
+  std::size_t latency_count_ = 0;
   std::optional<drivers::Clock::time_point> last_sample_;
   std::optional<drivers::Clock::time_point> within_since_;
   std::optional<Vec3> settled_target_;  ///< the target the settled flag is about

@@ -24,7 +24,7 @@ std::string iso_time(std::chrono::system_clock::time_point t);
 
 nlohmann::json to_json(const Average& a);
 nlohmann::json to_json(const Fault& f);
-nlohmann::json to_json(const LoopStatus& s);
+nlohmann::json to_json(const LoopStatus& s, const LoopLatency& latency);
 nlohmann::json to_json(const ProfileInfo& p);
 nlohmann::json to_json(const ProfileStatus& s);
 nlohmann::json to_json(const ProfileRecord& r);

@@ -17,6 +17,7 @@
 #include <nlohmann/json.hpp>
 
 #include "coil/daemon/controller.hpp"
+#include "coil/daemon/field_loop.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
 
 namespace coil::daemon {
@@ -72,16 +73,17 @@ struct SweepResult {
 };
 
 /// Runs one sweep at a time as a coroutine on the control thread and keeps the results of all
-/// sweeps of this run. Each point: set the field and await its settling, wait settle_s, then
-/// await the averages until the sensor is stable. Pause takes effect between points; cancel
+/// sweeps of this run. Each point: set the field and await its settling (with the loop closed,
+/// also the loop's: the field the reference measures), wait settle_s, then await the averages
+/// until the sensor is stable. Pause takes effect between points; cancel
 /// (and stop) aborts whatever the sweep is waiting for at once. Control thread only.
 class SweepManager {
  public:
   using ProgressListener = std::function<void(const SweepProgress&)>;
 
   SweepManager(asio::io_context& io, drivers::Clock& clock, Controller& controller,
-               std::vector<std::unique_ptr<MagnetometerWorker>>& mags, std::filesystem::path data_dir,
-               ProgressListener listener);
+               std::vector<std::unique_ptr<MagnetometerWorker>>& mags, FieldLoop* loop,
+               std::filesystem::path data_dir, ProgressListener listener);
   ~SweepManager();
   SweepManager(const SweepManager&) = delete;
   SweepManager& operator=(const SweepManager&) = delete;
@@ -116,6 +118,7 @@ class SweepManager {
   drivers::Clock& clock_;
   Controller& controller_;
   std::vector<std::unique_ptr<MagnetometerWorker>>& mags_;
+  FieldLoop* loop_;  ///< when control.loop is configured
   const std::filesystem::path data_dir_;
   ProgressListener listener_;
   std::map<std::uint64_t, std::unique_ptr<Run>> runs_;
