@@ -554,10 +554,7 @@ ProfileStatus ProfileManager::status_of(const Playback& pb) const {
   return s;
 }
 
-Outcome<ProfileStatus> ProfileManager::status() const {
-  if (!playback_) return make_error(Reason::invalid_state, "no profile has been played");
-  return status_of(*playback_);
-}
+ProfileStatus ProfileManager::status() const { return playback_ ? status_of(*playback_) : ProfileStatus{}; }
 
 Outcome<ProfileResult> ProfileManager::result(std::uint64_t id, std::size_t from, std::size_t count) const {
   auto p = find(id);

@@ -3,22 +3,24 @@
 
 For each case a profile of a slow circle is played in real time and profile.result gives every
 point's t_applied − t_scheduled (from the steady clock, the instant the set-point left for the
-devices). Reported: p50/p99 of |error|, and the drift: the mean error of the last tenth of the
-points minus that of the first tenth (a schedule that accumulated sleeps would drift by their
-sum). The floor is timer_floor.c: a bare clock_nanosleep loop to absolute deadlines, same rate,
+devices). Reported: p50/p99 of |error|, and the drift: the error of the last tenth of the
+points minus that of the first tenth, medians (a schedule that accumulated sleeps would drift by
+their sum). The floor is timer_floor.c: a bare clock_nanosleep loop to absolute deadlines, same rate,
 same run.
 
   1. simulated facility, 100 Hz;
   2. simulated facility, 1 kHz;
   3. coil-sim over Modbus TCP (three sources), 100 Hz.
 
-Usage: bench_profile.py COILD COIL_SIM [SECONDS]   (default 60 s per case; the issue's target
-is quoted for 600 s: 10 min of playback)
+Usage: bench_profile.py COILD COIL_SIM [SECONDS [CASES]]   (default 60 s per case; CASES a
+comma-separated subset of sim100, sim1k, modbus100; the issue's target is for 600 s of sim100:
+10 min of playback)
 """
 import json
 import math
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -81,7 +83,7 @@ def play(port, hz, seconds):
     if len(errors) != len(lines):
         raise RuntimeError(f"{len(errors)} records for {len(lines)} points")
     tenth = max(1, len(errors) // 10)
-    drift = sum(errors[-tenth:]) / tenth - sum(errors[:tenth]) / tenth
+    drift = statistics.median(errors[-tenth:]) - statistics.median(errors[:tenth])
     lags = sorted(abs(e) for e in errors)
     return lags[len(lags) // 2] * 1e6, lags[int(0.99 * len(lags))] * 1e6, drift * 1e6, len(errors)
 
@@ -91,9 +93,18 @@ def floor(tool, hz, seconds):
     return p50, p99
 
 
+def print_rows(seconds, rows):
+    print(f"profile playback, {seconds:g} s per case")
+    print("| case | points | coild |error| p50 / p99 (µs) | drift (µs) | timer floor p50 / p99 (µs) |")
+    print("|---|---|---|---|---|")
+    for name, (p50, p99, drift, n), (f50, f99) in rows:
+        print(f"| {name} | {n} | {p50:.1f} / {p99:.1f} | {drift:+.1f} | {f50:.1f} / {f99:.1f} |")
+
+
 def main():
     coild, coil_sim = sys.argv[1], sys.argv[2]
     seconds = float(sys.argv[3]) if len(sys.argv) > 3 else 60.0
+    cases = sys.argv[4].split(",") if len(sys.argv) > 4 else ["sim100", "sim1k", "modbus100"]
     here = os.path.dirname(os.path.abspath(__file__))
     tmp = tempfile.mkdtemp(prefix="bench-profile-")
     procs = []
@@ -103,12 +114,16 @@ def main():
         subprocess.check_call(["gcc", "-O2", "-o", tool, os.path.join(here, "timer_floor.c")])
         with open(os.path.join(here, "../../config/sim.json")) as f:
             sim = json.loads(strip_comments(f.read()))
-        for hz in (100, 1000):
+        for case, hz in (("sim100", 100), ("sim1k", 1000)):
+            if case not in cases:
+                continue
             proc, port = start_coild(coild, sim, tmp, f"sim-{hz}")
             procs.append(proc)
             rows.append((f"simulated, {hz} Hz", play(port, hz, seconds), floor(tool, hz, seconds)))
             proc.terminate()
             proc.wait()
+        if "modbus100" not in cases:
+            return print_rows(seconds, rows)
         # coil-sim serving the three sources over Modbus TCP.
         mb = json.loads(json.dumps(sim))
         ports = [free_port() for _ in range(3)]
@@ -131,12 +146,7 @@ def main():
         proc, port = start_coild(coild, mb, tmp, "modbus")
         procs.append(proc)
         rows.append(("coil-sim Modbus TCP x3, 100 Hz", play(port, 100, seconds), floor(tool, 100, seconds)))
-
-        print(f"profile playback, {seconds:g} s per case")
-        print("| case | points | coild |error| p50 / p99 (µs) | drift (µs) | timer floor p50 / p99 (µs) |")
-        print("|---|---|---|---|---|")
-        for name, (p50, p99, drift, n), (f50, f99) in rows:
-            print(f"| {name} | {n} | {p50:.1f} / {p99:.1f} | {drift:+.1f} | {f50:.1f} / {f99:.1f} |")
+        print_rows(seconds, rows)
     finally:
         stop_all(procs, tmp)
 

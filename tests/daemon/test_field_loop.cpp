@@ -309,9 +309,9 @@ TEST_F(FieldLoopTest, TheClosedLoopTracksAPlayingProfile) {
     EXPECT_TRUE(profiles.play(id, 1.0, OnEnd::hold).ok());
     double sum = 0.0;
     long n = 0;
-    while (profiles.status().value().state == ProfileState::playing) {
+    while (profiles.status().state == ProfileState::playing) {
       sample();
-      if (profiles.status().value().t_s < 2.0) continue;
+      if (profiles.status().t_s < 2.0) continue;
       sum += (*controller_->target_nT() - facility_->field_at_centre()).squaredNorm();
       n += 3;
     }

@@ -49,11 +49,8 @@ class ProfileTest : public ::testing::Test, protected ControllerRig {
   ProfileStatus play_to_end(std::uint64_t id, double speed = 1.0, OnEnd on_end = OnEnd::hold) {
     auto r = profiles_->play(id, speed, on_end);
     EXPECT_TRUE(r.ok()) << (r ? "" : r.error().message);
-    run_until([&] {
-      auto s = profiles_->status();
-      return s && s.value().state != ProfileState::playing;
-    }, 10'000'000);
-    return profiles_->status().value();
+    run_until([&] { return profiles_->status().state != ProfileState::playing; }, 10'000'000);
+    return profiles_->status();
   }
 
   /// Points at `hz` for `duration_s`: a slow circle of 2000 nT about a 20 µT offset.
@@ -96,6 +93,11 @@ TEST(ProfileCsv, ErrorsNameTheLine) {
   EXPECT_EQ(parse_profile_csv("0,1,2,3,4\n", points).value_or(""), "line 1: expected 4 columns t_s,Bx_nT,By_nT,Bz_nT");
   EXPECT_EQ(parse_profile_csv("\n\n0,1,x,3\n", points).value_or(""), "line 3: column 3 is not a finite number");
   EXPECT_EQ(parse_profile_csv("0,1,nan,3\n", points).value_or(""), "line 1: column 3 is not a finite number");
+}
+
+TEST_F(ProfileTest, BeforeAnyPlaybackTheStatusIsIdle) {
+  EXPECT_EQ(profiles_->status().state, ProfileState::idle);
+  EXPECT_EQ(profiles_->status().profile_id, 0u);
 }
 
 TEST_F(ProfileTest, TimesMustStartAtZeroAndIncrease) {
@@ -192,7 +194,7 @@ TEST_F(ProfileTest, ALoopJoinsItsPassesAtTheSharedInstant) {
     EXPECT_EQ(r.records[i].pass, i / 2);
     EXPECT_DOUBLE_EQ(r.records[i].t_scheduled_s, static_cast<double>(i));
   }
-  EXPECT_EQ(profiles_->status().value().loops_done, 2u);
+  EXPECT_EQ(profiles_->status().loops_done, 2u);
   EXPECT_EQ(profiles_->stop().value().state, ProfileState::stopped);
 }
 
@@ -205,7 +207,7 @@ TEST_F(ProfileTest, LinearInterpolationMovesEveryTickInsideASegment) {
   advance(500ms);
   // Half-way in time, half-way in field: the set-point of the tick at 0.5 s.
   EXPECT_TRUE(controller_->target_nT()->isApprox(0.5 * end, 1e-9)) << controller_->target_nT()->transpose();
-  run_until([&] { return profiles_->status().value().state == ProfileState::done; });
+  run_until([&] { return profiles_->status().state == ProfileState::done; });
   EXPECT_EQ(*controller_->target_nT(), end);
   // The last point at 1 s, and the end one tick (5 ms) later, with its read-back.
   EXPECT_NEAR(std::chrono::duration<double>(clock_->now() - start).count(), 1.005, 1e-9);

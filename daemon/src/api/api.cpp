@@ -139,7 +139,6 @@ json Api::status_json() const {
                        {"stats", to_json(ms.stats)}});
   }
   LogStatus log = facility_.log.status();
-  auto profile = facility_.profiles.status();
   return json{{"state", to_string(s.state)},
               {"target_nT", optional_vec(s.target_nT)},
               {"commanded_A", commanded},
@@ -152,7 +151,7 @@ json Api::status_json() const {
               {"faults", faults},
               {"control", holder_json()},
               {"loop", facility_.loop ? to_json(facility_.loop->status(), facility_.loop->latency()) : json(nullptr)},
-              {"profile", profile ? to_json(profile.value()) : json(nullptr)},
+              {"profile", to_json(facility_.profiles.status())},
               {"devices", devices},
               {"log", {{"active", log.active},
                        {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},

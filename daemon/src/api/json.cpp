@@ -45,7 +45,9 @@ json to_json(const ProfileInfo& p) {
 }
 
 json to_json(const ProfileStatus& s) {
-  json j{{"profile_id", s.profile_id}, {"state", to_string(s.state)}, {"index", s.index},
+  json j{{"profile_id", s.profile_id ? json(s.profile_id) : json(nullptr)},
+         {"state", to_string(s.state)},
+         {"index", s.index},
          {"t_s", s.t_s},               {"lag_s", s.lag_s},              {"loops_done", s.loops_done},
          {"speed", s.speed},           {"lead_in", s.lead_in}};
   if (!s.error.empty()) j["error"] = s.error;

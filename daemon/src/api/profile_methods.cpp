@@ -255,7 +255,7 @@ void Api::add_profile_methods(protocol::Dispatcher& d) {
   d.add("profile.stop", control_method(&ProfileManager::stop));
   d.add("profile.status", [&profiles](SessionContext&, const json& params) {
     Params(params).finish();
-    return to_json(unwrap(profiles.status()));
+    return to_json(profiles.status());
   });
   d.add("profile.result", [&profiles](SessionContext&, const json& params) {
     Params p(params);

@@ -66,7 +66,7 @@ struct ProfileRecord {
 };
 
 struct ProfileStatus {
-  std::uint64_t profile_id = 0;
+  std::uint64_t profile_id = 0;  ///< 0: none has played
   ProfileState state = ProfileState::idle;
   std::size_t index = 0;  ///< the point applied last
   double t_s = 0.0;       ///< its time in the profile
@@ -130,8 +130,8 @@ class ProfileManager {
   Outcome<ProfileStatus> pause();
   Outcome<ProfileStatus> resume();
   Outcome<ProfileStatus> stop();
-  /// The profile playing, or the last one played; invalid_state when none has been.
-  Outcome<ProfileStatus> status() const;
+  /// The profile playing, or the last one played; state idle (and profile_id 0) before any.
+  ProfileStatus status() const;
   /// The records of the playback of `id` (or its points, if it has not played).
   Outcome<ProfileResult> result(std::uint64_t id, std::size_t from, std::size_t count) const;
   /// The profile and point being played now, for the data log.
