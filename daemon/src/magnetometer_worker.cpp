@@ -9,8 +9,6 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
-#include "coil/daemon/repeated_warning.hpp"
-
 namespace coil::daemon {
 
 struct MagnetometerWorker::Collection {
@@ -31,15 +29,66 @@ MagnetometerWorker::MagnetometerWorker(std::unique_ptr<drivers::Magnetometer> ma
 
 MagnetometerWorker::~MagnetometerWorker() { stop(); }
 
+namespace {
+constexpr auto kReadTimeout = std::chrono::milliseconds(500);
+constexpr auto kMaxRetry = std::chrono::milliseconds(5000);
+}  // namespace
+
 void MagnetometerWorker::start() {
+  if (magnetometer_->next_sample_due()) {
+    computed_timer_.emplace(clock_, control_);
+    arm_computed(clock_.now());
+    return;
+  }
   thread_ = std::jthread([this](std::stop_token stop) { run(stop); });
 }
 
 void MagnetometerWorker::stop() {
+  if (computed_timer_) {
+    computed_timer_.reset();  // cancels the wait; its handler sees operation_aborted
+    magnetometer_->disconnect();
+    return;
+  }
   if (!thread_.joinable()) return;
   thread_.request_stop();
   thread_.join();
   magnetometer_->disconnect();
+}
+
+void MagnetometerWorker::arm_computed(drivers::Clock::time_point at) {
+  computed_timer_->expires_at(at);
+  computed_timer_->async_wait([this](boost::system::error_code ec) {
+    if (!ec && computed_timer_) take_computed();
+  });
+}
+
+void MagnetometerWorker::take_computed() {
+  if (!status_.connected) {
+    if (auto r = magnetometer_->connect(); !r) {
+      computed_warning_.warn(name() + ": " + r.error().message);
+      arm_computed(clock_.now() + computed_retry_);
+      computed_retry_ = std::min(computed_retry_ * 2, kMaxRetry);
+      return;
+    }
+    computed_retry_ = std::chrono::milliseconds(100);
+    spdlog::info("{}: connected ({})", name(), magnetometer_->identity());
+    set_connected(true, magnetometer_->identity());
+    return arm_computed(*magnetometer_->next_sample_due());
+  }
+  // Due now: read_sample does not wait (a stall reads as a timeout at once).
+  auto r = magnetometer_->read_sample(std::chrono::milliseconds(0));
+  if (!r) {
+    if (r.error().code == drivers::Errc::timeout) {
+      // A stalled sensor: ask again after the read timeout, as the reading thread would.
+      return arm_computed(clock_.now() + kReadTimeout);
+    }
+    computed_warning_.warn(name() + ": " + r.error().message);
+    set_connected(false, {});
+    return arm_computed(clock_.now() + computed_retry_);
+  }
+  computed_warning_.clear();
+  deliver(r.value());
+  arm_computed(*magnetometer_->next_sample_due());
 }
 
 MagnetometerStatus MagnetometerWorker::status() const {
@@ -98,8 +147,6 @@ void MagnetometerWorker::deliver(const drivers::Sample& sample) {
 }
 
 void MagnetometerWorker::run(std::stop_token stop) {
-  constexpr auto kReadTimeout = std::chrono::milliseconds(500);
-  constexpr auto kMaxRetry = std::chrono::seconds(5);
   std::chrono::milliseconds retry(100);
   bool connected = false;
   RepeatedWarning warning;

@@ -206,7 +206,12 @@ class SimMagnetometer final : public Magnetometer {
 
   Result<void> connect() override {
     auto r = link_.connect(facility_.magnetometer_faults(sensor_));
-    if (r) next_due_ = facility_.clock().now();
+    if (r) {
+      // Samples fall on the multiples of the period since the clock's epoch, so sensors of one
+      // rate are due together: a reader sharing an executor wakes once for all of them.
+      const auto now = facility_.clock().now().time_since_epoch();
+      next_due_ = Clock::time_point((now + period_ - Clock::duration(1)) / period_ * period_);
+    }
     return r;
   }
   void disconnect() noexcept override { link_.disconnect(); }
@@ -217,9 +222,10 @@ class SimMagnetometer final : public Magnetometer {
     if (auto r = link_.begin(facility_.magnetometer_faults(sensor_), timeout, start); !r)
       return r.error();
     const auto now = clock.now();
-    // A reader that fell behind gets the current sample, not a backlog of stale ones.
-    if (next_due_ + period_ < now) next_due_ = now;
-    if (next_due_ > start + timeout) {
+    // A reader that fell behind gets the current sample, not a backlog of stale ones (and the
+    // samples stay on their grid).
+    if (next_due_ + period_ < now) next_due_ += (now - next_due_) / period_ * period_;
+    if (next_due_ > now && next_due_ > start + timeout) {
       clock.sleep_until(start + timeout);
       return link_.fail(start, Errc::timeout, "no sample within the timeout");
     }
@@ -236,6 +242,8 @@ class SimMagnetometer final : public Magnetometer {
     link_.succeed(start);
     return s;
   }
+
+  std::optional<Clock::time_point> next_sample_due() const override { return next_due_; }
 
   IoStats stats() const override { return link_.stats(); }
 

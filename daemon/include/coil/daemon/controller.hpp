@@ -11,7 +11,8 @@
 //     │                     executes in order, reads every channel back, and on its poll timer
 //     ◀──post(SourceReport)─┘ reads again; each report: channels, last command done, error
 //     │
-//     ◀──post(sample)──── MagnetometerWorker thread ×M (blocking read_sample loop)
+//     ◀──post(sample)──── MagnetometerWorker thread ×M (blocking read_sample loop; a
+//     │                     simulated one has no thread: a timer here takes each sample)
 //     │
 //     └──push(row)──────▶ DataLog writer thread (file I/O)
 //

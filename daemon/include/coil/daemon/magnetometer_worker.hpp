@@ -1,5 +1,6 @@
-// One thread per magnetometer reads samples; the control thread keeps their counts and feeds
-// the waiting averages, the data log and the subscribers.
+// One thread per instrument reads samples (a simulated one is sampled on a timer of the control
+// thread instead); the control thread keeps their counts and feeds the waiting averages, the
+// data log and the subscribers.
 #pragma once
 
 #include <atomic>
@@ -15,6 +16,7 @@
 #include <boost/asio/async_result.hpp>
 
 #include "coil/daemon/pending.hpp"
+#include "coil/daemon/repeated_warning.hpp"
 #include "coil/drivers/clock.hpp"
 #include "coil/drivers/magnetometer.hpp"
 
@@ -40,6 +42,8 @@ struct MagnetometerStatus {
 /// being collected. No sample is dropped here. A polled instrument (query_rate_hz() > 0) is
 /// asked on a steady schedule, slot k at start + k/rate: a read that runs over skips the slots
 /// it missed (counted) instead of catching up in a burst.
+/// A magnetometer whose samples are computed (the simulation: next_sample_due()) has no
+/// thread: a timer on the control executor takes each sample when it is due.
 class MagnetometerWorker {
  public:
   using Sink = std::function<void(const std::string& name, const drivers::Sample&)>;
@@ -72,6 +76,9 @@ class MagnetometerWorker {
   struct Collection;
   Pending<Samples> start_collection(std::size_t valid, drivers::Clock::duration timeout);
   void run(std::stop_token stop);
+  /// The computed magnetometer's timer: connect (with back-off), then one sample per due time.
+  void arm_computed(drivers::Clock::time_point at);
+  void take_computed();
 
   std::unique_ptr<drivers::Magnetometer> magnetometer_;
   asio::any_io_executor control_;
@@ -81,6 +88,10 @@ class MagnetometerWorker {
   std::vector<std::shared_ptr<Collection>> collections_;  ///< control thread
   std::atomic<std::uint64_t> missed_deadlines_{0};  ///< reading thread writes, control reads
   std::jthread thread_;
+  /// Computed magnetometers only (control thread).
+  std::optional<drivers::Timer> computed_timer_;
+  std::chrono::milliseconds computed_retry_{100};
+  RepeatedWarning computed_warning_;
 };
 
 }  // namespace coil::daemon

@@ -48,6 +48,12 @@ class Magnetometer {
   /// How often to ask an instrument that answers queries (each read_sample() sends one), in
   /// Hz; 0 for one that streams at its own rate, whose reader just waits for the next sample.
   virtual double query_rate_hz() const noexcept { return 0.0; }
+  /// For a magnetometer whose samples are computed, not waited for (the built-in simulation):
+  /// when its next sample is due on the facility's clock. read_sample(0 ms) at or after that
+  /// time then never blocks, so the reader may take samples on a timer of an executor it shares
+  /// instead of a thread of its own (a thread's wake-up per sample costs more than the sample).
+  /// nullopt (every real instrument): read_sample blocks, on a thread.
+  virtual std::optional<std::chrono::steady_clock::time_point> next_sample_due() const { return std::nullopt; }
 
   virtual IoStats stats() const = 0;
 
