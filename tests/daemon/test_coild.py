@@ -620,10 +620,11 @@ def backdoor(port, request):
     return reply
 
 
-def modbus_config(source_ports, stream_port):
+def modbus_config(source_ports, stream_port, reference_port=None):
     """sim.json with its sources on Modbus TCP and its DUT as a TCP line stream, all served by
-    coil-sim."""
+    coil-sim; with `reference_port`, the reference (and so the closed loop) too, as a stream."""
     cfg = load_sim()
+    reference = next(m for m in cfg["magnetometers"] if m["name"] == "reference")
     f32 = {"table": "holding", "address": 0, "type": "float32", "word_order": "big"}
     cfg["current_sources"] = [
         {"name": f"psu-{a}", "axis": a, "driver": "modbus-tcp", "host": "127.0.0.1", "port": port,
@@ -634,6 +635,12 @@ def modbus_config(source_ports, stream_port):
     cfg["magnetometers"] = [{"name": "dut", "driver": "stream-tcp", "role": "dut",
                              "host": "127.0.0.1", "port": stream_port, "separator": ",",
                              "columns": {"x": 0, "y": 1, "z": 2, "temperature": 3}}]
+    if reference_port is not None:
+        cfg["magnetometers"].append({"name": "reference", "driver": "stream-tcp", "role": "reference",
+                                     "host": "127.0.0.1", "port": reference_port, "separator": ",",
+                                     "columns": {"x": 0, "y": 1, "z": 2, "temperature": 3},
+                                     "calibration": reference["calibration"]})
+        return cfg
     del cfg["simulation"]["magnetometers"]["reference"]
     del cfg["control"]["loop"]  # it closes on the reference, which this facility does not have
     return cfg
@@ -647,15 +654,19 @@ def fault_clear_succeeds(client):
         return False
 
 
-class CoilSimTest(unittest.TestCase):
-    """coild driving coil-sim over Modbus TCP: adoption, device loss and return, read-back."""
+class CoilSimFacility(unittest.TestCase):
+    """coild driving coil-sim over Modbus TCP (and, with `with_reference`, the closed loop on a
+    reference that coil-sim streams), one pair per test, and the helpers to watch them."""
+
+    with_reference = False
 
     def setUp(self):
         self.workdir = scratch_dir()
         ports = [free_port() for _ in range(3)]
         self.stream_port = free_port()
         self.backdoor_port = free_port()
-        self.config = write_config(modbus_config(ports, self.stream_port), self.workdir)
+        reference_port = free_port() if self.with_reference else None
+        self.config = write_config(modbus_config(ports, self.stream_port, reference_port), self.workdir)
         self.start_sim()
         # Cleanups, not tearDown: they also run when start_coild() fails, so no coil-sim is left.
         self.addCleanup(lambda: self.sim.stop())
@@ -684,6 +695,10 @@ class CoilSimTest(unittest.TestCase):
                 return value
             time.sleep(0.05)
         self.fail("condition not met in time")
+
+
+class CoilSimTest(CoilSimFacility):
+    """coild driving coil-sim over Modbus TCP: adoption, device loss and return, read-back."""
 
     def test_restart_adopts_what_the_sources_hold(self):
         c = Client(self.port)
@@ -752,6 +767,38 @@ class CoilSimTest(unittest.TestCase):
         self.assertEqual(e.exception.code, -32009)
         self.assertEqual(e.exception.data["reason"], "readback mismatch")
         self.assertEqual(c.call("facility.status")["state"], "fault")
+        c.close()
+
+
+class ReferenceLossTest(CoilSimFacility):
+    """The closed loop on a reference that coil-sim serves as a TCP stream, and loses."""
+
+    with_reference = True
+
+    def test_a_lost_reference_suspends_the_loop_and_the_currents_hold(self):
+        c = Client(self.port, timeout=30.0)
+        c.call("field.set", {"B_nT": [20000.0, -10000.0, 40000.0], "wait": True, "timeout_s": 30})
+        c.call("loop.set", {"mode": "closed"})
+        self.wait_for(lambda: c.call("loop.status")["settled"], timeout=20)
+        held = c.call("facility.status")["commanded_A"]
+        lost_at = time.monotonic()
+        backdoor(self.backdoor_port, {"fault": {"disconnected": True}, "magnetometer": "reference"})
+        st = self.wait_for(lambda: (s := c.call("loop.status"))["state"] == "suspended" and s)
+        suspended_after = time.monotonic() - lost_at
+        self.assertEqual(st["reason"], "reference_stale")
+        # stale_after_s is 0.5 s; allow for the polling here and the link going down.
+        self.assertLess(suspended_after, 0.5 + 0.5)
+        time.sleep(1.0)
+        self.assertEqual(c.call("facility.status")["commanded_A"], held)
+        # The reference comes back: the loop stays suspended until it is closed again.
+        backdoor(self.backdoor_port, {"clear": True})
+        self.wait_for(lambda: next(d for d in c.call("facility.status")["devices"]
+                                   if d["name"] == "reference")["connected"], timeout=15)
+        time.sleep(0.6)
+        self.assertEqual(c.call("loop.status")["state"], "suspended")
+        self.assertEqual(c.call("facility.status")["commanded_A"], held)
+        c.call("loop.set", {"mode": "closed"})
+        self.wait_for(lambda: c.call("loop.status")["settled"], timeout=20)
         c.close()
 
 
