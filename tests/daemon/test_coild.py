@@ -780,7 +780,7 @@ class ReferenceLossTest(CoilSimFacility):
         c.call("field.set", {"B_nT": [20000.0, -10000.0, 40000.0], "wait": True, "timeout_s": 30})
         c.call("loop.set", {"mode": "closed"})
         self.wait_for(lambda: c.call("loop.status")["settled"], timeout=20)
-        held = c.call("facility.status")["commanded_A"]
+        before = c.call("facility.status")["commanded_A"]
         lost_at = time.monotonic()
         backdoor(self.backdoor_port, {"fault": {"disconnected": True}, "magnetometer": "reference"})
         st = self.wait_for(lambda: (s := c.call("loop.status"))["state"] == "suspended" and s)
@@ -788,6 +788,9 @@ class ReferenceLossTest(CoilSimFacility):
         self.assertEqual(st["reason"], "reference_stale")
         # stale_after_s is 0.5 s; allow for the polling here and the link going down.
         self.assertLess(suspended_after, 0.5 + 0.5)
+        # Held: no step at the loss (the loop's last corrections are µA), and nothing after it.
+        held = c.call("facility.status")["commanded_A"]
+        self.assertLess(max(abs(h - b) for h, b in zip(held, before)), 1e-4)
         time.sleep(1.0)
         self.assertEqual(c.call("facility.status")["commanded_A"], held)
         # The reference comes back: the loop stays suspended until it is closed again.
