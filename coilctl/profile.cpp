@@ -259,10 +259,8 @@ void add_play(CLI::App& profile, const Options& o) {
   });
 }
 
-json all_records(Client& client, const std::string& id) {
-  json params = id_param(id);
-  return client.call("profile.result", params, 120.0);
-}
+/// The whole profile.result: every record of the playback (or the points, if not played).
+json all_records(Client& client, const std::string& id) { return client.call("profile.result", id_param(id), 120.0); }
 
 void add_result(CLI::App& profile, const Options& o) {
   auto id = std::make_shared<std::string>();

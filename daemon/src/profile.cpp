@@ -148,8 +148,7 @@ struct ProfileManager::Playback {
 ProfileManager::ProfileManager(asio::io_context& io, drivers::Clock& clock, Controller& controller,
                                double tick_s, std::filesystem::path data_dir, ReferenceReading reference,
                                ProgressListener listener)
-    : io_(io),
-      clock_(clock),
+    : clock_(clock),
       controller_(controller),
       tick_s_(tick_s),
       data_dir_(std::move(data_dir)),

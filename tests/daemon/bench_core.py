@@ -73,6 +73,16 @@ def stop_all(procs, tmp):
     shutil.rmtree(tmp, ignore_errors=True)
 
 
+def coil_sim_sources(ports):
+    """current_sources for sim.json's three axes on Modbus TCP, as coil-sim serves them."""
+    f32 = {"table": "holding", "address": 0, "type": "float32", "word_order": "big"}
+    return [{"name": f"psu-{a}", "axis": a, "driver": "modbus-tcp", "host": "127.0.0.1", "port": p, "unit": 1,
+             "response_timeout_s": 0.2, "setpoint": f32, "readback": f32,
+             "measured": {"table": "input", "address": 0, "type": "float32", "word_order": "big"},
+             "output": {"table": "coil", "address": 0}}
+            for a, p in zip("xyz", ports)]
+
+
 def rpcbench(tool, port, request):
     setup = json.dumps({"jsonrpc": "2.0", "id": 0, "method": "control.acquire"})
     out = subprocess.check_output([tool, str(port), str(ROUNDS), setup, json.dumps(request)], text=True)

@@ -26,7 +26,7 @@ import sys
 import tempfile
 import time
 
-from bench_core import free_port, start_coild, stop_all, strip_comments, wait_port
+from bench_core import coil_sim_sources, free_port, start_coild, stop_all, strip_comments, wait_port
 
 
 class Client:
@@ -127,13 +127,7 @@ def main():
         # coil-sim serving the three sources over Modbus TCP.
         mb = json.loads(json.dumps(sim))
         ports = [free_port() for _ in range(3)]
-        f32 = {"table": "holding", "address": 0, "type": "float32", "word_order": "big"}
-        mb["current_sources"] = [
-            {"name": f"psu-{a}", "axis": a, "driver": "modbus-tcp", "host": "127.0.0.1", "port": p, "unit": 1,
-             "response_timeout_s": 0.2, "setpoint": f32, "readback": f32,
-             "measured": {"table": "input", "address": 0, "type": "float32", "word_order": "big"},
-             "output": {"table": "coil", "address": 0}}
-            for a, p in zip("xyz", ports)]
+        mb["current_sources"] = coil_sim_sources(ports)
         del mb["control"]["loop"]  # on a reference this facility does not have
         mb["magnetometers"] = []
         mb["simulation"]["magnetometers"] = {}

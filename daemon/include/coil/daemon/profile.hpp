@@ -177,7 +177,6 @@ class ProfileManager {
   void publish();
   void write_record(const ProfileRecord& r);
 
-  asio::io_context& io_;
   drivers::Clock& clock_;
   Controller& controller_;
   const double tick_s_;
