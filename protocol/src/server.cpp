@@ -45,6 +45,7 @@
 
 #include "coil/protocol/errors.hpp"
 #include "coil/protocol/params.hpp"
+#include "transport.hpp"
 
 namespace coil::protocol {
 
@@ -61,29 +62,7 @@ constexpr auto kUseTuple = asio::as_tuple(asio::use_awaitable);
 constexpr std::chrono::milliseconds kLinger{1000};
 /// Back-off after a failed accept (e.g. EMFILE), so a full fd table does not spin the io thread.
 constexpr std::chrono::milliseconds kAcceptBackoff{100};
-constexpr std::size_t kReadChunk = 16 * 1024;
 constexpr std::size_t kMaxWriteBatch = 64;
-
-bool constant_time_equal(std::string_view a, std::string_view b) {
-  // Runs over the longer input whatever the content, so the time reveals no matching prefix.
-  volatile unsigned char diff = a.size() == b.size() ? 0 : 1;
-  const std::size_t n = std::max(a.size(), b.size());
-  for (std::size_t i = 0; i < n; ++i) {
-    const auto x = static_cast<unsigned char>(i < a.size() ? a[i] : 0);
-    const auto y = static_cast<unsigned char>(i < b.size() ? b[i] : 0);
-    diff = diff | static_cast<unsigned char>(x ^ y);
-  }
-  return diff == 0;
-}
-
-std::string peer_string(const tcp::socket& socket) {
-  error_code ec;
-  const auto ep = socket.remote_endpoint(ec);
-  if (ec) return "unknown";
-  const auto address = ep.address();
-  if (address.is_v6()) return "[" + address.to_string() + "]:" + std::to_string(ep.port());
-  return address.to_string() + ":" + std::to_string(ep.port());
-}
 
 std::string fatal_line(ErrorCode code, std::string message, std::string_view reason,
                        json extra = json::object()) {
@@ -127,13 +106,25 @@ void log_exception(std::string_view where, std::exception_ptr e) {
 
 namespace detail {
 
+bool constant_time_equal(std::string_view a, std::string_view b) {
+  // Runs over the longer input whatever the content, so the time reveals no matching prefix.
+  volatile unsigned char diff = a.size() == b.size() ? 0 : 1;
+  const std::size_t n = std::max(a.size(), b.size());
+  for (std::size_t i = 0; i < n; ++i) {
+    const auto x = static_cast<unsigned char>(i < a.size() ? a[i] : 0);
+    const auto y = static_cast<unsigned char>(i < b.size() ? b[i] : 0);
+    diff = diff | static_cast<unsigned char>(x ^ y);
+  }
+  return diff == 0;
+}
+
 class Session;
 
 struct ServerState : std::enable_shared_from_this<ServerState> {
   ServerState(asio::io_context& io_context, ServerConfig cfg, const Dispatcher& d)
       : io(io_context), config(std::move(cfg)), dispatcher(d), acceptor(asio::make_strand(io)) {}
 
-  void admit(tcp::socket socket);
+  void admit(std::unique_ptr<Transport> transport);
 
   asio::io_context& io;
   const ServerConfig config;
@@ -160,30 +151,31 @@ struct ServerState : std::enable_shared_from_this<ServerState> {
 /// socket's strand.
 class Session final : public SessionContext, public std::enable_shared_from_this<Session> {
  public:
-  Session(tcp::socket socket, std::shared_ptr<ServerState> server, SessionInfo info)
-      : socket_(std::move(socket)),
+  Session(std::unique_ptr<Transport> transport, std::shared_ptr<ServerState> server, SessionInfo info)
+      : transport_(std::move(transport)),
+        executor_(transport_->executor()),
         server_(std::move(server)),
         config_(server_->config),
         info_(std::move(info)),
         max_in_flight_(std::max<std::size_t>(1, config_.max_pending_requests)),
-        write_signal_(socket_.get_executor()),
-        space_signal_(socket_.get_executor()),
-        auth_timer_(socket_.get_executor()),
+        write_signal_(executor_),
+        space_signal_(executor_),
+        auth_timer_(executor_),
         authenticated_(config_.token.empty()) {}
 
   /// Thread-safe.
   void start() {
-    asio::post(socket_.get_executor(), [self = shared_from_this()] { self->begin(); });
+    asio::post(executor_, [self = shared_from_this()] { self->begin(); });
   }
 
   /// Thread-safe: closes at once, discarding queued output.
   void stop() {
-    asio::post(socket_.get_executor(), [self = shared_from_this()] { self->close(); });
+    asio::post(executor_, [self = shared_from_this()] { self->close(); });
   }
 
   /// Thread-safe: queues an already serialised notification.
   void deliver(std::shared_ptr<const std::string> line) {
-    asio::post(socket_.get_executor(), [self = shared_from_this(), line = std::move(line)] {
+    asio::post(executor_, [self = shared_from_this(), line = std::move(line)] {
       self->enqueue_notification(line);
     });
   }
@@ -243,7 +235,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   template <class Loop>
   void spawn(const char* name, Loop loop) {
     auto self = shared_from_this();
-    asio::co_spawn(socket_.get_executor(), loop(self), [self, name](std::exception_ptr e) {
+    asio::co_spawn(executor_, loop(self), [self, name](std::exception_ptr e) {
       if (!e) return;
       log_exception(std::string("session ") + std::to_string(self->info_.id) + " " + name, e);
       self->close();
@@ -262,107 +254,51 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   }
 
   asio::awaitable<void> read_loop() {
-    std::string buf;
-    std::size_t begin = 0;    // start of the unconsumed part of buf
-    std::size_t scanned = 0;  // bytes of the partial line already searched for '\n'
-    auto line_started = std::chrono::steady_clock::now();
-    std::vector<char> chunk(kReadChunk);
-    asio::steady_timer deadline(socket_.get_executor());
-
+    using Kind = Inbound::Kind;
     for (;;) {
       if (socket_closed_) co_return;
-      // Once stopping, input is read only to see the client's EOF, which ends the linger.
-      const bool discarding = stopping_;
-
-      std::optional<std::chrono::steady_clock::time_point> expiry;
-      const bool partial = begin < buf.size();
-      if (!discarding) {
-        if (partial) {
-          expiry = line_started + config_.partial_line_timeout;
-        } else if (config_.idle_timeout.count() > 0) {
-          expiry = std::chrono::steady_clock::now() + config_.idle_timeout;
-        }
-      }
-
-      error_code ec;
-      std::size_t n = 0;
-      if (expiry) {
-        deadline.expires_at(*expiry);
-        auto result = co_await (socket_.async_read_some(asio::buffer(chunk), kUseTuple) ||
-                                deadline.async_wait(kUseTuple));
-        if (result.index() == 1) {
-          const auto limit = partial ? config_.partial_line_timeout : config_.idle_timeout;
+      // Once stopping, input is read only to see the client's close, which ends the linger.
+      Inbound in = co_await transport_->read(stopping_);
+      switch (in.kind) {
+        case Kind::timeout: {
+          const auto limit = in.partial ? config_.partial_line_timeout : config_.idle_timeout;
           spdlog::info("session {} ({}): {} timeout", info_.id, info_.peer,
-                       partial ? "partial-line" : "idle");
-          finish(timeout_line(partial, limit));
+                       in.partial ? "partial-line" : "idle");
+          finish(timeout_line(in.partial, limit));
           continue;
         }
-        std::tie(ec, n) = std::get<0>(result);
-      } else {
-        std::tie(ec, n) = co_await socket_.async_read_some(asio::buffer(chunk), kUseTuple);
-      }
-
-      if (ec) {
-        reader_done_ = true;
-        if (ec == asio::error::eof) {
-          // The client is gone or sends nothing more: either way nothing waits for it.
-          if (!closed_) conclude();
-        } else if (ec != asio::error::operation_aborted) {
-          spdlog::debug("session {}: read: {}", info_.id, ec.message());
-          close();
-        }
-        write_signal_.cancel();  // ends the writer's linger
-        co_return;
-      }
-      if (discarding) continue;
-
-      const bool was_partial = partial;
-      buf.append(chunk.data(), n);
-      bool completed_line = false;
-      for (;;) {
-        const auto pos = buf.find('\n', begin + scanned);
-        if (pos == std::string::npos) {
-          scanned = buf.size() - begin;
+        case Kind::too_large:
+          spdlog::info("session {} ({}): message over {} bytes", info_.id, info_.peer,
+                       config_.max_line_bytes);
+          finish(too_large_line(config_.max_line_bytes));
+          continue;
+        case Kind::closed:
+        case Kind::failed:
+          reader_done_ = true;
+          if (in.kind == Kind::closed) {
+            // The client is gone or sends nothing more: either way nothing waits for it.
+            if (!closed_) conclude();
+          } else if (in.error != asio::error::operation_aborted) {
+            spdlog::debug("session {}: read: {}", info_.id, in.error.message());
+            close();
+          }
+          write_signal_.cancel();  // ends the writer's linger
+          co_return;
+        case Kind::message:
           break;
-        }
-        completed_line = true;
-        const std::size_t length = pos - begin;
-        if (length > config_.max_line_bytes) break;  // reported below
-        std::string_view view(buf.data() + begin, length);
-        begin = pos + 1;
-        scanned = 0;
-        if (!view.empty() && view.back() == '\r') view.remove_suffix(1);
-        if (view.find_first_not_of(" \t\r") == std::string_view::npos) continue;
-        // Back-pressure: with too many requests in flight or too many replies unread, the
-        // client stops being read until one completes or the writer makes progress.
-        while (!stopping_ &&
-               (in_flight_ >= max_in_flight_ || out_.size() > config_.max_queued_messages)) {
-          reader_waiting_ = true;
-          space_signal_.expires_at(asio::steady_timer::time_point::max());
-          co_await space_signal_.async_wait(kUseTuple);
-          reader_waiting_ = false;
-        }
-        if (stopping_) break;
-        start_request(std::string(view));
       }
       if (stopping_) continue;
-
-      if (buf.size() - begin > config_.max_line_bytes) {
-        spdlog::info("session {} ({}): line over {} bytes", info_.id, info_.peer,
-                     config_.max_line_bytes);
-        finish(too_large_line(config_.max_line_bytes));
-        buf.clear();
-        begin = 0;
-        scanned = 0;
-        continue;
+      // Back-pressure: with too many requests in flight or too many replies unread, the
+      // client stops being read until one completes or the writer makes progress.
+      while (!stopping_ &&
+             (in_flight_ >= max_in_flight_ || out_.size() > config_.max_queued_messages)) {
+        reader_waiting_ = true;
+        space_signal_.expires_at(asio::steady_timer::time_point::max());
+        co_await space_signal_.async_wait(kUseTuple);
+        reader_waiting_ = false;
       }
-      buf.erase(0, begin);
-      begin = 0;
-      // The partial line in buf is a new one if this read completed the previous line or the
-      // buffer was empty before it.
-      if (begin < buf.size() && (completed_line || !was_partial)) {
-        line_started = std::chrono::steady_clock::now();
-      }
+      if (stopping_) continue;
+      start_request(std::move(in.text));
     }
   }
 
@@ -379,7 +315,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     slot->busy = true;
     ++in_flight_;
     ++server_->in_flight;
-    asio::co_spawn(socket_.get_executor(), process_line(std::move(line)),
+    asio::co_spawn(executor_, process_line(std::move(line)),
                    asio::bind_cancellation_slot(
                        slot->signal.slot(), [self = shared_from_this(), slot](std::exception_ptr e) {
                          self->request_done(*slot, e);
@@ -437,7 +373,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
         const auto turn = std::max(now, next_auth_turn_);
         next_auth_turn_ = turn + config_.auth_failure_delay;
         if (turn > now) {
-          asio::steady_timer wait(socket_.get_executor(), turn);
+          asio::steady_timer wait(executor_, turn);
           co_await wait.async_wait(kUseTuple);
         }
         if (closed_ || auth_closing_) co_return std::nullopt;
@@ -464,7 +400,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     }
     if (closed_) co_return std::nullopt;
     if (auth_failed && config_.auth_failure_delay.count() > 0) {
-      asio::steady_timer delay(socket_.get_executor(), config_.auth_failure_delay);
+      asio::steady_timer delay(executor_, config_.auth_failure_delay);
       co_await delay.async_wait(kUseTuple);
     }
     if (request.is_notification()) co_return std::nullopt;
@@ -507,8 +443,8 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   }
 
   asio::awaitable<void> write_loop() {
-    std::vector<asio::const_buffer> buffers;
-    asio::steady_timer deadline(socket_.get_executor());
+    std::vector<std::shared_ptr<const std::string>> batch;
+    asio::steady_timer deadline(executor_);
     while (!socket_closed_) {
       if (out_.empty()) {
         if (closed_) {
@@ -520,18 +456,16 @@ class Session final : public SessionContext, public std::enable_shared_from_this
         continue;
       }
       const std::size_t count = std::min(out_.size(), kMaxWriteBatch);
-      buffers.clear();
-      for (std::size_t i = 0; i < count; ++i) buffers.push_back(asio::buffer(*out_[i]));
+      batch.assign(out_.begin(), out_.begin() + static_cast<std::ptrdiff_t>(count));
       deadline.expires_after(config_.write_timeout);
-      auto result = co_await (asio::async_write(socket_, buffers, kUseTuple) ||
-                              deadline.async_wait(kUseTuple));
+      auto result = co_await (transport_->write(batch) || deadline.async_wait(kUseTuple));
       if (result.index() == 1) {
         spdlog::warn("session {} ({}): write stalled for {}, closing", info_.id, info_.peer,
                      seconds_text(config_.write_timeout));
         close();
         co_return;
       }
-      if (auto [ec, n] = std::get<0>(result); ec) {
+      if (const error_code ec = std::get<0>(result)) {
         spdlog::debug("session {}: write: {}", info_.id, ec.message());
         close();
         co_return;
@@ -548,9 +482,9 @@ class Session final : public SessionContext, public std::enable_shared_from_this
 
   /// Everything is sent: half-close, then give the client a moment to close its side.
   asio::awaitable<void> linger() {
-    error_code ignored;
-    socket_.shutdown(tcp::socket::shutdown_send, ignored);
-    if (!reader_done_) {
+    asio::steady_timer bound(executor_, kLinger);
+    co_await (transport_->shutdown_send() || bound.async_wait(kUseTuple));
+    if (!reader_done_ && !socket_closed_) {
       // A client that stalled mid-line is not waited for longer than it was allowed to stall.
       write_signal_.expires_after(std::min(kLinger, config_.partial_line_timeout));
       co_await write_signal_.async_wait(kUseTuple);
@@ -637,7 +571,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
       auth_timer_.cancel();
       // Emitted from a handler of its own, when every request coroutine is suspended: a
       // coroutine cancelled while it runs (this may be one) throws out of co_spawn's epilogue.
-      asio::post(socket_.get_executor(), [self = shared_from_this()] {
+      asio::post(executor_, [self = shared_from_this()] {
         for (auto& slot : self->slots_) {
           if (slot.busy) slot.signal.emit(asio::cancellation_type::terminal);
         }
@@ -658,9 +592,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   void close_socket() {
     if (socket_closed_) return;
     socket_closed_ = true;
-    error_code ignored;
-    socket_.shutdown(tcp::socket::shutdown_both, ignored);
-    socket_.close(ignored);
+    transport_->close();
     write_signal_.cancel();
     space_signal_.cancel();
     out_.clear();
@@ -669,7 +601,8 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     server_->sessions.erase(info_.id);
   }
 
-  tcp::socket socket_;
+  std::unique_ptr<Transport> transport_;
+  asio::any_io_executor executor_;
   std::shared_ptr<ServerState> server_;
   const ServerConfig& config_;
   const SessionInfo info_;
@@ -701,20 +634,15 @@ class Session final : public SessionContext, public std::enable_shared_from_this
 namespace {
 
 /// A client over max_clients: one error line, half-close, brief linger, close.
-asio::awaitable<void> reject(tcp::socket socket, std::string line) {
-  asio::steady_timer timer(socket.get_executor(), kLinger);
-  co_await (asio::async_write(socket, asio::buffer(line), kUseTuple) ||
-            timer.async_wait(kUseTuple));
-  error_code ignored;
-  socket.shutdown(tcp::socket::shutdown_send, ignored);
-  char sink[512];
+asio::awaitable<void> reject(std::unique_ptr<Transport> transport, std::string line) {
+  asio::steady_timer timer(transport->executor(), kLinger);
+  const std::shared_ptr<const std::string> lines[] = {std::make_shared<const std::string>(std::move(line))};
+  co_await (transport->write(lines) || timer.async_wait(kUseTuple));
   timer.expires_after(kLinger);
-  for (;;) {
-    auto result = co_await (socket.async_read_some(asio::buffer(sink), kUseTuple) ||
-                            timer.async_wait(kUseTuple));
-    if (result.index() == 1 || std::get<0>(std::get<0>(result))) break;
-  }
-  socket.close(ignored);
+  co_await (transport->shutdown_send() || timer.async_wait(kUseTuple));
+  timer.expires_after(kLinger);
+  co_await (transport->read(true) || timer.async_wait(kUseTuple));  // the client's close
+  transport->close();
 }
 
 asio::awaitable<void> accept_loop(std::shared_ptr<ServerState> state) {
@@ -728,16 +656,16 @@ asio::awaitable<void> accept_loop(std::shared_ptr<ServerState> state) {
       co_await backoff.async_wait(kUseTuple);
       continue;
     }
-    state->admit(std::move(socket));
+    error_code ignored;
+    socket.set_option(tcp::no_delay(true), ignored);
+    state->admit(make_line_transport(std::move(socket), state->config));
   }
 }
 
 }  // namespace
 
-void ServerState::admit(tcp::socket socket) {
-  error_code ignored;
-  socket.set_option(tcp::no_delay(true), ignored);
-  SessionInfo info{0, peer_string(socket)};
+void ServerState::admit(std::unique_ptr<Transport> transport) {
+  SessionInfo info{0, transport->peer()};
   std::shared_ptr<Session> session;
   {
     std::lock_guard lock(mutex);
@@ -746,7 +674,7 @@ void ServerState::admit(tcp::socket socket) {
       spdlog::warn("protocol: rejecting {}: {} clients connected", info.peer, sessions.size());
     } else {
       info.id = next_id++;
-      session = std::make_shared<Session>(std::move(socket), shared_from_this(), info);
+      session = std::make_shared<Session>(std::move(transport), shared_from_this(), info);
       sessions.emplace(info.id, session);
     }
   }
@@ -754,9 +682,9 @@ void ServerState::admit(tcp::socket socket) {
     session->start();
     return;
   }
-  auto executor = socket.get_executor();
+  auto executor = transport->executor();
   asio::co_spawn(executor,
-                 reject(std::move(socket), fatal_line(ErrorCode::busy,
+                 reject(std::move(transport), fatal_line(ErrorCode::busy,
                                                       "too many clients (limit " +
                                                           std::to_string(config.max_clients) + ")",
                                                       to_string(ErrorCode::busy))),
@@ -826,6 +754,10 @@ void Server::stop() {
 }
 
 std::uint16_t Server::port() const noexcept { return state_->port; }
+
+void Server::admit(std::unique_ptr<detail::Transport> transport) { state_->admit(std::move(transport)); }
+
+const ServerConfig& Server::config() const noexcept { return state_->config; }
 
 bool Server::notify(std::uint64_t session_id, std::string_view method, const json& params) {
   std::shared_ptr<detail::Session> session;

@@ -20,6 +20,8 @@ namespace coil::protocol {
 
 namespace detail {
 struct ServerState;
+struct HttpState;
+class Transport;
 }  // namespace detail
 
 /// True for "localhost", 127.0.0.0/8, ::1 and IPv4-mapped 127.x; false for anything else,
@@ -166,6 +168,12 @@ class Server {
   ServerStats stats() const;
 
  private:
+  friend struct detail::HttpState;
+  /// Takes a connection that another transport frames (a WebSocket) as a session, or refuses
+  /// it like a TCP client when `max_clients` are open. Thread-safe.
+  void admit(std::unique_ptr<detail::Transport> transport);
+  const ServerConfig& config() const noexcept;
+
   // Shared with the sessions and the accept loop, which may outlive this object briefly.
   std::shared_ptr<detail::ServerState> state_;
 };
