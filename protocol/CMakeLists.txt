@@ -5,6 +5,8 @@ add_library(coil_protocol
   src/jsonrpc.cpp
   src/params.cpp
   src/server.cpp
+  src/line_transport.cpp
+  src/http_server.cpp
 )
 add_library(coil::protocol ALIAS coil_protocol)
 target_include_directories(coil_protocol PUBLIC
@@ -16,3 +18,5 @@ target_link_libraries(coil_protocol
   PRIVATE spdlog::spdlog
 )
 target_compile_features(coil_protocol PUBLIC cxx_std_20)
+# Beast is heavy and its names clash with the unity batch's: a translation unit of its own.
+set_source_files_properties(src/http_server.cpp PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)

@@ -7,6 +7,20 @@
 
 namespace coil::protocol {
 
+namespace detail {
+
+/// Reports from its destructor, so that a handler that throws or is cancelled counts too.
+struct RequestTiming {
+  const Dispatcher::Observer& observer;
+  std::string_view method;
+  std::chrono::steady_clock::time_point started = std::chrono::steady_clock::now();
+  ~RequestTiming() {
+    if (observer) observer(method, std::chrono::steady_clock::now() - started);
+  }
+};
+
+}  // namespace detail
+
 void Dispatcher::add(std::string method, SyncHandler handler) {
   // The coroutine lambda lives in handlers_, so its capture outlives every call it starts.
   handlers_.insert_or_assign(
@@ -32,6 +46,7 @@ asio::awaitable<nlohmann::json> Dispatcher::call(SessionContext& session,
                                                  const Request& request) const {
   const auto it = handlers_.find(request.method);
   if (it == handlers_.end()) throw RpcError::method_not_found(request.method);
+  const detail::RequestTiming timing{observer_, it->first};
   if (before_) before_(session, request);
   co_return co_await it->second(session, request.params);
 }

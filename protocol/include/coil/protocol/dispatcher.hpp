@@ -1,6 +1,7 @@
 /// Dispatcher: the method table the application hands to the server.
 #pragma once
 
+#include <chrono>
 #include <functional>
 #include <map>
 #include <string>
@@ -45,6 +46,11 @@ class Dispatcher {
   /// Runs `hook` before the handler of every request for a registered method (e.g. to note
   /// that the session is alive); it may throw RpcError to refuse the request.
   void before_each(std::function<void(SessionContext&, const Request&)> hook) { before_ = std::move(hook); }
+  /// Runs `observer` as the handler of each request for a registered method ends (a result, an
+  /// error or a cancellation), with the method and its wall-clock duration: request metrics.
+  /// It must not throw.
+  using Observer = std::function<void(std::string_view method, std::chrono::steady_clock::duration)>;
+  void on_complete(Observer observer) { observer_ = std::move(observer); }
 
   bool has(std::string_view method) const;
   /// Registered method names, sorted (for introspection).
@@ -56,6 +62,7 @@ class Dispatcher {
  private:
   std::map<std::string, AsyncHandler, std::less<>> handlers_;
   std::function<void(SessionContext&, const Request&)> before_;
+  Observer observer_;
 };
 
 }  // namespace coil::protocol
