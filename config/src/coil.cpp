@@ -191,21 +191,28 @@ std::optional<model::Triad> read_axes(const Node& node, std::string* convention)
   }
 }
 
+/// Reads a "HOST:PORT" member into `out`; the endpoint, or nothing if absent or invalid.
+std::optional<HostPort> read_endpoint(const std::optional<Node>& node, std::string& out) {
+  if (!node) return std::nullopt;
+  auto text = node->string();
+  if (!text) return std::nullopt;
+  auto endpoint = parse_host_port(*text);
+  if (endpoint) {
+    out = *text;
+  } else {
+    node->fail("is not HOST:PORT", "HOST:PORT with PORT 0..65535, IPv6 as [ADDR]:PORT");
+  }
+  return endpoint;
+}
+
 void read_api(const Node& node, ApiConfig& api) {
   Object obj(node);
   auto listen = obj.get("listen");
-  std::optional<HostPort> endpoint = parse_host_port(api.listen);
-  if (listen) {
-    endpoint.reset();
-    if (auto text = listen->string()) {
-      endpoint = parse_host_port(*text);
-      if (endpoint) {
-        api.listen = *text;
-      } else {
-        listen->fail("is not HOST:PORT", "HOST:PORT with PORT 0..65535, IPv6 as [ADDR]:PORT");
-      }
-    }
-  }
+  std::optional<HostPort> endpoint = listen ? read_endpoint(listen, api.listen) : parse_host_port(api.listen);
+  auto http_listen = obj.get("http_listen");
+  std::string http_text;
+  const std::optional<HostPort> http_endpoint = read_endpoint(http_listen, http_text);
+  if (http_endpoint) api.http_listen = http_text;
   if (auto token = obj.get("token")) {
     if (auto text = token->string()) api.token = *text;
   }
@@ -214,9 +221,14 @@ void read_api(const Node& node, ApiConfig& api) {
   read(obj, "max_line_bytes", max_line_bytes, NumberRule::integer_between(256, 16 << 20));
   api.max_line_bytes = static_cast<std::size_t>(max_line_bytes);
   obj.finish();
-  if (listen && endpoint && !api.token && !obj.has("token") && !is_loopback_host(endpoint->host)) {
+  const bool token = api.token || obj.has("token");
+  if (listen && endpoint && !token && !is_loopback_host(endpoint->host)) {
     listen->fail("is not a loopback address and /api/token is not set",
                  "a loopback host (127.0.0.1, ::1, localhost), or set /api/token");
+  }
+  if (http_endpoint && !token && !is_loopback_host(http_endpoint->host)) {
+    http_listen->fail("is not a loopback address and /api/token is not set",
+                      "a loopback host (127.0.0.1, ::1, localhost), or set /api/token");
   }
 }
 

@@ -84,7 +84,7 @@ const BadCase kBadCases[] = {
      "simulation"},
     {"bad_data_dir_empty", "/data_dir", "\"\" is empty"},
     {"bad_api_unknown_key", "/api/lisen",
-     "unknown key; allowed: listen, token, max_clients, max_line_bytes"},
+     "unknown key; allowed: listen, http_listen, token, max_clients, max_line_bytes"},
     {"bad_api_listen_no_port", "/api/listen", "\"localhost\" is not HOST:PORT"},
     {"bad_api_public_without_token", "/api/listen", "is not a loopback address"},
     {"bad_api_token_type", "/api/token", "1234 is not a string"},
@@ -388,6 +388,29 @@ TEST(Api, ExplicitValuesAndPublicListenWithToken) {
   EXPECT_EQ(c.api.token, "s3cret");
   EXPECT_EQ(c.api.max_clients, 1024);
   EXPECT_EQ(c.api.max_line_bytes, 16u << 20);
+}
+
+TEST(Api, HttpListenIsOffByDefaultAndFollowsTheListenRules) {
+  EXPECT_FALSE(parse_json(minimal()).api.http_listen);
+
+  json doc = minimal();
+  doc["api"] = {{"http_listen", "127.0.0.1:8080"}};
+  EXPECT_EQ(parse_json(doc).api.http_listen, "127.0.0.1:8080");
+
+  doc["api"] = {{"http_listen", "8080"}};
+  auto issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/api/http_listen");
+  EXPECT_THAT(issues[0].message, HasSubstr("is not HOST:PORT"));
+
+  doc["api"] = {{"http_listen", "0.0.0.0:8080"}};
+  issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/api/http_listen");
+  EXPECT_THAT(issues[0].message, HasSubstr("is not a loopback address and /api/token is not set"));
+
+  doc["api"]["token"] = "s3cret";
+  EXPECT_EQ(parse_json(doc).api.http_listen, "0.0.0.0:8080");
 }
 
 TEST(Api, HostPortParsing) {

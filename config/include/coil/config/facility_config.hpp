@@ -25,8 +25,11 @@ struct ApiConfig {
   std::optional<std::string> token;
   /// Simultaneous client connections, 1..1024.
   int max_clients = 16;
-  /// Longest request line accepted, 256..16 MiB.
+  /// Longest request line accepted, 256..16 MiB (also the WebSocket frame limit).
   std::size_t max_line_bytes = 65536;
+  /// "HOST:PORT" of the dashboard, `/ws` and `/metrics`; absent (the default) = no HTTP. A
+  /// non-loopback host needs the token, as `listen` does.
+  std::optional<std::string> http_listen;
 };
 
 /// `coil.limits`: per coil axis (a single number in the file applies to all three).
