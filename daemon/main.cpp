@@ -29,12 +29,15 @@ int main(int argc, char** argv) {
   std::string config_path;
   std::string check_path;
   std::optional<std::string> listen;
+  std::optional<std::string> http_listen;
   std::string log_level = "info";
   app.add_option("--config", config_path,
                  "facility config (JSON); without it, the built-in simulated facility");
   app.add_option("--check-config", check_path,
                  "validate FILE, print the derived coil description and exit (0 valid, 2 not)");
   app.add_option("--listen", listen, "HOST:PORT to serve the API on (overrides api.listen)");
+  app.add_option("--http-listen", http_listen,
+                 "HOST:PORT to serve the dashboard, /ws and /metrics on (overrides api.http_listen)");
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error")
       ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error"}));
   app.set_version_flag("--version", coil::daemon::kVersion);
@@ -59,6 +62,7 @@ int main(int argc, char** argv) {
     auto config = load(config_path);
     coil::daemon::ApplicationOptions options;
     options.listen = listen;
+    options.http_listen = http_listen;
     coil::daemon::Application application(std::move(config), options);
     return application.run();
   } catch (const coil::config::ConfigError& e) {

@@ -2,6 +2,7 @@
 #include "coil/daemon/application.hpp"
 
 #include <csignal>
+#include <map>
 #include <stdexcept>
 
 #include <boost/asio/io_context.hpp>
@@ -25,7 +26,10 @@
 #include "coil/drivers/clock.hpp"
 #include "coil/drivers/factory.hpp"
 #include "coil/drivers/sim/facility.hpp"
+#include "coil/protocol/http_server.hpp"
 #include "coil/protocol/server.hpp"
+#include "metrics.hpp"
+#include "web_assets.hpp"
 
 namespace coil::daemon {
 
@@ -101,6 +105,10 @@ struct Application::Impl {
   std::unique_ptr<FieldLoop> loop;
   std::unique_ptr<Api> api;
   std::unique_ptr<protocol::Server> server;
+  std::unique_ptr<protocol::HttpServer> http;
+  RequestMetrics requests;
+  /// The latest calibrated reading of each magnetometer that has a calibration, for /metrics.
+  std::map<std::string, model::Vec3> measured_nT;
   SystemdNotifier notifier;
   asio::signal_set signals{io, SIGINT, SIGTERM};
   drivers::Timer watchdog_timer{*clock, io.get_executor()};
@@ -116,6 +124,7 @@ struct Application::Impl {
   void arm_watchdog();
   void arm_status();
   void publish_status();
+  void build_http();
   void shutdown();
   void finish_shutdown();
 };
@@ -181,7 +190,10 @@ void Application::Impl::build() {
         fmt::format("refusing to listen on non-loopback address {} without api.token", sc.host));
   }
   sc.hello = json{{"api_version", kApiVersion}, {"server", "coild"}, {"version", kVersion}};
+  dispatcher.on_complete(
+      [this](std::string_view method, std::chrono::steady_clock::duration d) { requests.observe(method, d); });
   server = std::make_unique<protocol::Server>(io, sc, dispatcher);
+  build_http();
   server->on_session_close([this](const protocol::SessionInfo& s) { api->session_closed(s); });
   controller->on_state_change([this](State s) {
     notifier.status(fmt::format("state: {}", to_string(s)));
@@ -192,6 +204,34 @@ void Application::Impl::build() {
   controller->on_fault([this](const Fault& f) {
     if (server) server->publish("faults", "fault", to_json(f));
   });
+}
+
+void Application::Impl::build_http() {
+  const auto listen = options.http_listen ? options.http_listen : config.api.http_listen;
+  if (!listen) return;
+  auto hp = config::parse_host_port(*listen);
+  if (!hp) throw std::invalid_argument(fmt::format("HTTP listen address '{}' is not HOST:PORT", *listen));
+  protocol::HttpConfig hc;
+  hc.host = hp->host;
+  hc.port = hp->port;
+  hc.token = config.api.token.value_or("");
+  http = std::make_unique<protocol::HttpServer>(io, hc, *server);
+  http->add_static("/", "text/html; charset=utf-8", web::index_html());
+  http->add_static("/index.html", "text/html; charset=utf-8", web::index_html());
+  http->add_static("/dashboard.js", "text/javascript; charset=utf-8", web::dashboard_js());
+  http->add_static("/dashboard.css", "text/css; charset=utf-8", web::dashboard_css());
+  http->add_file("/vendor/chart.min.js", "text/javascript; charset=utf-8", COIL_CHARTJS);
+  http->add_dynamic(
+      "/metrics",
+      [this] {
+        const json status = api->status_json();
+        const auto stats = server->stats();
+        return protocol::HttpResponse{
+            200, "text/plain; version=0.0.4; charset=utf-8",
+            render_metrics({status, measured_nT, config.coil.limits.current_A, stats.dropped_notifications,
+                            stats.sessions, requests})};
+      },
+      true);
 }
 
 void Application::Impl::start() {
@@ -208,6 +248,7 @@ void Application::Impl::start() {
     controller->apply(Policy::ramp_to_zero, "policy.on_start");
   }
   server->start();
+  if (http) http->start();
 }
 
 void Application::Impl::on_sample(const std::string& name, const drivers::Sample& sample) {
@@ -218,6 +259,7 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
     }
   }
   if (name == reference_name) reference_nT = calibrated;
+  if (calibrated) measured_nT[name] = *calibrated;
   if (loop && name == config.control.loop->magnetometer) loop->on_sample(sample, calibrated);
   if (log->status().active) {
     const Status s = controller->status();
@@ -281,6 +323,7 @@ void Application::Impl::shutdown() {
   notifier.stopping();
   spdlog::info("stopping (on_stop: {})", config::to_string(config.policy.on_stop));
   server->stop();
+  if (http) http->stop();
   watchdog_timer.cancel();
   status_timer.cancel();
   sweeps->stop();
@@ -313,6 +356,7 @@ Application::Application(config::FacilityConfig config, ApplicationOptions optio
 
 Application::~Application() {
   if (impl_->server) impl_->server->stop();
+  if (impl_->http) impl_->http->stop();
   impl_->sweeps->stop();
   impl_->profiles->shutdown();
   for (auto& m : impl_->magnetometers) m->stop();
@@ -321,6 +365,8 @@ Application::~Application() {
 }
 
 std::uint16_t Application::port() const { return impl_->server->port(); }
+
+std::uint16_t Application::http_port() const { return impl_->http ? impl_->http->port() : 0; }
 
 void Application::stop() {
   asio::post(impl_->io, [this] { impl_->shutdown(); });

@@ -12,6 +12,8 @@ namespace coil::daemon {
 struct ApplicationOptions {
   /// Overrides api.listen ("HOST:PORT").
   std::optional<std::string> listen;
+  /// Overrides api.http_listen ("HOST:PORT"): the dashboard, /ws and /metrics.
+  std::optional<std::string> http_listen;
   /// How long start-up waits for every current source to be read before latching it as
   /// unavailable.
   double adopt_timeout_s = 5.0;
@@ -36,6 +38,8 @@ class Application {
   void stop();
   /// The bound API port (for tests that listen on port 0).
   std::uint16_t port() const;
+  /// The bound HTTP port; 0 without HTTP.
+  std::uint16_t http_port() const;
 
  private:
   struct Impl;
