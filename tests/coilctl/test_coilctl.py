@@ -13,18 +13,12 @@ import time
 import unittest
 import xml.dom.minidom
 
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.join(REPO, "tests", "daemon"))
-from coild_client import load_config  # noqa: E402  (the shared test helpers)
+# The shared test helpers, beside test_coild.py.
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "daemon"))
+from coild_test_support import REPO, free_port, load_config, write_config  # noqa: E402
 
 COILD = os.environ.get("COILD", "coild")
 COILCTL = os.environ.get("COILCTL", "coilctl")
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class CoilctlTest(unittest.TestCase):
@@ -175,9 +169,7 @@ class LeaseTest(unittest.TestCase):
         self.addCleanup(self.tmp.cleanup)
         cfg = load_config(os.path.join(REPO, "config", "sim.json"))
         cfg["policy"]["on_client_loss"] = "ramp_to_zero"
-        config = os.path.join(self.tmp.name, "lease.json")
-        with open(config, "w") as f:
-            json.dump(cfg, f)
+        config = write_config(cfg, self.tmp.name)
         self.port = free_port()
         self.log_path = os.path.join(self.tmp.name, "coild.log")
         self.log = open(self.log_path, "w")

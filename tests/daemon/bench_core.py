@@ -11,13 +11,14 @@ Usage: bench_core.py COILD SHARED_BENCH_DIR   (prints a table; exits 1 if a peer
 """
 import json
 import os
-import re
 import shutil
 import socket
 import subprocess
 import sys
 import tempfile
 import time
+
+from coild_test_support import free_port, strip_comments
 
 ROUNDS = 5000
 
@@ -26,12 +27,6 @@ def build_floors(src, out):
     modbus = subprocess.check_output(["pkg-config", "--cflags", "--libs", "libmodbus"], text=True).split()
     for name, extra in (("rpcbench", ["-lpthread"]), ("fastmodbus", modbus), ("mbfloor", modbus)):
         subprocess.check_call(["gcc", "-O2", "-o", os.path.join(out, name), os.path.join(src, name + ".c")] + extra)
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_port(port, proc, timeout=20.0):
@@ -45,10 +40,6 @@ def wait_port(port, proc, timeout=20.0):
         except OSError:
             time.sleep(0.05)
     raise RuntimeError(f"nothing listens on {port}")
-
-
-def strip_comments(text):
-    return "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("//"))
 
 
 def start_coild(coild, config, tmp, name):

@@ -14,20 +14,22 @@ import sys
 import tempfile
 import time
 
-from bench_core import coil_sim_sources, free_port, start_coild, stop_all, strip_comments, wait_port
-from bench_profile import Client
+from bench_core import coil_sim_sources, start_coild, stop_all, wait_port
+# coild_test_support before coild_client: it puts python/ (the package) on sys.path.
+from coild_test_support import free_port, strip_comments
+from coild_client import Client  # noqa: E402
 
 
 def closed_loop_latency(port, seconds):
-    c = Client(port)
-    c.call("control.acquire")
-    c.call("field.set", {"B_nT": [20000.0, -10000.0, 40000.0], "wait": True, "timeout_s": 60})
-    c.call("loop.set", {"mode": "closed"})
-    time.sleep(seconds)
-    st = c.call("loop.status")
-    if st["state"] != "running":
-        raise RuntimeError(f"the loop is {st['state']} ({st['reason']})")
-    lat = st["latency"]
+    with Client(port=port, timeout=60) as c:
+        c.control_acquire()
+        c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=60)
+        c.loop_set("closed")
+        time.sleep(seconds)
+        st = c.loop_status()
+    if st.state != "running":
+        raise RuntimeError(f"the loop is {st.state} ({st.reason})")
+    lat = st.latency
     return lat["samples"], lat["p50_s"] * 1e6, lat["p99_s"] * 1e6, lat["max_s"] * 1e6
 
 

@@ -19,35 +19,16 @@ comma-separated subset of sim100, sim1k, modbus100; the issue's target is for 60
 import json
 import math
 import os
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 
-from bench_core import coil_sim_sources, free_port, start_coild, stop_all, strip_comments, wait_port
-
-
-class Client:
-    def __init__(self, port):
-        self.sock = socket.create_connection(("127.0.0.1", port), timeout=60)
-        self.file = self.sock.makefile("rb")
-        self.file.readline()  # hello
-        self.next_id = 1
-
-    def call(self, method, params=None):
-        msg = {"jsonrpc": "2.0", "id": self.next_id, "method": method}
-        if params is not None:
-            msg["params"] = params
-        self.next_id += 1
-        self.sock.sendall((json.dumps(msg) + "\n").encode())
-        while True:
-            reply = json.loads(self.file.readline())
-            if reply.get("id") == msg["id"]:
-                if "error" in reply:
-                    raise RuntimeError(f"{method}: {reply['error']}")
-                return reply["result"]
+from bench_core import coil_sim_sources, start_coild, stop_all, wait_port
+# coild_test_support before coild_client: it puts python/ (the package) on sys.path.
+from coild_test_support import free_port, strip_comments
+from coild_client import Client  # noqa: E402
 
 
 def circle_csv(hz, seconds):
@@ -61,25 +42,24 @@ def circle_csv(hz, seconds):
 
 
 def play(port, hz, seconds):
-    c = Client(port)
-    lines = circle_csv(hz, seconds)
-    chunk = 1000
-    r = c.call("profile.load", {"csv": "".join(lines[:chunk]), "sealed": len(lines) <= chunk})
-    pid = r["profile_id"]
-    for i in range(chunk, len(lines), chunk):
-        c.call("profile.append", {"profile_id": pid, "csv": "".join(lines[i:i + chunk])})
-    if len(lines) > chunk:
-        c.call("profile.seal", {"profile_id": pid})
-    c.call("control.acquire")
-    c.call("profile.play", {"profile_id": pid})
-    while c.call("profile.status")["state"] == "playing":
-        time.sleep(0.5)
-    errors = []
-    while len(errors) < len(lines):
-        page = c.call("profile.result", {"profile_id": pid, "from": len(errors), "count": 20000})["records"]
-        if not page:
-            break
-        errors += [r["t_applied_s"] - r["t_scheduled_s"] for r in page]
+    with Client(port=port, timeout=60) as c:
+        lines = circle_csv(hz, seconds)
+        chunk = 1000
+        pid = c.profile_load(csv="".join(lines[:chunk]), sealed=len(lines) <= chunk).profile_id
+        for i in range(chunk, len(lines), chunk):
+            c.profile_append(pid, csv="".join(lines[i:i + chunk]))
+        if len(lines) > chunk:
+            c.profile_seal(pid)
+        c.control_acquire()
+        c.profile_play(pid)
+        while c.profile_status().state == "playing":
+            time.sleep(0.5)
+        errors = []
+        while len(errors) < len(lines):
+            page = c.profile_result(pid, from_=len(errors), count=20000).records
+            if not page:
+                break
+            errors += [r["t_applied_s"] - r["t_scheduled_s"] for r in page]
     if len(errors) != len(lines):
         raise RuntimeError(f"{len(errors)} records for {len(lines)} points")
     tenth = max(1, len(errors) // 10)

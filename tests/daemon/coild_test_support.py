@@ -1,12 +1,19 @@
-"""A JSON-RPC 2.0 line client in Python's standard library, independent of coild's C++ code."""
+"""What coild's end-to-end tests share: starting coild (or coil-sim) in a scratch directory, free
+ports, config files. The tests talk to coild through the coild_client package in python/,
+which importing this module puts first on sys.path, so no install is needed."""
 import atexit
 import json
 import os
 import shutil
 import socket
 import subprocess
+import sys
 import tempfile
 import time
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+PYTHON_DIR = os.path.join(REPO, "python")  # the coild_client package
+sys.path.insert(0, PYTHON_DIR)
 
 _scratch_dirs = []
 
@@ -23,71 +30,6 @@ def scratch_dir(prefix="coild-test-"):
     d = tempfile.mkdtemp(prefix=prefix)
     _scratch_dirs.append(d)
     return d
-
-
-class RpcError(Exception):
-    def __init__(self, error):
-        super().__init__(f"{error.get('code')}: {error.get('message')}")
-        self.code = error.get("code")
-        self.message = error.get("message")
-        self.data = error.get("data") or {}
-
-
-class Client:
-    """One connection; keeps notifications that arrive between replies."""
-
-    def __init__(self, port, host="127.0.0.1", timeout=10.0):
-        self.sock = socket.create_connection((host, port), timeout=timeout)
-        self.file = self.sock.makefile("rb")
-        self.next_id = 1
-        self.notifications = []
-        self.hello = self.read_message()
-
-    def close(self):
-        self.file.close()
-        self.sock.close()
-
-    def send_line(self, raw: bytes):
-        self.sock.sendall(raw)
-
-    def read_message(self):
-        line = self.file.readline()
-        if not line:
-            raise EOFError("connection closed")
-        return json.loads(line)
-
-    def call(self, method, params=None, timeout=None):
-        rid = self.next_id
-        self.next_id += 1
-        msg = {"jsonrpc": "2.0", "id": rid, "method": method}
-        if params is not None:
-            msg["params"] = params
-        if timeout is not None:
-            self.sock.settimeout(timeout)
-        self.sock.sendall((json.dumps(msg) + "\n").encode())
-        while True:
-            reply = self.read_message()
-            if "id" not in reply:
-                self.notifications.append(reply)
-                continue
-            if reply["id"] != rid:
-                raise AssertionError(f"reply id {reply['id']} for request {rid}")
-            if "error" in reply:
-                raise RpcError(reply["error"])
-            return reply["result"]
-
-    def wait_notification(self, method, timeout=5.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for i, n in enumerate(self.notifications):
-                if n.get("method") == method:
-                    return self.notifications.pop(i)
-            self.sock.settimeout(max(0.01, deadline - time.monotonic()))
-            try:
-                self.notifications.append(self.read_message())
-            except socket.timeout:
-                break
-        raise AssertionError(f"no {method} notification within {timeout} s")
 
 
 def free_port():
@@ -170,3 +112,22 @@ def load_config(path):
     """A coild config file (comments allowed) as a dict."""
     with open(path) as f:
         return json.loads(strip_comments(f.read()))
+
+
+def write_config(cfg, workdir):
+    """`cfg` as workdir/facility.json, for coild --config; returns the path."""
+    path = os.path.join(workdir, "facility.json")
+    with open(path, "w") as f:
+        json.dump(cfg, f)
+    return path
+
+
+def start_coild(binary, cfg=None):
+    """coild on a free port in a scratch directory, running `cfg` (a config dict), or the built-in
+    simulated facility when it is None."""
+    workdir = scratch_dir()
+    port = free_port()
+    args = ["--listen", f"127.0.0.1:{port}"]
+    if cfg is not None:
+        args = ["--config", write_config(cfg, workdir), *args]
+    return Daemon(binary, args, port=port, workdir=workdir)
