@@ -1,4 +1,5 @@
-"""coild end to end, through its socket, with an independent standard-library client.
+"""coild end to end, through its socket, with the coild_client package (python/; standard library
+only, independent of coild's C++ code).
 
 Environment: COILD, COILCTL and COIL_SIM name the binaries; run with /usr/bin/python3.
 """
@@ -13,24 +14,23 @@ import struct
 import subprocess
 import time
 import unittest
+import urllib.error
+import urllib.request
 from datetime import datetime
 
-from coild_client import Client, Daemon, RpcError, free_port, load_config, scratch_dir
+# coild_test_support first: it puts python/ (the coild_client package) on sys.path.
+from coild_test_support import (PYTHON_DIR, REPO, Daemon, free_port, load_config, scratch_dir,
+                                start_coild, write_config)
+from coild_client import (BusyError, Client, CoildError, FaultError, InvalidParamsError,  # noqa: E402
+                          InvalidStateError, LimitError, LockedError, MethodNotFoundError,
+                          ReadbackMismatchError, UnauthorizedError)
 
 COILD = os.environ["COILD"]
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SIM_JSON = os.path.join(REPO, "config", "sim.json")
 
 
 def load_sim():
     return load_config(SIM_JSON)
-
-
-def write_config(cfg, workdir):
-    path = os.path.join(workdir, "facility.json")
-    with open(path, "w") as f:
-        json.dump(cfg, f)
-    return path
 
 
 def solve_currents(describe, target, background):
@@ -47,15 +47,15 @@ class BuiltinDaemon(unittest.TestCase):
 
     @classmethod
     def setUpClass(cls):
-        cls.port = free_port()
-        cls.daemon = Daemon(COILD, ["--listen", f"127.0.0.1:{cls.port}"], port=cls.port)
+        cls.daemon = start_coild(COILD)
+        cls.port = cls.daemon.port
 
     @classmethod
     def tearDownClass(cls):
         cls.daemon.stop()
 
     def setUp(self):
-        self.c = Client(self.port, timeout=30.0)
+        self.c = Client(port=self.port, timeout=30.0)
 
     def tearDown(self):
         self.c.close()
@@ -65,53 +65,47 @@ class BuiltinSimTest(BuiltinDaemon):
     """coild with no --config: the built-in simulated facility."""
 
     def test_hello_names_api_and_version(self):
-        self.assertEqual(self.c.hello["method"], "hello")
-        self.assertEqual(self.c.hello["params"]["api_version"], 1)
-        self.assertRegex(self.c.hello["params"]["version"], r"^\d+\.\d+\.\d+$")
+        # The client takes nothing but a hello for the first message (tests/python checks it).
+        self.assertEqual(self.c.hello.api_version, 1)
+        self.assertRegex(self.c.hello.version, r"^\d+\.\d+\.\d+$")
 
     def test_field_set_commands_eq7_currents_and_settles(self):
-        describe = self.c.call("coil.describe")
-        status = self.c.call("facility.status")
+        describe = self.c.coil_describe()
+        status = self.c.facility_status()
         target = [1500.0, -2500.0, 4000.0]
-        r = self.c.call("field.set", {"B_nT": target, "wait": True, "timeout_s": 20})
-        self.assertTrue(r["settled"])
-        want = solve_currents(describe, target, status["background_nT"])
+        r = self.c.field_set(target, wait=True, timeout_s=20)
+        self.assertTrue(r.settled)
+        want = solve_currents(describe, target, status.background_nT)
         for i in range(3):
-            self.assertAlmostEqual(r["currents_A"][i], want[i], delta=1e-12 * max(1, abs(want[i])))
-            self.assertAlmostEqual(r["field_nT"][i], target[i], delta=1e-6)
-        got = self.c.call("field.get")
-        self.assertTrue(got["settled"])
+            self.assertAlmostEqual(r.currents_A[i], want[i], delta=1e-12 * max(1, abs(want[i])))
+            self.assertAlmostEqual(r.field_nT[i], target[i], delta=1e-6)
+        got = self.c.field_get()
+        self.assertTrue(got.settled)
         # Read-back currents through eq. 8: settled means each axis within the field its
         # control.readback_tolerance_nT (1 nT in sim.json) makes; the coil is nearly orthogonal,
         # so the axes barely mix. (With the old 1 mA tolerance this was up to 9.7 nT off.)
         for i in range(3):
-            self.assertAlmostEqual(got["field_nT"][i], target[i], delta=1.05)
-        status = self.c.call("facility.status")
-        self.assertIn(status["state"], ("holding", "idle"))
-        self.assertEqual(status["target_nT"], target)
+            self.assertAlmostEqual(got.field_nT[i], target[i], delta=1.05)
+        status = self.c.facility_status()
+        self.assertIn(status.state, ("holding", "idle"))
+        self.assertEqual(status.target_nT, target)
 
     def test_a_pending_wait_does_not_hold_up_the_connection(self):
         # Move far with the built-in slew limit (2 A/s): the wait lasts about a second.
-        start = self.c.call("facility.status")
-        target = [start["target_nT"][0] + 20000.0, 0.0, 0.0]
-        send = lambda rid, method, params=None: self.c.send_line((json.dumps(
-            {"jsonrpc": "2.0", "id": rid, "method": method, **({"params": params} if params else {})}) + "\n").encode())
-        send(101, "field.set", {"B_nT": target, "wait": True, "timeout_s": 30})
-        send(102, "facility.status")
-        replies = []
-        while len(replies) < 2:
-            m = self.c.read_message()
-            if "id" in m:
-                replies.append(m)
-        # The status comes first, while the field is still ramping; then the wait, by its id.
-        self.assertEqual(replies[0]["id"], 102)
-        self.assertEqual(replies[0]["result"]["state"], "ramping")
-        self.assertEqual(replies[1]["id"], 101)
-        self.assertTrue(replies[1]["result"]["settled"])
+        start = self.c.facility_status()
+        target = [start.target_nT[0] + 20000.0, 0.0, 0.0]
+        wait = self.c.request("field.set", {"B_nT": target, "wait": True, "timeout_s": 30}, timeout=60)
+        status = self.c.facility_status()  # sent behind the wait, on the same connection
+        # The status comes first, while the field is still ramping (the client reads the lines in
+        # order, so the wait's reply has not come yet); then the wait, by its id.
+        self.assertFalse(wait.done())
+        self.assertEqual(status.state, "ramping")
+        self.assertTrue(wait.result()["settled"])
 
     def test_a_batch_of_a_closed_connection_stops_and_frees_the_lock(self):
-        before = self.c.call("facility.status")
-        target = [before["target_nT"][0] + 1000.0, 1500.0, 44000.0]
+        before = self.c.facility_status()
+        target = [before.target_nT[0] + 1000.0, 1500.0, 44000.0]
+        # Raw: a batch, and a connection reset under it, are what this probes.
         s = socket.create_connection(("127.0.0.1", self.port))
         s.makefile("rb").readline()  # hello
         batch = [{"jsonrpc": "2.0", "id": 0, "method": "control.acquire"},
@@ -122,22 +116,22 @@ class BuiltinSimTest(BuiltinDaemon):
         s.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
         s.close()  # a reset
         time.sleep(1.5)  # past when the batch would have reached field.set
-        after = self.c.call("facility.status")
-        self.assertEqual(after["target_nT"], before["target_nT"])
-        self.assertIsNone(after["control"])
-        self.c.call("field.set", {"B_nT": before["target_nT"]})  # nobody else holds the lock
+        after = self.c.facility_status()
+        self.assertEqual(after.target_nT, before.target_nT)
+        self.assertIsNone(after.control)
+        self.c.field_set(before.target_nT)  # nobody else holds the lock
 
     def test_limit_rejected_and_nothing_changes(self):
-        self.c.call("field.set", {"B_nT": [100.0, 200.0, 300.0], "wait": True, "timeout_s": 20})
-        before = self.c.call("facility.status")
-        with self.assertRaises(RpcError) as e:
-            self.c.call("field.set", {"B_nT": [1e7, 0, 0]})
+        self.c.field_set([100.0, 200.0, 300.0], wait=True, timeout_s=20)
+        before = self.c.facility_status()
+        with self.assertRaises(LimitError) as e:
+            self.c.field_set([1e7, 0, 0])
         self.assertEqual(e.exception.code, -32004)
         self.assertEqual(e.exception.data["reason"], "limit")
         self.assertIn(e.exception.data["limit"], ("field_nT", "current_A"))
-        after = self.c.call("facility.status")
-        self.assertEqual(after["target_nT"], before["target_nT"])
-        self.assertEqual(after["commanded_A"], before["commanded_A"])
+        after = self.c.facility_status()
+        self.assertEqual(after.target_nT, before.target_nT)
+        self.assertEqual(after.commanded_A, before.commanded_A)
 
     def test_bad_params_name_the_path(self):
         cases = [
@@ -147,121 +141,121 @@ class BuiltinSimTest(BuiltinDaemon):
             ({}, "/params/B_nT"),
         ]
         for params, path in cases:
-            with self.assertRaises(RpcError) as e:
-                self.c.call("field.set", params)
+            with self.assertRaises(InvalidParamsError) as e:
+                self.c.call("field.set", params)  # call(), not field_set(): malformed on purpose
             self.assertEqual(e.exception.code, -32602, params)
             if path:
                 self.assertEqual(e.exception.data.get("path"), path, params)
 
     def test_protocol_errors_keep_the_connection(self):
-        self.c.send_line(b"{not json\n")
-        self.assertEqual(self.c.read_message()["error"]["code"], -32700)
-        self.c.send_line(b"\xff\xfe\x00garbage\n")
-        self.assertEqual(self.c.read_message()["error"]["code"], -32700)
-        self.c.send_line(b'{"jsonrpc":"1.0","id":1,"method":"facility.status"}\n')
-        self.assertEqual(self.c.read_message()["error"]["code"], -32600)
-        with self.assertRaises(RpcError) as e:
+        # Raw bytes on a socket of its own: malformed lines are what a client never sends.
+        with socket.create_connection(("127.0.0.1", self.port), timeout=10) as s, \
+                s.makefile("rb") as lines:
+            self.assertEqual(json.loads(lines.readline())["method"], "hello")
+            for line, code in ((b"{not json\n", -32700), (b"\xff\xfe\x00garbage\n", -32700),
+                               (b'{"jsonrpc":"1.0","id":1,"method":"facility.status"}\n', -32600)):
+                s.sendall(line)
+                self.assertEqual(json.loads(lines.readline())["error"]["code"], code, line)
+            # The connection is still served after them.
+            s.sendall(b'{"jsonrpc":"2.0","id":2,"method":"facility.status"}\n')
+            self.assertIn("state", json.loads(lines.readline())["result"])
+        with self.assertRaises(MethodNotFoundError) as e:
             self.c.call("no.such.method")
         self.assertEqual(e.exception.code, -32601)
-        self.assertIn("state", self.c.call("facility.status"))
+        self.assertIn("state", self.c.facility_status().raw)
 
     def test_closed_loop_on_the_reference_settles_the_measured_field(self):
         target = [20000.0, -10000.0, 40000.0]
-        self.c.call("field.set", {"B_nT": target, "wait": True, "timeout_s": 30})
-        self.assertEqual(self.c.call("loop.status")["state"], "off")
-        self.assertEqual(self.c.call("loop.set", {"mode": "closed"}), {"mode": "closed"})
+        self.c.field_set(target, wait=True, timeout_s=30)
+        self.assertEqual(self.c.loop_status().state, "off")
+        self.assertEqual(self.c.loop_set("closed"), {"mode": "closed"})
         # The daemon is shared by this class's tests: open the loop again even on a failure.
         def open_loop():
-            c = Client(self.port)
-            c.call("loop.set", {"mode": "open"})
-            c.close()
+            with Client(port=self.port) as c:
+                c.loop_set("open")
         self.addCleanup(open_loop)
         deadline = time.monotonic() + 15
-        while not self.c.call("loop.status")["settled"] and time.monotonic() < deadline:
+        while not self.c.loop_status().settled and time.monotonic() < deadline:
             time.sleep(0.05)
-        st = self.c.call("loop.status")
-        self.assertTrue(st["settled"], st)
-        self.assertEqual((st["mode"], st["state"], st["reason"]), ("closed", "running", None))
-        self.assertGreater(st["samples"], 10)
-        self.assertLess(st["last_sample_age_s"], 0.5)
-        self.assertLessEqual(max(map(abs, st["error_nT"])), 0.5 + 0.5)  # tolerance + reference noise
-        self.assertEqual(self.c.call("facility.status")["loop"]["mode"], "closed")
+        st = self.c.loop_status()
+        self.assertTrue(st.settled, st)
+        self.assertEqual((st.mode, st.state, st.reason), ("closed", "running", None))
+        self.assertGreater(st.samples, 10)
+        self.assertLess(st.last_sample_age_s, 0.5)
+        self.assertLessEqual(max(map(abs, st.error_nT)), 0.5 + 0.5)  # tolerance + reference noise
+        self.assertEqual(self.c.facility_status().loop.mode, "closed")
         # Closed, a wait ends when the measured field has settled on the new target.
-        self.c.call("field.set", {"B_nT": [20000.0, -10000.0, 39000.0], "wait": True,
-                                  "timeout_s": 30})
-        st = self.c.call("loop.status")
-        self.assertTrue(st["settled"], st)
-        self.assertLessEqual(max(map(abs, st["error_nT"])), 0.5 + 0.5)
-        self.assertGreater(st["latency"]["samples"], 10)
-        self.assertLess(st["latency"]["p50_s"], 0.005)  # sample to write, on the control thread
-        # A sweep with the loop closed: each point waits for the loop's settling too.
-        self.c.call("subscribe", {"topics": ["sweep"]})
-        started = self.c.call("sweep.start", {"shells_nT": [40000.0], "magnetometer": "dut", "samples": 5,
-                                              "directions": {"kind": "fibonacci", "count": 4}})
-        while True:
-            n = self.c.wait_notification("sweep.progress", timeout=60)["params"]
-            if n["sweep_id"] == started["sweep_id"] and n["state"] != "running":
-                break
-        self.assertEqual(n["state"], "done", n)
-        st = self.c.call("loop.status")
-        self.assertEqual((st["state"], st["reason"]), ("running", None))
-        self.c.call("unsubscribe", {"topics": ["sweep"]})
-        with self.assertRaises(RpcError) as e:
-            self.c.call("loop.set", {"mode": "sideways"})
+        self.c.field_set([20000.0, -10000.0, 39000.0], wait=True, timeout_s=30)
+        st = self.c.loop_status()
+        self.assertTrue(st.settled, st)
+        self.assertLessEqual(max(map(abs, st.error_nT)), 0.5 + 0.5)
+        self.assertGreater(st.latency["samples"], 10)
+        self.assertLess(st.latency["p50_s"], 0.005)  # sample to write, on the control thread
+        # A sweep with the loop closed: each point waits for the loop's settling too. The sweep
+        # follows its sweep.progress notifications until it is no longer running.
+        with self.c.sweep([40000.0], {"kind": "fibonacci", "count": 4}, "dut", samples=5,
+                          timeout=120) as sweep:
+            n = list(sweep)[-1]
+        self.assertEqual(n.state, "done", n)
+        st = self.c.loop_status()
+        self.assertEqual((st.state, st.reason), ("running", None))
+        self.assertNotIn("sweep", self.c.topics)  # the sweep unsubscribed again
+        with self.assertRaises(InvalidParamsError) as e:
+            self.c.loop_set("sideways")
         self.assertEqual(e.exception.code, -32602)
         self.assertEqual(e.exception.data["path"], "/params/mode")
-        self.assertEqual(self.c.call("loop.set", {"mode": "open"}), {"mode": "open"})
-        self.assertEqual(self.c.call("loop.status")["state"], "off")
+        self.assertEqual(self.c.loop_set("open"), {"mode": "open"})
+        self.assertEqual(self.c.loop_status().state, "off")
 
     def test_control_lock_names_holder_and_frees_on_disconnect(self):
-        other = Client(self.port)
+        other = Client(port=self.port)
         try:
-            other.call("control.acquire")
-            with self.assertRaises(RpcError) as e:
-                self.c.call("field.set", {"B_nT": [0, 0, 0]})
+            other.control_acquire()
+            with self.assertRaises(LockedError) as e:
+                self.c.field_set([0, 0, 0])
             self.assertEqual(e.exception.code, -32003)
             self.assertEqual(e.exception.data["reason"], "locked")
-            self.assertEqual(e.exception.data["holder"]["session"], other.hello["params"]["session"])
+            self.assertEqual(e.exception.data["holder"]["session"], other.hello.session)
             # Reads are never locked.
-            self.c.call("facility.status")
+            self.c.facility_status()
         finally:
             other.close()
         deadline = time.monotonic() + 5
         while True:
             try:
-                self.c.call("control.acquire")
+                self.c.control_acquire()
                 break
-            except RpcError:
+            except LockedError:
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.05)
-        self.c.call("control.release")
+        self.c.control_release()
 
     def test_magnetometer_read_averages_fresh_samples(self):
-        r = self.c.call("magnetometer.read", {"name": "dut", "samples": 50})
-        self.assertEqual(r["count"], 50)
-        self.assertEqual(r["invalid"], 0)
+        r = self.c.magnetometer_read("dut", samples=50)
+        self.assertEqual(r.count, 50)
+        self.assertEqual(r.invalid, 0)
         for i in range(3):
-            self.assertTrue(math.isfinite(r["eu_mean"][i]))
-            self.assertGreater(r["eu_std"][i], 0.0)  # the simulated sensor has noise
-        with self.assertRaises(RpcError) as e:
-            self.c.call("magnetometer.read", {"name": "nope"})
+            self.assertTrue(math.isfinite(r.eu_mean[i]))
+            self.assertGreater(r.eu_std[i], 0.0)  # the simulated sensor has noise
+        with self.assertRaises(InvalidParamsError) as e:
+            self.c.magnetometer_read("nope")
         self.assertEqual(e.exception.code, -32602)
 
     def test_readings_subscription_delivers_samples(self):
-        self.c.call("subscribe", {"topics": ["readings"]})
-        n = self.c.wait_notification("readings")
-        self.assertIn(n["params"]["name"], ("dut", "reference"))
-        self.assertEqual(len(n["params"]["eu"]), 3)
-        self.c.call("unsubscribe", {"topics": ["readings"]})
-        with self.assertRaises(RpcError):
-            self.c.call("subscribe", {"topics": ["everything"]})
+        self.c.subscribe(["readings"])
+        n = next(self.c.notifications(timeout=5, method="readings")).payload
+        self.assertIn(n.name, ("dut", "reference"))
+        self.assertEqual(len(n.eu), 3)
+        self.c.unsubscribe(["readings"])
+        with self.assertRaises(InvalidParamsError):
+            self.c.subscribe(["everything"])
 
     def test_data_log_rows_and_header(self):
         name = f"t{os.getpid()}"
-        r = self.c.call("log.start", {"name": name})
+        self.c.log_start(name)
         time.sleep(0.5)
-        stop = self.c.call("log.stop")
+        stop = self.c.log_stop()
         self.assertGreater(stop["rows"], 10)
         path = os.path.join(self.daemon.workdir, "coild-data", name + ".csv")
         with open(path) as f:
@@ -279,13 +273,13 @@ class BuiltinSimTest(BuiltinDaemon):
         # sim.json configures a loop, so every row says its mode, state and correction.
         self.assertEqual((first["loop_mode"], first["loop_state"]), ("open", "off"))
         self.assertTrue(math.isfinite(float(first["correction_x_nT"])))
-        with self.assertRaises(RpcError) as e:
-            self.c.call("log.start", {"name": "../escape"})
+        with self.assertRaises(InvalidParamsError) as e:
+            self.c.log_start("../escape")
         self.assertEqual(e.exception.code, -32602)
 
     def test_fault_list_empty_and_describe_has_conventions(self):
-        self.assertEqual(self.c.call("fault.list")["faults"], [])
-        d = self.c.call("coil.describe")
+        self.assertEqual(self.c.fault_list(), [])
+        d = self.c.coil_describe()
         self.assertEqual(len(d["U_inv"]), 3)
         self.assertIn("conventions", d)
 
@@ -307,32 +301,32 @@ class ProfileTest(BuiltinDaemon):
     def load_in_chunks(self, points, per_chunk):
         lines = [f"{t!r},{b[0]!r},{b[1]!r},{b[2]!r}" for t, b in points]
         chunks = ["\n".join(lines[i:i + per_chunk]) + "\n" for i in range(0, len(lines), per_chunk)]
-        first = self.c.call("profile.load", {"csv": "t_s,Bx_nT,By_nT,Bz_nT\n" + chunks[0], "sealed": False,
-                                             "name": "circle"})
+        first = self.c.profile_load(csv="t_s,Bx_nT,By_nT,Bz_nT\n" + chunks[0], sealed=False, name="circle")
         for chunk in chunks[1:]:
-            self.c.call("profile.append", {"profile_id": first["profile_id"], "csv": chunk})
-        return self.c.call("profile.seal", {"profile_id": first["profile_id"]})
+            self.c.profile_append(first.profile_id, csv=chunk)
+        return self.c.profile_seal(first.profile_id)
 
     def test_chunked_upload_is_hash_verified_and_plays_on_schedule(self):
         points = self.circle(100.0, 3.0)
         loaded = self.load_in_chunks(points, 120)
-        self.assertEqual(loaded["points"], len(points))
-        self.assertEqual(loaded["duration_s"], 3.0)
-        self.assertEqual(loaded["sha256"], profile_sha256(points))
-        describe = self.c.call("coil.describe")
-        self.c.call("subscribe", {"topics": ["profile"]})
+        self.assertEqual(loaded.points, len(points))
+        self.assertEqual(loaded.duration_s, 3.0)
+        self.assertEqual(loaded.sha256, profile_sha256(points))
+        describe = self.c.coil_describe()
+        self.c.subscribe(["profile"])
         started = time.monotonic()
-        self.c.call("profile.play", {"profile_id": loaded["profile_id"]})
+        self.c.profile_play(loaded.profile_id)
         notes = []
-        while not notes or notes[-1]["params"]["state"] == "playing":
-            notes.append(self.c.wait_notification("profile.progress", timeout=15.0))
+        progress = self.c.notifications(timeout=30.0, method="profile.progress")
+        while not notes or notes[-1].state == "playing":
+            notes.append(next(progress).payload)
         elapsed = time.monotonic() - started
-        self.assertEqual(notes[-1]["params"]["state"], "done")
+        self.assertEqual(notes[-1].state, "done")
         self.assertLessEqual(len(notes), 10 * elapsed + 1)
-        result = self.c.call("profile.result", {"profile_id": loaded["profile_id"]})
-        records = result["records"]
+        result = self.c.profile_result(loaded.profile_id)
+        records = result.records
         self.assertEqual([r["index"] for r in records], list(range(len(points))))
-        background = self.c.call("facility.status")["background_nT"]
+        background = self.c.facility_status().background_nT
         lags = sorted(abs(r["t_applied_s"] - r["t_scheduled_s"]) for r in records)
         # A loaded CI machine, not the benchmark (bench_profile quotes the timing): 20 ms at p99.
         self.assertLess(lags[int(0.99 * len(lags))], 0.02)
@@ -346,42 +340,41 @@ class ProfileTest(BuiltinDaemon):
         # The reference sees the profile: the last point's field, within the simulation's errors.
         last = records[-1]
         self.assertLess(max(abs(m - t) for m, t in zip(last["reference_nT"], last["B_nT"])), 100.0)
-        self.assertTrue(os.path.exists(result["file"]))
-        status = self.c.call("profile.status")
-        self.assertEqual((status["state"], status["index"]), ("done", len(points) - 1))
+        self.assertTrue(os.path.exists(result.file))
+        status = self.c.profile_status()
+        self.assertEqual((status.state, status.index), ("done", len(points) - 1))
 
     def test_a_profile_beyond_a_limit_is_refused_naming_the_point(self):
-        before = self.c.call("facility.status")
+        before = self.c.facility_status()
         points = [{"t_s": 0.0, "B_nT": [0, 0, 0]}, {"t_s": 1.0, "B_nT": [1000, 0, 0]},
                   {"t_s": 2.0, "B_nT": [1e6, 0, 0]}]
-        with self.assertRaises(RpcError) as e:
-            self.c.call("profile.load", {"points": points})
+        with self.assertRaises(LimitError) as e:
+            self.c.profile_load(points=points)
         self.assertEqual(e.exception.code, -32004)
         self.assertEqual(e.exception.data["index"], 2)
         self.assertIn(e.exception.data["limit"], ("field_nT", "current_A"))
         self.assertIn("point 2", e.exception.message)
-        with self.assertRaises(RpcError) as e:
-            self.c.call("profile.load", {"points": [{"t_s": 0.0, "B_nT": [0, 0, 0]}, {"t_s": 0.001, "B_nT": [50000, 0, 0]}]})
+        with self.assertRaises(LimitError) as e:
+            self.c.profile_load(points=[(0.0, [0, 0, 0]), (0.001, [50000, 0, 0])])
         self.assertEqual(e.exception.data["limit"], "slew_A_per_s")
         self.assertEqual(e.exception.data["index"], 1)
-        after = self.c.call("facility.status")
-        self.assertEqual(after["commanded_A"], before["commanded_A"])
-        self.assertNotIn("refused", [p["name"] for p in self.c.call("profile.list")["profiles"]])
+        after = self.c.facility_status()
+        self.assertEqual(after.commanded_A, before.commanded_A)
+        self.assertNotIn("refused", [p.name for p in self.c.profile_list()])
 
     def test_orbit_generation_is_igrf_along_a_polar_orbit(self):
-        r = self.c.call("profile.generate", {"kind": "orbit", "altitude_km": 500, "inclination_deg": 90,
-                                             "epoch": "2026-12-16T00:00:00Z", "duration_s": 5676,
-                                             "step_s": 20, "frame": "ned"})
-        self.assertEqual(r["points"], 5676 // 20 + 1)
-        points = self.c.call("profile.result", {"profile_id": r["profile_id"]})["records"]
+        r = self.c.profile_generate("orbit", duration_s=5676, step_s=20, altitude_km=500,
+                                    inclination_deg=90, epoch="2026-12-16T00:00:00Z", frame="ned")
+        self.assertEqual(r.points, 5676 // 20 + 1)
+        points = self.c.profile_result(r.profile_id).records
         magnitudes = [math.sqrt(sum(x * x for x in p["B_nT"])) for p in points]
         self.assertGreater(min(magnitudes), 18000)
         self.assertLess(max(magnitudes), 65000)
         self.assertLess(min(magnitudes), 25000)  # over the South Atlantic / the equator
         self.assertGreater(max(magnitudes), 45000)  # over the poles
-        with self.assertRaises(RpcError) as e:
-            self.c.call("profile.generate", {"kind": "orbit", "altitude_km": 500, "inclination_deg": 90,
-                                             "epoch": "2026-02-30T00:00:00Z", "duration_s": 10, "step_s": 1})
+        with self.assertRaises(InvalidParamsError) as e:
+            self.c.profile_generate("orbit", duration_s=10, step_s=1, altitude_km=500,
+                                    inclination_deg=90, epoch="2026-02-30T00:00:00Z")
         self.assertEqual(e.exception.data["path"], "/params/epoch")
 
     def test_coilctl_loads_plays_and_plots(self):
@@ -440,41 +433,140 @@ class CommandLineTest(unittest.TestCase):
         self.assertIn("token", r.stderr)
 
 
-def start_coild(cfg):
-    """coild on a free port, running `cfg` from a scratch directory."""
-    workdir = scratch_dir()
-    port = free_port()
-    return Daemon(COILD, ["--config", write_config(cfg, workdir), "--listen", f"127.0.0.1:{port}"],
-                  port=port, workdir=workdir)
-
-
 class TokenTest(unittest.TestCase):
     def test_nothing_but_auth_until_authenticated(self):
         cfg = load_sim()
         cfg["api"]["token"] = "s3cret-token"
-        d = start_coild(cfg)
+        d = start_coild(COILD, cfg)
         try:
-            c = Client(d.port)
-            with self.assertRaises(RpcError) as e:
-                c.call("facility.status")
+            c = Client(port=d.port)
+            with self.assertRaises(UnauthorizedError) as e:
+                c.facility_status()
             self.assertEqual(e.exception.code, -32001)
-            c.call("auth", {"token": "s3cret-token"})
-            self.assertIn("state", c.call("facility.status"))
+            c.auth("s3cret-token")
+            self.assertIn("state", c.facility_status().raw)
             c.close()
         finally:
             self.assertEqual(d.stop(), 0)
+
+
+def http_get(port, path, headers=None):
+    """(status, headers, body) of one GET; HTTP errors are answers here, not exceptions."""
+    request = urllib.request.Request(f"http://127.0.0.1:{port}{path}", headers=headers or {})
+    try:
+        with urllib.request.urlopen(request, timeout=10) as r:
+            return r.status, r.headers, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.headers, e.read()
+
+
+def parse_exposition(text):
+    """Prometheus text as {'name{labels}': value}, labels as written."""
+    samples = {}
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            key, value = line.rsplit(" ", 1)
+            samples[key] = float(value)
+    return samples
+
+
+def start_with_http(cfg=None):
+    """coild (built-in facility, or `cfg`) with its HTTP listener on a second free port."""
+    workdir = scratch_dir()
+    port, http_port = free_port(), free_port()
+    args = ["--listen", f"127.0.0.1:{port}", "--http-listen", f"127.0.0.1:{http_port}"]
+    if cfg is not None:
+        args = ["--config", write_config(cfg, workdir), *args]
+    d = Daemon(COILD, args, port=port, workdir=workdir)
+    d.wait_port(http_port)
+    return d, http_port
+
+
+class HttpTest(unittest.TestCase):
+    """The HTTP listener: the dashboard's files and /metrics (checked by Prometheus' promtool)."""
+
+    def test_metrics_pass_promtool_and_match_the_status(self):
+        d, http_port = start_with_http()
+        try:
+            with Client(port=d.port, owner="metrics-test", timeout=30) as c, c.control():
+                target = [20000.0, -5000.0, 30000.0]
+                c.field_set(target, wait=True)
+                status = c.facility_status().raw
+                code, headers, body = http_get(http_port, "/metrics")
+            self.assertEqual(code, 200)
+            self.assertTrue(headers["Content-Type"].startswith("text/plain; version=0.0.4"))
+            text = body.decode()
+            check = subprocess.run(["promtool", "check", "metrics"], input=text, text=True,
+                                   capture_output=True, timeout=30)
+            self.assertEqual(check.returncode, 0, check.stdout + check.stderr)
+            m = parse_exposition(text)
+            for i, axis in enumerate("xyz"):
+                self.assertAlmostEqual(m[f'coild_field_tesla{{axis="{axis}",source="target"}}'],
+                                       target[i] * 1e-9, delta=1e-15)
+                self.assertAlmostEqual(m[f'coild_current_amperes{{axis="{axis}"}}'],
+                                       status["measured_A"][i], delta=1e-3)
+                self.assertAlmostEqual(m[f'coild_current_setpoint_amperes{{axis="{axis}"}}'],
+                                       status["commanded_A"][i], delta=1e-12)
+                # The reference magnetometer sees the field within its noise and calibration.
+                self.assertAlmostEqual(m[f'coild_field_tesla{{axis="{axis}",source="reference"}}'],
+                                       target[i] * 1e-9, delta=20e-9)
+                self.assertIn(f'coild_loop_error_tesla{{axis="{axis}"}}', m)
+            self.assertEqual(m['coild_state{state="holding"}'], 1)
+            self.assertEqual(sum(v for k, v in m.items() if k.startswith("coild_state{")), 1)
+            self.assertEqual(m["coild_faults_latched"], 0)
+            self.assertEqual(m['coild_device_connected{device="psu-x"}'], 1)
+            self.assertEqual(m['coild_device_errors_total{device="psu-x",kind="failed"}'], 0)
+            # The histogram counted the calls above, and its buckets are cumulative.
+            self.assertEqual(m['coild_request_duration_seconds_count{method="field.set"}'], 1)
+            self.assertEqual(m['coild_request_duration_seconds_bucket{method="field.set",le="+Inf"}'], 1)
+            self.assertGreaterEqual(m['coild_request_duration_seconds_sum{method="field.set"}'], 0.1,
+                                    "a waited ramp of tens of µT takes seconds")
+            buckets = [v for k, v in m.items()
+                       if k.startswith('coild_request_duration_seconds_bucket{method="control.acquire"')]
+            self.assertEqual(buckets, sorted(buckets))
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+
+    def test_serves_the_dashboard_and_debians_chart_js(self):
+        d, http_port = start_with_http()
+        try:
+            code, headers, body = http_get(http_port, "/")
+            self.assertEqual(code, 200)
+            self.assertIn(b'src="/dashboard.js"', body)
+            self.assertIn(b'src="/vendor/chart.min.js"', body)
+            with open(os.path.join(REPO, "daemon", "web", "dashboard.js"), "rb") as f:
+                self.assertEqual(http_get(http_port, "/dashboard.js")[2], f.read())
+            code, headers, body = http_get(http_port, "/vendor/chart.min.js")
+            self.assertEqual(code, 200)
+            with open("/usr/share/javascript/chart.js/chart.min.js", "rb") as f:
+                self.assertEqual(body, f.read())
+            self.assertEqual(http_get(http_port, "/no/such/page")[0], 404)
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+
+    def test_metrics_need_the_token_when_one_is_set(self):
+        cfg = load_sim()
+        cfg["api"]["token"] = "s3cret-token"
+        d, http_port = start_with_http(cfg)
+        try:
+            self.assertEqual(http_get(http_port, "/metrics")[0], 401)
+            code, _, body = http_get(http_port, "/metrics", {"Authorization": "Bearer s3cret-token"})
+            self.assertEqual(code, 200)
+            self.assertIn(b"coild_state", body)
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
 
 
 class StopTest(unittest.TestCase):
     def test_sigterm_ramp_to_zero_flushes_log_and_exits_0(self):
         cfg = load_sim()
         cfg["policy"]["on_stop"] = "ramp_to_zero"
-        d = start_coild(cfg)
+        d = start_coild(COILD, cfg)
         workdir = d.workdir
-        c = Client(d.port)
-        r = c.call("field.set", {"B_nT": [0, 0, 0], "wait": True, "timeout_s": 60})
-        self.assertGreater(max(abs(i) for i in r["currents_A"]), 1.0)  # cancelling the background
-        c.call("log.start", {"name": "stop"})
+        c = Client(port=d.port)
+        r = c.field_set([0, 0, 0], wait=True, timeout_s=60)
+        self.assertGreater(max(abs(i) for i in r.currents_A), 1.0)  # cancelling the background
+        c.log_start("stop")
         time.sleep(0.3)
         c.close()
         self.assertEqual(d.stop(signal.SIGTERM), 0, d.log())
@@ -487,10 +579,6 @@ class StopTest(unittest.TestCase):
         commanded = [[float(r[f"commanded_{a}_A"]) for a in "xyz"] for r in rows]
         self.assertGreater(max(abs(i) for i in commanded[0]), 1.0)
         self.assertLess(max(abs(i) for i in commanded[-1]), 1e-9)
-
-
-if __name__ == "__main__":
-    unittest.main()
 
 
 def sweep_config():
@@ -513,7 +601,7 @@ class SweepTest(unittest.TestCase):
     @classmethod
     def setUpClass(cls):
         cls.cfg = sweep_config()
-        cls.daemon = start_coild(cls.cfg)
+        cls.daemon = start_coild(COILD, cls.cfg)
         cls.port = cls.daemon.port
         cls.workdir = cls.daemon.workdir
 
@@ -522,80 +610,77 @@ class SweepTest(unittest.TestCase):
         cls.daemon.stop()
 
     def test_sweep_then_vector_fit_recovers_the_hidden_sensor(self):
-        c = Client(self.port, timeout=120)
-        c.call("subscribe", {"topics": ["sweep"]})
-        r = c.call("sweep.start", {"shells_nT": [20000.0], "directions": {"kind": "fibonacci",
-                                   "count": 60}, "settle_s": 0.0, "samples": 20,
-                                   "magnetometer": "dut", "zero_every": 30})
-        sid = r["sweep_id"]
-        self.assertEqual(r["total"], 60 + 3)
-        with self.assertRaises(RpcError) as e:
-            c.call("field.set", {"B_nT": [0, 0, 0]})
+        c = Client(port=self.port, timeout=120)
+        c.subscribe(["sweep"])
+        r = c.sweep_start([20000.0], {"kind": "fibonacci", "count": 60}, "dut", settle_s=0.0,
+                          samples=20, zero_every=30)
+        sid = r.sweep_id
+        self.assertEqual(r.total, 60 + 3)
+        with self.assertRaises(BusyError) as e:
+            c.field_set([0, 0, 0])
         self.assertEqual(e.exception.data["reason"], "busy")
         deadline = time.monotonic() + 100
-        while c.call("sweep.status", {"sweep_id": sid})["state"] == "running":
+        while c.sweep_status(sid).state == "running":
             self.assertLess(time.monotonic(), deadline)
             time.sleep(0.2)
-        status = c.call("sweep.status", {"sweep_id": sid})
-        self.assertEqual(status["state"], "done", status)
-        progress = c.wait_notification("sweep.progress")
-        self.assertEqual(progress["params"]["sweep_id"], sid)
-        result = c.call("sweep.result", {"sweep_id": sid})
-        self.assertEqual(len(result["points"]), 63)
-        self.assertTrue(os.path.exists(result["file"]) or
-                        os.path.exists(os.path.join(self.workdir, result["file"])))
-        shell = [p for p in result["points"] if not p["zero"]]
+        status = c.sweep_status(sid)
+        self.assertEqual(status.state, "done", status)
+        progress = next(c.notifications(timeout=5, method="sweep.progress")).payload
+        self.assertEqual(progress.sweep_id, sid)
+        result = c.sweep_result(sid)
+        self.assertEqual(len(result.points), 63)
+        self.assertTrue(os.path.exists(result.file) or
+                        os.path.exists(os.path.join(self.workdir, result.file)))
+        shell = [p for p in result.points if not p.zero]
         for p in shell:
-            self.assertAlmostEqual(math.dist(p["target_nT"], [0, 0, 0]), 20000.0, delta=1e-6)
-        fit = c.call("calibration.fit", {"sweep_id": sid, "method": "vector"})
+            self.assertAlmostEqual(math.dist(p.target_nT, [0, 0, 0]), 20000.0, delta=1e-6)
+        fit = c.calibration_fit(sweep_id=sid, method="vector")
         truth = self.cfg["simulation"]["magnetometers"]["dut"]
         for i in range(3):
-            self.assertAlmostEqual(fit["p"][i], truth["p"][i], delta=5e-6)
-            self.assertAlmostEqual(fit["offsets_EU"][i], truth["offsets_nT"][i], delta=0.1)
+            self.assertAlmostEqual(fit.p[i], truth["p"][i], delta=5e-6)
+            self.assertAlmostEqual(fit.offsets_EU[i], truth["offsets_nT"][i], delta=0.1)
         arcsec = math.pi / 648000
-        self.assertAlmostEqual(fit["gamma"][0], truth["gamma1"] * arcsec, delta=1.0 * arcsec)
-        self.assertAlmostEqual(fit["xi"][0], truth["xi1"] * arcsec, delta=1.0 * arcsec)
-        self.assertAlmostEqual(fit["xi"][1], truth["xi2"] * arcsec, delta=1.0 * arcsec)
-        self.assertLess(max(fit["residual_rms_EU"]), 0.1)
-        self.assertEqual(len(fit["residuals"]), 60)
+        self.assertAlmostEqual(fit.gamma[0], truth["gamma1"] * arcsec, delta=1.0 * arcsec)
+        self.assertAlmostEqual(fit.xi[0], truth["xi1"] * arcsec, delta=1.0 * arcsec)
+        self.assertAlmostEqual(fit.xi[1], truth["xi2"] * arcsec, delta=1.0 * arcsec)
+        self.assertLess(max(fit.residual_rms_EU), 0.1)
+        self.assertEqual(len(fit.residuals), 60)
         # The same points handed back as a list fit to the same numbers.
-        again = c.call("calibration.fit", {"points": result["points"], "method": "vector"})
-        self.assertEqual(again["p"], fit["p"])
-        with self.assertRaises(RpcError) as e:
-            flat = [dict(p, target_nT=[p["target_nT"][0], p["target_nT"][1], 0.0],
-                         field_nT=[p["target_nT"][0], p["target_nT"][1], 0.0]) for p in shell]
-            c.call("calibration.fit", {"points": flat, "method": "vector"})
+        again = c.calibration_fit(points=result.points, method="vector")
+        self.assertEqual(again.p, fit.p)
+        with self.assertRaises(InvalidStateError) as e:
+            flat = [dict(p.raw, target_nT=[p.target_nT[0], p.target_nT[1], 0.0],
+                         field_nT=[p.target_nT[0], p.target_nT[1], 0.0]) for p in shell]
+            c.calibration_fit(points=flat, method="vector")
         self.assertEqual(e.exception.code, -32012)
         self.assertIn("refused", e.exception.message)
         c.close()
 
     def test_invalid_sweeps_are_refused_before_starting(self):
-        c = Client(self.port)
-        with self.assertRaises(RpcError) as e:
-            c.call("sweep.start", {"shells_nT": [5e6], "directions": {"kind": "fibonacci", "count": 10},
-                                   "magnetometer": "dut"})
+        c = Client(port=self.port)
+        with self.assertRaises(LimitError) as e:
+            c.sweep_start([5e6], {"kind": "fibonacci", "count": 10}, "dut")
         self.assertEqual(e.exception.code, -32004)
         self.assertIn("sweep point", e.exception.message)
-        with self.assertRaises(RpcError) as e:
-            c.call("sweep.start", {"shells_nT": [1000], "directions": {"kind": "spiral"},
-                                   "magnetometer": "dut"})
+        with self.assertRaises(InvalidParamsError) as e:
+            c.sweep_start([1000], {"kind": "spiral"}, "dut")
         self.assertEqual(e.exception.data["path"], "/params/directions/kind")
-        with self.assertRaises(RpcError) as e:
-            c.call("sweep.start", {"shells_nT": [1000], "directions": {"kind": "fibonacci", "count": 10},
-                                   "magnetometer": "nosuch"})
+        with self.assertRaises(InvalidParamsError) as e:
+            c.sweep_start([1000], {"kind": "fibonacci", "count": 10}, "nosuch")
         self.assertEqual(e.exception.data["path"], "/params/magnetometer")
-        with self.assertRaises(RpcError) as e:
-            c.call("sweep.start", {"shells_nT": [1000], "directions": {"kind": "fibonacci", "count": 0},
-                                   "magnetometer": "dut"})
+        with self.assertRaises(InvalidParamsError) as e:
+            c.sweep_start([1000], {"kind": "fibonacci", "count": 0}, "dut")
         self.assertEqual(e.exception.data["path"], "/params/directions/count")
         c.close()
 
     def test_example_script_writes_its_csv(self):
         out = os.path.join(self.workdir, "shell.csv")
         script = os.path.join(REPO, "daemon", "examples", "thin_shell.py")
+        # The example imports coild_client as an installed package; here it comes from python/.
+        env = dict(os.environ, PYTHONPATH=PYTHON_DIR)
         r = subprocess.run(["/usr/bin/python3", script, "--port", str(self.port), "--shell", "30000",
                             "--count", "12", "--samples", "5", "--out", out],
-                           capture_output=True, text=True, timeout=120)
+                           capture_output=True, text=True, timeout=120, env=env)
         self.assertEqual(r.returncode, 0, r.stderr)
         with open(out) as f:
             rows = list(csv.DictReader(f))
@@ -648,9 +733,9 @@ def modbus_config(source_ports, stream_port, reference_port=None):
 
 def fault_clear_succeeds(client):
     try:
-        client.call("fault.clear")
+        client.fault_clear()
         return True
-    except RpcError:
+    except CoildError:
         return False
 
 
@@ -701,35 +786,35 @@ class CoilSimTest(CoilSimFacility):
     """coild driving coil-sim over Modbus TCP: adoption, device loss and return, read-back."""
 
     def test_restart_adopts_what_the_sources_hold(self):
-        c = Client(self.port)
-        r = c.call("field.set", {"B_nT": [2000.0, -1000.0, 500.0], "wait": True, "timeout_s": 30})
+        c = Client(port=self.port)
+        r = c.field_set([2000.0, -1000.0, 500.0], wait=True, timeout_s=30)
         c.close()
         self.assertEqual(self.coild.stop(), 0)
         held = self.sim_setpoints()
         for i in range(3):  # the simulated sources quantise to 1e-5 A
-            self.assertAlmostEqual(held[i], r["currents_A"][i], delta=1e-5)
+            self.assertAlmostEqual(held[i], r.currents_A[i], delta=1e-5)
         self.start_coild()
-        c = Client(self.port)
-        status = c.call("facility.status")
+        c = Client(port=self.port)
+        status = c.facility_status()
         for i in range(3):
-            self.assertAlmostEqual(status["commanded_A"][i], held[i], delta=1e-6)
+            self.assertAlmostEqual(status.commanded_A[i], held[i], delta=1e-6)
         time.sleep(0.3)
         self.assertEqual(self.sim_setpoints(), held)  # nothing was written at start-up
         c.close()
 
     def test_device_loss_latches_refuses_writes_and_clears_when_back(self):
-        c = Client(self.port)
-        c.call("field.set", {"B_nT": [1000.0, 1000.0, 1000.0], "wait": True, "timeout_s": 30})
+        c = Client(port=self.port)
+        c.field_set([1000.0, 1000.0, 1000.0], wait=True, timeout_s=30)
         backdoor(self.backdoor_port, {"source": "psu-y", "fault": {"disconnected": True}})
-        faults = self.wait_for(lambda: c.call("fault.list")["faults"])
-        self.assertEqual(faults[0]["device"], "psu-y")
-        self.assertIn(faults[0]["reason"], ("device unavailable", "timeout"))
-        self.assertEqual(c.call("facility.status")["state"], "fault")
-        with self.assertRaises(RpcError) as e:
-            c.call("field.set", {"B_nT": [0, 0, 0]})
+        faults = self.wait_for(lambda: c.fault_list())
+        self.assertEqual(faults[0].device, "psu-y")
+        self.assertIn(faults[0].reason, ("device unavailable", "timeout"))
+        self.assertEqual(c.facility_status().state, "fault")
+        with self.assertRaises(FaultError) as e:
+            c.field_set([0, 0, 0])
         self.assertEqual(e.exception.code, -32006)
-        with self.assertRaises(RpcError):
-            c.call("fault.clear")  # still gone
+        with self.assertRaises(CoildError):
+            c.fault_clear()  # still gone
         before = self.sim_setpoints()
         # The outage is logged per state change and reconnect attempt (back-off from 0.5 s),
         # not per poll: that flooded about 50 lines/s.
@@ -739,34 +824,34 @@ class CoilSimTest(CoilSimFacility):
         backdoor(self.backdoor_port, {"clear": True})
 
         self.wait_for(lambda: fault_clear_succeeds(c))
-        self.assertEqual(c.call("fault.list")["faults"], [])
+        self.assertEqual(c.fault_list(), [])
         self.assertEqual(self.sim_setpoints(), before)
-        c.call("field.set", {"B_nT": [0, 0, 0], "wait": True, "timeout_s": 30})
+        c.field_set([0, 0, 0], wait=True, timeout_s=30)
         c.close()
 
     def test_server_killed_and_restarted_is_not_sent_stale_setpoints(self):
-        c = Client(self.port)
-        c.call("field.set", {"B_nT": [3000.0, 0.0, 0.0], "wait": True, "timeout_s": 30})
+        c = Client(port=self.port)
+        c.field_set([3000.0, 0.0, 0.0], wait=True, timeout_s=30)
         self.sim.stop(signal.SIGKILL)
-        self.wait_for(lambda: len(c.call("fault.list")["faults"]) >= 1)
+        self.wait_for(lambda: len(c.fault_list()) >= 1)
         self.start_sim()  # a fresh simulator: every set-point back at 0 A
         self.wait_for(lambda: self.sim_setpoints() is not None)
 
         self.wait_for(lambda: fault_clear_succeeds(c), timeout=30)
         time.sleep(0.3)
         self.assertEqual(self.sim_setpoints(), [0.0, 0.0, 0.0])
-        status = c.call("facility.status")
-        self.assertEqual(status["commanded_A"], [0.0, 0.0, 0.0])
+        status = c.facility_status()
+        self.assertEqual(status.commanded_A, [0.0, 0.0, 0.0])
         c.close()
 
     def test_readback_that_does_not_follow_is_a_fault(self):
-        c = Client(self.port)
+        c = Client(port=self.port)
         backdoor(self.backdoor_port, {"source": "psu-x", "fault": {"readback_frozen": True}})
-        with self.assertRaises(RpcError) as e:
-            c.call("field.set", {"B_nT": [5000.0, 0, 0], "wait": True, "timeout_s": 30})
+        with self.assertRaises(ReadbackMismatchError) as e:
+            c.field_set([5000.0, 0, 0], wait=True, timeout_s=30)
         self.assertEqual(e.exception.code, -32009)
         self.assertEqual(e.exception.data["reason"], "readback mismatch")
-        self.assertEqual(c.call("facility.status")["state"], "fault")
+        self.assertEqual(c.facility_status().state, "fault")
         c.close()
 
 
@@ -776,32 +861,32 @@ class ReferenceLossTest(CoilSimFacility):
     with_reference = True
 
     def test_a_lost_reference_suspends_the_loop_and_the_currents_hold(self):
-        c = Client(self.port, timeout=30.0)
-        c.call("field.set", {"B_nT": [20000.0, -10000.0, 40000.0], "wait": True, "timeout_s": 30})
-        c.call("loop.set", {"mode": "closed"})
-        self.wait_for(lambda: c.call("loop.status")["settled"], timeout=20)
-        before = c.call("facility.status")["commanded_A"]
+        c = Client(port=self.port, timeout=30.0)
+        c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
+        c.loop_set("closed")
+        self.wait_for(lambda: c.loop_status().settled, timeout=20)
+        before = c.facility_status().commanded_A
         lost_at = time.monotonic()
         backdoor(self.backdoor_port, {"fault": {"disconnected": True}, "magnetometer": "reference"})
-        st = self.wait_for(lambda: (s := c.call("loop.status"))["state"] == "suspended" and s)
+        st = self.wait_for(lambda: (s := c.loop_status()).state == "suspended" and s)
         suspended_after = time.monotonic() - lost_at
-        self.assertEqual(st["reason"], "reference_stale")
+        self.assertEqual(st.reason, "reference_stale")
         # stale_after_s is 0.5 s; allow for the polling here and the link going down.
         self.assertLess(suspended_after, 0.5 + 0.5)
         # Held: no step at the loss (the loop's last corrections are µA), and nothing after it.
-        held = c.call("facility.status")["commanded_A"]
+        held = c.facility_status().commanded_A
         self.assertLess(max(abs(h - b) for h, b in zip(held, before)), 1e-4)
         time.sleep(1.0)
-        self.assertEqual(c.call("facility.status")["commanded_A"], held)
+        self.assertEqual(c.facility_status().commanded_A, held)
         # The reference comes back: the loop stays suspended until it is closed again.
         backdoor(self.backdoor_port, {"clear": True})
-        self.wait_for(lambda: next(d for d in c.call("facility.status")["devices"]
+        self.wait_for(lambda: next(d for d in c.facility_status().devices
                                    if d["name"] == "reference")["connected"], timeout=15)
         time.sleep(0.6)
-        self.assertEqual(c.call("loop.status")["state"], "suspended")
-        self.assertEqual(c.call("facility.status")["commanded_A"], held)
-        c.call("loop.set", {"mode": "closed"})
-        self.wait_for(lambda: c.call("loop.status")["settled"], timeout=20)
+        self.assertEqual(c.loop_status().state, "suspended")
+        self.assertEqual(c.facility_status().commanded_A, held)
+        c.loop_set("closed")
+        self.wait_for(lambda: c.loop_status().settled, timeout=20)
         c.close()
 
 
@@ -822,15 +907,15 @@ class PolledMagnetometerTest(unittest.TestCase):
         coild = Daemon(COILD, ["--config", config, "--listen", f"127.0.0.1:{port}"], port=port,
                        workdir=workdir)
         self.addCleanup(coild.stop)
-        c = Client(port)
+        c = Client(port=port)
         self.addCleanup(c.close)
         # Each sample waits for its slot, so 10 of them span 9 periods of 50 ms.
-        r = c.call("magnetometer.read", {"name": "dut", "samples": 10, "timeout_s": 10})
-        self.assertEqual(r["count"], 10)
-        span = (datetime.fromisoformat(r["t_last"]) - datetime.fromisoformat(r["t_first"]))
+        r = c.magnetometer_read("dut", samples=10, timeout_s=10)
+        self.assertEqual(r.count, 10)
+        span = (datetime.fromisoformat(r.t_last) - datetime.fromisoformat(r.t_first))
         self.assertGreater(span.total_seconds(), 9 * 0.05 - 0.005)
         self.assertLess(span.total_seconds(), 2.0)
-        dut = next(d for d in c.call("facility.status")["devices"] if d["name"] == "dut")
+        dut = next(d for d in c.facility_status().devices if d["name"] == "dut")
         self.assertIn("missed_deadlines", dut)  # a count the load decides; present is what we know
 
 
@@ -869,3 +954,7 @@ class SystemdNotifyTest(unittest.TestCase):
             if proc.poll() is None:
                 proc.kill()
             sock.close()
+
+
+if __name__ == "__main__":
+    unittest.main()
