@@ -22,6 +22,7 @@ add_library(coil_model STATIC
   src/igrf.cpp
   src/orbit.cpp
   src/profile.cpp
+  src/robust.cpp
   src/sensor.cpp
   src/spherical_harmonics.cpp
   src/statistics.cpp

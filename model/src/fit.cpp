@@ -12,6 +12,7 @@
 
 #include "checks.hpp"
 #include "coil/model/sensor.hpp"
+#include "robust.hpp"
 #include "coil/model/spherical_harmonics.hpp"
 
 namespace coil::model {
@@ -26,22 +27,15 @@ using Vec9 = Eigen::Matrix<double, 9, 1>;
 
 // The decompositions run on dynamic-size matrices: every fixed size instantiates its own copy of
 // Eigen's solver templates (4×4 and 9×9 eigen solvers, LU and LDLT took most of this file's
-// build time), and at these sizes a heap-allocated matrix costs nothing measurable.
-VectorXd symmetric_eigenvalues(const MatrixXd& m) {
-  return Eigen::SelfAdjointEigenSolver<MatrixXd>(m, Eigen::EigenvaluesOnly).eigenvalues();
-}
-
-constexpr double kArcsecPerRad = 648000.0 / 3.14159265358979323846;
-constexpr double kMadToSigma = 1.4826;
+// build time), and at these sizes a heap-allocated matrix costs nothing measurable
+// (detail::symmetric_eigenvalues is one such).
+using detail::HuberWeights;
+using detail::huber_weights;
+using detail::kArcsecPerRad;
+using detail::require_points;
+using detail::symmetric_eigenvalues;
 
 std::string count_str(std::size_t n) { return std::to_string(n); }
-
-void require_points(std::size_t have, std::size_t need, std::string_view fit) {
-  if (have < need) {
-    throw FitRefused(std::string(fit) + " fit: only " + count_str(have) + " points, at least " +
-                     count_str(need) + " needed");
-  }
-}
 
 // Smallest / largest singular value of the design [1, b̂] scaled by 1/√N: how well the
 // directions separate offsets (the constant column) from the three linear terms.
@@ -62,45 +56,6 @@ void require_spread(const std::vector<Vec3>& unit, std::string_view what) {
                      detail::str(spread) + " < " + detail::str(kMinDirectionSpread) +
                      "): a planar or small-cap sweep cannot separate offsets, scales and angles");
   }
-}
-
-// 1.4826·median|r|, the residual scale of the Huber weights.
-double mad_scale(const VectorXd& r) {
-  std::vector<double> a(static_cast<std::size_t>(r.size()));
-  for (Eigen::Index i = 0; i < r.size(); ++i) a[static_cast<std::size_t>(i)] = std::abs(r[i]);
-  const auto mid = a.begin() + static_cast<std::ptrdiff_t>(a.size() / 2);
-  std::nth_element(a.begin(), mid, a.end());
-  return kMadToSigma * *mid;
-}
-
-struct Weights {
-  VectorXd w;
-  // Huber's covariance factor Σψ²/(N − n) / (m/N)², m = points with weight 1.
-  double variance_factor = 0.0;
-  int downweighted = 0;
-};
-
-Weights huber_weights(const VectorXd& r, int parameters, bool robust, double floor_scale) {
-  const auto n = r.size();
-  Weights out;
-  out.w = VectorXd::Ones(n);
-  const double scale = robust ? mad_scale(r) : 0.0;
-  double sum_psi2 = 0.0;
-  Eigen::Index unclipped = n;
-  if (robust && scale > floor_scale) {
-    const double limit = kHuberC * scale;
-    for (Eigen::Index i = 0; i < n; ++i) {
-      if (std::abs(r[i]) > limit) {
-        out.w[i] = limit / std::abs(r[i]);
-        --unclipped;
-      }
-    }
-  }
-  for (Eigen::Index i = 0; i < n; ++i) sum_psi2 += (out.w[i] * r[i]) * (out.w[i] * r[i]);
-  const double frac = static_cast<double>(unclipped) / static_cast<double>(n);
-  out.variance_factor = sum_psi2 / static_cast<double>(n - parameters) / (frac * frac);
-  out.downweighted = static_cast<int>(n - unclipped);
-  return out;
 }
 
 // θ → (offset, M) for the covariance propagation.
@@ -294,22 +249,10 @@ FitReport fit_vector(std::span<const FitPoint> points, const FitOptions& options
   const Vec4 unscale(1.0, 1.0 / f_mean, 1.0 / f_mean, 1.0 / f_mean);
   int iterations = 1;
   for (int k = 0; k < 3; ++k) {
-    Vec4 c = coef.col(k);
-    Weights w = huber_weights(y.col(k) - x * c, 4, false, 0.0);
-    if (options.robust) {
-      const double floor_scale = 1e-12 * std::max(1.0, y.col(k).cwiseAbs().maxCoeff());
-      for (int it = 1; it <= options.max_iterations; ++it) {
-        w = huber_weights(y.col(k) - x * c, 4, true, floor_scale);
-        if (w.downweighted == 0) break;
-        const VectorXd sw = w.w.cwiseSqrt();
-        const Vec4 next = (sw.asDiagonal() * x).colPivHouseholderQr().solve(sw.cwiseProduct(y.col(k)));
-        const double change = (next - c).cwiseAbs().maxCoeff();
-        c = next;
-        iterations = std::max(iterations, it + 1);
-        if (change <= 1e-13 * std::max(1.0, c.cwiseAbs().maxCoeff())) break;
-      }
-      w = huber_weights(y.col(k) - x * c, 4, true, floor_scale);
-    }
+    const detail::RobustSolution sol = detail::robust_linear_solve(x, y.col(k), coef.col(k), options);
+    const Vec4 c = sol.coef;
+    const HuberWeights& w = sol.weights;
+    iterations = std::max(iterations, sol.iterations);
     report.downweighted_points += w.downweighted;
     const VectorXd r = y.col(k) - x * c;
     report.residual_rms_EU[k] = std::sqrt(r.squaredNorm() / static_cast<double>(n));
@@ -356,7 +299,7 @@ FitReport fit_scalar(std::span<const Vec3> outputs_EU, std::span<const double> m
 
   MatrixXd jac(n, 9);
   VectorXd r(n);
-  Weights w;
+  HuberWeights w;
   Mat9 cov_unit = Mat9::Zero();
   bool converged = false;
   int iterations = 0;
