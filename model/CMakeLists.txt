@@ -14,6 +14,7 @@ add_custom_command(
   VERBATIM)
 
 add_library(coil_model STATIC
+  src/coil_fit.cpp
   src/coil_system.cpp
   src/conventions.cpp
   src/decompose.cpp
