@@ -14,6 +14,7 @@ add_custom_command(
   VERBATIM)
 
 add_library(coil_model STATIC
+  src/coil_fit.cpp
   src/coil_system.cpp
   src/conventions.cpp
   src/decompose.cpp
@@ -22,6 +23,7 @@ add_library(coil_model STATIC
   src/igrf.cpp
   src/orbit.cpp
   src/profile.cpp
+  src/robust.cpp
   src/sensor.cpp
   src/spherical_harmonics.cpp
   src/statistics.cpp
