@@ -244,6 +244,9 @@ void read_coil(const Node& node, CoilConfig& coil) {
   if (auto limits = obj.require("limits", "an object { current_A, field_nT, … }")) {
     read_limits(*limits, coil.limits);
   }
+  if (auto n = obj.get("load_applied")) {
+    if (auto b = n->boolean()) coil.load_applied = *b;
+  }
   obj.finish();
 }
 

@@ -475,7 +475,16 @@ void read_magnetometer(const Node& node, FacilityConfig& config, DeviceRefs& ref
   read_enum(obj, "role", entry.role,
             {std::pair{std::string_view("dut"), MagnetometerRole::dut},
              std::pair{std::string_view("reference"), MagnetometerRole::reference}});
-  if (auto n = obj.get("calibration")) entry.calibration = read_sensor_calibration(*n);
+  read_enum(obj, "kind", entry.kind,
+            {std::pair{std::string_view("vector"), MagnetometerKind::vector},
+             std::pair{std::string_view("scalar"), MagnetometerKind::scalar}});
+  if (auto n = obj.get("calibration")) {
+    if (entry.kind == MagnetometerKind::scalar) {
+      n->fail("is a vector calibration of a scalar magnetometer", "no calibration with kind scalar");
+    } else {
+      entry.calibration = read_sensor_calibration(*n);
+    }
+  }
   if (!driver) {
     obj.accept_rest();
     return;
@@ -488,10 +497,10 @@ void read_magnetometer(const Node& node, FacilityConfig& config, DeviceRefs& ref
     if (auto n = obj.get("model")) {
       if (auto text = n->string()) {
         settings.model = *text;
-        refs.simulated_models.emplace_back(n->path(), *text);
+        refs.simulated_models.push_back({n->path(), *text, entry.kind});
       }
     } else if (name_node) {
-      refs.simulated_models.emplace_back(name_node->path(), entry.device.name);
+      refs.simulated_models.push_back({name_node->path(), entry.device.name, entry.kind});
     }
     entry.device.settings = std::move(settings);
   } else {

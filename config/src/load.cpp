@@ -205,12 +205,18 @@ FacilityConfig parse_checked(std::string_view text, const std::string& source) {
   if (config.simulation) {
     std::vector<std::string> models;
     for (const auto& [name, settings] : config.simulation->magnetometers) models.push_back(name);
-    for (const auto& [path, model] : refs.simulated_models) {
-      if (!config.simulation->magnetometers.contains(model)) {
+    for (const auto& [path, model, kind] : refs.simulated_models) {
+      const auto it = config.simulation->magnetometers.find(model);
+      if (it == config.simulation->magnetometers.end()) {
         issues.add(
             path,
             detail::show(json(model)) + " is not a model in /simulation/magnetometers; allowed: " +
                 (models.empty() ? std::string("a name defined there") : detail::join(models)));
+      } else if ((it->second.model == drivers::sim::SensorModel::scalar) != (kind == MagnetometerKind::scalar)) {
+        issues.add(path, detail::show(json(model)) +
+                             (kind == MagnetometerKind::scalar ? " is a vector model for a scalar magnetometer"
+                                                               : " is a scalar model for a vector magnetometer") +
+                             "; allowed: kind \"scalar\" with model \"scalar\", else a vector model");
       }
     }
   }

@@ -35,8 +35,14 @@ void read_policy(const Node& node, PolicyConfig& policy);
 struct DeviceRefs {
   /// The path of the first `simulated` device, if any (it needs a `simulation` section).
   std::optional<std::string> first_simulated;
-  /// (path of the `model` or `name` value, model name) of each simulated magnetometer.
-  std::vector<std::pair<std::string, std::string>> simulated_models;
+  /// Each simulated magnetometer: where its model is named, the model, and its kind, which the
+  /// model must match.
+  struct SimulatedModel {
+    std::string path;
+    std::string model;
+    MagnetometerKind kind = MagnetometerKind::vector;
+  };
+  std::vector<SimulatedModel> simulated_models;
 };
 
 void read_current_sources(const Node& node, FacilityConfig& config, DeviceRefs& refs);

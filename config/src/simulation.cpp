@@ -66,14 +66,18 @@ void read_sim_magnetometer(const Node& node, SimMagnetometerSettings& sensor) {
   if (auto n = obj.get("model")) {
     auto model = choose(*n, {std::pair{std::string_view("lower"), SensorModel::lower},
                              std::pair{std::string_view("upper"), SensorModel::upper},
-                             std::pair{std::string_view("matrix"), SensorModel::matrix}});
+                             std::pair{std::string_view("matrix"), SensorModel::matrix},
+                             std::pair{std::string_view("scalar"), SensorModel::scalar}});
     if (!model) {
       obj.accept_rest();
       return;
     }
     sensor.model = *model;
   }
-  if (sensor.model == SensorModel::matrix) {
+  if (sensor.model == SensorModel::scalar) {
+    // |B| only: no response to describe, just where it cannot measure.
+    read(obj, "dead_zone_deg", sensor.dead_zone_deg, NumberRule::between(0, 90));
+  } else if (sensor.model == SensorModel::matrix) {
     if (auto n = obj.get("matrix")) {
       if (auto m = n->mat3(NumberRule::finite())) {
         if (invertible(*m)) {
@@ -96,12 +100,12 @@ void read_sim_magnetometer(const Node& node, SimMagnetometerSettings& sensor) {
       sensor.xi2 = model::to_rad(xi2, *unit);
     }
   }
-  read(obj, "offsets_nT", sensor.offsets_nT, NumberRule::finite());
+  if (sensor.model != SensorModel::scalar) read(obj, "offsets_nT", sensor.offsets_nT, NumberRule::finite());
   read(obj, "rotation_arcsec", sensor.rotation_arcsec, NumberRule::finite());
   read(obj, "noise_nT", sensor.noise_nT, NumberRule::non_negative());
   read(obj, "rate_hz", sensor.rate_hz, NumberRule::positive_up_to(100000));
   read(obj, "range_nT", sensor.range_nT, NumberRule::positive());
-  if (auto n = obj.get("quadratic")) {
+  if (auto n = sensor.model == SensorModel::scalar ? std::nullopt : obj.get("quadratic")) {
     if (auto planes = n->elements(3, "[3 × [3 × [3 numbers]]], nT⁻¹: EU_k += Bᵀ·quadratic[k]·B")) {
       std::array<model::Mat3, 3> quadratic;
       bool ok = true;

@@ -539,6 +539,37 @@ TEST(Control, ValuesAreRead) {
   EXPECT_DOUBLE_EQ(c.control.readback_timeout_s, 5);
 }
 
+TEST(Magnetometers, ScalarKindHasNoCalibrationAndNeedsAScalarModel) {
+  json doc = json::parse(read_text(kConfigDir / "sim.json"), nullptr, true, /*ignore_comments=*/true);
+  doc["simulation"]["magnetometers"]["overhauser"] = {{"model", "scalar"}, {"noise_nT", 0.05}, {"dead_zone_deg", 10}};
+  doc["magnetometers"].push_back({{"name", "overhauser"}, {"driver", "simulated"}, {"kind", "scalar"}});
+  const auto c = parse_json(doc);
+  ASSERT_EQ(c.magnetometers.size(), 3u);
+  EXPECT_EQ(c.magnetometers[2].kind, MagnetometerKind::scalar);
+  EXPECT_EQ(c.magnetometers[0].kind, MagnetometerKind::vector);
+  EXPECT_DOUBLE_EQ(c.simulation->magnetometers.at("overhauser").dead_zone_deg, 10.0);
+
+  json with_calibration = doc;
+  with_calibration["magnetometers"][2]["calibration"] = {{"representation", "lower"}, {"p", {1, 1, 1}}};
+  auto issues = problems(with_calibration);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/magnetometers/2/calibration");
+  EXPECT_THAT(issues[0].message, HasSubstr("vector calibration of a scalar magnetometer"));
+
+  json vector_model = doc;
+  vector_model["magnetometers"][2]["model"] = "dut";
+  issues = problems(vector_model);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/magnetometers/2/model");
+  EXPECT_THAT(issues[0].message, HasSubstr("is a vector model for a scalar magnetometer"));
+
+  json scalar_model_keys = doc;
+  scalar_model_keys["simulation"]["magnetometers"]["overhauser"]["p"] = {1, 1, 1};
+  issues = problems(scalar_model_keys);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/simulation/magnetometers/overhauser/p");
+}
+
 TEST(Control, LoopNeedsAReferenceMagnetometerWithACalibration) {
   json doc = json::parse(read_text(kConfigDir / "sim.json"), nullptr, true, /*ignore_comments=*/true);
   const auto c = parse_json(doc);

@@ -184,6 +184,7 @@ const char* model_name(SensorModel m) {
     case SensorModel::lower: return "lower";
     case SensorModel::upper: return "upper";
     case SensorModel::matrix: return "matrix";
+    case SensorModel::scalar: return "scalar";
   }
   return "?";
 }
@@ -237,7 +238,9 @@ class SimMagnetometer final : public Magnetometer {
     s.utc = facility_.to_utc(m.time);
     s.eu = m.eu;
     s.temperature_C = m.temperature_C;
-    s.quality = m.overload ? SampleQuality::overload : SampleQuality::valid;
+    s.quality = m.dead_zone  ? SampleQuality::invalid
+                : m.overload ? SampleQuality::overload
+                             : SampleQuality::valid;
     s.sequence = ++sequence_;
     link_.succeed(start);
     return s;

@@ -37,6 +37,8 @@ model::SensorResponse linear_response(const std::string& name,
       return model::lower_sensor(s.p, skew, s.offsets_nT);
     case SensorModel::upper:
       return model::upper_sensor(s.p, skew, s.offsets_nT);
+    case SensorModel::scalar:
+      return model::SensorResponse{model::Mat3::Identity(), model::Vec3::Zero()};
     case SensorModel::matrix: {
       // A relative determinant test: the response must be invertible for EU = O + M⁻¹ R B.
       const double norm = s.matrix.norm();
@@ -283,6 +285,7 @@ const SimMagnetometerSettings& SimulatedFacility::magnetometer_settings(
 
 model::Vec3 SimulatedFacility::output_locked(const Sensor& s, const model::Vec3& b_nT) const {
   const model::Vec3 bs = s.rotation * b_nT;
+  if (s.settings.model == SensorModel::scalar) return {bs.norm(), 0.0, 0.0};
   const model::Vec3& o = s.response.offset;
   model::Vec3 eu = o + s.gain * (s.response.output_for_field(bs) - o);
   if (s.settings.quadratic) {
@@ -301,7 +304,17 @@ MagnetometerReading SimulatedFacility::sample_magnetometer(const std::string& na
   std::lock_guard lock(mutex_);
   MagnetometerReading r;
   r.time = clock_->now();
-  const model::Vec3 eu = output_locked(s, field_locked(r.time, &s.rng));
+  const model::Vec3 b = field_locked(r.time, &s.rng);
+  const model::Vec3 eu = output_locked(s, b);
+  if (s.settings.model == SensorModel::scalar) {
+    // Only the total field carries noise; the angle to the sensor axis decides the dead zone.
+    const double axis_angle = std::acos(std::min(1.0, std::abs((s.rotation * b).z()) / std::max(b.norm(), 1e-300)));
+    r.dead_zone = axis_angle < s.settings.dead_zone_deg * M_PI / 180.0;
+    r.eu = {eu[0] + gaussian(s.rng, s.settings.noise_nT), 0.0, 0.0};
+    r.overload = r.eu[0] > s.settings.range_nT || s.faults.overload;
+    r.temperature_C = s.settings.temperature_C;
+    return r;
+  }
   for (int i = 0; i < 3; ++i) {
     r.eu[static_cast<std::size_t>(i)] = eu[i] + gaussian(s.rng, s.settings.noise_nT);
     if (std::abs(r.eu[static_cast<std::size_t>(i)]) > s.settings.range_nT) r.overload = true;

@@ -59,6 +59,10 @@ struct CoilConfig {
   /// The field with all currents at zero, nT, coil frame.
   model::Vec3 background_nT = model::Vec3::Zero();
   CoilLimits limits;
+  /// Start with the coil model last applied by coil.apply/coil.revert (data_dir's
+  /// coil-history.jsonl) instead of this section's; off by default, so a calibration never
+  /// changes what coild does without a deliberate act.
+  bool load_applied = false;
 
   /// The coil system of these values (eq. 7/8).
   model::CoilSystem system() const { return {triad, scale_nT_per_A, background_nT}; }
@@ -114,11 +118,18 @@ enum class MagnetometerRole {
   reference,  ///< a trusted sensor (background measurement, field checks)
 };
 
+/// What a magnetometer measures.
+enum class MagnetometerKind {
+  vector,  ///< three components, EU, calibrated to nT by `calibration`
+  scalar,  ///< the total field |B| in nT (Overhauser, proton, Cs): its EU[0]; EU[1..2] are 0
+};
+
 /// One `magnetometers[]` entry.
 struct MagnetometerEntry {
   /// Name, driver and driver settings, for drivers::make_magnetometer.
   drivers::MagnetometerConfig device;
   MagnetometerRole role = MagnetometerRole::dut;
+  MagnetometerKind kind = MagnetometerKind::vector;
   /// Its calibration B = matrix·(EU − offset), when the file gives one.
   std::optional<model::SensorResponse> calibration;
 };

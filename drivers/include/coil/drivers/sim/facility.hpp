@@ -34,6 +34,7 @@ struct MagnetometerReading {
   std::array<double, 3> eu{};  ///< raw outputs, EU
   double temperature_C = 20.0;
   bool overload = false;       ///< |EU| > range_nT on an axis, or an injected overload
+  bool dead_zone = false;      ///< (scalar) the field lies in the sensor's dead zone: no reading
 };
 
 /// Why set_setpoint refused a value.

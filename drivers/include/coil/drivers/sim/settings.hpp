@@ -20,6 +20,7 @@ enum class SensorModel {
   lower,   ///< CDC / magnetic-axes form (eq. 12/28): EU = O + diag(p)⁻¹ L⁻¹ (R B)
   upper,   ///< CSC form in the coil frame (eq. 17): EU = O + diag(p)⁻¹ U⁻¹ (R B)
   matrix,  ///< any 3×3 response: EU = O + matrix⁻¹ (R B) (e.g. with cross-talk)
+  scalar,  ///< a total-field magnetometer (Overhauser, proton, Cs): EU = (|B|, 0, 0)
 };
 
 /// Fault injection (the ISIS-Lewis-style backdoor), settable at start and at run time.
@@ -46,6 +47,9 @@ struct SimMagnetometerSettings {
   double range_nT = 100000.0;         ///< |EU| beyond this on any axis → overload
   /// Optional quadratic non-linearity: EU_k += Bᵀ quadratic[k] B (B in the sensor frame, nT).
   std::optional<std::array<Mat3, 3>> quadratic;
+  /// (scalar) half-angle of the cones about the sensor's ±z axis (after the mounting rotation)
+  /// in which it cannot measure, as optically pumped sensors cannot; samples there are invalid.
+  double dead_zone_deg = 0.0;
   double temperature_C = 20.0;        ///< sensor temperature (reported with each sample)
   double temperature_coeff_ppm_per_C = 0.0;  ///< sensitivity change per °C away from 20 °C
   InjectedFaults faults;
