@@ -23,6 +23,7 @@ set(COIL_CHARTJS /usr/share/javascript/chart.js/chart.min.js CACHE FILEPATH
 add_library(coil_daemon
   ${COIL_WEB_SOURCES}
   src/api/api.cpp
+  src/api/coil_methods.cpp
   src/api/control_methods.cpp
   src/api/device_methods.cpp
   src/api/errors.cpp
@@ -32,6 +33,7 @@ add_library(coil_daemon
   src/api/profile_methods.cpp
   src/api/sweep_methods.cpp
   src/application.cpp
+  src/coil_calibration.cpp
   src/control_lease.cpp
   src/controller.cpp
   src/datalog.cpp

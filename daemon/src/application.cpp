@@ -97,6 +97,7 @@ struct Application::Impl {
   std::vector<std::unique_ptr<MagnetometerWorker>> magnetometers;
   std::unique_ptr<SweepManager> sweeps;
   std::unique_ptr<ProfileManager> profiles;
+  std::unique_ptr<CoilCalibrations> coil_calibrations;
   /// The reference magnetometer (the loop's, else the first with role reference) and its latest
   /// calibrated reading, for the profile records.
   std::string reference_name;
@@ -143,7 +144,18 @@ void Application::Impl::build() {
                                                      device_threads.back()->executor(), *clock, poll, sc.fault_budget));
     workers.push_back(sources.back().get());
   }
-  controller = std::make_unique<Controller>(io, *clock, controller_settings(config), workers);
+  coil_calibrations = std::make_unique<CoilCalibrations>(config.data_dir);
+  ControllerSettings settings = controller_settings(config);
+  if (config.coil.load_applied) {
+    if (auto applied = coil_calibrations->last_applied()) {
+      settings.coil = *applied;
+      spdlog::warn("coil.load_applied: starting with the coil model last applied ({}), not the config's",
+                   coil_calibrations->history_file().string());
+    } else {
+      spdlog::info("coil.load_applied: nothing applied yet; the config's coil model");
+    }
+  }
+  controller = std::make_unique<Controller>(io, *clock, settings, workers);
   log = std::make_unique<DataLog>(config.data_dir, log_metadata(config), *clock);
   for (const auto& m : config.magnetometers) {
     magnetometers.push_back(std::make_unique<MagnetometerWorker>(
@@ -173,7 +185,7 @@ void Application::Impl::build() {
       [this](const ProfileStatus& s) {
         if (server) server->publish("profile", "profile.progress", to_json(s));
       });
-  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, loop.get()},
+  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, *coil_calibrations, loop.get()},
                               dispatcher, io.get_executor());
 
   protocol::ServerConfig sc;

@@ -656,6 +656,17 @@ Outcome<> Controller::set_background(const Vec3& background_nT) {
   return {};
 }
 
+Outcome<> Controller::replace_coil(const model::CoilSystem& coil) {
+  if (auto w = check_writable(Origin::client); !w) return w;
+  if (ramp_) return make_error(Reason::invalid_state, "the output is ramping; wait until it has settled");
+  if (keep_correction_) return make_error(Reason::invalid_state, "the closed loop is running; open it first");
+  coil_ = coil;
+  correction_nT_ = Vec3::Zero();
+  target_is_field_ = true;
+  target_nT_ = coil_.field_from(commanded_A_);
+  return {};
+}
+
 std::optional<double> Controller::readback_current(int axis) const {
   const auto& ref = settings_.channels[axis];
   const auto& snap = snaps_[ref.worker];

@@ -98,7 +98,7 @@ Outcome<std::filesystem::path> DataLog::start(const std::optional<std::string>& 
     return e;
   }
   file_ = ::fdopen(fd, "w");
-  std::string header = metadata_;
+  std::string header = metadata_ + notes_;
   fmt::format_to(std::back_inserter(header), "# started: {:%Y-%m-%dT%H:%M:%SZ}\n{}\n",
                  fmt::gmtime(now), kColumns);
   std::fputs(header.c_str(), file_);
@@ -145,7 +145,21 @@ void DataLog::push(LogRow row) {
   wake_.notify_one();
 }
 
+void DataLog::annotate(const std::string& text) {
+  std::lock_guard lock(mutex_);
+  notes_ += "# " + text + "\n";
+  if (!file_) return;
+  LogRow row;
+  row.audit = text;
+  queue_.push_back(std::move(row));
+  wake_.notify_one();
+}
+
 void DataLog::write_row(const LogRow& row) {
+  if (!row.audit.empty()) {
+    std::fputs(("# audit: " + row.audit + "\n").c_str(), file_);
+    return;
+  }
   const auto& s = row.sample;
   std::string line;
   line.reserve(400);

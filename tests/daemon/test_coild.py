@@ -696,6 +696,104 @@ class SweepTest(unittest.TestCase):
 COIL_SIM = os.environ["COIL_SIM"]
 
 
+def coil_calibration_config():
+    """The acceptance scene of the coil calibration: the true coil (simulation.coil) differs from
+    the configured one by 0.2 % in scale and about 100 arcsec in its axes; a scalar magnetometer
+    with 0.05 nT noise, and a noiseless ideal vector probe to judge the effect."""
+    cfg = load_sim()
+    cfg["coil"]["limits"]["slew_A_per_s"] = 100.0  # a 400-point sweep in tens of seconds
+    sim = cfg["simulation"]
+    scale = cfg["coil"]["scale_nT_per_A"]
+    sim["coil"] = {"scale_nT_per_A": [scale[0] * 1.002, scale[1] * 0.998, scale[2] * 1.0015],
+                   "axes": {"convention": "merayo2000", "gamma1": 25.0 + 100.0, "xi1": -12.0 - 80.0,
+                            "xi2": 18.0 + 90.0, "unit": "arcsec"}}
+    sim["background_noise_nT"] = 0.0
+    sim["coil_time_constant_s"] = 0.001
+    sim["sources"].update({"resolution_A": 1e-9, "noise_A": 0.0})
+    sim["magnetometers"]["scalar"] = {"model": "scalar", "noise_nT": 0.05, "rate_hz": 200.0}
+    sim["magnetometers"]["probe"] = {"model": "lower", "noise_nT": 0.0, "rate_hz": 100.0}
+    cfg["magnetometers"] += [
+        {"name": "scalar", "driver": "simulated", "kind": "scalar"},
+        {"name": "probe", "driver": "simulated", "role": "reference",
+         "calibration": {"representation": "lower", "p": [1, 1, 1], "offsets": [0, 0, 0]}}]
+    return cfg
+
+
+class CoilCalibrationTest(unittest.TestCase):
+    """calibration.fit coil-scalar on a sweep of the scalar magnetometer, then coil.apply and
+    coil.revert, against the simulated facility's hidden coil."""
+
+    def probe_error(self, c, target):
+        """The noiseless probe's field minus `target`, nT, once `target` has settled."""
+        c.field_set(target, wait=True)
+        measured = c.magnetometer_read("probe", samples=5).field_nT
+        return max(abs(measured[i] - target[i]) for i in range(3))
+
+    def test_scalar_sweep_fit_apply_and_revert(self):
+        cfg = coil_calibration_config()
+        d = start_coild(COILD, cfg)
+        try:
+            with Client(port=d.port, owner="coil-cal", timeout=300) as c, c.control():
+                target = [30000.0, -25000.0, 30000.0]
+                error_before = self.probe_error(c, target)
+                self.assertGreater(error_before, 50.0)
+
+                sid = c.sweep_start([50000.0], {"kind": "fibonacci", "count": 400}, "scalar",
+                                    samples=4).sweep_id
+                deadline = time.monotonic() + 240
+                while c.sweep_status(sid).state == "running":
+                    self.assertLess(time.monotonic(), deadline, "the sweep did not finish")
+                    time.sleep(0.5)
+                self.assertEqual(c.sweep_status(sid).state, "done")
+                fit = c.call("calibration.fit", {"sweep_id": sid, "method": "coil-scalar"})
+                # Within 3x the floors of reference/calibration.md for N points of noise sigma
+                # at total field F (the sweep averages 4 samples a point: a sigma to spare).
+                truth = cfg["simulation"]
+                n, sigma, f = 400, 0.05, 50000.0
+                arcsec = 180 / math.pi * 3600
+                for i in range(3):
+                    true_scale = truth["coil"]["scale_nT_per_A"][i]
+                    self.assertLess(abs(fit["scale_nT_per_A"][i] - true_scale) / abs(true_scale),
+                                    3 * math.sqrt(5 / n) * sigma / f, fit["scale_nT_per_A"])
+                    self.assertLess(abs(fit["background_nT"][i] - truth["background_nT"][i]),
+                                    3 * math.sqrt(3 / n) * sigma, fit["background_nT"])
+                for name in ("gamma1", "xi1", "xi2"):
+                    self.assertAlmostEqual(fit["axes"][name], truth["coil"]["axes"][name],
+                                           delta=3 * math.sqrt(15 / n) * sigma / f * arcsec)
+                self.assertEqual(len(fit["covariance"]), 9)
+                cal_id = fit["calibration_id"]
+                self.assertTrue(os.path.exists(
+                    os.path.join(d.workdir, "coild-data", "coil-calibrations", cal_id + ".json")))
+
+                c.field_set(target, wait=True)
+                before = c.facility_status().raw
+                applied = c.call("coil.apply", {"calibration_id": cal_id})
+                after = c.facility_status().raw
+                # No current step: the same currents, the target is what they make now.
+                self.assertEqual(after["commanded_A"], before["commanded_A"])
+                self.assertEqual(applied["commanded_A"], before["commanded_A"])
+                self.assertEqual(applied["version"], 1)
+
+                error_after = self.probe_error(c, target)
+                self.assertLess(error_after, 0.5, f"before the calibration {error_before:.1f} nT")
+
+                history = c.call("coil.history")
+                self.assertEqual([h["calibration_id"] for h in history["changes"]], [cal_id])
+                reverted = c.call("coil.revert", {"calibration_id": cal_id})
+                self.assertEqual(reverted["coil"], fit["coil_before"])
+                self.assertEqual(c.call("coil.history")["coil"], fit["coil_before"])
+                self.assertGreater(self.probe_error(c, target), 50.0)
+                with self.assertRaises(InvalidParamsError):
+                    c.call("coil.apply", {"calibration_id": "coil-nonesuch-1"})
+                with self.assertRaises(InvalidParamsError):
+                    c.call("calibration.fit", {"sweep_id": sid, "method": "coil-vector"})
+            with open(os.path.join(d.workdir, "coild-data", "coil-history.jsonl")) as f:
+                lines = [json.loads(l) for l in f if l.strip()]
+            self.assertEqual([l["action"] for l in lines], ["apply", "revert"])
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+
+
 def backdoor(port, request):
     with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
         s.sendall((json.dumps(request) + "\n").encode())

@@ -33,6 +33,7 @@ Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_execu
   add_control_methods(dispatcher);
   add_sweep_methods(dispatcher);
   add_profile_methods(dispatcher);
+  add_coil_methods(dispatcher);
 }
 
 ControlLease::Session Api::session_of(const protocol::SessionContext& session) {

@@ -134,7 +134,7 @@ model::FitMethod fit_method(const std::string& name) {
   if (name == "thin-shell") return model::FitMethod::thin_shell;
   if (name == "scalar") return model::FitMethod::scalar;
   throw RpcError::invalid_params(
-      fmt::format("unknown method {}; allowed: vector, thin-shell, scalar", protocol::quote_bounded(name)),
+      fmt::format("unknown method {}; allowed: vector, thin-shell, scalar, coil-scalar, coil-vector", protocol::quote_bounded(name)),
       "/params/method");
 }
 
@@ -214,7 +214,7 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     p.finish();
     return to_json(unwrap(sweeps.result(id)));
   });
-  d.add("calibration.fit", [&sweeps](SessionContext&, const json& params) {
+  d.add("calibration.fit", [this, &sweeps](SessionContext&, const json& params) {
     Params p(params);
     auto id = optional_sweep_id(p);
     const json* raw_points = p.optional_raw("points");
@@ -223,6 +223,11 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     p.finish();
     if (id.has_value() == (raw_points != nullptr)) {
       throw RpcError::invalid_params("give exactly one of 'sweep_id' and 'points'", "/params");
+    }
+    if (method_name == "coil-scalar" || method_name == "coil-vector") {
+      // The coils' own fit needs the currents of every point: only a sweep of this run has them.
+      if (!id) throw RpcError::invalid_params(fmt::format("{} fits a sweep: give 'sweep_id'", method_name), "/params");
+      return fit_coil(method_name, *id);
     }
     model::FitMethod method = fit_method(method_name);
     std::vector<SweepPoint> points;

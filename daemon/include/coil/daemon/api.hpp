@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "coil/config/facility_config.hpp"
+#include "coil/daemon/coil_calibration.hpp"
 #include "coil/daemon/control_lease.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
@@ -33,6 +34,7 @@ struct Facility {
   DataLog& log;
   SweepManager& sweeps;
   ProfileManager& profiles;
+  CoilCalibrations& coil_calibrations;
   FieldLoop* loop = nullptr;  ///< when control.loop is configured
 };
 
@@ -55,6 +57,11 @@ class Api {
   void add_control_methods(protocol::Dispatcher& d);
   void add_sweep_methods(protocol::Dispatcher& d);
   void add_profile_methods(protocol::Dispatcher& d);
+  void add_coil_methods(protocol::Dispatcher& d);
+  /// calibration.fit of the coils themselves from sweep `sweep_id`; kept with a calibration_id.
+  nlohmann::json fit_coil(const std::string& method, std::uint64_t sweep_id);
+  /// Switches the running coil model (no current step), records and audits it.
+  nlohmann::json switch_coil(const std::string& action, const std::string& id, const model::CoilSystem& next);
 
   /// Refuse a write unless `session`'s owner holds control (taking it if nobody does).
   void require_control(const protocol::SessionContext& session);

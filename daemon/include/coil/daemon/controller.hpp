@@ -160,6 +160,11 @@ class Controller {
   Outcome<SetResult> set_currents(const Vec3& currents_A, Origin origin = Origin::client);
   /// Replace the background; a held field target is kept (its currents re-planned).
   Outcome<> set_background(const Vec3& background_nT);
+  /// Switch to another coil model (a coil calibration) without a current step: the currents
+  /// stay as they are and the target becomes the field they make under `coil`. Refused while a
+  /// ramp runs, a sweep or profile holds the output, or the loop keeps a correction
+  /// (Reason::busy / invalid_state), and when a fault is latched.
+  Outcome<> replace_coil(const model::CoilSystem& coil);
   /// The closed loop's write: command the currents for the held field target plus
   /// `correction_nT` (eq. 7), keeping the target and the pending wait. Only while a field target
   /// is held and nothing ramps (Reason::invalid_state), nothing is latched (Reason::device_fault),

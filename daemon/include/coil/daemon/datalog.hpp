@@ -36,6 +36,8 @@ struct LogRow {
   std::optional<std::array<double, 3>> correction_nT;
   /// The profile and its point being played (its record is in the profile's result file).
   std::optional<std::pair<std::uint64_t, std::size_t>> profile_point;
+  /// Non-empty: not a sample but an audit line, written as "# audit: ..." in sequence.
+  std::string audit;
 };
 
 struct LogStatus {
@@ -64,6 +66,9 @@ class DataLog {
   Outcome<LogStatus> stop();
   LogStatus status() const;
   void push(LogRow row);
+  /// Records a change that bears on every later row (a coil calibration applied): as an audit
+  /// line in the open log, in sequence with its rows, and in the header of every later log.
+  void annotate(const std::string& text);
 
  private:
   void run(std::stop_token stop);
@@ -72,6 +77,7 @@ class DataLog {
 
   const std::filesystem::path data_dir_;
   const std::string metadata_;
+  std::string notes_;  ///< guarded by mutex_: header lines added by annotate()
   drivers::Clock& clock_;
   const std::chrono::milliseconds flush_interval_;
   mutable std::mutex mutex_;
