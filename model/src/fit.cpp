@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cmath>
 #include <functional>
+#include <limits>
 #include <numeric>
 
 #include "checks.hpp"
@@ -171,6 +172,31 @@ double scalar_misfit(std::span<const FitPoint> points, const LinearCalibration& 
     sum += d * d;
   }
   return std::sqrt(sum / static_cast<double>(points.size()));
+}
+
+// The spherical-harmonic design of one shell (mean magnitude f) to `degree`, the degree-1
+// columns scaled by |B_i|/f so that a magnitude slightly off the shell stays linear in B.
+MatrixXd harmonic_design(std::span<const FitPoint> points, const std::vector<std::size_t>& idx,
+                         double f, int degree) {
+  const int cols = harmonic_count(degree);
+  MatrixXd x(static_cast<Eigen::Index>(idx.size()), cols);
+  std::vector<double> row(static_cast<std::size_t>(cols));
+  for (std::size_t i = 0; i < idx.size(); ++i) {
+    const auto r = static_cast<Eigen::Index>(i);
+    const Vec3& b = points[idx[i]].field_nT;
+    real_spherical_harmonics(b, degree, row);
+    for (int c = 0; c < cols; ++c) x(r, c) = row[static_cast<std::size_t>(c)];
+    x.block(r, 1, 1, 3) *= b.norm() / f;
+  }
+  return x;
+}
+
+// The 2-norm condition number σ_max/σ_min of a design (∞ if singular), from the eigenvalues of
+// XᵀX: exact enough to compare with kMaxHarmonicCondition.
+double condition_number(const MatrixXd& x) {
+  const VectorXd ev = symmetric_eigenvalues(x.transpose() * x);
+  return ev[0] > 0.0 ? std::sqrt(ev[ev.size() - 1] / ev[0])
+                     : std::numeric_limits<double>::infinity();
 }
 
 // Olsen 1999 / §1.1 P(u): rows are the sensor axes in the sensor's orthogonal frame.
@@ -385,14 +411,15 @@ FitReport fit_scalar(std::span<const FitPoint> points, const FitOptions& options
   return fit_scalar(outputs, magnitudes, options);
 }
 
-FitReport fit_thin_shell(std::span<const FitPoint> points, int degree, const FitOptions& options) {
+FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> degree,
+                         const FitOptions& options) {
   (void)options;
-  if (degree < 1 || degree > 4) {
-    throw ModelError("thin-shell fit: degree must be 1..4, got " + std::to_string(degree));
+  if (degree && (*degree < 1 || *degree > kMaxThinShellDegree)) {
+    throw ModelError("thin-shell fit: degree must be 1.." + std::to_string(kMaxThinShellDegree) +
+                     ", got " + std::to_string(*degree));
   }
   check_points(points);
   const std::vector<Vec3> unit = field_directions(points, "thin-shell");
-  const int cols = harmonic_count(degree);
 
   std::vector<std::size_t> order(points.size());
   std::iota(order.begin(), order.end(), std::size_t{0});
@@ -407,15 +434,84 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, int degree, const Fit
     }
     shells.back().push_back(i);
   }
-  if (shells.empty()) require_points(0, static_cast<std::size_t>(cols) + 1, "thin-shell");
+  if (shells.empty()) {
+    require_points(0, static_cast<std::size_t>(harmonic_count(degree.value_or(1))) + 1,
+                   "thin-shell");
+  }
+
+  const std::size_t ns = shells.size();
+  std::vector<double> f_shell(ns);
+  // Each shell's design to the highest degree tried; degree L is its first (L + 1)² columns.
+  std::vector<MatrixXd> designs(ns);
+  const int top = degree.value_or(kMaxThinShellDegree);
+  for (std::size_t s = 0; s < ns; ++s) {
+    const std::vector<std::size_t>& idx = shells[s];
+    std::vector<Vec3> shell_unit;
+    double f = 0.0;
+    for (const std::size_t i : idx) {
+      shell_unit.push_back(unit[i]);
+      f += points[i].field_nT.norm();
+    }
+    f_shell[s] = f / static_cast<double>(idx.size());
+    require_spread(shell_unit, "thin-shell fit, shell " + std::to_string(s + 1) + ": the field directions");
+    designs[s] = harmonic_design(points, idx, f_shell[s], top);
+  }
+  // Why degree L cannot be fitted ("" if it can): too few points on a shell, or a design whose
+  // condition number exceeds kMaxHarmonicCondition (directions that alias degree L into lower
+  // degrees, e.g. a Gauss–Legendre grid of lower degree).
+  auto degree_problem = [&](int l) -> std::string {
+    const int cols = harmonic_count(l);
+    for (std::size_t s = 0; s < ns; ++s) {
+      const std::string shell = "shell " + std::to_string(s + 1) + " (" +
+                                std::to_string(shells[s].size()) + " points at " +
+                                detail::str(f_shell[s]) + " nT)";
+      if (shells[s].size() < static_cast<std::size_t>(cols) + 1) {
+        return shell + " has fewer than the " + std::to_string(cols + 1) + " points degree " +
+               std::to_string(l) + " needs";
+      }
+      const double cond = condition_number(designs[s].leftCols(cols));
+      if (!(cond <= kMaxHarmonicCondition)) {
+        return shell + ": the spherical-harmonic design to degree " + std::to_string(l) +
+               " has condition number " + detail::str(cond) + " > " +
+               detail::str(kMaxHarmonicCondition) +
+               " (its directions cannot separate degree " + std::to_string(l) +
+               " from the lower degrees)";
+      }
+    }
+    return "";
+  };
+  auto supported_below = [&](int l) {
+    for (int k = l - 1; k >= 1; --k) {
+      if (degree_problem(k).empty()) return k;
+    }
+    return 0;
+  };
+  ThinShellResult ts;
+  ts.requested_degree = degree;
+  if (degree) {
+    ts.degree = *degree;
+    if (const std::string why = degree_problem(*degree); !why.empty()) {
+      const int below = supported_below(*degree);
+      throw FitRefused("thin-shell fit to degree " + std::to_string(*degree) + ": " + why +
+                       (below > 0 ? "; these directions support degree " + std::to_string(below) +
+                                        " (ask for it, or leave the degree out)"
+                                  : "; these directions support no degree"));
+    }
+  } else {
+    ts.degree = kMaxThinShellDegree;
+    std::string why = degree_problem(ts.degree);
+    if (!why.empty()) {
+      ts.degree = supported_below(kMaxThinShellDegree);
+      if (ts.degree == 0) throw FitRefused("thin-shell fit: " + why + "; and no lower degree fits either");
+      ts.degree_note = "fitted to degree " + std::to_string(ts.degree) + ", not " +
+                       std::to_string(kMaxThinShellDegree) + ": " + why;
+    }
+  }
+  const int cols = harmonic_count(ts.degree);
 
   FitReport report;
   report.method = FitMethod::thin_shell;
   report.points = static_cast<int>(points.size());
-  ThinShellResult ts;
-  ts.degree = degree;
-  const std::size_t ns = shells.size();
-  std::vector<double> f_shell(ns);
   // g[s][k] = (a00, √3 a_1x, √3 a_1y, √3 a_1z) of channel k on shell s, and its covariance.
   std::vector<std::array<Vec4, 3>> g(ns);
   std::vector<std::array<Mat4, 3>> g_cov(ns);
@@ -424,34 +520,16 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, int degree, const Fit
   for (std::size_t s = 0; s < ns; ++s) {
     const std::vector<std::size_t>& idx = shells[s];
     const std::string name = "thin-shell fit, shell " + std::to_string(s + 1);
-    require_points(idx.size(), static_cast<std::size_t>(cols) + 1, name);
-    std::vector<Vec3> shell_unit;
-    double f = 0.0;
-    for (const std::size_t i : idx) {
-      shell_unit.push_back(unit[i]);
-      f += points[i].field_nT.norm();
-    }
-    f /= static_cast<double>(idx.size());
-    f_shell[s] = f;
-    require_spread(shell_unit, name + ": the field directions");
+    const double f = f_shell[s];
     const auto m = static_cast<Eigen::Index>(idx.size());
-    MatrixXd x(m, cols);
+    const MatrixXd x = designs[s].leftCols(cols);
     MatrixXd y(m, 3);
-    std::vector<double> row(static_cast<std::size_t>(cols));
-    for (Eigen::Index i = 0; i < m; ++i) {
-      const FitPoint& p = points[idx[static_cast<std::size_t>(i)]];
-      real_spherical_harmonics(p.field_nT, degree, row);
-      const double rel = p.field_nT.norm() / f;
-      for (int c = 0; c < cols; ++c) x(i, c) = row[static_cast<std::size_t>(c)];
-      // Degree 1 carries |B_i|/F so a magnitude slightly off the shell stays linear in B.
-      x.block(i, 1, 1, 3) *= rel;
-      y.row(i) = p.output_EU.transpose();
-    }
+    for (Eigen::Index i = 0; i < m; ++i) y.row(i) = points[idx[static_cast<std::size_t>(i)]].output_EU.transpose();
     Eigen::ColPivHouseholderQR<MatrixXd> qr(x);
     qr.setThreshold(1e-10);
     if (qr.rank() < cols) {
       throw FitRefused(name + ": the spherical-harmonic design to degree " +
-                       std::to_string(degree) + " is rank deficient (rank " +
+                       std::to_string(ts.degree) + " is rank deficient (rank " +
                        std::to_string(qr.rank()) + " of " + std::to_string(cols) + ")");
     }
     const MatrixXd coef = qr.solve(y);
@@ -460,7 +538,8 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, int degree, const Fit
     ShellFit sf;
     sf.magnitude_nT = f;
     sf.points = static_cast<int>(m);
-    for (int nd = 0; nd <= degree; ++nd) {
+    sf.condition_number = condition_number(x);
+    for (int nd = 0; nd <= ts.degree; ++nd) {
       sf.rms_by_degree.push_back(
           coef.middleRows(nd * nd, 2 * nd + 1).colwise().norm().transpose());
     }
@@ -525,7 +604,7 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, int degree, const Fit
   return report;
 }
 
-FitReport fit(FitMethod method, std::span<const FitPoint> points, int degree,
+FitReport fit(FitMethod method, std::span<const FitPoint> points, std::optional<int> degree,
               const FitOptions& options) {
   switch (method) {
     case FitMethod::vector:
@@ -591,6 +670,7 @@ std::vector<ReportValue> report_values(const FitReport& report) {
   if (report.thin_shell) {
     const ThinShellResult& ts = *report.thin_shell;
     scalar("thin_shell.degree", ts.degree, "1");
+    scalar("thin_shell.requested_degree", ts.requested_degree.value_or(0), "1");
     scalar("thin_shell.separated", ts.separated ? 1.0 : 0.0, "1");
     vec("thin_shell.even_nonlinearity", ts.even_nonlinearity, 1.0, "EU/nT^2");
     mat("thin_shell.odd_nonlinearity", ts.odd_nonlinearity, "EU/nT^3");
@@ -599,6 +679,7 @@ std::vector<ReportValue> report_values(const FitReport& report) {
       const std::string prefix = "thin_shell.shell" + std::to_string(s + 1) + ".";
       scalar(prefix + "magnitude", sf.magnitude_nT, "nT");
       scalar(prefix + "points", sf.points, "1");
+      scalar(prefix + "condition_number", sf.condition_number, "1");
       vec(prefix + "residual_rms", sf.residual_rms_EU, 1.0, "EU");
       for (std::size_t nd = 0; nd < sf.rms_by_degree.size(); ++nd) {
         vec(prefix + "rms_degree" + std::to_string(nd), sf.rms_by_degree[nd], 1.0, "EU");

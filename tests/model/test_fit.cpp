@@ -316,6 +316,68 @@ TEST(FitThinShellTest, NoiseOnTwoShellsMeetsTwiceTheTolerance) {
   EXPECT_LE(rms(off), 2.0 * kOffsetNt);
 }
 
+TEST(FitThinShellTest, DefaultDegreeFollowsWhatTheDirectionsSupport) {
+  // A Gauss–Legendre grid of degree 3 (28 points) cannot separate degree 4: with the field as
+  // read back (here 0.5 nT off the grid) its design is not exactly singular (condition number
+  // 4.6e4), and a degree-4 fit used to report rms_degree4 of hundreds of EU without a warning. Without a degree the fit takes 3 and says why.
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> n(0.0, 0.5);
+  std::vector<Vec3> fields;
+  for (const Vec3& d : gauss_legendre_directions(3)) fields.push_back(d * kF + Vec3(n(rng), n(rng), n(rng)));
+  const std::vector<FitPoint> pts = simulate(s, fields, 0.05, 3);
+  const FitReport r = fit(FitMethod::thin_shell, pts);
+  ASSERT_TRUE(r.thin_shell);
+  EXPECT_EQ(r.thin_shell->degree, 3);
+  EXPECT_FALSE(r.thin_shell->requested_degree);
+  EXPECT_NE(r.thin_shell->degree_note.find("not 4"), std::string::npos) << r.thin_shell->degree_note;
+  EXPECT_NE(r.thin_shell->degree_note.find("condition number"), std::string::npos);
+  EXPECT_EQ(r.thin_shell->shells[0].rms_by_degree.size(), 4U);
+  EXPECT_LE(r.thin_shell->shells[0].rms_by_degree[3].maxCoeff(), 0.1);
+  EXPECT_LE(r.thin_shell->shells[0].condition_number, 2.0);
+  EXPECT_LE(rel_err(r.linear.response, s.matrix), 1e-5);
+
+  // Asked for degree 4, it refuses and names the degree these directions support.
+  try {
+    fit_thin_shell(pts, 4);
+    ADD_FAILURE() << "degree 4 on a degree-3 grid was not refused";
+  } catch (const FitRefused& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("condition number"), std::string::npos) << what;
+    EXPECT_NE(what.find("support degree 3"), std::string::npos) << what;
+  }
+  EXPECT_NO_THROW(fit_thin_shell(pts, 3));
+
+  // Too few points for degree 4 (26 needed): the default takes 3, a request for 4 is refused.
+  const auto few = simulate(s, shell(20, kF), 0.05, 1);
+  const FitReport r3 = fit_thin_shell(few, std::nullopt);
+  EXPECT_EQ(r3.thin_shell->degree, 3);
+  EXPECT_NE(r3.thin_shell->degree_note.find("fewer than the 26 points"), std::string::npos)
+      << r3.thin_shell->degree_note;
+  EXPECT_THROW(fit_thin_shell(few, 4), FitRefused);
+
+  // A good design keeps degree 4, with no note.
+  std::vector<Vec3> gl4;
+  for (const Vec3& d : gauss_legendre_directions(4)) gl4.push_back(d * kF);
+  const FitReport r4 = fit(FitMethod::thin_shell, simulate(s, gl4, 0.05, 1));
+  EXPECT_EQ(r4.thin_shell->degree, 4);
+  EXPECT_TRUE(r4.thin_shell->degree_note.empty());
+  EXPECT_LE(r4.thin_shell->shells[0].condition_number, kMaxHarmonicCondition);
+}
+
+TEST(FitThinShellTest, HemisphereIsRefusedAtDegreeFourAndFittedLower) {
+  // A hemisphere's design: condition number 390 at degree 4, 77 at degree 3.
+  std::vector<Vec3> fields;
+  for (const Vec3& d : fibonacci_directions(1000)) {
+    if (d.z() >= 0.0) fields.push_back(d * kF);
+  }
+  const auto pts = simulate(lower_sensor(kTable1P, kTable1Skew, kTable1Offset), fields, 0.05, 1);
+  EXPECT_THROW(fit_thin_shell(pts, 4), FitRefused);
+  const FitReport r = fit_thin_shell(pts, std::nullopt);
+  EXPECT_EQ(r.thin_shell->degree, 3);
+  EXPECT_GT(r.thin_shell->shells[0].condition_number, 50.0);
+}
+
 TEST(FitRefusalTest, PlanarSweepIsRefused) {
   std::vector<Vec3> fields;
   for (int i = 0; i < 60; ++i) {

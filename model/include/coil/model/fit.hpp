@@ -46,6 +46,18 @@ inline constexpr double kMinDirectionSpread = 0.01;
 /// scale.
 inline constexpr double kHuberC = 1.5;
 
+/// The highest spherical-harmonic degree of the thin-shell fit.
+inline constexpr int kMaxThinShellDegree = 4;
+
+/// The largest condition number σ_max/σ_min of a shell's spherical-harmonic design (degree-1
+/// columns scaled by |B|/F) the thin-shell fit accepts. 4π-normalised harmonics make a good
+/// design's XᵀX/N close to I: Fibonacci sets of N ≥ (L+1)² + 1 points give 1.0–2.5, the
+/// Gauss–Legendre grid of degree L fitted to degree ≤ L 1.0–1.8, a hemisphere 3.7 / 16 / 77 /
+/// 390 at degree 1 / 2 / 3 / 4, a 120° cap 21 at degree 4; a Gauss–Legendre grid of degree 3
+/// fitted to degree 4 is singular (its 7 longitudes alias m = ±4 into m = ∓3). Above it the
+/// higher-degree coefficients are noise amplified by more than 100 (or aliases of lower ones).
+inline constexpr double kMaxHarmonicCondition = 100.0;
+
 /// Settings shared by the fits.
 struct FitOptions {
   /// Huber-reweighted least squares (c = kHuberC, scale 1.4826·MAD); false for plain
@@ -120,12 +132,20 @@ struct ShellFit {
   std::vector<Vec3> rms_by_degree;
   /// Per-channel RMS of the residual after degree L, EU.
   Vec3 residual_rms_EU = Vec3::Zero();
+  /// Condition number of the shell's design at degree L (see kMaxHarmonicCondition).
+  double condition_number = 0.0;
 };
 
 /// What the thin-shell fit finds beyond the linear calibration.
 struct ThinShellResult {
   /// The harmonic degree L of the per-shell fits.
   int degree = 0;
+  /// The degree asked for; nullopt: the highest (≤ kMaxThinShellDegree) the directions support.
+  std::optional<int> requested_degree;
+  /// Why degree is below kMaxThinShellDegree when none was asked for ("" otherwise), e.g.
+  /// "fitted to degree 3, not 4: shell 1 (28 points at 50000 nT): the spherical-harmonic design
+  /// to degree 4 has condition number … > 100 …".
+  std::string degree_note;
   /// One entry per shell, by increasing magnitude.
   std::vector<ShellFit> shells;
   /// True with two or more shells: offsets separated from even- and scales from odd-degree
@@ -178,18 +198,23 @@ FitReport fit_scalar(std::span<const FitPoint> points, const FitOptions& options
 
 /// Thin-shell fit (calibration.md §3): points are grouped into shells by |B| (relative
 /// tolerance 1e-3); each channel on each shell is expanded in 4π-normalised real spherical
-/// harmonics of b̂ to degree `degree` (1–4; the degree-1 terms scaled by |B_i|/F so small
+/// harmonics of b̂ to degree L (1–4; the degree-1 terms scaled by |B_i|/F so small
 /// magnitude errors stay linear). One shell: O = a00, M = √3·a1m/F. Two or more:
-/// a00(F) = O + qF², √3·a1m(F) = F·M + cF³ by least squares over the shells. Throws ModelError
-/// for a degree outside 1–4; FitRefused for a shell with fewer than (L+1)² + 1 points or a
-/// rank-deficient design, a direction spread below kMinDirectionSpread, or two shells with
-/// the same magnitude only.
-FitReport fit_thin_shell(std::span<const FitPoint> points, int degree,
+/// a00(F) = O + qF², √3·a1m(F) = F·M + cF³ by least squares over the shells.
+/// L is `degree` when given; without it, the highest degree ≤ kMaxThinShellDegree at which
+/// every shell has (L+1)² + 1 points and a design condition number ≤ kMaxHarmonicCondition,
+/// with the reason in thin_shell->degree_note when that is below 4. Throws ModelError for a
+/// degree outside 1–4; FitRefused for a given degree a shell cannot support (too few points,
+/// or a condition number above kMaxHarmonicCondition; the message names the degree the
+/// directions do support), when no degree fits, for a direction spread below
+/// kMinDirectionSpread, or two shells with the same magnitude only.
+FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> degree,
                          const FitOptions& options = {});
 
-/// Runs the fit named by `method` (degree is used by thin_shell only).
-FitReport fit(FitMethod method, std::span<const FitPoint> points, int degree = 4,
-              const FitOptions& options = {});
+/// Runs the fit named by `method` (degree is used by thin_shell only; nullopt: the highest the
+/// directions support, see fit_thin_shell).
+FitReport fit(FitMethod method, std::span<const FitPoint> points,
+              std::optional<int> degree = std::nullopt, const FitOptions& options = {});
 
 /// One named group of numbers of a report, for the daemon to write as JSON.
 struct ReportValue {
