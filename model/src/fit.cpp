@@ -134,6 +134,16 @@ void offset_matrix_model(const VectorXd& theta, Vec3& offset, Mat3& m) {
   }
 }
 
+// The names of offset_matrix_model's θ: O1, M11, M12, M13, O2, M21, …
+std::vector<std::string> offset_matrix_parameters() {
+  std::vector<std::string> names;
+  for (int k = 1; k <= 3; ++k) {
+    names.push_back("O" + std::to_string(k));
+    for (int j = 1; j <= 3; ++j) names.push_back("M" + std::to_string(k) + std::to_string(j));
+  }
+  return names;
+}
+
 VectorXd offset_matrix_steps(const VectorXd& theta) {
   double mmax = 0.0;
   for (int k = 0; k < 3; ++k) mmax = std::max(mmax, theta.segment<3>(4 * k + 1).cwiseAbs().maxCoeff());
@@ -288,6 +298,8 @@ FitReport fit_vector(std::span<const FitPoint> points, const FitOptions& options
   }
   report.iterations = iterations;
   report.linear = make_linear(theta, cov, offset_matrix_steps(theta), offset_matrix_model, true);
+  report.covariance = cov;
+  report.covariance_parameters = offset_matrix_parameters();
   report.scalar_residual_rms_nT = scalar_misfit(points, report.linear);
   return report;
 }
@@ -386,6 +398,8 @@ FitReport fit_scalar(std::span<const Vec3> outputs_EU, std::span<const double> m
   step << Vec3::Constant(1e-6 * f_mean), Vec3::Constant(1e-7), Vec3::Constant(1e-7);
   const MatrixXd cov = w.variance_factor * cov_unit;
   report.linear = make_linear(theta, cov, step, scalar_model, false);
+  report.covariance = cov;
+  report.covariance_parameters = {"O1", "O2", "O3", "s1", "s2", "s3", "u1", "u2", "u3"};
   double sum = 0.0;
   for (Eigen::Index i = 0; i < n; ++i) {
     const std::size_t si = static_cast<std::size_t>(i);
@@ -599,6 +613,8 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
   }
   report.residual_rms_EU = (sum_r2 / static_cast<double>(points.size())).cwiseSqrt();
   report.linear = make_linear(theta, cov, offset_matrix_steps(theta), offset_matrix_model, true);
+  report.covariance = cov;
+  report.covariance_parameters = offset_matrix_parameters();
   report.scalar_residual_rms_nT = scalar_misfit(points, report.linear);
   report.thin_shell = std::move(ts);
   return report;
@@ -662,6 +678,15 @@ std::vector<ReportValue> report_values(const FitReport& report) {
   vec("olsen.s_sigma", l.olsen.s_sigma, 1.0, "EU/nT");
   vec("olsen.u", l.olsen.u, kArcsecPerRad, "arcsec");
   vec("olsen.u_sigma", l.olsen.u_sigma, kArcsecPerRad, "arcsec");
+  if (report.covariance.size() > 0) {
+    std::vector<double> values(report.covariance.data(),
+                               report.covariance.data() + report.covariance.size());
+    // Symmetric, so the column-major storage is also row-major.
+    out.push_back({"covariance", std::move(values),
+                   report.method == FitMethod::scalar
+                       ? "O1 O2 O3: EU, s1 s2 s3: EU/nT, u1 u2 u3: rad"
+                       : "per channel k: O_k: EU, M_k1 M_k2 M_k3: EU/nT"});
+  }
   for (const ConventionValues& c : l.conventions) {
     const ConventionInfo& ci = info(c.convention);
     vec("conventions." + std::string(ci.name), c.parameters, ci.angular ? kArcsecPerRad : 1.0,

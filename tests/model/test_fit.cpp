@@ -1,6 +1,7 @@
 // The calibration fits (issue 5 "Fitting"; calibration.md §10 A1, A2, A5, A6, A8, A9, A12).
 #include <gtest/gtest.h>
 
+#include <Eigen/Cholesky>
 #include <algorithm>
 #include <cmath>
 #include <numeric>
@@ -237,6 +238,39 @@ TEST(FitScalarTest, RotatedSensorGivesTheTriangularFactor) {
   EXPECT_LE((r.linear.lower.p - lo.p).cwiseAbs().maxCoeff(), 1e-10);
   EXPECT_NEAR(r.linear.lower.skew.xi2, lo.skew.xi2, 1e-10);
   EXPECT_TRUE(testing::mat_near(r.linear.lower.rotation, Mat3::Identity(), 1e-12));
+}
+
+TEST(FitScalarTest, ReportsTheFullCovariance) {
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  const FitReport r = fit_scalar(simulate(s, shell(500, kF), 0.1, 11));
+  ASSERT_EQ(r.covariance.rows(), 9);
+  ASSERT_EQ(r.covariance.cols(), 9);
+  ASSERT_EQ(r.covariance_parameters.size(), 9U);
+  EXPECT_EQ(r.covariance_parameters[0], "O1");
+  EXPECT_EQ(r.covariance_parameters[3], "s1");
+  EXPECT_EQ(r.covariance_parameters[8], "u3");
+  EXPECT_LE((r.covariance - r.covariance.transpose()).cwiseAbs().maxCoeff(),
+            1e-12 * r.covariance.cwiseAbs().maxCoeff());
+  EXPECT_EQ(Eigen::LLT<Eigen::MatrixXd>(r.covariance).info(), Eigen::Success);
+  // Its diagonal is the reported 1σ of O, s and u (the §1.1 convention).
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_NEAR(std::sqrt(r.covariance(k, k)) / r.linear.offset_sigma_EU[k], 1.0, 1e-6);
+    EXPECT_NEAR(std::sqrt(r.covariance(3 + k, 3 + k)) / r.linear.olsen.s_sigma[k], 1.0, 1e-4);
+    EXPECT_NEAR(std::sqrt(r.covariance(6 + k, 6 + k)) / r.linear.olsen.u_sigma[k], 1.0, 1e-4);
+  }
+  const auto values = report_values(r);
+  const auto cov = std::find_if(values.begin(), values.end(),
+                                [](const ReportValue& v) { return v.name == "covariance"; });
+  ASSERT_NE(cov, values.end());
+  EXPECT_EQ(cov->values.size(), 81U);
+  EXPECT_DOUBLE_EQ(cov->values[3 * 9 + 3], r.covariance(3, 3));
+
+  // The vector fit's, per channel (O_k, M_k1..3), block-diagonal.
+  const FitReport v = fit_vector(simulate(s, shell(100, kF), 0.1, 12));
+  ASSERT_EQ(v.covariance.rows(), 12);
+  EXPECT_EQ(v.covariance_parameters[1], "M11");
+  EXPECT_NEAR(std::sqrt(v.covariance(4, 4)) / v.linear.offset_sigma_EU[1], 1.0, 1e-6);
+  EXPECT_EQ(v.covariance(0, 4), 0.0);
 }
 
 TEST(FitScalarTest, OutliersRobustWithinOneAndAHalfTolerancesPlainFails) {

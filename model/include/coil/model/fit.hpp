@@ -9,6 +9,7 @@
 // numbers it could not determine.
 #pragma once
 
+#include <Eigen/Core>
 #include <array>
 #include <optional>
 #include <span>
@@ -175,6 +176,13 @@ struct FitReport {
   int downweighted_points = 0;
   /// Thin-shell details, for method thin_shell only.
   std::optional<ThinShellResult> thin_shell;
+  /// The full covariance of the fitted parameters, rows and columns in covariance_parameters
+  /// order: scalar O1..3 (EU), s1..3 (EU/nT), u1..3 (rad) of calibration.md §1.1; vector and
+  /// thin-shell O_k (EU), M_k1..3 (EU/nT) per channel k (block-diagonal: channels are fitted
+  /// independently). σ̂²(JᵀJ)⁻¹, with Huber's factor when robust (MATH.md §7.3).
+  Eigen::MatrixXd covariance;
+  /// The names of covariance's rows: "O1", "s1", "u1" (scalar) or "O1", "M11", "M12", ….
+  std::vector<std::string> covariance_parameters;
 };
 
 /// Vector fit: EU = O + M·B, 12 parameters by (robust) linear least squares with a
