@@ -92,7 +92,8 @@ double require_conditioning(const MatrixXd& jac_scaled, double f_mean, std::stri
   // Every parameter with a large share in a combination below the threshold.
   std::array<bool, 9> weak{};
   for (Eigen::Index c = 0; c < ev.size(); ++c) {
-    if (ev.maxCoeff() > 0.0 && std::sqrt(ev[c] / ev.maxCoeff()) >= kMinCoilScalarConditioning) break;
+    if (ev.maxCoeff() > 0.0 && std::sqrt(ev[c] / ev.maxCoeff()) >= kMinCoilScalarConditioning)
+      break;
     const VectorXd v = es.eigenvectors().col(c);
     for (Eigen::Index j = 0; j < v.size(); ++j) {
       if (std::abs(v[j]) >= 0.3 * v.cwiseAbs().maxCoeff()) weak[static_cast<std::size_t>(j)] = true;
@@ -159,7 +160,8 @@ class Values {
     out_.push_back({std::move(name), {v}, std::move(unit)});
   }
   void vec(std::string name, const Vec3& v, double factor, std::string unit) {
-    out_.push_back({std::move(name), {v[0] * factor, v[1] * factor, v[2] * factor}, std::move(unit)});
+    out_.push_back(
+        {std::move(name), {v[0] * factor, v[1] * factor, v[2] * factor}, std::move(unit)});
   }
   void mat(std::string name, const MatrixXd& m, std::string unit) {
     std::vector<double> values;
@@ -222,12 +224,13 @@ CoilSystem CoilVectorDecomposition::system() const {
   return CoilSystem(axes.triad(), scale_nT_per_A, background_nT);
 }
 
-CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points,
-                              const CoilSystem& configured, const FitOptions& options) {
+CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points, const CoilSystem& configured,
+                              const FitOptions& options) {
   for (const CoilScalarPoint& p : points) {
     detail::require_finite(p.currents_A, "coil-scalar point currents (A)");
     detail::require_finite(p.magnitude_nT, "coil-scalar point magnitude (nT)");
-    if (!(p.magnitude_nT > 0.0)) throw ModelError("coil-scalar fit: a field magnitude is not positive");
+    if (!(p.magnitude_nT > 0.0))
+      throw ModelError("coil-scalar fit: a field magnitude is not positive");
   }
   detail::require_points(points.size(), 10, "coil-scalar");
 
@@ -273,7 +276,8 @@ CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points,
     out.last_step_sigma = 0.0;
     for (int j = 0; j < 9; ++j) {
       if (std::abs(step[j]) > std::max(1e-4 * sigma[j], tiny[j])) converged = false;
-      if (sigma[j] > 0.0) out.last_step_sigma = std::max(out.last_step_sigma, std::abs(step[j]) / sigma[j]);
+      if (sigma[j] > 0.0)
+        out.last_step_sigma = std::max(out.last_step_sigma, std::abs(step[j]) / sigma[j]);
     }
   }
 
@@ -312,7 +316,8 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
   for (const CoilVectorPoint& p : points) mean_current += p.currents_A;
   mean_current /= static_cast<double>(n);
   double spread_scale = 0.0;
-  for (const CoilVectorPoint& p : points) spread_scale += (p.currents_A - mean_current).squaredNorm();
+  for (const CoilVectorPoint& p : points)
+    spread_scale += (p.currents_A - mean_current).squaredNorm();
   spread_scale = std::sqrt(spread_scale / static_cast<double>(n));
   if (!(spread_scale > 0.0)) throw FitRefused("coil-vector fit: every point has the same currents");
 
@@ -359,7 +364,8 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
     const Eigen::Vector4d t = to_theta * sol.coef;
     theta.segment<3>(3 * k) = t.head<3>();
     theta[9 + k] = t[3];
-    const Eigen::Matrix4d cov = sol.weights.variance_factor * to_theta * xtx_inv * to_theta.transpose();
+    const Eigen::Matrix4d cov =
+        sol.weights.variance_factor * to_theta * xtx_inv * to_theta.transpose();
     out.covariance.block<3, 3>(3 * k, 3 * k) = cov.topLeftCorner<3, 3>();
     out.covariance.block<3, 1>(3 * k, 9 + k) = cov.topRightCorner<3, 1>();
     out.covariance.block<1, 3>(9 + k, 3 * k) = cov.bottomLeftCorner<1, 3>();
@@ -376,7 +382,8 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
   for (int k = 0; k < 3; ++k) out.field_per_current.row(k) = theta.segment<3>(3 * k).transpose();
   out.background_nT = theta.tail<3>();
   const Eigen::Matrix<double, 12, 1> sigma = out.covariance.diagonal().cwiseMax(0.0).cwiseSqrt();
-  for (int k = 0; k < 3; ++k) out.field_per_current_sigma.row(k) = sigma.segment<3>(3 * k).transpose();
+  for (int k = 0; k < 3; ++k)
+    out.field_per_current_sigma.row(k) = sigma.segment<3>(3 * k).transpose();
   out.background_sigma_nT = sigma.tail<3>();
 
   // M·diag(polarity) = R·U·diag(|s|).

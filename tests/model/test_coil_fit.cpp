@@ -31,7 +31,7 @@ constexpr double kSigma = 0.05;
 constexpr int kN = 400;
 
 // calibration.md §6.1 noise floors of a 9-parameter scalar fit (N points, σ, F).
-const double kScaleFloor = std::sqrt(5.0 / kN) * kSigma / kF;  // relative
+const double kScaleFloor = std::sqrt(5.0 / kN) * kSigma / kF;   // relative
 const double kAngleFloor = std::sqrt(15.0 / kN) * kSigma / kF;  // rad
 const double kBackgroundFloor = std::sqrt(3.0 / kN) * kSigma;   // nT
 
@@ -78,7 +78,8 @@ Eigen::Matrix<double, 9, 1> errors(const CoilScalarFit& f, const CoilSystem& tru
   Eigen::Matrix<double, 9, 1> e;
   e.segment<3>(0) = f.scale_nT_per_A.cwiseQuotient(truth.scale_nT_per_A()) - Vec3::Ones();
   const SkewAngles t = truth.triad().skew();
-  e.segment<3>(3) = Vec3(f.axes.skew.gamma1 - t.gamma1, f.axes.skew.xi1 - t.xi1, f.axes.skew.xi2 - t.xi2);
+  e.segment<3>(3) =
+      Vec3(f.axes.skew.gamma1 - t.gamma1, f.axes.skew.xi1 - t.xi1, f.axes.skew.xi2 - t.xi2);
   e.segment<3>(6) = f.background_nT - truth.background_nT();
   return e;
 }
@@ -165,16 +166,18 @@ TEST(CoilScalarFitTest, ReportedSigmaAgreesWithMonteCarloScatterWithin25Percent)
   Eigen::Matrix<double, 9, 1> sum_e2 = Eigen::Matrix<double, 9, 1>::Zero();
   Eigen::Matrix<double, 9, 1> sum_sigma = Eigen::Matrix<double, 9, 1>::Zero();
   for (int run = 0; run < kRuns; ++run) {
-    const CoilScalarFit f =
-        fit_coil_scalar(acceptance_sweep(kSigma, 1000 + static_cast<std::uint64_t>(run)), configured_coil());
+    const CoilScalarFit f = fit_coil_scalar(
+        acceptance_sweep(kSigma, 1000 + static_cast<std::uint64_t>(run)), configured_coil());
     sum_e2 += errors(f, true_coil()).cwiseAbs2();
     sum_sigma += sigmas(f);
   }
   const Eigen::Matrix<double, 9, 1> scatter = (sum_e2 / kRuns).cwiseSqrt();
   const Eigen::Matrix<double, 9, 1> sigma = sum_sigma / kRuns;
   const Vec3 bg = true_coil().background_nT();
-  std::printf("coil-scalar, %d runs: parameter, scatter/§6.1 floor, scatter/coupled floor, "
-              "reported 1σ/scatter\n", kRuns);
+  std::printf(
+      "coil-scalar, %d runs: parameter, scatter/§6.1 floor, scatter/coupled floor, "
+      "reported 1σ/scatter\n",
+      kRuns);
   for (int j = 0; j < 9; ++j) {
     const auto name = kCoilScalarParameters[static_cast<std::size_t>(j)];
     std::printf("  %-12s %.2f %.2f %.3f\n", name.data(), scatter[j] / floor_of(j),
@@ -208,9 +211,10 @@ TEST(CoilScalarFitTest, FittedModelMakesA50MicroteslaTargetWithinHalfANanotesla)
   double worst_fitted = 0.0;
   double worst_configured = 0.0;
   for (const Vec3& target : shell(fibonacci_directions(200), kF)) {
-    worst_fitted = std::max(worst_fitted, (truth.field_from(fitted.currents_for(target)) - target).norm());
-    worst_configured =
-        std::max(worst_configured, (truth.field_from(configured.currents_for(target)) - target).norm());
+    worst_fitted =
+        std::max(worst_fitted, (truth.field_from(fitted.currents_for(target)) - target).norm());
+    worst_configured = std::max(
+        worst_configured, (truth.field_from(configured.currents_for(target)) - target).norm());
   }
   std::printf("50 µT targets: worst field error %.3f nT fitted, %.1f nT configured\n", worst_fitted,
               worst_configured);
@@ -238,7 +242,8 @@ TEST(CoilScalarFitTest, AxesInEveryConventionWithSigma) {
 
   const auto values = report_values(f);
   auto find = [&](const std::string& name) {
-    return std::find_if(values.begin(), values.end(), [&](const ReportValue& v) { return v.name == name; });
+    return std::find_if(values.begin(), values.end(),
+                        [&](const ReportValue& v) { return v.name == name; });
   };
   ASSERT_NE(find("axes.conventions.olsen1999"), values.end());
   EXPECT_EQ(find("axes.conventions.olsen1999")->unit, "arcsec");
@@ -286,8 +291,9 @@ TEST(CoilScalarFitTest, ConvergesFromAFarStartAndKeepsAReversedCoil) {
   // 2 % scales, 0.3° skew, 300 nT background off; axis 2 wired backwards.
   const CoilSystem configured(Triad::from_skew({0.0, 0.0, 0.0}), Vec3(10000.0, -10000.0, 10000.0),
                               Vec3(18000.0, 1500.0, 44000.0));
-  const CoilSystem truth(Triad::from_skew({0.3 * testing::kDeg, -0.2 * testing::kDeg, 0.25 * testing::kDeg}),
-                         Vec3(10200.0, -9800.0, 10100.0), Vec3(18300.0, 1200.0, 44250.0));
+  const CoilSystem truth(
+      Triad::from_skew({0.3 * testing::kDeg, -0.2 * testing::kDeg, 0.25 * testing::kDeg}),
+      Vec3(10200.0, -9800.0, 10100.0), Vec3(18300.0, 1200.0, 44250.0));
   const auto pts = scalar_sweep(configured, truth, shell(fibonacci_directions(kN), kF), 0.0, 1);
   const CoilScalarFit f = fit_coil_scalar(pts, configured);
   EXPECT_LE(f.iterations, 12);
@@ -398,7 +404,9 @@ TEST(CoilVectorFitTest, NoiselessRecoversMatrixBackgroundAndDecomposition) {
   EXPECT_NEAR(f.current_spread, 1.0, 0.1);
   ASSERT_TRUE(f.decomposition) << f.decomposition_note;
   const CoilVectorDecomposition& d = *f.decomposition;
-  EXPECT_LE((d.scale_nT_per_A.cwiseQuotient(true_coil().scale_nT_per_A()) - Vec3::Ones()).cwiseAbs().maxCoeff(),
+  EXPECT_LE((d.scale_nT_per_A.cwiseQuotient(true_coil().scale_nT_per_A()) - Vec3::Ones())
+                .cwiseAbs()
+                .maxCoeff(),
             1e-9);
   const SkewAngles t = true_coil().triad().skew();
   EXPECT_NEAR(d.axes.skew.gamma1, t.gamma1, 1e-12);
@@ -408,7 +416,8 @@ TEST(CoilVectorFitTest, NoiselessRecoversMatrixBackgroundAndDecomposition) {
   EXPECT_TRUE(testing::vec_near(d.background_nT, true_coil().background_nT(), 1e-9 * kF));
   // The coil system in its own frame makes the same fields as the truth.
   const Vec3 current(3.0, -2.0, 5.0);
-  EXPECT_TRUE(testing::vec_near(d.system().field_from(current), true_coil().field_from(current), 1e-7));
+  EXPECT_TRUE(
+      testing::vec_near(d.system().field_from(current), true_coil().field_from(current), 1e-7));
   EXPECT_TRUE(f.decomposition_note.empty());
 }
 
@@ -424,7 +433,8 @@ TEST(CoilVectorFitTest, NoisyRecoveryAndSigmaAgreesWithMonteCarloScatter) {
   const Vec3 bg = true_reference_background();
   const SkewAngles t = true_coil().triad().skew();
   for (int run = 0; run < kRuns; ++run) {
-    const CoilVectorFit f = fit_coil_vector(vector_sweep(kNoise, 500 + static_cast<std::uint64_t>(run)));
+    const CoilVectorFit f =
+        fit_coil_vector(vector_sweep(kNoise, 500 + static_cast<std::uint64_t>(run)));
     Eigen::Matrix<double, 12, 1> e;
     Eigen::Matrix<double, 12, 1> s;
     for (int k = 0; k < 3; ++k) {
@@ -441,16 +451,19 @@ TEST(CoilVectorFitTest, NoisyRecoveryAndSigmaAgreesWithMonteCarloScatter) {
     Eigen::Matrix<double, 9, 1> ds;
     de.segment<3>(0) = d.scale_nT_per_A.cwiseQuotient(true_coil().scale_nT_per_A()) - Vec3::Ones();
     ds.segment<3>(0) = d.scale_sigma_nT_per_A.cwiseQuotient(d.scale_nT_per_A.cwiseAbs());
-    de.segment<3>(3) = Vec3(d.axes.skew.gamma1 - t.gamma1, d.axes.skew.xi1 - t.xi1, d.axes.skew.xi2 - t.xi2);
+    de.segment<3>(3) =
+        Vec3(d.axes.skew.gamma1 - t.gamma1, d.axes.skew.xi1 - t.xi1, d.axes.skew.xi2 - t.xi2);
     ds.segment<3>(3) = d.axes.skew_sigma;
-    de.segment<3>(6) = rotation_vector(d.coil_to_reference * rotation_from_vector(kReferenceRotation).transpose());
+    de.segment<3>(6) =
+        rotation_vector(d.coil_to_reference * rotation_from_vector(kReferenceRotation).transpose());
     ds.segment<3>(6) = d.rotation_sigma_rad;
     sum_d2 += de.cwiseAbs2();
     sum_dsigma += ds;
   }
   const Eigen::Matrix<double, 12, 1> scatter = (sum_e2 / kRuns).cwiseSqrt();
   const Eigen::Matrix<double, 12, 1> sigma = sum_sigma / kRuns;
-  for (int j = 0; j < 12; ++j) EXPECT_NEAR(sigma[j] / scatter[j], 1.0, 0.25) << "M/background " << j;
+  for (int j = 0; j < 12; ++j)
+    EXPECT_NEAR(sigma[j] / scatter[j], 1.0, 0.25) << "M/background " << j;
   const Eigen::Matrix<double, 9, 1> dscatter = (sum_d2 / kRuns).cwiseSqrt();
   const Eigen::Matrix<double, 9, 1> dsigma = sum_dsigma / kRuns;
   std::printf("coil-vector, %d runs, reported 1σ/scatter: M and background", kRuns);
@@ -465,7 +478,8 @@ TEST(CoilVectorFitTest, NoisyRecoveryAndSigmaAgreesWithMonteCarloScatter) {
 
 TEST(CoilVectorFitTest, PolarityDecidesTheDecomposition) {
   // Coil 3 wired backwards, the reference aligned with the coil frame.
-  const CoilSystem reversed(true_coil().triad(), Vec3(10020.0, 9980.0, -10020.0), true_coil().background_nT());
+  const CoilSystem reversed(true_coil().triad(), Vec3(10020.0, 9980.0, -10020.0),
+                            true_coil().background_nT());
   std::vector<CoilVectorPoint> pts;
   for (const Vec3& d : fibonacci_directions(100)) {
     const Vec3 current = 8.0 * d;
@@ -473,14 +487,16 @@ TEST(CoilVectorFitTest, PolarityDecidesTheDecomposition) {
   }
   const CoilVectorFit by_diagonal = fit_coil_vector(pts);
   ASSERT_TRUE(by_diagonal.decomposition) << by_diagonal.decomposition_note;
-  EXPECT_TRUE(testing::vec_near(by_diagonal.decomposition->scale_nT_per_A, reversed.scale_nT_per_A(), 1e-7));
+  EXPECT_TRUE(testing::vec_near(by_diagonal.decomposition->scale_nT_per_A,
+                                reversed.scale_nT_per_A(), 1e-7));
   const CoilVectorFit given = fit_coil_vector(pts, {}, Vec3(1.0, 1.0, -1.0));
   ASSERT_TRUE(given.decomposition);
   EXPECT_LE(given.decomposition->rotation_rad.norm(), 1e-12);
   // All positive: M·diag(+1) is left-handed, no rotation × right-handed axes.
   const CoilVectorFit wrong = fit_coil_vector(pts, {}, Vec3(1.0, 1.0, 1.0));
   EXPECT_FALSE(wrong.decomposition);
-  EXPECT_NE(wrong.decomposition_note.find("(+, +, +)"), std::string::npos) << wrong.decomposition_note;
+  EXPECT_NE(wrong.decomposition_note.find("(+, +, +)"), std::string::npos)
+      << wrong.decomposition_note;
   // The matrix itself does not depend on the polarity.
   EXPECT_TRUE(testing::mat_near(wrong.field_per_current, reversed.field_per_current(), 1e-7));
 }
@@ -503,10 +519,12 @@ TEST(CoilVectorFitTest, RefusesCurrentsThatDoNotSpanThreeDimensions) {
 }
 
 TEST(CoilVectorFitTest, ReportValuesNameTheCoilInEveryConvention) {
-  const CoilVectorFit f = fit_coil_vector(vector_sweep(0.05, 2), {}, configured_coil().scale_nT_per_A());
+  const CoilVectorFit f =
+      fit_coil_vector(vector_sweep(0.05, 2), {}, configured_coil().scale_nT_per_A());
   const auto values = report_values(f);
   auto find = [&](const std::string& name) {
-    return std::find_if(values.begin(), values.end(), [&](const ReportValue& v) { return v.name == name; });
+    return std::find_if(values.begin(), values.end(),
+                        [&](const ReportValue& v) { return v.name == name; });
   };
   ASSERT_NE(find("field_per_current"), values.end());
   EXPECT_EQ(find("field_per_current")->values.size(), 9U);

@@ -12,10 +12,10 @@
 #include <array>
 #include <cstddef>
 #include <optional>
+#include <span>
 #include <string>
 #include <string_view>
 #include <vector>
-#include <span>
 
 #include "coil/model/coil_system.hpp"
 #include "coil/model/conventions.hpp"
@@ -139,8 +139,8 @@ struct CoilScalarFit {
 /// points, a normalised Jacobian with conditioning below kMinCoilScalarConditioning (the
 /// message names the parameters it cannot separate), a diverging fit, or no convergence within
 /// options.max_iterations; ModelError for non-finite input or a magnitude ≤ 0.
-CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points,
-                              const CoilSystem& configured, const FitOptions& options = {});
+CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points, const CoilSystem& configured,
+                              const FitOptions& options = {});
 
 /// The coil matrix of a coil-vector fit factored as M = R·U·diag(s) (MATH.md §7.8).
 struct CoilVectorDecomposition {
