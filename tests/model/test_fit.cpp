@@ -1,6 +1,7 @@
 // The calibration fits (issue 5 "Fitting"; calibration.md §10 A1, A2, A5, A6, A8, A9, A12).
 #include <gtest/gtest.h>
 
+#include <Eigen/Cholesky>
 #include <algorithm>
 #include <cmath>
 #include <numeric>
@@ -239,6 +240,39 @@ TEST(FitScalarTest, RotatedSensorGivesTheTriangularFactor) {
   EXPECT_TRUE(testing::mat_near(r.linear.lower.rotation, Mat3::Identity(), 1e-12));
 }
 
+TEST(FitScalarTest, ReportsTheFullCovariance) {
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  const FitReport r = fit_scalar(simulate(s, shell(500, kF), 0.1, 11));
+  ASSERT_EQ(r.covariance.rows(), 9);
+  ASSERT_EQ(r.covariance.cols(), 9);
+  ASSERT_EQ(r.covariance_parameters.size(), 9U);
+  EXPECT_EQ(r.covariance_parameters[0], "O1");
+  EXPECT_EQ(r.covariance_parameters[3], "s1");
+  EXPECT_EQ(r.covariance_parameters[8], "u3");
+  EXPECT_LE((r.covariance - r.covariance.transpose()).cwiseAbs().maxCoeff(),
+            1e-12 * r.covariance.cwiseAbs().maxCoeff());
+  EXPECT_EQ(Eigen::LLT<Eigen::MatrixXd>(r.covariance).info(), Eigen::Success);
+  // Its diagonal is the reported 1σ of O, s and u (the §1.1 convention).
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_NEAR(std::sqrt(r.covariance(k, k)) / r.linear.offset_sigma_EU[k], 1.0, 1e-6);
+    EXPECT_NEAR(std::sqrt(r.covariance(3 + k, 3 + k)) / r.linear.olsen.s_sigma[k], 1.0, 1e-4);
+    EXPECT_NEAR(std::sqrt(r.covariance(6 + k, 6 + k)) / r.linear.olsen.u_sigma[k], 1.0, 1e-4);
+  }
+  const auto values = report_values(r);
+  const auto cov = std::find_if(values.begin(), values.end(),
+                                [](const ReportValue& v) { return v.name == "covariance"; });
+  ASSERT_NE(cov, values.end());
+  EXPECT_EQ(cov->values.size(), 81U);
+  EXPECT_DOUBLE_EQ(cov->values[3 * 9 + 3], r.covariance(3, 3));
+
+  // The vector fit's, per channel (O_k, M_k1..3), block-diagonal.
+  const FitReport v = fit_vector(simulate(s, shell(100, kF), 0.1, 12));
+  ASSERT_EQ(v.covariance.rows(), 12);
+  EXPECT_EQ(v.covariance_parameters[1], "M11");
+  EXPECT_NEAR(std::sqrt(v.covariance(4, 4)) / v.linear.offset_sigma_EU[1], 1.0, 1e-6);
+  EXPECT_EQ(v.covariance(0, 4), 0.0);
+}
+
 TEST(FitScalarTest, OutliersRobustWithinOneAndAHalfTolerancesPlainFails) {
   const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
   EXPECT_TRUE(monte_carlo(s, FitMethod::scalar, true, 0.02, 30, 1.5, false));
@@ -314,6 +348,68 @@ TEST(FitThinShellTest, NoiseOnTwoShellsMeetsTwiceTheTolerance) {
     for (int k = 0; k < 3; ++k) off.push_back(r.linear.offset_EU[k] - kTable1Offset[k]);
   }
   EXPECT_LE(rms(off), 2.0 * kOffsetNt);
+}
+
+TEST(FitThinShellTest, DefaultDegreeFollowsWhatTheDirectionsSupport) {
+  // A Gauss–Legendre grid of degree 3 (28 points) cannot separate degree 4: with the field as
+  // read back (here 0.5 nT off the grid) its design is not exactly singular (condition number
+  // 4.6e4), and a degree-4 fit used to report rms_degree4 of hundreds of EU without a warning. Without a degree the fit takes 3 and says why.
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  std::mt19937_64 rng(7);
+  std::normal_distribution<double> n(0.0, 0.5);
+  std::vector<Vec3> fields;
+  for (const Vec3& d : gauss_legendre_directions(3)) fields.push_back(d * kF + Vec3(n(rng), n(rng), n(rng)));
+  const std::vector<FitPoint> pts = simulate(s, fields, 0.05, 3);
+  const FitReport r = fit(FitMethod::thin_shell, pts);
+  ASSERT_TRUE(r.thin_shell);
+  EXPECT_EQ(r.thin_shell->degree, 3);
+  EXPECT_FALSE(r.thin_shell->requested_degree);
+  EXPECT_NE(r.thin_shell->degree_note.find("not 4"), std::string::npos) << r.thin_shell->degree_note;
+  EXPECT_NE(r.thin_shell->degree_note.find("condition number"), std::string::npos);
+  EXPECT_EQ(r.thin_shell->shells[0].rms_by_degree.size(), 4U);
+  EXPECT_LE(r.thin_shell->shells[0].rms_by_degree[3].maxCoeff(), 0.1);
+  EXPECT_LE(r.thin_shell->shells[0].condition_number, 2.0);
+  EXPECT_LE(rel_err(r.linear.response, s.matrix), 1e-5);
+
+  // Asked for degree 4, it refuses and names the degree these directions support.
+  try {
+    fit_thin_shell(pts, 4);
+    ADD_FAILURE() << "degree 4 on a degree-3 grid was not refused";
+  } catch (const FitRefused& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("condition number"), std::string::npos) << what;
+    EXPECT_NE(what.find("support degree 3"), std::string::npos) << what;
+  }
+  EXPECT_NO_THROW(fit_thin_shell(pts, 3));
+
+  // Too few points for degree 4 (26 needed): the default takes 3, a request for 4 is refused.
+  const auto few = simulate(s, shell(20, kF), 0.05, 1);
+  const FitReport r3 = fit_thin_shell(few, std::nullopt);
+  EXPECT_EQ(r3.thin_shell->degree, 3);
+  EXPECT_NE(r3.thin_shell->degree_note.find("fewer than the 26 points"), std::string::npos)
+      << r3.thin_shell->degree_note;
+  EXPECT_THROW(fit_thin_shell(few, 4), FitRefused);
+
+  // A good design keeps degree 4, with no note.
+  std::vector<Vec3> gl4;
+  for (const Vec3& d : gauss_legendre_directions(4)) gl4.push_back(d * kF);
+  const FitReport r4 = fit(FitMethod::thin_shell, simulate(s, gl4, 0.05, 1));
+  EXPECT_EQ(r4.thin_shell->degree, 4);
+  EXPECT_TRUE(r4.thin_shell->degree_note.empty());
+  EXPECT_LE(r4.thin_shell->shells[0].condition_number, kMaxHarmonicCondition);
+}
+
+TEST(FitThinShellTest, HemisphereIsRefusedAtDegreeFourAndFittedLower) {
+  // A hemisphere's design: condition number 390 at degree 4, 77 at degree 3.
+  std::vector<Vec3> fields;
+  for (const Vec3& d : fibonacci_directions(1000)) {
+    if (d.z() >= 0.0) fields.push_back(d * kF);
+  }
+  const auto pts = simulate(lower_sensor(kTable1P, kTable1Skew, kTable1Offset), fields, 0.05, 1);
+  EXPECT_THROW(fit_thin_shell(pts, 4), FitRefused);
+  const FitReport r = fit_thin_shell(pts, std::nullopt);
+  EXPECT_EQ(r.thin_shell->degree, 3);
+  EXPECT_GT(r.thin_shell->shells[0].condition_number, 50.0);
 }
 
 TEST(FitRefusalTest, PlanarSweepIsRefused) {
