@@ -203,6 +203,11 @@
       S.statusInflight = S.sweepInflight = S.profileListInflight = S.renewInflight = false;
       S.owner = null;
       document.body.classList.add("disconnected");
+      // No link, no state: the last one known stays in the tooltip only.
+      const state = $("state");
+      state.title = S.status ? `last known: ${S.status.state}` : "";
+      state.textContent = "no link";
+      state.dataset.state = "unknown";
       renderControl();
       if (S.waitingToken) {
         setConn("bad", "disconnected: enter the API token");
@@ -492,6 +497,7 @@
     const state = $("state");
     state.textContent = st.state || "—";
     state.dataset.state = st.state || "unknown";
+    state.title = "";
 
     const faults = st.faults || [];
     const fc = $("fault-count");
@@ -883,7 +889,7 @@
           x: {
             type: "linear", min: -HISTORY_S, max: 0,
             title: { display: true, text: "seconds ago", font: tickFont },
-            ticks: { stepSize: 30, font: tickFont, callback: (v) => (v === 0 ? "now" : String(-v)) },
+            ticks: { font: tickFont, maxTicksLimit: 11, callback: (v) => (v === 0 ? "now" : String(-v)) },
             grid: { color: "#e8ecf0" },
           },
           y: {
@@ -941,6 +947,14 @@
       fd[i + 3].data = series("tg", i);
       cd[i].data = series("i", i);
     });
+    // The window grows with the history the page has seen, from 30 s up to HISTORY_S.
+    const span = S.history.length ? now - S.history[0].t : 0;
+    const steps = [30, 60, 120, 180, 240, HISTORY_S];
+    const min = -(steps.find((w) => w >= span) || HISTORY_S);
+    for (const c of [S.charts.field, S.charts.current]) {
+      c.options.scales.x.min = min;
+      c.options.scales.x.ticks.stepSize = -min / 6;
+    }
     S.charts.field.update("none");
     S.charts.current.update("none");
   }

@@ -13,6 +13,16 @@ set_tests_properties(coild_api PROPERTIES
   ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COILCTL=$<TARGET_FILE:coilctl>;COIL_SIM=$<TARGET_FILE:coil-sim>;PYTHONDONTWRITEBYTECODE=1"
   TIMEOUT 300)
 
+# The dashboard (daemon/web, served by --http-listen) in headless Chromium, driven through
+# chromedriver with W3C WebDriver in Python's standard library; screenshots go to TEST_OUTPUT_DIR.
+# .ci/install-deps installs both: a machine without them fails here rather than skipping.
+add_test(NAME dashboard_browser
+  COMMAND /usr/bin/python3 -m unittest -v test_dashboard
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(dashboard_browser PROPERTIES
+  ENVIRONMENT "COILD=$<TARGET_FILE:coild>;TEST_OUTPUT_DIR=${CMAKE_CURRENT_BINARY_DIR}/dashboard;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 600)
+
 # The unit file as installed, but naming this build's coild so that verify finds it.
 set(CMAKE_INSTALL_FULL_BINDIR_SAVED ${CMAKE_INSTALL_FULL_BINDIR})
 set(CMAKE_INSTALL_FULL_BINDIR $<TARGET_FILE_DIR:coild>)
