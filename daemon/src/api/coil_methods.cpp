@@ -89,7 +89,7 @@ json Api::fit_coil(const std::string& method, std::uint64_t sweep_id) {
       fitted = fit.system();
       json residuals = json::array();
       for (std::size_t i = 0; i < fit.residuals_nT.size(); ++i) {
-        residuals.push_back(json::array({index[i], fit.residuals_nT[i], fit.weights[i]}));
+        residuals.push_back(json::array({index[i], fit.residuals_nT[i]}));
       }
       out.update({{"points", fit.points},
                   {"scale_nT_per_A", vec_json(fit.scale_nT_per_A)},
@@ -105,6 +105,7 @@ json Api::fit_coil(const std::string& method, std::uint64_t sweep_id) {
                   {"conditioning", fit.conditioning},
                   {"downweighted_points", fit.downweighted.size()},
                   {"residuals", residuals},
+                  {"weights", fit.weights},
                   {"values", named_values(model::report_values(fit))}});
     } catch (const model::ModelError& e) {
       refuse_fit(e, points.size());

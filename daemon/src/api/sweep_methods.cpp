@@ -151,7 +151,13 @@ json fit_json(const std::string& method_name, const model::FitReport& report,
     const auto r = model::vector_residuals(report, fit_points);
     for (std::size_t i = 0; i < r.size(); ++i) residuals.push_back(json::array({index[i], r[i][0], r[i][1], r[i][2]}));
   }
-  return json{{"method", method_name},
+  json covariance = json::array();
+  for (Eigen::Index r = 0; r < report.covariance.rows(); ++r) {
+    json row = json::array();
+    for (Eigen::Index c = 0; c < report.covariance.cols(); ++c) row.push_back(report.covariance(r, c));
+    covariance.push_back(std::move(row));
+  }
+  json out{{"method", method_name},
               {"points", report.points},
               {"iterations", report.iterations},
               {"downweighted_points", report.downweighted_points},
@@ -164,7 +170,14 @@ json fit_json(const std::string& method_name, const model::FitReport& report,
               {"psi_arcsec", model::from_rad(lin.psi_rad, model::AngleUnit::arcsec)},
               {"orientation_observable", lin.orientation_observable},
               {"values", values},
+              {"covariance", covariance},
+              {"covariance_parameters", report.covariance_parameters},
               {"residuals", residuals}};
+  if (report.thin_shell) {
+    out["degree"] = report.thin_shell->degree;
+    out["degree_note"] = report.thin_shell->degree_note;
+  }
+  return out;
 }
 
 }  // namespace
@@ -219,7 +232,9 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     auto id = optional_sweep_id(p);
     const json* raw_points = p.optional_raw("points");
     std::string method_name = p.optional_string("method", 16).value_or("vector");
-    int degree = static_cast<int>(p.optional_int("degree", 1, 4).value_or(4));
+    // Absent: the highest degree the directions support (the reply's degree_note says why).
+    std::optional<int> degree;
+    if (auto given = p.optional_int("degree", 1, model::kMaxThinShellDegree)) degree = static_cast<int>(*given);
     p.finish();
     if (id.has_value() == (raw_points != nullptr)) {
       throw RpcError::invalid_params("give exactly one of 'sweep_id' and 'points'", "/params");
