@@ -401,14 +401,46 @@ std::optional<model::SensorResponse> read_sensor_calibration(const Node& node) {
   }
 }
 
-void read_stream_settings(Object& obj, const drivers::MagnetometerDriverKind& kind,
+/// `columns` of a total-field instrument: { total, quality, min_quality, temperature, count }.
+void read_scalar_columns(const Node& n, drivers::StreamColumns& c) {
+  Object columns(n, "an object { total, quality, min_quality, temperature, count }");
+  const auto rule = NumberRule::integer_between(0, 255);
+  if (auto t = columns.require("total", "the column of |B| (0..255)")) {
+    if (auto v = t->number(rule)) c.total = static_cast<int>(*v);
+  }
+  if (auto q = columns.get("quality")) {
+    if (auto v = q->number(rule)) c.quality = static_cast<int>(*v);
+  }
+  read(columns, "min_quality", c.min_quality, NumberRule::finite());
+  if (auto t = columns.get("temperature")) {
+    if (auto v = t->number(rule)) c.temperature = static_cast<int>(*v);
+  }
+  if (auto count = columns.get("count")) {
+    if (auto v = count->number(NumberRule::integer_between(1, 256))) c.column_count = static_cast<int>(*v);
+  }
+  columns.finish();
+  std::vector<int> used;
+  for (const auto& column : {c.total, c.quality, c.temperature}) {
+    if (column) used.push_back(*column);
+  }
+  std::sort(used.begin(), used.end());
+  if (std::adjacent_find(used.begin(), used.end()) != used.end()) {
+    n.fail("maps two quantities to one column", "distinct column numbers");
+  }
+  if (!used.empty() && c.column_count && *c.column_count <= used.back()) {
+    columns.get("count")->fail("leaves out mapped column " + std::to_string(used.back()),
+                               ">= " + std::to_string(used.back() + 1));
+  }
+}
+
+void read_stream_settings(Object& obj, const drivers::MagnetometerDriverKind& kind, bool scalar,
                           drivers::LineMagnetometerSettings& settings) {
   const bool tcp = kind.transport == drivers::Transport::tcp;
   const bool scpi = kind.protocol == drivers::MagnetometerProtocol::scpi;
   auto link = read_link(obj, tcp, scpi ? std::optional(5025) : std::nullopt);
   if (link) settings.link = *link;
   read(obj, "separator", settings.separator);
-  if (auto n = obj.get("columns")) {
+  if (auto n = scalar ? std::nullopt : obj.get("columns")) {
     Object columns(*n, "an object { x, y, z, temperature, count }");
     const auto rule = NumberRule::integer_between(0, 255);
     read(columns, "x", settings.columns.xyz[0], rule);
@@ -436,7 +468,12 @@ void read_stream_settings(Object& obj, const drivers::MagnetometerDriverKind& ki
       n->fail("maps two quantities to one column", "distinct column numbers");
     }
   }
-  if (auto n = obj.get("scale")) {
+  if (scalar) {
+    if (auto n = obj.require("columns", "an object { total, quality, min_quality, temperature, count }")) {
+      read_scalar_columns(*n, settings.columns);
+    }
+    read(obj, "scale", settings.columns.scale[0], NumberRule::nonzero_finite());
+  } else if (auto n = obj.get("scale")) {
     if (auto v = n->vec3(NumberRule::nonzero_finite())) {
       settings.columns.scale = {(*v)[0], (*v)[1], (*v)[2]};
     }
@@ -505,7 +542,7 @@ void read_magnetometer(const Node& node, FacilityConfig& config, DeviceRefs& ref
     entry.device.settings = std::move(settings);
   } else {
     drivers::LineMagnetometerSettings settings;
-    read_stream_settings(obj, kind, settings);
+    read_stream_settings(obj, kind, entry.kind == MagnetometerKind::scalar, settings);
     entry.device.settings = std::move(settings);
   }
   obj.finish();

@@ -3,6 +3,7 @@
 
 #include <csignal>
 #include <map>
+#include <set>
 #include <stdexcept>
 
 #include <boost/asio/io_context.hpp>
@@ -110,6 +111,8 @@ struct Application::Impl {
   RequestMetrics requests;
   /// The latest calibrated reading of each magnetometer that has a calibration, for /metrics.
   std::map<std::string, model::Vec3> measured_nT;
+  /// The magnetometers of kind scalar: |B| in EU[0].
+  std::set<std::string> scalar_names;
   SystemdNotifier notifier;
   asio::signal_set signals{io, SIGINT, SIGTERM};
   drivers::Timer watchdog_timer{*clock, io.get_executor()};
@@ -158,6 +161,7 @@ void Application::Impl::build() {
   controller = std::make_unique<Controller>(io, *clock, settings, workers);
   log = std::make_unique<DataLog>(config.data_dir, log_metadata(config), *clock);
   for (const auto& m : config.magnetometers) {
+    if (m.kind == config::MagnetometerKind::scalar) scalar_names.insert(m.device.name);
     magnetometers.push_back(std::make_unique<MagnetometerWorker>(
         drivers::make_magnetometer(m.device, sim.get()), io.get_executor(), *clock,
         [this](const std::string& name, const drivers::Sample& s) { on_sample(name, s); }));
@@ -279,7 +283,12 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
     LogRow row;
     row.magnetometer = name;
     row.sample = sample;
-    if (calibrated) row.calibrated_nT = arr(*calibrated);
+    if (calibrated) {
+      row.calibrated_nT = arr(*calibrated);
+      row.total_nT = calibrated->norm();
+    } else if (scalar_names.contains(name) && sample.quality == drivers::SampleQuality::valid) {
+      row.total_nT = sample.eu[0];
+    }
     if (s.target_nT) row.target_nT = arr(*s.target_nT);
     for (int a = 0; a < 3; ++a) row.commanded_A[a] = s.axes[a].commanded_A;
     if (s.readback_A) row.readback_A = arr(*s.readback_A);

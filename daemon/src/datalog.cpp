@@ -25,7 +25,7 @@ constexpr const char* kColumns =
     "Bcal_x_nT,Bcal_y_nT,Bcal_z_nT,target_x_nT,target_y_nT,target_z_nT,"
     "commanded_x_A,commanded_y_A,commanded_z_A,readback_x_A,readback_y_A,readback_z_A,"
     "field_x_nT,field_y_nT,field_z_nT,sweep_point,loop_mode,loop_state,"
-    "correction_x_nT,correction_y_nT,correction_z_nT,profile_id,profile_index";
+    "correction_x_nT,correction_y_nT,correction_z_nT,profile_id,profile_index,total_nT";
 
 void append3(std::string& out, const std::optional<std::array<double, 3>>& v) {
   for (int i = 0; i < 3; ++i) {
@@ -185,6 +185,8 @@ void DataLog::write_row(const LogRow& row) {
   line += ',';
   if (row.profile_point) fmt::format_to(std::back_inserter(line), "{},{}", row.profile_point->first, row.profile_point->second);
   else line += ',';
+  line += ',';
+  if (row.total_nT) fmt::format_to(std::back_inserter(line), "{:.10g}", *row.total_nT);
   line += '\n';
   std::fputs(line.c_str(), file_);
 }

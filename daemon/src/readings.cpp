@@ -14,7 +14,8 @@ std::vector<model::Vec3> valid_outputs(std::span<const drivers::Sample> samples)
   return eu;
 }
 
-Average average(std::span<const drivers::Sample> samples, const std::optional<model::SensorResponse>& cal) {
+Average average(std::span<const drivers::Sample> samples, const std::optional<model::SensorResponse>& cal,
+                bool scalar) {
   Average a;
   double tsum = 0.0;
   std::size_t tcount = 0;
@@ -42,6 +43,15 @@ Average average(std::span<const drivers::Sample> samples, const std::optional<mo
     const model::MeanStd f = model::mean_std(field);
     a.field_mean_nT = f.mean;
     a.field_std_nT = f.std;
+    std::vector<model::Vec3> magnitude;
+    magnitude.reserve(field.size());
+    for (const auto& b : field) magnitude.emplace_back(b.norm(), 0.0, 0.0);
+    const model::MeanStd t = model::mean_std(magnitude);
+    a.total_mean_nT = t.mean[0];
+    a.total_std_nT = t.std[0];
+  } else if (scalar) {
+    a.total_mean_nT = a.eu_mean[0];
+    a.total_std_nT = a.eu_std[0];
   }
   if (tcount) a.temperature_C = tsum / static_cast<double>(tcount);
   return a;

@@ -51,11 +51,23 @@ bool parse_field(std::string_view field, double& out) {
          std::isfinite(out);
 }
 
+/// The columns a line's numbers come from: |B| (and its quality) or x, y, z; then temperature.
+std::vector<int> mapped_columns(const StreamColumns& c) {
+  std::vector<int> columns;
+  if (c.total) {
+    columns.push_back(*c.total);
+    if (c.quality) columns.push_back(*c.quality);
+  } else {
+    columns.assign(c.xyz.begin(), c.xyz.end());
+  }
+  if (c.temperature) columns.push_back(*c.temperature);
+  return columns;
+}
+
 int expected_columns(const StreamColumns& c) {
   if (c.column_count) return *c.column_count;
-  int highest = std::max({c.xyz[0], c.xyz[1], c.xyz[2]});
-  if (c.temperature) highest = std::max(highest, *c.temperature);
-  return highest + 1;
+  const auto columns = mapped_columns(c);
+  return *std::max_element(columns.begin(), columns.end()) + 1;
 }
 
 ParsedLine invalid(std::string why) {
@@ -82,7 +94,23 @@ ParsedLine parse_magnetometer_line(std::string_view line, const LineMagnetometer
     return fields[static_cast<std::size_t>(c)];
   };
   ParsedLine p;
-  for (std::size_t axis = 0; axis < 3; ++axis) {
+  if (s.columns.total) {
+    double total = 0.0;
+    const auto mapped = column(*s.columns.total);
+    if (!mapped) return invalid("column " + std::to_string(*s.columns.total) + " is beyond the line's fields");
+    if (!parse_field(*mapped, total)) return invalid("total \"" + std::string(*mapped) + "\" is not a number");
+    p.eu = {total * s.columns.scale[0], 0.0, 0.0};
+    if (s.columns.quality) {
+      double q = 0.0;
+      const auto quality = column(*s.columns.quality);
+      if (!quality) return invalid("column " + std::to_string(*s.columns.quality) + " is beyond the line's fields");
+      if (!parse_field(*quality, q)) return invalid("quality \"" + std::string(*quality) + "\" is not a number");
+      if (q < s.columns.min_quality) {
+        return invalid("quality " + std::string(*quality) + " is below min_quality");
+      }
+    }
+  }
+  for (std::size_t axis = 0; axis < 3 && !s.columns.total; ++axis) {
     double v = 0.0;
     const auto mapped = column(s.columns.xyz[axis]);
     if (!mapped) return invalid("column " + std::to_string(s.columns.xyz[axis]) + " is beyond the line's fields");
@@ -115,7 +143,7 @@ LineMagnetometer::LineMagnetometer(std::string name, LineMagnetometerSettings se
   if (settings_.separator.empty()) throw std::invalid_argument(name_ + ": empty separator");
   const auto& c = settings_.columns;
   const int want = expected_columns(c);
-  for (int col : {c.xyz[0], c.xyz[1], c.xyz[2], c.temperature.value_or(0)}) {
+  for (int col : mapped_columns(c)) {
     if (col < 0 || col >= want) {
       throw std::invalid_argument(name_ + ": column " + std::to_string(col) + " outside 0.." +
                                   std::to_string(want - 1));

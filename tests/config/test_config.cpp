@@ -563,6 +563,23 @@ TEST(Magnetometers, ScalarKindHasNoCalibrationAndNeedsAScalarModel) {
   EXPECT_EQ(issues[0].path, "/magnetometers/2/model");
   EXPECT_THAT(issues[0].message, HasSubstr("is a vector model for a scalar magnetometer"));
 
+  json line = doc;
+  line["magnetometers"].push_back({{"name", "gsm19"}, {"driver", "stream-tcp"}, {"kind", "scalar"},
+                                   {"host", "127.0.0.1"}, {"port", 4001}, {"separator", " "},
+                                   {"columns", {{"total", 1}, {"quality", 2}, {"min_quality", 50}}},
+                                   {"scale", 0.001}});
+  const auto with_line = parse_json(line);
+  const auto& gsm = std::get<drivers::LineMagnetometerSettings>(with_line.magnetometers[3].device.settings);
+  EXPECT_EQ(gsm.columns.total, 1);
+  EXPECT_EQ(gsm.columns.quality, 2);
+  EXPECT_DOUBLE_EQ(gsm.columns.min_quality, 50.0);
+  EXPECT_DOUBLE_EQ(gsm.columns.scale[0], 0.001);
+  line["magnetometers"][3]["columns"] = {{"x", 1}};
+  issues = problems(line);
+  ASSERT_EQ(issues.size(), 2u);
+  EXPECT_EQ(issues[0].path, "/magnetometers/3/columns/total");
+  EXPECT_EQ(issues[1].path, "/magnetometers/3/columns/x");
+
   json scalar_model_keys = doc;
   scalar_model_keys["simulation"]["magnetometers"]["overhauser"]["p"] = {1, 1, 1};
   issues = problems(scalar_model_keys);

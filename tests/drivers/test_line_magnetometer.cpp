@@ -38,6 +38,27 @@ TEST(MagnetometerLineParser, ValidLinesWithScaleAndTemperature) {
   EXPECT_DOUBLE_EQ(*p.temperature_C, 21.5);
 }
 
+TEST(MagnetometerLineParser, ScalarLinesGiveTheTotalFieldAndHonourTheQuality) {
+  // A GSM-19-like Overhauser line: time, |B| in pT, signal quality 0..99.
+  auto s = settings(TcpEndpoint{});
+  s.separator = " ";
+  s.columns.total = 1;
+  s.columns.quality = 2;
+  s.columns.min_quality = 50;
+  s.columns.scale = {1e-3, 1.0, 1.0};
+  s.columns.column_count = 3;
+  auto p = parse_magnetometer_line("120000.0 48213456.7 99", s);
+  ASSERT_EQ(p.quality, SampleQuality::valid) << p.problem;
+  EXPECT_EQ(p.eu, (std::array<double, 3>{48213.4567, 0.0, 0.0}));
+  p = parse_magnetometer_line("120000.1 48213456.7 12", s);
+  EXPECT_EQ(p.quality, SampleQuality::invalid);
+  EXPECT_NE(p.problem.find("quality 12 is below min_quality"), std::string::npos) << p.problem;
+  EXPECT_TRUE(std::isnan(p.eu[0]));
+  p = parse_magnetometer_line("120000.2 4821x 99", s);
+  EXPECT_EQ(p.quality, SampleQuality::invalid);
+  EXPECT_EQ(parse_magnetometer_line("120000.2 48213456.7", s).quality, SampleQuality::invalid);
+}
+
 TEST(MagnetometerLineParser, BlankSeparatorSplitsOnRuns) {
   auto s = settings(TcpEndpoint{});
   s.separator = " ";

@@ -24,7 +24,7 @@ void Api::add_device_methods(protocol::Dispatcher& d) {
     const auto& entry = magnetometer_entry(name, "/params/name");
     double timeout_s = timeout.value_or(10.0 + static_cast<double>(samples) / 10.0);
     auto got = co_await collect(name, static_cast<std::size_t>(samples), timeout_s);
-    json j = to_json(average(got, entry.calibration));
+    json j = to_json(average(got, entry.calibration, entry.kind == config::MagnetometerKind::scalar));
     j["name"] = name;
     j["role"] = config::to_string(entry.role);
     co_return j;

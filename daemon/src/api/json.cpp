@@ -29,7 +29,9 @@ json to_json(const Average& a) {
          {"eu_std", vec_json(a.eu_std)},
          {"temperature_C", a.temperature_C ? json(*a.temperature_C) : json(nullptr)},
          {"field_nT", optional_vec(a.field_mean_nT)},
-         {"field_std_nT", optional_vec(a.field_std_nT)}};
+         {"field_std_nT", optional_vec(a.field_std_nT)},
+         {"total_nT", a.total_mean_nT ? json(*a.total_mean_nT) : json(nullptr)},
+         {"total_std_nT", a.total_std_nT ? json(*a.total_std_nT) : json(nullptr)}};
   if (a.count) {
     j["t_first"] = iso_time(a.first);
     j["t_last"] = iso_time(a.last);

@@ -36,6 +36,8 @@ struct LogRow {
   std::optional<std::array<double, 3>> correction_nT;
   /// The profile and its point being played (its record is in the profile's result file).
   std::optional<std::pair<std::uint64_t, std::size_t>> profile_point;
+  /// |B|, nT: a scalar magnetometer's reading, or the magnitude of the calibrated field.
+  std::optional<double> total_nT;
   /// Non-empty: not a sample but an audit line, written as "# audit: ..." in sequence.
   std::string audit;
 };

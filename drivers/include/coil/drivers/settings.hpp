@@ -93,6 +93,13 @@ struct ScpiSettings {
 /// Which fields of a line hold what, and their scale to engineering units.
 struct StreamColumns {
   std::array<int, 3> xyz{0, 1, 2};
+  /// A total-field (scalar) instrument: |B| from this column into EU[0] (EU[1..2] are 0);
+  /// `xyz` is then unused.
+  std::optional<int> total;
+  /// (scalar) The instrument's signal-quality figure (e.g. 0..99 of an Overhauser); a sample
+  /// below `min_quality` is invalid.
+  std::optional<int> quality;
+  double min_quality = 0.0;
   std::optional<int> temperature;
   std::array<double, 3> scale{1.0, 1.0, 1.0};
   double temperature_scale = 1.0;
