@@ -16,10 +16,10 @@ from collections.abc import Mapping
 from time import monotonic
 
 from .errors import CoildError, InvalidStateError, RequestTimeout, error_from_wire
-from .results import (BackgroundMeasurement, FacilityStatus, Fault, FieldState, FitResult, Hello,
-                      Holder, LoopStatus, MagnetometerReading, Notification, ProfileInfo,
-                      ProfileResult, ProfileStatus, SetResult, SweepPoint, SweepResult, SweepStarted,
-                      SweepStatus)
+from .results import (BackgroundMeasurement, CoilChange, CoilFitResult, CoilHistory, FacilityStatus,
+                      Fault, FieldState, FitResult, Hello, Holder, LoopStatus, MagnetometerReading,
+                      Notification, ProfileInfo, ProfileResult, ProfileStatus, SetResult, SweepPoint,
+                      SweepResult, SweepStarted, SweepStatus)
 
 DEFAULT_PORT = 7700
 # Notifications kept for notifications() at most; beyond it the oldest go (and are counted in
@@ -29,6 +29,8 @@ NOTIFICATION_QUEUE_LIMIT = 65536
 # outlast: field.set/field.zero/currents.set timeout_s, background.measure timeout_s.
 _SET_WAIT_DEFAULT_S = 60.0
 _BACKGROUND_WAIT_DEFAULT_S = 30.0
+# calibration.fit methods that fit the coils themselves (a CoilFitResult), not a magnetometer.
+COIL_FIT_METHODS = ("coil-scalar", "coil-vector")
 
 _log = logging.getLogger("coild_client")
 
@@ -580,12 +582,58 @@ class Client:
     def calibration_fit(self, sweep_id=None, points=None, method=None, degree=None):
         """calibration.fit of a sweep kept in coild (`sweep_id`) or of `points` (`SweepPoint`s or
         dicts as sweep.result gives them): `method` "vector" (default), "thin-shell" or "scalar";
-        `degree` 1 .. 4 for thin-shell. Returns a `FitResult`; InvalidStateError when the
-        geometry cannot determine the parameters."""
+        `degree` 1 .. 4 for thin-shell (None: the highest the directions support, the reason in
+        the result's `degree_note`). Returns a `FitResult`, with the full `covariance`;
+        InvalidStateError when the geometry cannot determine the parameters.
+
+        `method` "coil-scalar" or "coil-vector" fits the coils instead (of a `sweep_id` only:
+        coild refuses points) and returns a `CoilFitResult`, as `coil_calibration_fit` does."""
         if points is not None:
             points = [p.raw if isinstance(p, SweepPoint) else p for p in points]
-        return FitResult.from_raw(self.call("calibration.fit", _params(
-            sweep_id=sweep_id, points=points, method=method, degree=degree)))
+        result = self.call("calibration.fit", _params(
+            sweep_id=sweep_id, points=points, method=method, degree=degree))
+        kind = CoilFitResult if method in COIL_FIT_METHODS else FitResult
+        return kind.from_raw(result)
+
+    # --- the API: the coils' own calibration ------------------------------------------------------
+
+    def coil_calibration_fit(self, sweep_id, method="coil-scalar"):
+        """calibration.fit of the coils themselves, on sweep `sweep_id` kept in coild (its
+        currents are needed, so not points): `method` "coil-scalar" (default; a sweep of a scalar
+        magnetometer: the 9 parameters of |B_bg + U·diag(s)·I|) or "coil-vector" (a sweep of a
+        calibrated vector magnetometer: the full 3×3 coil matrix and the background).
+
+        Returns a `CoilFitResult`: scale factors `scale_nT_per_A` (nT/A), `axes` γ1, ξ1, ξ2
+        (arcsec), `background_nT` (nT), each with its 1σ, the covariance, the fitted model
+        `coil` and the model it started from `coil_before`; coild keeps it under
+        `calibration_id` (for `coil_apply`). InvalidStateError when the geometry cannot determine
+        the parameters (too few points, a cap or a plane); InvalidParamsError for a sweep of the
+        wrong kind of magnetometer."""
+        if method not in COIL_FIT_METHODS:
+            raise ValueError(f"coil calibration method {method!r}: one of "
+                             f"{', '.join(COIL_FIT_METHODS)}")
+        return CoilFitResult.from_raw(self.call("calibration.fit",
+                                                {"sweep_id": sweep_id, "method": method}))
+
+    def coil_apply(self, calibration_id):
+        """coil.apply (a write): switches the running coil model to the fit `calibration_id`'s.
+        No current step: the currents stay, and the target becomes the field (nT) they make
+        under the new model. Returns a `CoilChange` (`coil` the new model, `previous` the old,
+        `target_nT`, `commanded_A`). InvalidStateError while the output ramps or the closed loop
+        runs, BusyError while a sweep or profile runs, FaultError with a fault latched,
+        InvalidParamsError for an unknown calibration_id."""
+        return CoilChange.from_raw(self.call("coil.apply", {"calibration_id": calibration_id}))
+
+    def coil_revert(self, calibration_id):
+        """coil.revert (a write): restores, exactly, the coil model in effect before
+        `calibration_id` was applied in this run (no current step either). Returns a
+        `CoilChange`."""
+        return CoilChange.from_raw(self.call("coil.revert", {"calibration_id": calibration_id}))
+
+    def coil_history(self):
+        """coil.history: the coil model's switches in this run (`CoilChange`s with their time
+        `at`), the model now and the history file. Returns a `CoilHistory`."""
+        return CoilHistory.from_raw(self.call("coil.history"))
 
     # --- the API: field profiles ----------------------------------------------------------------------
 

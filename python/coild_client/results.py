@@ -7,6 +7,7 @@ the coil-orthogonal frame, in the unit their name ends with: `_nT` nanotesla, `_
 `_s` seconds, `_C` degrees Celsius, `_EU` the magnetometer's engineering units; an entry of
 None means "not known now". Times named `time`, `expires`, `t_first`, ... are ISO 8601 UTC text.
 """
+import math
 from dataclasses import dataclass, field, fields
 
 
@@ -252,9 +253,16 @@ class SweepResult(Result):
 
 @dataclass(frozen=True)
 class FitResult(Result):
-    """calibration.fit: offsets (EU), scales `p` (nT/EU, 1 = ideal), the axis angles `gamma`
-    and `xi` (dimensionless, lower representation), `psi_arcsec`, residual RMS (EU; nT for
-    the scalar residual), `values` {name: {values, unit}} and per-point `residuals`."""
+    """calibration.fit of a magnetometer ("vector", "thin-shell", "scalar"): offsets (EU),
+    scales `p` (nT/EU, 1 = ideal), the axis angles `gamma` and `xi` (dimensionless, lower
+    representation), `psi_arcsec`, residual RMS (EU; nT for the scalar residual), `values`
+    {name: {values, unit}} and per-point `residuals`.
+
+    `covariance` is the full covariance matrix of the fitted parameters (a list of rows), the
+    rows and columns named by `covariance_parameters` (scalar: O1..3, s1..3, u1..3; vector and
+    thin-shell: O_k, M_k1..3 per channel k). For thin-shell, `degree` is the spherical-harmonic
+    degree fitted and `degree_note` why (when no degree was asked for: the highest the
+    directions support); both None for the other methods."""
     method: str
     points: int
     iterations: int
@@ -268,7 +276,129 @@ class FitResult(Result):
     psi_arcsec: float
     orientation_observable: bool
     values: dict
+    covariance: list
+    covariance_parameters: list
+    degree: int | None
+    degree_note: str | None
     residuals: list
+
+
+_ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
+
+
+@dataclass(frozen=True)
+class CoilAxes(Result):
+    """The coil's axes as the Merayo (2000) angles γ1, ξ1, ξ2 of its exact U (MATH.md §7.8), in
+    `unit`: "arcsec" in a fit (`CoilFitResult.axes`, which also gives their 1σ `sigma` and
+    the pairwise deviations from orthogonality `deviations_arcsec` with 1σ
+    `deviations_sigma_arcsec`, arcsec), "rad" in a model (`CoilModel.axes`; those three None
+    there). `angles_arcsec` gives [γ1, ξ1, ξ2] in arcsec whichever the unit."""
+    convention: str
+    unit: str
+    gamma1: float
+    xi1: float
+    xi2: float
+    sigma: list | None
+    deviations_arcsec: list | None
+    deviations_sigma_arcsec: list | None
+
+    @property
+    def angles_arcsec(self):
+        """[γ1, ξ1, ξ2] in arcsec."""
+        factor = {"arcsec": 1.0, "rad": _ARCSEC_PER_RAD}.get(self.unit)
+        if factor is None:
+            raise ValueError(f"coil axes in unknown unit {self.unit!r}")
+        return [self.gamma1 * factor, self.xi1 * factor, self.xi2 * factor]
+
+
+@dataclass(frozen=True)
+class CoilModel(Result):
+    """A coil model, as coil.history, coil.apply and coil-scalar/coil-vector fits give it: the
+    scale factors (nT/A), the axes (`CoilAxes`, unit "rad"), the exact axes matrix `U` (3×3,
+    rows, dimensionless) and the background (nT). A field B = U·diag(s)·I + B_bg."""
+    scale_nT_per_A: list
+    axes: CoilAxes = _nested(CoilAxes)
+    U: list
+    background_nT: list
+
+
+@dataclass(frozen=True)
+class CoilFitResult(Result):
+    """calibration.fit with method "coil-scalar" or "coil-vector": the coils' own calibration,
+    kept in coild under `calibration_id` (for `coil_apply`).
+
+    `scale_nT_per_A` the coil scale factors with their 1σ `scale_sigma_nT_per_A` (nT/A);
+    `axes` the fitted axes (`CoilAxes`, γ1, ξ1, ξ2 and 1σ in arcsec); `background_nT` the
+    background vector with 1σ `background_sigma_nT` (nT); `coil` the fitted model and
+    `coil_before` the model the fit started from (`CoilModel`s); `values` {name: {values,
+    unit}} every axes convention with 1σ.
+
+    coil-scalar also has: `parameters` (the 9 names: s1..3, gamma1, xi1, xi2,
+    background_x..z) and `covariance` (9×9 in that order, units nT/A, 1 — the angles in rad —
+    and nT, and their products); `residual_rms_nT` (nT, of F − |B|), `sigma_nT` (nT, the noise
+    estimated), `iterations`, `conditioning` (of the Jacobian; the fit is refused below 1e-3),
+    `downweighted_points`, per-point `residuals` [[index, r_nT]] and Huber `weights` (one per
+    fitted point, 1 = full weight).
+
+    coil-vector also has: `field_per_current_nT_per_A` (the fitted 3×3 coil matrix, nT/A) with
+    1σ `field_per_current_sigma_nT_per_A`, `rotation_rad` (the rotation factored out, rad),
+    `covariance`, `downweighted_points` and `residual_rms_nT` per axis ([3], nT). A field the
+    method does not give is None."""
+    calibration_id: str
+    method: str
+    sweep_id: int
+    magnetometer: str
+    points: int
+    scale_nT_per_A: list
+    scale_sigma_nT_per_A: list
+    axes: CoilAxes = _nested(CoilAxes)
+    background_nT: list
+    background_sigma_nT: list
+    parameters: list | None
+    covariance: list | None
+    residual_rms_nT: float | list
+    sigma_nT: float | None
+    iterations: int | None
+    conditioning: float | None
+    downweighted_points: int | None
+    residuals: list | None
+    weights: list | None
+    field_per_current_nT_per_A: list | None
+    field_per_current_sigma_nT_per_A: list | None
+    rotation_rad: list | None
+    values: dict
+    coil: CoilModel = _nested(CoilModel)
+    coil_before: CoilModel = _nested(CoilModel)
+
+
+@dataclass(frozen=True)
+class CoilChange(Result):
+    """One switch of the running coil model: `version` (1, 2, ... in this run), `action`
+    ("apply" or "revert"), the `calibration_id` it concerns, the model in effect before
+    (`previous`) and after (`coil`), both `CoilModel`s.
+
+    As coil.apply / coil.revert return it, it also has `target_nT` (nT: the field the
+    unchanged currents make under the new model, now the target) and `commanded_A` (A, the
+    currents, the same as before the switch); `at` is None. In `CoilHistory.changes`, `at` is
+    when it happened (ISO 8601 UTC) and `target_nT`, `commanded_A` are None."""
+    version: int
+    action: str
+    calibration_id: str
+    at: str | None
+    previous: CoilModel = _nested(CoilModel)
+    coil: CoilModel = _nested(CoilModel)
+    target_nT: list | None
+    commanded_A: list | None
+
+
+@dataclass(frozen=True)
+class CoilHistory(Result):
+    """coil.history: the switches of the coil model in this run (`CoilChange`s, oldest first),
+    the model in effect now (`coil`, a `CoilModel`) and the history file coild appends to
+    (`file`, coil-history.jsonl under its data_dir)."""
+    changes: list = _nested(CoilChange, many=True)
+    coil: CoilModel = _nested(CoilModel)
+    file: str
 
 
 @dataclass(frozen=True)

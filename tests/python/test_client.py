@@ -18,10 +18,12 @@ import pytest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "daemon"))
 # coild_test_support before coild_client: it puts python/ (the package) on sys.path.
-from coild_test_support import PYTHON_DIR, REPO, load_config, start_coild  # noqa: E402
+from coild_test_support import (PYTHON_DIR, REPO, coil_calibration_config,  # noqa: E402
+                                load_config, start_coild)
 from coild_client import (BackgroundMeasurement, BusyError, Client, CoildError,  # noqa: E402
-                          FitResult, InvalidParamsError, InvalidRequestError, InvalidStateError,
-                          LimitError, LockedError, MethodNotFoundError, RequestTimeout, SetResult,
+                          CoilChange, CoilFitResult, CoilHistory, CoilModel, FitResult,
+                          InvalidParamsError, InvalidRequestError, InvalidStateError, LimitError,
+                          LockedError, MethodNotFoundError, RequestTimeout, SetResult,
                           UnauthorizedError)
 from coild_client.errors import error_from_wire  # noqa: E402
 
@@ -30,6 +32,7 @@ SIM = load_config(os.path.join(REPO, "config", "sim.json"))  # what coild runs w
 FIELD_LIMIT_NT = SIM["coil"]["limits"]["field_nT"]
 READBACK_TOLERANCE_NT = SIM["control"]["readback_tolerance_nT"]
 TOKEN = "pytest-s3cret"
+ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 
 
 @pytest.fixture(scope="module")
@@ -64,18 +67,23 @@ def near_background_directions(background_nT):
 # --- the package against API.md ---------------------------------------------------------------
 
 def api_methods():
-    """Every method daemon/API.md documents: its `### a / b (write)` headings, and `auth`."""
+    """Every method daemon/API.md documents: the method names in its `### ` headings (`### a / b
+    (write)`, or prose such as `### Coil calibration: calibration.fit coil-scalar / coil-vector,
+    coil.apply, ...`: the lower-case words and dotted names, not `coil-scalar` or `Coil`), each
+    once, and `auth`."""
     with open(os.path.join(REPO, "daemon", "API.md")) as f:
         headings = [line[4:] for line in f.read().splitlines() if line.startswith("### ")]
     names = ["auth"]
     for heading in headings:
-        names += [name.strip() for name in heading.replace("(write)", "").split("/")]
+        for word in re.split(r"[\s/,]+", heading):
+            if re.fullmatch(r"[a-z]+(\.[a-z_]+)*", word) and word not in names:
+                names.append(word)
     return names
 
 
 def test_every_api_method_has_a_client_method_and_a_readme_row():
     methods = api_methods()
-    assert len(methods) == 40 and "profile.result" in methods, methods
+    assert len(methods) == 43 and {"profile.result", "coil.history"} <= set(methods), methods
     with open(os.path.join(PYTHON_DIR, "README.md")) as f:
         table = set(re.findall(r"^\| `([a-z.]+)` \|", f.read(), re.MULTILINE))
     for method in methods:
@@ -300,6 +308,111 @@ def test_calibration_fit_recovers_an_ideal_sensors_offsets(client):
     assert max(abs(o - want) for o, want in zip(fit.offsets_EU, offsets_EU)) < 1e-6
     assert max(abs(p - 1.0) for p in fit.p) < 1e-9
     assert max(fit.residual_rms_EU) < 1e-6 and len(fit.residuals) == 20
+    # The full covariance, its rows named; no degree outside thin-shell.
+    assert fit.covariance_parameters[:4] == ["O1", "M11", "M12", "M13"]
+    assert len(fit.covariance) == len(fit.covariance_parameters) == 12
+    assert all(len(row) == 12 for row in fit.covariance)
+    assert (fit.degree, fit.degree_note) == (None, None)
+    # Thin-shell without a degree: the highest 20 directions support, and why not higher.
+    shell = client.calibration_fit(points=points, method="thin-shell")
+    assert (shell.method, shell.degree) == ("thin-shell", 3)
+    assert "degree 4" in shell.degree_note, shell.degree_note
+    assert client.calibration_fit(points=points, method="thin-shell", degree=2).degree == 2
+    scalar = client.calibration_fit(points=points, method="scalar")
+    assert scalar.covariance_parameters == ["O1", "O2", "O3", "s1", "s2", "s3", "u1", "u2", "u3"]
+    assert len(scalar.covariance) == 9
+
+
+def test_coil_calibration_fit_apply_history_and_revert():
+    """The facility calibrates its own coils: a scalar sweep through the configured coil model
+    while the simulation's hidden coil differs from it (tests/daemon's acceptance scene, with a
+    short sweep), the coil-scalar fit, coil.apply without a current step, coil.history,
+    coil.revert to exactly the model before."""
+    cfg = coil_calibration_config()
+    truth = cfg["simulation"]
+    true_scale = truth["coil"]["scale_nT_per_A"]
+    true_angles = [truth["coil"]["axes"][name] for name in ("gamma1", "xi1", "xi2")]  # arcsec
+    daemon = start_coild(COILD, cfg)
+    try:
+        with Client(port=daemon.port, owner="pytest-coil", timeout=30.0) as c, c.control():
+            configured = c.coil_history()
+            assert isinstance(configured, CoilHistory) and configured.changes == []
+            assert configured.coil.scale_nT_per_A == cfg["coil"]["scale_nT_per_A"]
+            with c.sweep([50000.0], {"kind": "fibonacci", "count": 100}, "scalar", samples=2,
+                         timeout=60) as sweep:
+                for progress in sweep:
+                    pass
+            assert (progress.state, progress.point) == ("done", 100), progress
+
+            fit = c.coil_calibration_fit(sweep.sweep_id)
+            assert isinstance(fit, CoilFitResult)
+            assert (fit.method, fit.sweep_id, fit.magnetometer, fit.points) == \
+                ("coil-scalar", sweep.sweep_id, "scalar", 100)
+            # The hidden coil, not the configured one (0.2 % and ~100 arcsec off it), is found.
+            for i in range(3):
+                relative = abs(fit.scale_nT_per_A[i] - true_scale[i]) / true_scale[i]
+                assert relative < 1e-5, fit.scale_nT_per_A
+                assert 0 < fit.scale_sigma_nT_per_A[i] < 0.1  # nT/A
+                assert abs(fit.background_nT[i] - truth["background_nT"][i]) < 0.5, fit.background_nT
+            assert (fit.axes.convention, fit.axes.unit) == ("merayo2000", "arcsec")
+            assert max(abs(a - t) for a, t in zip(fit.axes.angles_arcsec, true_angles)) < 1.0
+            assert len(fit.axes.sigma) == len(fit.axes.deviations_arcsec) == 3
+            assert fit.parameters == ["s1", "s2", "s3", "gamma1", "xi1", "xi2",
+                                      "background_x", "background_y", "background_z"]
+            assert len(fit.covariance) == 9 and all(len(row) == 9 for row in fit.covariance)
+            # The covariance's diagonal is the square of the sigmas (nT/A, rad, nT).
+            for i in range(3):
+                assert math.isclose(math.sqrt(fit.covariance[i][i]), fit.scale_sigma_nT_per_A[i],
+                                    rel_tol=1e-9)
+                assert math.isclose(math.sqrt(fit.covariance[6 + i][6 + i]),
+                                    fit.background_sigma_nT[i], rel_tol=1e-9)
+                assert math.isclose(math.sqrt(fit.covariance[3 + i][3 + i]) * ARCSEC_PER_RAD,
+                                    fit.axes.sigma[i], rel_tol=1e-6)  # angles in rad there
+            assert len(fit.weights) == len(fit.residuals) == 100
+            assert all(0.0 < w <= 1.0 for w in fit.weights)
+            assert fit.residual_rms_nT < 0.5 and fit.conditioning > 1e-3
+            assert fit.field_per_current_nT_per_A is None  # coil-vector only
+            assert isinstance(fit.coil, CoilModel) and fit.coil_before == configured.coil
+            assert fit.coil.axes.unit == "rad"
+            assert max(abs(m - f) for m, f in zip(fit.coil.axes.angles_arcsec,
+                                                   fit.axes.angles_arcsec)) < 1e-6
+            assert fit.coil.scale_nT_per_A == fit.scale_nT_per_A
+            # A scalar sweep cannot be fitted as coil-vector (it needs a calibrated vector sensor).
+            with pytest.raises(InvalidParamsError):
+                c.calibration_fit(sweep_id=sweep.sweep_id, method="coil-vector")
+
+            c.field_set([30000.0, -25000.0, 30000.0], wait=True, timeout_s=20)
+            before = c.facility_status()
+            applied = c.coil_apply(fit.calibration_id)
+            after = c.facility_status()
+            # No current step: the same currents; the target is the field they make now.
+            assert isinstance(applied, CoilChange)
+            assert after.commanded_A == before.commanded_A == applied.commanded_A
+            assert (applied.version, applied.action, applied.calibration_id) == \
+                (1, "apply", fit.calibration_id)
+            assert (applied.coil, applied.previous) == (fit.coil, fit.coil_before)
+            model = {"U": fit.coil.U, "scale_nT_per_A": fit.coil.scale_nT_per_A}
+            want = eq8_field(model, fit.coil.background_nT, applied.commanded_A)
+            assert max(abs(t - w) for t, w in zip(applied.target_nT, want)) < 1e-6
+            assert after.target_nT == applied.target_nT
+
+            history = c.coil_history()
+            assert [h.calibration_id for h in history.changes] == [fit.calibration_id]
+            change = history.changes[0]
+            assert (change.version, change.action, change.coil, change.previous) == \
+                (1, "apply", fit.coil, fit.coil_before)
+            assert change.at.endswith("Z") and change.commanded_A is None
+            assert history.coil == fit.coil and history.file.endswith("coil-history.jsonl")
+
+            reverted = c.coil_revert(fit.calibration_id)
+            assert (reverted.version, reverted.action) == (2, "revert")
+            assert reverted.raw["coil"] == fit.raw["coil_before"]  # exactly, to the last bit
+            assert c.coil_history().coil.raw == fit.raw["coil_before"]
+            assert c.facility_status().commanded_A == before.commanded_A
+            with pytest.raises(InvalidParamsError):
+                c.coil_apply("coil-nonesuch-1")
+    finally:
+        assert daemon.stop() == 0, daemon.log()
 
 
 def test_profile_load_play_and_result(client):
