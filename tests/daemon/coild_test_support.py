@@ -122,10 +122,10 @@ def write_config(cfg, workdir):
     return path
 
 
-def start_coild(binary, cfg=None):
-    """coild on a free port in a scratch directory, running `cfg` (a config dict), or the built-in
-    simulated facility when it is None."""
-    workdir = scratch_dir()
+def start_coild(binary, cfg=None, workdir=None):
+    """coild on a free port in `workdir` (default: a new scratch directory), running `cfg` (a
+    config dict), or the built-in simulated facility when it is None."""
+    workdir = workdir or scratch_dir()
     port = free_port()
     args = ["--listen", f"127.0.0.1:{port}"]
     if cfg is not None:

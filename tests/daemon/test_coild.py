@@ -771,6 +771,51 @@ class CoilCalibrationTest(unittest.TestCase):
             self.assertEqual(d.stop(), 0, d.log())
 
 
+class CoilVectorCalibrationTest(unittest.TestCase):
+    """calibration.fit coil-vector on a sweep of a calibrated vector magnetometer, and
+    coil.load_applied bringing the applied model back after a restart."""
+
+    def test_vector_fit_applied_survives_a_restart_only_with_load_applied(self):
+        cfg = coil_calibration_config()
+        d = start_coild(COILD, cfg)
+        workdir = d.workdir
+        try:
+            with Client(port=d.port, owner="coil-cal", timeout=300) as c, c.control():
+                with c.sweep([50000.0], {"kind": "fibonacci", "count": 60}, "probe", samples=2) as sweep:
+                    for _ in sweep:
+                        pass
+                fit = c.call("calibration.fit", {"sweep_id": sweep.sweep_id, "method": "coil-vector"})
+                # The probe is noiseless and ideal: the hidden coil comes back to rounding.
+                for i in range(3):
+                    true_scale = cfg["simulation"]["coil"]["scale_nT_per_A"][i]
+                    self.assertAlmostEqual(fit["scale_nT_per_A"][i] / true_scale, 1.0, delta=1e-7)
+                for name in ("gamma1", "xi1", "xi2"):
+                    self.assertAlmostEqual(fit["axes"][name], cfg["simulation"]["coil"]["axes"][name],
+                                           delta=1e-3)
+                self.assertEqual(len(fit["covariance"]), 12)
+                with self.assertRaises(InvalidParamsError):
+                    c.call("calibration.fit", {"sweep_id": sweep.sweep_id, "method": "coil-scalar"})
+                c.call("coil.apply", {"calibration_id": fit["calibration_id"]})
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+
+        def running_coil(load_applied):
+            cfg["coil"]["load_applied"] = load_applied
+            restarted = start_coild(COILD, cfg, workdir=workdir)
+            try:
+                with Client(port=restarted.port) as c:
+                    return c.call("coil.history")["coil"]
+            finally:
+                self.assertEqual(restarted.stop(), 0, restarted.log())
+
+        def close(a, b):
+            return all(math.isclose(x, y, rel_tol=1e-12, abs_tol=1e-12)
+                       for x, y in zip(a["scale_nT_per_A"] + a["background_nT"] + sum(a["U"], []),
+                                       b["scale_nT_per_A"] + b["background_nT"] + sum(b["U"], [])))
+        self.assertTrue(close(running_coil(True), fit["coil"]))
+        self.assertTrue(close(running_coil(False), fit["coil_before"]))
+
+
 def backdoor(port, request):
     with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
         s.sendall((json.dumps(request) + "\n").encode())
