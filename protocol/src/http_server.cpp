@@ -398,22 +398,8 @@ void HttpServer::add_dynamic(std::string path, Handler handler, bool needs_token
 
 void HttpServer::start() {
   const auto& config = state_->config;
-  if (!is_loopback(config.host) && config.token.empty()) {
-    throw std::invalid_argument("refusing to serve HTTP on non-loopback address '" + config.host +
-                                "' without an API token");
-  }
-  error_code ec;
-  const auto address = config.host == "localhost" ? asio::ip::make_address("127.0.0.1")
-                                                  : asio::ip::make_address(config.host, ec);
-  if (ec) throw std::invalid_argument("invalid HTTP listen address '" + config.host + "'");
-  const tcp::endpoint endpoint(address, config.port);
   auto& acceptor = state_->acceptor;
-  acceptor.open(endpoint.protocol());
-  acceptor.set_option(tcp::acceptor::reuse_address(true));
-  acceptor.bind(endpoint);
-  acceptor.listen(asio::socket_base::max_listen_connections);
-  state_->port = acceptor.local_endpoint().port();
-  spdlog::info("http: listening on {}:{}", config.host, state_->port.load());
+  state_->port = detail::bind_and_listen(acceptor, config.host, config.port, !config.token.empty(), "HTTP");
   asio::co_spawn(acceptor.get_executor(), state_->accept_loop(), [](std::exception_ptr e) {
     if (e) spdlog::error("http: accept loop ended with an exception");
   });

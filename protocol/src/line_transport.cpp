@@ -8,6 +8,8 @@
 #include <boost/asio/use_awaitable.hpp>
 #include <boost/asio/write.hpp>
 
+#include <spdlog/spdlog.h>
+
 #include "transport.hpp"
 
 namespace coil::protocol::detail {
@@ -136,6 +138,25 @@ std::string peer_string(const tcp::socket& socket) {
   const auto address = ep.address();
   if (address.is_v6()) return "[" + address.to_string() + "]:" + std::to_string(ep.port());
   return address.to_string() + ":" + std::to_string(ep.port());
+}
+
+std::uint16_t bind_and_listen(tcp::acceptor& acceptor, const std::string& host, std::uint16_t port,
+                              bool has_token, std::string_view what) {
+  if (!is_loopback(host) && !has_token) {
+    throw std::invalid_argument("refusing to serve " + std::string(what) + " on non-loopback address '" + host +
+                                "' without an API token");
+  }
+  error_code ec;
+  const auto address = host == "localhost" ? asio::ip::make_address("127.0.0.1") : asio::ip::make_address(host, ec);
+  if (ec) throw std::invalid_argument("invalid " + std::string(what) + " listen address '" + host + "'");
+  const tcp::endpoint endpoint(address, port);
+  acceptor.open(endpoint.protocol());
+  acceptor.set_option(tcp::acceptor::reuse_address(true));
+  acceptor.bind(endpoint);
+  acceptor.listen(asio::socket_base::max_listen_connections);
+  const std::uint16_t bound = acceptor.local_endpoint().port();
+  spdlog::info("{}: listening on {}:{}", what, host, bound);
+  return bound;
 }
 
 std::unique_ptr<Transport> make_line_transport(tcp::socket socket, const ServerConfig& config) {

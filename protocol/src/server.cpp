@@ -715,22 +715,8 @@ void Server::on_session_close(SessionCallback callback) { state_->on_close = std
 
 void Server::start() {
   const auto& config = state_->config;
-  if (!is_loopback(config.host) && config.token.empty()) {
-    throw std::invalid_argument("refusing to listen on non-loopback address '" + config.host +
-                                "' without an API token");
-  }
-  error_code ec;
-  const auto address = config.host == "localhost" ? asio::ip::make_address("127.0.0.1")
-                                                  : asio::ip::make_address(config.host, ec);
-  if (ec) throw std::invalid_argument("invalid listen address '" + config.host + "'");
-  const tcp::endpoint endpoint(address, config.port);
   auto& acceptor = state_->acceptor;
-  acceptor.open(endpoint.protocol());
-  acceptor.set_option(tcp::acceptor::reuse_address(true));
-  acceptor.bind(endpoint);
-  acceptor.listen(asio::socket_base::max_listen_connections);
-  state_->port = acceptor.local_endpoint().port();
-  spdlog::info("protocol: listening on {}:{}", config.host, state_->port.load());
+  state_->port = detail::bind_and_listen(acceptor, config.host, config.port, !config.token.empty(), "JSON-RPC");
   asio::co_spawn(acceptor.get_executor(), detail::accept_loop(state_),
                  [](std::exception_ptr e) { log_exception("accept loop", e); });
 }

@@ -67,6 +67,13 @@ std::unique_ptr<Transport> make_line_transport(boost::asio::ip::tcp::socket sock
 
 std::string peer_string(const boost::asio::ip::tcp::socket& socket);
 
+/// Opens, binds and listens `acceptor` on `host`:`port` (numeric or "localhost"), so the port is
+/// known on return; `what` names the listener in errors and the log. Throws
+/// std::invalid_argument for an unparsable host or a non-loopback one without a token, and
+/// boost::system::system_error when the bind fails. Returns the bound port.
+std::uint16_t bind_and_listen(boost::asio::ip::tcp::acceptor& acceptor, const std::string& host,
+                              std::uint16_t port, bool has_token, std::string_view what);
+
 /// Compares in a time that depends only on the lengths, so a token guess learns no prefix.
 bool constant_time_equal(std::string_view a, std::string_view b);
 

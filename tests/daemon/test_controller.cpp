@@ -108,6 +108,35 @@ TEST_F(ControllerTest, HoldingNeedsNoControllerTimer) {
   EXPECT_EQ(controller_->status().devices[0].stats.ok - ok_before, 4u);
 }
 
+TEST_F(ControllerTest, ReplacingTheCoilKeepsTheCurrentsAndIsRefusedWhileAnythingMoves) {
+  build(Policy::hold, 20.0);
+  const model::CoilSystem calibrated(model::Triad::from_skew({2e-4, -1e-4, 3e-4}), Vec3(10020, -8982, 11016.5),
+                                     Vec3(18010, 1490, -44005));
+  SetResult r = controller_->set_field(Vec3(-40000, 30000, 50000)).value();
+  advance(drivers::seconds(r.ramp_s / 2));
+  auto refused = controller_->replace_coil(calibrated);
+  ASSERT_FALSE(refused.ok());
+  EXPECT_EQ(refused.error().reason, Reason::invalid_state);
+  ASSERT_TRUE(wait_settled(r.generation).ok());
+
+  controller_->keep_correction(true);
+  EXPECT_EQ(controller_->replace_coil(calibrated).error().reason, Reason::invalid_state);
+  controller_->keep_correction(false);
+
+  const Vec3 before = commanded();
+  ASSERT_TRUE(controller_->replace_coil(calibrated).ok());
+  run();
+  EXPECT_EQ(commanded(), before);  // no step: not one device write
+  for (int a = 0; a < 3; ++a) EXPECT_EQ(facility_->read_source(a).setpoint_A, before[a]);
+  Status s = controller_->status();
+  ASSERT_TRUE(s.target_nT);
+  EXPECT_LT((*s.target_nT - calibrated.field_from(before)).norm(), 1e-9);
+  EXPECT_EQ(controller_->coil().scale_nT_per_A(), calibrated.scale_nT_per_A());
+  // The next write plans with the new model.
+  SetResult next = controller_->set_field(Vec3(-30000, 20000, 40000)).value();
+  EXPECT_LT((next.currents_A - calibrated.currents_for(Vec3(-30000, 20000, 40000))).norm(), 1e-12);
+}
+
 TEST_F(ControllerTest, OverLimitIsRejectedAndNothingChanges) {
   build();
   SetResult first = controller_->set_field(Vec3(100, 200, 300)).value();
