@@ -9,7 +9,6 @@
 #include <fstream>
 #include <iostream>
 #include <memory>
-#include <numbers>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -19,6 +18,7 @@
 #include "interrupt.hpp"
 #include "output.hpp"
 #include "svg.hpp"
+#include "sweep.hpp"
 
 namespace coil::coilctl {
 namespace {
@@ -26,23 +26,8 @@ namespace {
 using nlohmann::json;
 using Options = std::shared_ptr<const GlobalOptions>;
 
-constexpr double kRadToArcsec = 180.0 / std::numbers::pi * 3600.0;
 // Progress notifications may be dropped for a slow reader; poll sweep.status when they pause.
 constexpr auto kPollAfter = std::chrono::seconds(5);
-
-json read_json_file(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) throw std::runtime_error("cannot read " + path);
-  json j = json::parse(in, nullptr, false);
-  if (j.is_discarded()) throw std::runtime_error(path + " is not valid JSON");
-  return j;
-}
-
-void write_file(const std::string& path, const std::string& text) {
-  std::ofstream out(path, std::ios::trunc);
-  out << text;
-  if (!out.flush()) throw std::runtime_error("cannot write " + path);
-}
 
 std::string duration_text(const json& seconds) {
   if (!seconds.is_number()) return "?";
@@ -158,58 +143,19 @@ json directions_json(const SweepArgs& a) {
   return {{"kind", "list"}, {"points", points}};
 }
 
-// Follows a running sweep until it ends (or the user detaches); writes the result when done.
-void follow(Client& client, const json& sweep_id, const SweepArgs& a, bool quiet) {
-  Progress progress(quiet);
-  InterruptCatcher ctrl_c;
-  auto last_news = std::chrono::steady_clock::now();
-  json status = client.call("sweep.status", {{"sweep_id", sweep_id}});
-  progress.update(status);
-  while (!finished(status.value("state", ""))) {
-    if (ctrl_c.take()) {
-      progress.finish();
-      Interrupt what = a.detach ? Interrupt::detach : ask_on_interrupt(sweep_id);
-      if (what == Interrupt::detach) {
-        std::cerr << "detached: sweep " << sweep_id.dump() << " keeps running in coild; fetch it "
-                  << "with `coilctl sweep result " << sweep_id.dump() << "`\n";
-        return;
-      }
-      if (what == Interrupt::cancel) client.call("sweep.cancel", {{"sweep_id", sweep_id}});
-    }
-    auto n = client.next_notification(std::chrono::milliseconds(200));
-    if (n && n->value("method", "") == "sweep.progress" && n->contains("params") &&
-        (*n)["params"].value("sweep_id", json(nullptr)) == sweep_id) {
-      status = (*n)["params"];
-      last_news = std::chrono::steady_clock::now();
-    } else if (std::chrono::steady_clock::now() - last_news > kPollAfter) {
-      status = client.call("sweep.status", {{"sweep_id", sweep_id}});
-      last_news = std::chrono::steady_clock::now();
-    } else {
-      continue;
-    }
-    progress.update(status);
-  }
-  progress.finish();
-  const std::string state = status.value("state", "");
-  if (state == "done") {
-    save_result(client, sweep_id, a.out, quiet);
+// What was measured before a cancel or a failure is still worth keeping, so the result is saved
+// whatever the end, and the end is reported after.
+void save_and_report(Client& client, const json& sweep_id, const json& final_status,
+                     const std::string& out, bool quiet) {
+  if (final_status.value("state", "") == "done") {
+    save_result(client, sweep_id, out, quiet);
     return;
   }
-  // What was measured before a cancel or failure is still worth keeping.
   try {
-    save_result(client, sweep_id, a.out, quiet);
+    save_result(client, sweep_id, out, quiet);
   } catch (const RpcFailure&) {
   }
-  if (state == "failed") {
-    json e = client.call("sweep.status", {{"sweep_id", sweep_id}}).value("error", json(nullptr));
-    if (e.is_object()) {
-      throw RpcFailure(e.value("code", 0), "sweep failed: " + e.value("message", ""),
-                       e.value("data", json(nullptr)));
-    }
-    throw RpcFailure(0, "sweep failed: " + (e.is_string() ? e.get<std::string>() : e.dump()),
-                     nullptr);
-  }
-  throw std::runtime_error("sweep " + sweep_id.dump() + " was cancelled");
+  require_done(client, final_status);
 }
 
 void add_sweep_control(CLI::App& sweep, const Options& o, const std::string& name,
@@ -276,7 +222,12 @@ void add_sweep(CLI::App& app, const Options& o) {
     json started = client.call("sweep.start", params, std::max(o->connect.timeout_s, 60.0));
     json sweep_id = started["sweep_id"];
     if (!o->json) std::cout << "sweep " << sweep_id.dump() << " started\n";
-    follow(client, sweep_id, *a, o->json);
+    if (auto final_status = follow_sweep(client, sweep_id, a->detach, o->json)) {
+      save_and_report(client, sweep_id, *final_status, a->out, o->json);
+    } else {
+      std::cerr << "detached: sweep " << sweep_id.dump() << " keeps running in coild; fetch it "
+                << "with `coilctl sweep result " << sweep_id.dump() << "`\n";
+    }
     if (o->json) std::cout << json{{"sweep_id", sweep_id}}.dump() << '\n';
   });
   add_sweep_control(*cmd, o, "status", "state, point/total and eta of a sweep");
@@ -434,6 +385,67 @@ void add_calibrate(CLI::App& app, const Options& o) {
 }
 
 }  // namespace
+
+json read_json_file(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw std::runtime_error("cannot read " + path);
+  json j = json::parse(in, nullptr, false);
+  if (j.is_discarded()) throw std::runtime_error(path + " is not valid JSON");
+  return j;
+}
+
+void write_file(const std::string& path, const std::string& text) {
+  std::ofstream out(path, std::ios::trunc);
+  out << text;
+  if (!out.flush()) throw std::runtime_error("cannot write " + path);
+}
+
+std::optional<json> follow_sweep(Client& client, const json& sweep_id, bool detach_on_interrupt,
+                                 bool quiet) {
+  Progress progress(quiet);
+  InterruptCatcher ctrl_c;
+  auto last_news = std::chrono::steady_clock::now();
+  json status = client.call("sweep.status", {{"sweep_id", sweep_id}});
+  progress.update(status);
+  while (!finished(status.value("state", ""))) {
+    if (ctrl_c.take()) {
+      progress.finish();
+      Interrupt what = detach_on_interrupt ? Interrupt::detach : ask_on_interrupt(sweep_id);
+      if (what == Interrupt::detach) return std::nullopt;
+      if (what == Interrupt::cancel) client.call("sweep.cancel", {{"sweep_id", sweep_id}});
+    }
+    auto n = client.next_notification(std::chrono::milliseconds(200));
+    if (n && n->value("method", "") == "sweep.progress" && n->contains("params") &&
+        (*n)["params"].value("sweep_id", json(nullptr)) == sweep_id) {
+      status = (*n)["params"];
+      last_news = std::chrono::steady_clock::now();
+    } else if (std::chrono::steady_clock::now() - last_news > kPollAfter) {
+      status = client.call("sweep.status", {{"sweep_id", sweep_id}});
+      last_news = std::chrono::steady_clock::now();
+    } else {
+      continue;
+    }
+    progress.update(status);
+  }
+  progress.finish();
+  return status;
+}
+
+void require_done(Client& client, const json& final_status) {
+  const std::string state = final_status.value("state", "");
+  if (state == "done") return;
+  const json sweep_id = final_status.value("sweep_id", json(nullptr));
+  if (state == "failed") {
+    json e = client.call("sweep.status", {{"sweep_id", sweep_id}}).value("error", json(nullptr));
+    if (e.is_object()) {
+      throw RpcFailure(e.value("code", 0), "sweep failed: " + e.value("message", ""),
+                       e.value("data", json(nullptr)));
+    }
+    throw RpcFailure(0, "sweep failed: " + (e.is_string() ? e.get<std::string>() : e.dump()),
+                     nullptr);
+  }
+  throw std::runtime_error("sweep " + sweep_id.dump() + " was cancelled");
+}
 
 void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options) {
   add_sweep(app, options);
