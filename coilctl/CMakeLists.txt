@@ -1,6 +1,7 @@
 # coilctl: the operator CLI. One source file per subcommand group, registered from main.cpp.
 add_executable(coilctl
   main.cpp
+  certificate.cpp
   convert.cpp
   interrupt.cpp
   client.cpp

@@ -26,7 +26,8 @@ void add_convert_command(CLI::App& app);
 void add_remote_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
 
 /// Registers `coilctl sweep` (start and follow a thin-shell sweep; status, pause, resume, cancel,
-/// result) and `coilctl calibrate FILE` (fit a sweep result, write a report and an SVG plot).
+/// result) and `coilctl calibrate FILE` (fit a sweep result; a JSON report or an HTML certificate,
+/// and an SVG residual plot).
 void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
 
 /// Registers `coilctl profile` (load, generate, list, play and follow, pause, resume, stop,

@@ -1,6 +1,8 @@
 // Formatting helpers shared by the remote subcommands.
 #include "output.hpp"
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <iomanip>
 
@@ -51,6 +53,14 @@ std::string num(const json& value, const char* format) {
   if (!value.is_number()) return value.dump();
   char buf[64];
   std::snprintf(buf, sizeof buf, format, value.get<double>());
+  return buf;
+}
+
+std::string num_with_sigma(double value, double sigma) {
+  if (!(sigma > 0) || !std::isfinite(sigma)) return num(value, "%.9g");
+  const int decimals = std::clamp(1 - static_cast<int>(std::floor(std::log10(sigma))), 0, 15);
+  char buf[96];
+  std::snprintf(buf, sizeof buf, "%.*f ± %.*f", decimals, value, decimals, sigma);
   return buf;
 }
 

@@ -13,6 +13,11 @@ namespace coil::coilctl {
 /// `value` printed with printf `format` (e.g. "%.3f"); "-" for a JSON null.
 std::string num(const nlohmann::json& value, const char* format = "%.3f");
 
+/// `value ± sigma` as a metrologist writes it (GUM 7.2.6): σ to two significant digits and the
+/// value to the same decimal place, so that no digit shows that σ does not support; the value
+/// alone ("%.9g") when σ is not positive and finite.
+std::string num_with_sigma(double value, double sigma);
+
 /// The unit a key's name announces: "B_nT", "field_nT" → "nT"; "_A" → "A"; "_s" → "s";
 /// "_arcsec", "_ppm", "_C" (°C), "_V", "_H", "_ohm". "" when the name says nothing.
 std::string unit_of(std::string_view key);

@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "certificate.hpp"
 #include "client.hpp"
 #include "commands.hpp"
 #include "interrupt.hpp"
@@ -248,27 +249,6 @@ void add_sweep(CLI::App& app, const Options& o) {
 
 // ---- calibrate ----
 
-/// Residual per channel vs point index.
-std::string residual_svg(const json& residuals, const std::string& title, const std::string& unit) {
-  const char* colors[] = {"#d62728", "#2ca02c", "#1f77b4"};
-  const char* names[] = {"r_x", "r_y", "r_z"};
-  std::size_t channels = 0;
-  for (const auto& r : residuals) {
-    if (r.is_array() && r.size() >= 2) channels = std::max(channels, std::min<std::size_t>(r.size() - 1, 3));
-  }
-  Panel panel{"residual (" + unit + ")", {}};
-  for (std::size_t c = 0; c < channels; ++c) {
-    Series s{channels == 1 ? "|B| residual" : names[c], colors[c], {}, true, false};
-    for (const auto& r : residuals) {
-      if (r.is_array() && r.size() > c + 1 && r[c + 1].is_number()) {
-        s.points.emplace_back(r[0].get<double>(), r[c + 1].get<double>());
-      }
-    }
-    panel.series.push_back(std::move(s));
-  }
-  return line_chart(Chart{title, "point index", {panel}, true});
-}
-
 std::string join(const json& v, double scale, double offset, const char* format) {
   if (v.is_number()) return number((v.get<double>() - offset) * scale, format);
   if (!v.is_array()) return v.dump();
@@ -355,7 +335,9 @@ void add_calibrate(CLI::App& app, const Options& o) {
       ->check(CLI::IsMember({"vector", "thin-shell", "scalar"}));
   cmd->add_option("--degree", a->degree, "spherical-harmonic degree L (thin-shell)")
       ->check(CLI::Range(1, 4));
-  cmd->add_option("--report", a->report, "write the fit report JSON here");
+  cmd->add_option("--report", a->report,
+                  "write the report here: FILE.html a calibration certificate (a self-contained "
+                  "page), any other name the fit JSON");
   cmd->add_option("--plot", a->plot, "write an SVG residual plot here");
   cmd->callback([o, a] {
     json sweep = read_json_file(a->file);
@@ -367,12 +349,15 @@ void add_calibrate(CLI::App& app, const Options& o) {
     if (a->degree > 0) params["degree"] = a->degree;
     Client client(o->connect);
     json report = client.call("calibration.fit", params, std::max(o->connect.timeout_s, 120.0));
-    if (!a->report.empty()) write_file(a->report, report.dump(2) + "\n");
+    if (!a->report.empty()) {
+      write_report(a->report, client, o->connect.host + ":" + std::to_string(o->connect.port), report,
+                   sweep.is_object() ? sweep : json{{"points", points}});
+    }
     if (!a->plot.empty()) {
       std::string title = "coilctl calibrate " + a->file + ": " + a->method + " fit residuals";
       // Vector and thin-shell residuals are in the sensor's output units; scalar ones in nT.
       std::string unit = a->method != "scalar" && report.contains("residual_rms_EU") ? "EU" : "nT";
-      write_file(a->plot, residual_svg(report.value("residuals", json::array()), title, unit));
+      write_file(a->plot, residual_chart(report.value("residuals", json::array()), title, unit));
     }
     if (o->json) {
       std::cout << report.dump(2) << '\n';
