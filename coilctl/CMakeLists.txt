@@ -2,6 +2,7 @@
 add_executable(coilctl
   main.cpp
   certificate.cpp
+  coil.cpp
   convert.cpp
   interrupt.cpp
   client.cpp

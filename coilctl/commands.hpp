@@ -30,6 +30,11 @@ void add_remote_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> opt
 /// and an SVG residual plot).
 void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
 
+/// Registers `coilctl coil`: calibrate (a sweep of a scalar or calibrated vector magnetometer,
+/// then calibration.fit coil-scalar or coil-vector, with an optional certificate), apply,
+/// revert and history of the coil models coild runs with.
+void add_coil_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
+
 /// Registers `coilctl profile` (load, generate, list, play and follow, pause, resume, stop,
 /// status, result, plot, delete).
 void add_profile_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);

@@ -42,6 +42,7 @@ int main(int argc, char** argv) {
   add_convert_command(app);
   add_remote_commands(app, options);
   add_sweep_commands(app, options);
+  add_coil_commands(app, options);
   add_profile_commands(app, options);
   try {
     app.parse(argc, argv);
