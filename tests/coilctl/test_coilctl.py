@@ -1,10 +1,12 @@
 """coilctl end to end: starts coild (built-in simulated facility, free port, temporary cwd) and
 runs the real coilctl binary, checking output, --json and exit codes."""
+import html.parser
 import json
 import math
 import os
 import shutil
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
@@ -12,13 +14,16 @@ import threading
 import time
 import unittest
 import xml.dom.minidom
+import zlib
 
 # The shared test helpers, beside test_coild.py.
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "daemon"))
-from coild_test_support import REPO, free_port, load_config, write_config  # noqa: E402
+from coild_test_support import (REPO, coil_calibration_config, free_port, load_config,  # noqa: E402
+                                start_coild, write_config)
 
 COILD = os.environ.get("COILD", "coild")
 COILCTL = os.environ.get("COILCTL", "coilctl")
+CHROMIUM = "/usr/bin/chromium"
 
 
 class CoilctlTest(unittest.TestCase):
@@ -314,6 +319,259 @@ class CalibrateTest(unittest.TestCase):
             subprocess.run([rsvg, "-o", png, plot], check=True, timeout=30)
             with open(png, "rb") as f:
                 self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
+
+
+def png_pixels(path):
+    """The pixels of an 8-bit RGB or RGBA PNG (as Chromium writes screenshots), row by row as
+    bytes, decoded with zlib and struct alone."""
+    with open(path, "rb") as f:
+        data = f.read()
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError(f"{path} is not a PNG")
+    pos, idat = 8, []
+    while pos < len(data):
+        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + length]
+        if kind == b"IHDR":
+            width, height, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", body)
+            if depth != 8 or colour not in (2, 6) or interlace:
+                raise ValueError(f"{path}: not an 8-bit RGB(A) PNG without interlace")
+        elif kind == b"IDAT":
+            idat.append(body)
+        pos += 12 + length
+    bpp = 3 if colour == 2 else 4
+    stride = width * bpp
+    raw = zlib.decompress(b"".join(idat))
+    rows, prev = [], bytearray(stride)
+    for y in range(height):
+        start = y * (stride + 1)
+        kind, line = raw[start], bytearray(raw[start + 1:start + 1 + stride])
+        # The five PNG filters (ISO/IEC 15948 §9.2), each undone against the row above.
+        if kind == 1:
+            for i in range(bpp, stride):
+                line[i] = (line[i] + line[i - bpp]) & 0xFF
+        elif kind == 2:
+            line = bytearray((a + b) & 0xFF for a, b in zip(line, prev))
+        elif kind == 3:
+            for i in range(stride):
+                left = line[i - bpp] if i >= bpp else 0
+                line[i] = (line[i] + (left + prev[i]) // 2) & 0xFF
+        elif kind == 4:
+            for i in range(stride):
+                a = line[i - bpp] if i >= bpp else 0
+                b, c = prev[i], (prev[i - bpp] if i >= bpp else 0)
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                line[i] = (line[i] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 0xFF
+        rows.append(bytes(line))
+        prev = line
+    return width, height, bpp, rows
+
+
+def distinct_pixel_values(path):
+    width, _, bpp, rows = png_pixels(path)
+    return len({row[i:i + bpp] for row in rows for i in range(0, width * bpp, bpp)})
+
+
+class CertificateParser(html.parser.HTMLParser):
+    """The parts of a certificate page a test checks: the cells that name a number of the fit
+    (data-fit, data-sigma) with their text, the shaded rows of down-weighted points, and every
+    element that would load something (src, href, script, link)."""
+
+    def __init__(self):
+        super().__init__()
+        self.cells, self.down_rows, self.loads, self.text = [], 0, [], []
+        self._cell = None
+
+    def handle_starttag(self, tag, attrs):
+        a = dict(attrs)
+        if tag == "td" and "data-fit" in a:
+            self._cell = {"fit": a["data-fit"], "sigma": a.get("data-sigma"), "text": ""}
+        if tag == "tr" and a.get("class") == "down":
+            self.down_rows += 1
+        if tag in ("script", "link", "iframe", "img") or "src" in a or "href" in a:
+            self.loads.append((tag, attrs))
+
+    def handle_endtag(self, tag):
+        if tag == "td" and self._cell is not None:
+            self.cells.append(self._cell)
+            self._cell = None
+
+    def handle_data(self, data):
+        self.text.append(data)
+        if self._cell is not None:
+            self._cell["text"] += data
+
+
+def resolve(document, pointer):
+    """The value at a JSON pointer (RFC 6901)."""
+    value = document
+    for token in pointer.split("/")[1:]:
+        token = token.replace("~1", "/").replace("~0", "~")
+        value = value[int(token)] if isinstance(value, list) else value[token]
+    return value
+
+
+def decimals(text):
+    return len(text.split(".")[1]) if "." in text else 0
+
+
+class CoilCalibrationCliTest(unittest.TestCase):
+    """`coilctl coil` on the simulated facility whose hidden coil differs from the configured one
+    (coil_calibration_config): calibrate with the scalar magnetometer, apply, history and revert;
+    and the certificates of that fit and of a sensor fit, rendered by headless Chromium."""
+
+    DIRECTIONS = 100  # the acceptance test in test_coild.py takes 400; 100 keep this one quick
+    SIGMA_NT, SHELL_NT = 0.05, 50000.0  # the scalar magnetometer's noise, the sweep's field
+
+    @classmethod
+    def setUpClass(cls):
+        cls.cfg = coil_calibration_config()
+        cls.coild = start_coild(COILD, cls.cfg)
+        cls.addClassCleanup(cls.coild.stop)
+        # The certificates and their screenshots stay for a person to look at.
+        cls.out = os.environ.get("TEST_OUTPUT_DIR") or tempfile.mkdtemp(prefix="coilctl-certificates-")
+        os.makedirs(cls.out, exist_ok=True)
+        cls.certificate = os.path.join(cls.out, "coil-certificate.html")
+        r = cls.ctl("--json", "coil", "calibrate", "--scalar", "scalar",
+                    "--fibonacci", str(cls.DIRECTIONS), "--report", cls.certificate)
+        if r.returncode != 0:
+            raise AssertionError(f"coil calibrate: {r.stdout}\n{r.stderr}\n{cls.coild.log()}")
+        cls.fit = json.loads(r.stdout)
+
+    @classmethod
+    def ctl(cls, *args):
+        return subprocess.run([COILCTL, "--port", str(cls.coild.port), *args], cwd=cls.out,
+                              capture_output=True, text=True, timeout=120)
+
+    def ok(self, *args):
+        r = self.ctl(*args)
+        self.assertEqual(r.returncode, 0, f"coilctl {' '.join(args)}: {r.stdout}\n{r.stderr}")
+        return r
+
+    def test_fit_recovers_the_hidden_coil(self):
+        fit, truth = self.fit, self.cfg["simulation"]
+        self.assertEqual((fit["method"], fit["magnetometer"], fit["points"]),
+                         ("coil-scalar", "scalar", self.DIRECTIONS))
+        # Within 3x the floors of reference/calibration.md for N points of noise sigma at field F,
+        # as the acceptance test in test_coild.py; the configured coil is 2000 ppm off.
+        n, sigma, f = self.DIRECTIONS, self.SIGMA_NT, self.SHELL_NT
+        arcsec = 180 / math.pi * 3600
+        for i in range(3):
+            true_scale = truth["coil"]["scale_nT_per_A"][i]
+            self.assertLess(abs(fit["scale_nT_per_A"][i] - true_scale) / true_scale,
+                            3 * math.sqrt(5 / n) * sigma / f, fit["scale_nT_per_A"])
+            self.assertLess(abs(fit["background_nT"][i] - truth["background_nT"][i]),
+                            3 * math.sqrt(3 / n) * sigma, fit["background_nT"])
+        for name in ("gamma1", "xi1", "xi2"):
+            self.assertAlmostEqual(fit["axes"][name], truth["coil"]["axes"][name],
+                                   delta=3 * math.sqrt(15 / n) * sigma / f * arcsec)
+        self.assertTrue(fit["calibration_id"].startswith("coil-"))
+
+    def test_apply_history_revert(self):
+        cal_id = self.fit["calibration_id"]
+        self.assertIn(cal_id, self.ok("coil", "apply", cal_id).stdout)
+        history = json.loads(self.ok("--json", "coil", "history").stdout)
+        self.assertEqual([(c["action"], c["calibration_id"]) for c in history["changes"]],
+                         [("apply", cal_id)])
+        self.assertEqual(history["coil"], self.fit["coil"])
+        table = self.ok("coil", "history").stdout
+        self.assertIn(cal_id, table)
+        self.assertIn(f"{self.fit['coil']['scale_nT_per_A'][0]:.5f}", table)
+
+        self.assertIn(cal_id, self.ok("coil", "revert", cal_id).stdout)
+        history = json.loads(self.ok("--json", "coil", "history").stdout)
+        self.assertEqual([c["action"] for c in history["changes"]], ["apply", "revert"])
+        self.assertEqual(history["coil"], self.fit["coil_before"])
+
+    def test_readable_summary(self):
+        r = self.ok("coil", "calibrate", "--scalar", "scalar", "--fibonacci", "30", "--samples", "2")
+        for text in ("nT/A", "ppm", "gamma1", "arcsec", "background", "down-weighted",
+                     "coilctl coil apply coil-"):
+            self.assertIn(text, r.stdout)
+
+    def test_errors_and_exit_codes(self):
+        for args in (("coil", "apply", "coil-nonesuch-1"), ("coil", "revert", "coil-nonesuch-1"),
+                     # a scalar magnetometer cannot give a coil-vector fit: refused after the sweep
+                     ("coil", "calibrate", "--vector", "scalar", "--fibonacci", "12")):
+            with self.subTest(args=args):
+                r = self.ctl(*args)
+                self.assertEqual(r.returncode, 3, f"{r.stdout}\n{r.stderr}")
+                self.assertIn("-32602", r.stderr)
+        for args in (("coil", "calibrate"), ("coil", "calibrate", "--scalar", "scalar", "--vector", "probe"),
+                     ("coil", "apply"), ("coil",)):
+            with self.subTest(args=args):
+                r = self.ctl(*args)
+                self.assertEqual(r.returncode, 1, f"{r.stdout}\n{r.stderr}")
+                self.assertNotEqual(r.stderr.strip(), "")
+
+    def check_certificate(self, page, fit, expected_pointers, name):
+        """Renders `page` in headless Chromium and checks the screenshot is not blank; checks that
+        every number the page names by a data-fit pointer is that number of `fit` (and its 1σ),
+        that `expected_pointers` are among them, and that the page loads nothing."""
+        png = os.path.join(self.out, name + ".png")
+        with tempfile.TemporaryDirectory() as profile:
+            r = subprocess.run([CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu",
+                                f"--user-data-dir={profile}", f"--screenshot={png}",
+                                "--window-size=1200,1600", "file://" + os.path.abspath(page)],
+                               capture_output=True, text=True, timeout=120)
+        self.assertEqual(r.returncode, 0, r.stderr)
+        print(f"\n{name} screenshot: {png}")
+        self.assertGreater(distinct_pixel_values(png), 100, "the screenshot looks blank")
+
+        parser = CertificateParser()
+        with open(page, encoding="utf-8") as f:
+            parser.feed(f.read())
+        self.assertEqual(parser.loads, [], "a certificate is self-contained")
+        found = {c["fit"] for c in parser.cells}
+        self.assertLessEqual(set(expected_pointers), found)
+        for cell in parser.cells:
+            with self.subTest(cell=cell["fit"]):
+                shown, _, shown_sigma = cell["text"].partition("±")
+                value = resolve(fit, cell["fit"])
+                if cell["sigma"] is None:
+                    self.assertTrue(math.isclose(float(shown), value, rel_tol=1e-8, abs_tol=1e-12),
+                                    f"{cell['text']} for {value}")
+                    continue
+                # value ± σ to the same decimal place: each within half its last digit.
+                half_digit = 0.5 * 10 ** -decimals(shown.strip()) * (1 + 1e-9)
+                self.assertLessEqual(abs(float(shown) - value), half_digit, cell["text"])
+                self.assertLessEqual(abs(float(shown_sigma) - resolve(fit, cell["sigma"])), half_digit,
+                                     cell["text"])
+        return parser, " ".join(parser.text)
+
+    def test_coil_certificate(self):
+        fit = self.fit
+        expected = [f"/scale_nT_per_A/{i}" for i in range(3)] + \
+                   [f"/background_nT/{i}" for i in range(3)] + \
+                   ["/axes/gamma1", "/axes/xi1", "/axes/xi2", "/residual_rms_nT"] + \
+                   [f"/values/{name}/values/0" for name in fit["values"]
+                    if name.startswith("axes.conventions.") and not name.endswith("_sigma")]
+        parser, text = self.check_certificate(self.certificate, fit, expected, "coil-certificate")
+        for words in ("Calibration certificate", fit["calibration_id"], "coil-scalar", "scalar",
+                      "configuration hash", "coild 0.", "Fibonacci sphere"):
+            self.assertIn(words, text)
+        # Every down-weighted point is shaded in the table of points.
+        self.assertEqual(parser.down_rows, sum(1 for w in fit["weights"] if w < 1))
+        self.assertGreater(parser.down_rows, 0)
+
+    def test_sensor_certificate(self):
+        self.ok("sweep", "--shells", "50000", "--fibonacci", "40", "--samples", "2",
+                "--magnetometer", "dut", "--out", "dut-sweep.json")
+        page = os.path.join(self.out, "sensor-certificate.html")
+        report = os.path.join(self.out, "sensor-fit.json")
+        self.ok("calibrate", "dut-sweep.json", "--report", page)
+        fit = json.loads(self.ok("--json", "calibrate", "dut-sweep.json", "--report", report).stdout)
+        with open(report) as f:
+            self.assertEqual(json.load(f), fit)  # a .json report is the fit as it came
+        expected = [f"/p/{i}" for i in range(3)] + [f"/offsets_EU/{i}" for i in range(3)] + \
+                   [f"/values/{name}/values/{i}" for name in fit["values"]
+                    if name.startswith("conventions.") for i in range(3)]
+        parser, text = self.check_certificate(page, fit, expected, "sensor-certificate")
+        for words in ("Magnetometer dut", "coil-sim,simulated magnetometer,dut", "vector",
+                      "gives only that count"):
+            self.assertIn(words, text)
+        self.assertEqual(parser.down_rows, 0)
 
 
 if __name__ == "__main__":

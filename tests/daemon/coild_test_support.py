@@ -1,5 +1,5 @@
 """What coild's end-to-end tests share: starting coild (or coil-sim) in a scratch directory, free
-ports, config files. The tests talk to coild through the coild_client package in python/,
+ports, config files, the simulated scenes more than one suite runs. The tests talk to coild through the coild_client package in python/,
 which importing this module puts first on sys.path, so no install is needed."""
 import atexit
 import json
@@ -13,6 +13,7 @@ import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PYTHON_DIR = os.path.join(REPO, "python")  # the coild_client package
+SIM_JSON = os.path.join(REPO, "config", "sim.json")  # the built-in simulated facility
 sys.path.insert(0, PYTHON_DIR)
 
 _scratch_dirs = []
@@ -131,3 +132,26 @@ def start_coild(binary, cfg=None):
     if cfg is not None:
         args = ["--config", write_config(cfg, workdir), *args]
     return Daemon(binary, args, port=port, workdir=workdir)
+
+
+def coil_calibration_config():
+    """The acceptance scene of the coil calibration: the true coil (simulation.coil) differs from
+    the configured one by 0.2 % in scale and about 100 arcsec in its axes; a scalar magnetometer
+    with 0.05 nT noise, and a noiseless ideal vector probe to judge the effect."""
+    cfg = load_config(SIM_JSON)
+    cfg["coil"]["limits"]["slew_A_per_s"] = 100.0  # a 400-point sweep in tens of seconds
+    sim = cfg["simulation"]
+    scale = cfg["coil"]["scale_nT_per_A"]
+    sim["coil"] = {"scale_nT_per_A": [scale[0] * 1.002, scale[1] * 0.998, scale[2] * 1.0015],
+                   "axes": {"convention": "merayo2000", "gamma1": 25.0 + 100.0, "xi1": -12.0 - 80.0,
+                            "xi2": 18.0 + 90.0, "unit": "arcsec"}}
+    sim["background_noise_nT"] = 0.0
+    sim["coil_time_constant_s"] = 0.001
+    sim["sources"].update({"resolution_A": 1e-9, "noise_A": 0.0})
+    sim["magnetometers"]["scalar"] = {"model": "scalar", "noise_nT": 0.05, "rate_hz": 200.0}
+    sim["magnetometers"]["probe"] = {"model": "lower", "noise_nT": 0.0, "rate_hz": 100.0}
+    cfg["magnetometers"] += [
+        {"name": "scalar", "driver": "simulated", "kind": "scalar"},
+        {"name": "probe", "driver": "simulated", "role": "reference",
+         "calibration": {"representation": "lower", "p": [1, 1, 1], "offsets": [0, 0, 0]}}]
+    return cfg

@@ -19,14 +19,13 @@ import urllib.request
 from datetime import datetime
 
 # coild_test_support first: it puts python/ (the coild_client package) on sys.path.
-from coild_test_support import (PYTHON_DIR, REPO, Daemon, free_port, load_config, scratch_dir,
-                                start_coild, write_config)
+from coild_test_support import (PYTHON_DIR, REPO, SIM_JSON, Daemon, coil_calibration_config,
+                                free_port, load_config, scratch_dir, start_coild, write_config)
 from coild_client import (BusyError, Client, CoildError, FaultError, InvalidParamsError,  # noqa: E402
                           InvalidStateError, LimitError, LockedError, MethodNotFoundError,
                           ReadbackMismatchError, UnauthorizedError)
 
 COILD = os.environ["COILD"]
-SIM_JSON = os.path.join(REPO, "config", "sim.json")
 
 
 def load_sim():
@@ -694,29 +693,6 @@ class SweepTest(unittest.TestCase):
 
 
 COIL_SIM = os.environ["COIL_SIM"]
-
-
-def coil_calibration_config():
-    """The acceptance scene of the coil calibration: the true coil (simulation.coil) differs from
-    the configured one by 0.2 % in scale and about 100 arcsec in its axes; a scalar magnetometer
-    with 0.05 nT noise, and a noiseless ideal vector probe to judge the effect."""
-    cfg = load_sim()
-    cfg["coil"]["limits"]["slew_A_per_s"] = 100.0  # a 400-point sweep in tens of seconds
-    sim = cfg["simulation"]
-    scale = cfg["coil"]["scale_nT_per_A"]
-    sim["coil"] = {"scale_nT_per_A": [scale[0] * 1.002, scale[1] * 0.998, scale[2] * 1.0015],
-                   "axes": {"convention": "merayo2000", "gamma1": 25.0 + 100.0, "xi1": -12.0 - 80.0,
-                            "xi2": 18.0 + 90.0, "unit": "arcsec"}}
-    sim["background_noise_nT"] = 0.0
-    sim["coil_time_constant_s"] = 0.001
-    sim["sources"].update({"resolution_A": 1e-9, "noise_A": 0.0})
-    sim["magnetometers"]["scalar"] = {"model": "scalar", "noise_nT": 0.05, "rate_hz": 200.0}
-    sim["magnetometers"]["probe"] = {"model": "lower", "noise_nT": 0.0, "rate_hz": 100.0}
-    cfg["magnetometers"] += [
-        {"name": "scalar", "driver": "simulated", "kind": "scalar"},
-        {"name": "probe", "driver": "simulated", "role": "reference",
-         "calibration": {"representation": "lower", "p": [1, 1, 1], "offsets": [0, 0, 0]}}]
-    return cfg
 
 
 class CoilCalibrationTest(unittest.TestCase):
