@@ -22,7 +22,9 @@ namespace {
 using nlohmann::json;
 using Options = std::shared_ptr<const GlobalOptions>;
 
-double in_arcsec(const json& rad) { return model::from_rad(rad.get<double>(), model::AngleUnit::arcsec); }
+double in_arcsec(const json& rad) {
+  return model::from_rad(rad.get<double>(), model::AngleUnit::arcsec);
+}
 
 std::string daemon_address(const Options& o) {
   return o->connect.host + ":" + std::to_string(o->connect.port);
@@ -59,17 +61,20 @@ void print_coil_fit(const json& fit) {
   for (int i = 0; i < 3; ++i) {
     print_field(std::cout, std::string("  ") + names[i],
                 num_with_sigma(axes[names[i]].get<double>(), axes["sigma"][i].get<double>()) +
-                    " arcsec (configured " + num(in_arcsec(before["axes"][names[i]]), "%.3f") + ")");
+                    " arcsec (configured " + num(in_arcsec(before["axes"][names[i]]), "%.3f") +
+                    ")");
   }
   std::cout << '\n';
   if (fit["residual_rms_nT"].is_array()) {
     print_field(std::cout, "residual RMS",
-                num(fit["residual_rms_nT"][0], "%.4f") + " " + num(fit["residual_rms_nT"][1], "%.4f") +
-                    " " + num(fit["residual_rms_nT"][2], "%.4f") + " nT (x y z)");
+                num(fit["residual_rms_nT"][0], "%.4f") + " " +
+                    num(fit["residual_rms_nT"][1], "%.4f") + " " +
+                    num(fit["residual_rms_nT"][2], "%.4f") + " nT (x y z)");
   } else {
     print_field(std::cout, "residual RMS",
-                num(fit["residual_rms_nT"], "%.4f") + " nT (robust σ " + num(fit.value("sigma_nT", json()), "%.4f") +
-                    " nT, " + fit.value("iterations", json()).dump() + " iterations)");
+                num(fit["residual_rms_nT"], "%.4f") + " nT (robust σ " +
+                    num(fit.value("sigma_nT", json()), "%.4f") + " nT, " +
+                    fit.value("iterations", json()).dump() + " iterations)");
   }
   print_field(std::cout, "down-weighted",
               fit["downweighted_points"].dump() + " of " + fit["points"].dump() + " points");
@@ -90,13 +95,14 @@ std::string model_columns(const json& model) {
 }
 
 void print_history(const json& h) {
-  std::printf("%-7s %-7s %-24s %-20s  %-38s  %s\n", "version", "action", "calibration_id", "at (UTC)",
-              "scale x, y, z (nT/A)", "γ1, ξ1, ξ2 (arcsec)");
+  std::printf("%-7s %-7s %-24s %-20s  %-38s  %s\n", "version", "action", "calibration_id",
+              "at (UTC)", "scale x, y, z (nT/A)", "γ1, ξ1, ξ2 (arcsec)");
   for (const auto& c : h["changes"]) {
     // The time to the second: the history file has it to the microsecond.
     const std::string at = c.value("at", "").substr(0, 19) + "Z";
-    std::printf("%-7s %-7s %-24s %-20s %s\n", c["version"].dump().c_str(), c.value("action", "").c_str(),
-                c.value("calibration_id", "").c_str(), at.c_str(), model_columns(c["coil"]).c_str());
+    std::printf("%-7s %-7s %-24s %-20s %s\n", c["version"].dump().c_str(),
+                c.value("action", "").c_str(), c.value("calibration_id", "").c_str(), at.c_str(),
+                model_columns(c["coil"]).c_str());
   }
   if (h["changes"].empty()) std::printf("(no change in this run: the configured model)\n");
   std::printf("%-7s %-7s %-24s %-20s %s\n", "now", "", "", "", model_columns(h["coil"]).c_str());
@@ -105,8 +111,9 @@ void print_history(const json& h) {
 }
 
 void print_switch(const json& r) {
-  std::cout << r.value("action", "?") << " " << r.value("calibration_id", "") << ": coil model version "
-            << r["version"].dump() << " (no current step: the target is the field the same currents make now)\n";
+  std::cout << r.value("action", "?") << " " << r.value("calibration_id", "")
+            << ": coil model version " << r["version"].dump()
+            << " (no current step: the target is the field the same currents make now)\n";
   print_vec3_header(std::cout);
   print_vec3(std::cout, "scale", r["coil"]["scale_nT_per_A"], "nT/A", "%.5f");
   print_vec3(std::cout, "  was", r["previous"]["scale_nT_per_A"], "nT/A", "%.5f");
@@ -126,7 +133,8 @@ void add_coil_calibrate(CLI::App& coil, const Options& o) {
   };
   auto a = std::make_shared<Args>();
   auto* cmd = coil.add_subcommand(
-      "calibrate", "sweep a magnetometer through the coil field and fit the coils to it (calibration.fit)");
+      "calibrate",
+      "sweep a magnetometer through the coil field and fit the coils to it (calibration.fit)");
   cmd->add_option("--scalar", a->scalar, "a scalar magnetometer: fit coil-scalar (|B|)");
   cmd->add_option("--vector", a->vector, "a calibrated vector magnetometer: fit coil-vector");
   cmd->add_option("--shells", a->shells_nT, "shell field magnitudes F1[,F2...] in nT")
@@ -138,34 +146,41 @@ void add_coil_calibrate(CLI::App& coil, const Options& o) {
   cmd->add_option("--samples", a->samples, "samples averaged per point")
       ->capture_default_str()
       ->check(CLI::Range(1, 100000));
-  cmd->add_option("--report", a->report,
-                  "write the report here: FILE.html a calibration certificate, any other name the fit JSON");
-  cmd->add_option("--method", a->method, "coil-scalar or coil-vector (default: as the magnetometer option)")
+  cmd->add_option(
+      "--report", a->report,
+      "write the report here: FILE.html a calibration certificate, any other name the fit JSON");
+  cmd->add_option("--method", a->method,
+                  "coil-scalar or coil-vector (default: as the magnetometer option)")
       ->check(CLI::IsMember({"coil-scalar", "coil-vector"}));
   cmd->callback([o, a] {
     if (a->scalar.empty() == a->vector.empty()) {
-      throw CLI::ValidationError("coil calibrate", "give exactly one of --scalar NAME, --vector NAME");
+      throw CLI::ValidationError("coil calibrate",
+                                 "give exactly one of --scalar NAME, --vector NAME");
     }
     const std::string magnetometer = a->scalar.empty() ? a->vector : a->scalar;
-    const std::string method = !a->method.empty() ? a->method : a->scalar.empty() ? "coil-vector" : "coil-scalar";
+    const std::string method = !a->method.empty()  ? a->method
+                               : a->scalar.empty() ? "coil-vector"
+                                                   : "coil-scalar";
     Client client(o->connect);
     // Subscribe first, so that no progress notification can be missed.
     client.call("subscribe", {{"topics", {"sweep"}}});
     client.take_control();
-    const json started = client.call("sweep.start",
-                                     {{"shells_nT", a->shells_nT},
-                                      {"directions", {{"kind", "fibonacci"}, {"count", a->fibonacci}}},
-                                      {"samples", a->samples},
-                                      {"magnetometer", magnetometer}},
-                                     std::max(o->connect.timeout_s, 60.0));
+    const json started =
+        client.call("sweep.start",
+                    {{"shells_nT", a->shells_nT},
+                     {"directions", {{"kind", "fibonacci"}, {"count", a->fibonacci}}},
+                     {"samples", a->samples},
+                     {"magnetometer", magnetometer}},
+                    std::max(o->connect.timeout_s, 60.0));
     const json sweep_id = started["sweep_id"];
     if (!o->json) {
-      std::cout << "sweep " << sweep_id.dump() << " started: " << started["total"].dump() << " points with "
-                << magnetometer << '\n';
+      std::cout << "sweep " << sweep_id.dump() << " started: " << started["total"].dump()
+                << " points with " << magnetometer << '\n';
     }
     const auto final_status = follow_sweep(client, sweep_id, false, o->json);
     if (!final_status) {
-      throw std::runtime_error("detached: sweep " + sweep_id.dump() + " keeps running in coild, and no fit was made");
+      throw std::runtime_error("detached: sweep " + sweep_id.dump() +
+                               " keeps running in coild, and no fit was made");
     }
     require_done(client, *final_status);
     const json fit = client.call("calibration.fit", {{"sweep_id", sweep_id}, {"method", method}},
@@ -185,7 +200,8 @@ void add_coil_calibrate(CLI::App& coil, const Options& o) {
 }
 
 // coil.apply / coil.revert {calibration_id}: writes, so made as this owner.
-void add_switch(CLI::App& coil, const Options& o, const std::string& name, const std::string& description) {
+void add_switch(CLI::App& coil, const Options& o, const std::string& name,
+                const std::string& description) {
   auto id = std::make_shared<std::string>();
   auto* cmd = coil.add_subcommand(name, description);
   cmd->add_option("ID", *id, "the calibration_id `coilctl coil calibrate` printed")->required();
@@ -203,10 +219,12 @@ void add_switch(CLI::App& coil, const Options& o, const std::string& name, const
 }  // namespace
 
 void add_coil_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options) {
-  auto* coil = app.add_subcommand("coil", "calibrate the facility's coils; apply, revert and list coil models");
+  auto* coil = app.add_subcommand(
+      "coil", "calibrate the facility's coils; apply, revert and list coil models");
   coil->require_subcommand(1);
   add_coil_calibrate(*coil, options);
-  add_switch(*coil, options, "apply", "run with a calibration's coil model (coil.apply; no current step)");
+  add_switch(*coil, options, "apply",
+             "run with a calibration's coil model (coil.apply; no current step)");
   add_switch(*coil, options, "revert",
              "restore the coil model in effect before a calibration was applied (coil.revert)");
   coil->add_subcommand("history", "the coil models applied and reverted in this run (coil.history)")

@@ -38,10 +38,11 @@ std::string viridis(double t) {
   const int i = std::min(static_cast<int>(u), kLast - 1);
   const double f = u - i;
   char buf[8];
-  std::snprintf(buf, sizeof buf, "#%02x%02x%02x",
-                static_cast<int>(std::lround(kStops[i][0] + f * (kStops[i + 1][0] - kStops[i][0]))),
-                static_cast<int>(std::lround(kStops[i][1] + f * (kStops[i + 1][1] - kStops[i][1]))),
-                static_cast<int>(std::lround(kStops[i][2] + f * (kStops[i + 1][2] - kStops[i][2]))));
+  std::snprintf(
+      buf, sizeof buf, "#%02x%02x%02x",
+      static_cast<int>(std::lround(kStops[i][0] + f * (kStops[i + 1][0] - kStops[i][0]))),
+      static_cast<int>(std::lround(kStops[i][1] + f * (kStops[i + 1][1] - kStops[i][1]))),
+      static_cast<int>(std::lround(kStops[i][2] + f * (kStops[i + 1][2] - kStops[i][2]))));
   return buf;
 }
 
@@ -132,27 +133,31 @@ std::string line_chart(const Chart& chart) {
               << "\" cy=\"" << number(sy(y), "%.2f") << "\"/>\n";
         }
       } else {
-        svg << "<polyline fill=\"none\" stroke-width=\"" << (s.markers ? "1\" stroke-opacity=\"0.6" : "1.5")
+        svg << "<polyline fill=\"none\" stroke-width=\""
+            << (s.markers ? "1\" stroke-opacity=\"0.6" : "1.5")
             << (s.dashed ? "\" stroke-dasharray=\"6 4" : "") << "\" points=\"";
-        for (const auto& [x, y] : s.points) svg << number(sx(x), "%.2f") << ',' << number(sy(y), "%.2f") << ' ';
+        for (const auto& [x, y] : s.points)
+          svg << number(sx(x), "%.2f") << ',' << number(sy(y), "%.2f") << ' ';
         svg << "\"/>\n";
       }
       if (s.markers) {
         for (const auto& [x, y] : s.points) {
-          svg << "<circle r=\"2\" cx=\"" << number(sx(x), "%.2f") << "\" cy=\"" << number(sy(y), "%.2f") << "\"/>\n";
+          svg << "<circle r=\"2\" cx=\"" << number(sx(x), "%.2f") << "\" cy=\""
+              << number(sy(y), "%.2f") << "\"/>\n";
         }
       }
       svg << "</g>\n";
       const double ly = top + 20 + 22.0 * static_cast<double>(c);
       if (s.rings) {
-        svg << "<circle r=\"5\" fill=\"none\" stroke-width=\"1.5\" stroke=\"" << s.color << "\" cx=\""
-            << kLeft + pw + 30 << "\" cy=\"" << ly << "\"/>\n";
+        svg << "<circle r=\"5\" fill=\"none\" stroke-width=\"1.5\" stroke=\"" << s.color
+            << "\" cx=\"" << kLeft + pw + 30 << "\" cy=\"" << ly << "\"/>\n";
       } else {
-        svg << "<line x1=\"" << kLeft + pw + 15 << "\" x2=\"" << kLeft + pw + 45 << "\" y1=\"" << ly << "\" y2=\""
-            << ly << "\" stroke=\"" << s.color << "\" stroke-width=\"3\""
+        svg << "<line x1=\"" << kLeft + pw + 15 << "\" x2=\"" << kLeft + pw + 45 << "\" y1=\"" << ly
+            << "\" y2=\"" << ly << "\" stroke=\"" << s.color << "\" stroke-width=\"3\""
             << (s.dashed ? " stroke-dasharray=\"6 4\"" : "") << "/>\n";
       }
-      svg << "<text x=\"" << kLeft + pw + 52 << "\" y=\"" << ly + 4 << "\">" << xml_escape(s.name) << "</text>\n";
+      svg << "<text x=\"" << kLeft + pw + 52 << "\" y=\"" << ly + 4 << "\">" << xml_escape(s.name)
+          << "</text>\n";
     }
   }
   svg << "<text x=\"" << kLeft + pw / 2 << "\" y=\"" << kH - 15 << "\" text-anchor=\"middle\">"
@@ -178,7 +183,8 @@ std::string direction_map(const DirectionMap& map) {
 
   std::ostringstream svg;
   svg << "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"" << kW << "\" height=\"" << kH
-      << "\" viewBox=\"0 0 " << kW << ' ' << kH << "\" font-family=\"sans-serif\" font-size=\"13\">\n"
+      << "\" viewBox=\"0 0 " << kW << ' ' << kH
+      << "\" font-family=\"sans-serif\" font-size=\"13\">\n"
       << "<rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n"
       << "<text x=\"" << kW / 2 << "\" y=\"28\" text-anchor=\"middle\" font-size=\"16\">"
       << xml_escape(map.title) << "</text>\n";
@@ -186,31 +192,32 @@ std::string direction_map(const DirectionMap& map) {
     svg << "<line x1=\"" << sx(lon) << "\" x2=\"" << sx(lon) << "\" y1=\"" << kTop << "\" y2=\""
         << kTop + kPlotH << "\" stroke=\"" << (lon == 0 ? "#888" : "#e5e5e5") << "\"/>\n";
     if (lon % 60 == 0) {
-      svg << "<text x=\"" << sx(lon) << "\" y=\"" << kTop + kPlotH + 20 << "\" text-anchor=\"middle\">"
-          << lon << "</text>\n";
+      svg << "<text x=\"" << sx(lon) << "\" y=\"" << kTop + kPlotH + 20
+          << "\" text-anchor=\"middle\">" << lon << "</text>\n";
     }
   }
   for (int lat = -90; lat <= 90; lat += 30) {
-    svg << "<line x1=\"" << kLeft << "\" x2=\"" << kLeft + kPlotW << "\" y1=\"" << sy(lat) << "\" y2=\""
-        << sy(lat) << "\" stroke=\"" << (lat == 0 ? "#888" : "#e5e5e5") << "\"/>\n"
+    svg << "<line x1=\"" << kLeft << "\" x2=\"" << kLeft + kPlotW << "\" y1=\"" << sy(lat)
+        << "\" y2=\"" << sy(lat) << "\" stroke=\"" << (lat == 0 ? "#888" : "#e5e5e5") << "\"/>\n"
         << "<text x=\"" << kLeft - 8 << "\" y=\"" << sy(lat) + 4 << "\" text-anchor=\"end\">" << lat
         << "</text>\n";
   }
-  svg << "<rect x=\"" << kLeft << "\" y=\"" << kTop << "\" width=\"" << kPlotW << "\" height=\"" << kPlotH
-      << "\" fill=\"none\" stroke=\"black\"/>\n"
+  svg << "<rect x=\"" << kLeft << "\" y=\"" << kTop << "\" width=\"" << kPlotW << "\" height=\""
+      << kPlotH << "\" fill=\"none\" stroke=\"black\"/>\n"
       << "<text transform=\"translate(22," << kTop + kPlotH / 2
       << ") rotate(-90)\" text-anchor=\"middle\">latitude (°)</text>\n"
       << "<text x=\"" << kLeft + kPlotW / 2 << "\" y=\"" << kTop + kPlotH + 42
       << "\" text-anchor=\"middle\">longitude (°)</text>\n";
   for (const auto& p : map.points) {
-    svg << "<circle r=\"4.5\" stroke=\"white\" stroke-width=\"0.5\" cx=\"" << number(sx(p.longitude_deg), "%.2f")
-        << "\" cy=\"" << number(sy(p.latitude_deg), "%.2f") << "\" fill=\""
-        << (p.value ? viridis(*p.value / top) : std::string("#999")) << "\"/>\n";
+    svg << "<circle r=\"4.5\" stroke=\"white\" stroke-width=\"0.5\" cx=\""
+        << number(sx(p.longitude_deg), "%.2f") << "\" cy=\"" << number(sy(p.latitude_deg), "%.2f")
+        << "\" fill=\"" << (p.value ? viridis(*p.value / top) : std::string("#999")) << "\"/>\n";
   }
   for (const auto& p : map.points) {
     if (!p.ringed) continue;
     svg << "<circle r=\"7\" fill=\"none\" stroke=\"black\" stroke-width=\"1.5\" cx=\""
-        << number(sx(p.longitude_deg), "%.2f") << "\" cy=\"" << number(sy(p.latitude_deg), "%.2f") << "\"/>\n";
+        << number(sx(p.longitude_deg), "%.2f") << "\" cy=\"" << number(sy(p.latitude_deg), "%.2f")
+        << "\"/>\n";
   }
   if (!map.ring_label.empty()) {
     const double ly = kTop + kPlotH + 38;
@@ -225,13 +232,13 @@ std::string direction_map(const DirectionMap& map) {
       svg << "<stop offset=\"" << i / 8.0 << "\" stop-color=\"" << viridis(i / 8.0) << "\"/>";
     }
     svg << "</linearGradient></defs>\n"
-        << "<rect x=\"" << kBarX << "\" y=\"" << kTop << "\" width=\"" << kBarW << "\" height=\"" << kPlotH
-        << "\" fill=\"url(#scale)\" stroke=\"black\"/>\n";
+        << "<rect x=\"" << kBarX << "\" y=\"" << kTop << "\" width=\"" << kBarW << "\" height=\""
+        << kPlotH << "\" fill=\"url(#scale)\" stroke=\"black\"/>\n";
     for (double v = 0; v <= top + step * 1e-9; v += step) {
       const double y = kTop + kPlotH - v / top * kPlotH;
       svg << "<line x1=\"" << kBarX + kBarW << "\" x2=\"" << kBarX + kBarW + 5 << "\" y1=\"" << y
-          << "\" y2=\"" << y << "\" stroke=\"black\"/>\n<text x=\"" << kBarX + kBarW + 8 << "\" y=\""
-          << y + 4 << "\">" << number(v) << "</text>\n";
+          << "\" y2=\"" << y << "\" stroke=\"black\"/>\n<text x=\"" << kBarX + kBarW + 8
+          << "\" y=\"" << y + 4 << "\">" << number(v) << "</text>\n";
     }
     svg << "<text transform=\"translate(" << kW - 14 << "," << kTop + kPlotH / 2
         << ") rotate(-90)\" text-anchor=\"middle\">" << xml_escape(map.value_label) << "</text>\n";
