@@ -26,8 +26,14 @@ void add_convert_command(CLI::App& app);
 void add_remote_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
 
 /// Registers `coilctl sweep` (start and follow a thin-shell sweep; status, pause, resume, cancel,
-/// result) and `coilctl calibrate FILE` (fit a sweep result, write a report and an SVG plot).
+/// result) and `coilctl calibrate FILE` (fit a sweep result; a JSON report or an HTML certificate,
+/// and an SVG residual plot).
 void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
+
+/// Registers `coilctl coil`: calibrate (a sweep of a scalar or calibrated vector magnetometer,
+/// then calibration.fit coil-scalar or coil-vector, with an optional certificate), apply,
+/// revert and history of the coil models coild runs with.
+void add_coil_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
 
 /// Registers `coilctl profile` (load, generate, list, play and follow, pause, resume, stop,
 /// status, result, plot, delete).

@@ -1,5 +1,5 @@
 """What coild's end-to-end tests share: starting coild (or coil-sim) in a scratch directory, free
-ports, config files. The tests talk to coild through the coild_client package in python/,
+ports, config files, the simulated scenes more than one suite runs. The tests talk to coild through the coild_client package in python/,
 which importing this module puts first on sys.path, so no install is needed."""
 import atexit
 import json
@@ -13,6 +13,7 @@ import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PYTHON_DIR = os.path.join(REPO, "python")  # the coild_client package
+SIM_JSON = os.path.join(REPO, "config", "sim.json")  # the built-in simulated facility
 sys.path.insert(0, PYTHON_DIR)
 
 _scratch_dirs = []
@@ -139,7 +140,7 @@ def coil_calibration_config():
     differs from the configured one by 0.2 % in scale and about 100 arcsec in its axes; a scalar
     magnetometer ("scalar") with 0.05 nT noise, and a noiseless ideal vector probe ("probe") to
     judge the effect."""
-    cfg = load_config(os.path.join(REPO, "config", "sim.json"))
+    cfg = load_config(SIM_JSON)
     cfg["coil"]["limits"]["slew_A_per_s"] = 100.0  # a 400-point sweep in tens of seconds
     sim = cfg["simulation"]
     scale = cfg["coil"]["scale_nT_per_A"]

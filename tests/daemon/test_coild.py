@@ -19,14 +19,13 @@ import urllib.request
 from datetime import datetime
 
 # coild_test_support first: it puts python/ (the coild_client package) on sys.path.
-from coild_test_support import (PYTHON_DIR, REPO, Daemon, coil_calibration_config, free_port,
-                                load_config, scratch_dir, start_coild, write_config)
+from coild_test_support import (PYTHON_DIR, REPO, SIM_JSON, Daemon, coil_calibration_config,
+                                free_port, load_config, scratch_dir, start_coild, write_config)
 from coild_client import (BusyError, Client, CoildError, FaultError, InvalidParamsError,  # noqa: E402
                           InvalidStateError, LimitError, LockedError, MethodNotFoundError,
                           ReadbackMismatchError, UnauthorizedError)
 
 COILD = os.environ["COILD"]
-SIM_JSON = os.path.join(REPO, "config", "sim.json")
 
 
 def load_sim():
