@@ -691,8 +691,9 @@ std::string certificate_html(const CertificateSources& s) {
       << esc(text_or(s.hello, "server", "coild")) << " " << esc(text_or(s.hello, "version", "?"))
       << " (API " << esc(text_or(s.hello, "api_version", "?")) << ") at " << esc(s.daemon)
       << "</td></tr>\n"
-      << "<tr><th>configuration hash</th><td>not available: coild's API does not report it "
-         "(coild writes it into the header of its data log)</td></tr>\n";
+      << "<tr><th>configuration</th><td>"
+      << esc(text_or(s.coil, "config_source", "?")) << ", hash <code>"
+      << esc(text_or(s.coil, "config_hash", "?")) << "</code></td></tr>\n";
   if (coil) {
     out << "<tr><th>calibration id</th><td><code>" << esc(fit.value("calibration_id", "?"))
         << "</code>, kept by coild; applied with <code>coilctl coil apply "

@@ -136,6 +136,16 @@ json describe_simulation(const drivers::sim::SimulationSettings& sim) {
 
 }  // namespace
 
+json describe_coil(const model::CoilSystem& system, const CoilConfig& config) {
+  json coil = describe_triad(system.triad());
+  coil["convention"] = config.convention;
+  coil["scale_nT_per_A"] = vec(system.scale_nT_per_A());
+  coil["field_per_current_nT_per_A"] = mat(system.field_per_current());
+  coil["background_nT"] = vec(system.background_nT());
+  coil["limits"] = describe_limits(config.limits);
+  return coil;
+}
+
 json describe(const FacilityConfig& config) {
   json out;
   out["source"] = config.source_name;
@@ -147,13 +157,7 @@ json describe(const FacilityConfig& config) {
                 {"max_line_bytes", config.api.max_line_bytes}};
   out["data_dir"] = config.data_dir;
 
-  json coil = describe_triad(config.coil.triad);
-  coil["convention"] = config.coil.convention;
-  coil["scale_nT_per_A"] = vec(config.coil.scale_nT_per_A);
-  coil["field_per_current_nT_per_A"] = mat(config.coil.system().field_per_current());
-  coil["background_nT"] = vec(config.coil.background_nT);
-  coil["limits"] = describe_limits(config.coil.limits);
-  out["coil"] = coil;
+  out["coil"] = describe_coil(config.coil.system(), config.coil);
 
   const model::Vec3 tolerance_A = config.control.tolerance_A(config.coil.scale_nT_per_A);
   out["control"] = {{"tick_s", config.control.tick_s},

@@ -549,8 +549,9 @@ class CoilCalibrationCliTest(unittest.TestCase):
                     if name.startswith("axes.conventions.") and not name.endswith("_sigma")]
         parser, text = self.check_certificate(self.certificate, fit, expected, "coil-certificate")
         for words in ("Calibration certificate", fit["calibration_id"], "coil-scalar", "scalar",
-                      "configuration hash", "coild 0.", "Fibonacci sphere"):
+                      "facility.json, hash", "coild 0.", "Fibonacci sphere"):
             self.assertIn(words, text)
+        self.assertRegex(text, r"hash\s+[0-9a-f]{16}")
         # Every down-weighted point is shaded in the table of points.
         self.assertEqual(parser.down_rows, sum(1 for w in fit["weights"] if w < 1))
         self.assertGreater(parser.down_rows, 0)

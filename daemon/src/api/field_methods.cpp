@@ -145,8 +145,10 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
 
   d.add("coil.describe", [this, &controller](SessionContext&, const json& params) {
     Params(params).finish();
-    json j = config::describe(facility_.config).at("coil");
-    j["background_nT"] = vec_json(controller.coil().background_nT());
+    // The running model: the config's, a measured background, or an applied coil calibration.
+    json j = config::describe_coil(controller.coil(), facility_.config.coil);
+    j["config_hash"] = facility_.config.hash;
+    j["config_source"] = facility_.config.source_name;
     return j;
   });
 }

@@ -39,6 +39,10 @@ FacilityConfig builtin_sim();
 /// source channel drives which axis, the magnetometers, the policy and the config hash.
 nlohmann::json describe(const FacilityConfig& config);
 
+/// The `coil` part of describe() for `coil` (a running model, e.g. after a coil calibration was
+/// applied) with the limits and convention name of `config`.
+nlohmann::json describe_coil(const model::CoilSystem& coil, const CoilConfig& config);
+
 /// A parsed "HOST:PORT" (IPv6 hosts in brackets, returned without them).
 struct HostPort {
   std::string host;
