@@ -3,6 +3,7 @@
 
 #include <Eigen/Cholesky>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numeric>
 #include <random>
@@ -271,6 +272,56 @@ TEST(FitScalarTest, ReportsTheFullCovariance) {
   EXPECT_EQ(v.covariance_parameters[1], "M11");
   EXPECT_NEAR(std::sqrt(v.covariance(4, 4)) / v.linear.offset_sigma_EU[1], 1.0, 1e-6);
   EXPECT_EQ(v.covariance(0, 4), 0.0);
+}
+
+TEST(FitScalarTest, ReportedSigmaMatchesMonteCarloScatterPlainAndRobust) {
+  // MATH.md §7.3: 300 runs of 100 points, σ = 0.1 nT, Gaussian. Pooled over the three offsets
+  // (and, separately, over all nine parameters) the mean reported 1σ matches the RMS scatter
+  // to ±5 %; one parameter alone scatters by 1/√600 ≈ 4 % over 300 runs, which is how a single
+  // offset could appear 8 % low. Before Huber's K factor the robust fit's pooled ratio was 0.98
+  // (10 000 runs: 0.987 on the offsets, plain LS 1.004); now 1.00.
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  const TriangularDecomposition truth = decompose_lower(s.matrix);
+  const Vec3 u_true = convention_parameters(Convention::olsen1999, truth.triad());
+  constexpr int kRuns = 300;
+  constexpr int kPoints = 100;
+  for (const bool robust : {false, true}) {
+    SCOPED_TRACE(robust ? "robust" : "plain");
+    std::array<double, 9> err2{};
+    std::array<double, 9> sigma{};
+    int downweighted = 0;
+    for (int run = 0; run < kRuns; ++run) {
+      FitOptions opt;
+      opt.robust = robust;
+      const FitReport r = fit_scalar(
+          simulate(s, shell(kPoints, kF), 0.1, 5000 + static_cast<std::uint64_t>(run)), opt);
+      downweighted += r.downweighted_points;
+      const OlsenParameters& o = r.linear.olsen;
+      for (std::size_t k = 0; k < 3; ++k) {
+        const auto c = static_cast<Eigen::Index>(k);
+        const std::array<double, 3> e{r.linear.offset_EU[c] - kTable1Offset[c],
+                                      o.s[c] - 1.0 / truth.p[c], o.u[c] - u_true[c]};
+        const std::array<double, 3> sg{r.linear.offset_sigma_EU[c], o.s_sigma[c], o.u_sigma[c]};
+        for (std::size_t t = 0; t < 3; ++t) {
+          err2[3 * t + k] += e[t] * e[t] / kRuns;
+          sigma[3 * t + k] += sg[t] / kRuns;
+        }
+      }
+    }
+    const double offsets =
+        (sigma[0] + sigma[1] + sigma[2]) / 3.0 / std::sqrt((err2[0] + err2[1] + err2[2]) / 3.0);
+    double z2 = 0.0;
+    for (std::size_t j = 0; j < 9; ++j) z2 += err2[j] / (sigma[j] * sigma[j]) / 9.0;
+    EXPECT_NEAR(offsets, 1.0, 0.05);
+    EXPECT_NEAR(1.0 / std::sqrt(z2), 1.0, 0.05);
+    // Clean Gaussian data: P(|r| > 1.5σ) = 13.4 %.
+    const double fraction = static_cast<double>(downweighted) / (kRuns * kPoints);
+    if (robust) {
+      EXPECT_NEAR(fraction, 0.134, 0.02);
+    } else {
+      EXPECT_EQ(downweighted, 0);
+    }
+  }
 }
 
 TEST(FitScalarTest, OutliersRobustWithinOneAndAHalfTolerancesPlainFails) {
