@@ -59,6 +59,19 @@ void require_spread(const std::vector<Vec3>& unit, std::string_view what) {
   }
 }
 
+// The down-weighting summary of a report: the points whose smallest weight (over the channels)
+// is below 1, and the fraction of the `residuals` residuals with a weight below 1.
+void set_downweighted(FitReport& report, const VectorXd& min_weight, int downweighted_residuals,
+                      Eigen::Index residuals) {
+  report.downweighted.clear();
+  for (Eigen::Index i = 0; i < min_weight.size(); ++i) {
+    if (min_weight[i] < 1.0) report.downweighted.push_back(static_cast<std::size_t>(i));
+  }
+  report.downweighted_points = static_cast<int>(report.downweighted.size());
+  report.downweighted_fraction =
+      static_cast<double>(downweighted_residuals) / static_cast<double>(residuals);
+}
+
 // θ → (offset, M) for the covariance propagation.
 using LinearModel = std::function<void(const VectorXd& theta, Vec3& offset, Mat3& m)>;
 
@@ -284,12 +297,15 @@ FitReport fit_vector(std::span<const FitPoint> points, const FitOptions& options
   MatrixXd cov = MatrixXd::Zero(12, 12);
   const Vec4 unscale(1.0, 1.0 / f_mean, 1.0 / f_mean, 1.0 / f_mean);
   int iterations = 1;
+  VectorXd min_weight = VectorXd::Ones(n);
+  int downweighted_residuals = 0;
   for (int k = 0; k < 3; ++k) {
     const detail::RobustSolution sol = detail::robust_linear_solve(x, y.col(k), coef.col(k), options);
     const Vec4 c = sol.coef;
     const HuberWeights& w = sol.weights;
     iterations = std::max(iterations, sol.iterations);
-    report.downweighted_points += w.downweighted;
+    min_weight = min_weight.cwiseMin(w.w);
+    downweighted_residuals += w.downweighted;
     const VectorXd r = y.col(k) - x * c;
     report.residual_rms_EU[k] = std::sqrt(r.squaredNorm() / static_cast<double>(n));
     theta.segment<4>(4 * k) = c.cwiseProduct(unscale);
@@ -297,6 +313,7 @@ FitReport fit_vector(std::span<const FitPoint> points, const FitOptions& options
         w.variance_factor * unscale.asDiagonal() * xtx_inv * unscale.asDiagonal();
   }
   report.iterations = iterations;
+  set_downweighted(report, min_weight, downweighted_residuals, 3 * n);
   report.linear = make_linear(theta, cov, offset_matrix_steps(theta), offset_matrix_model, true);
   report.covariance = cov;
   report.covariance_parameters = offset_matrix_parameters();
@@ -393,7 +410,7 @@ FitReport fit_scalar(std::span<const Vec3> outputs_EU, std::span<const double> m
   report.method = FitMethod::scalar;
   report.points = static_cast<int>(n);
   report.iterations = iterations;
-  report.downweighted_points = w.downweighted;
+  set_downweighted(report, w.w, w.downweighted, n);
   VectorXd step(9);
   step << Vec3::Constant(1e-6 * f_mean), Vec3::Constant(1e-7), Vec3::Constant(1e-7);
   const MatrixXd cov = w.variance_factor * cov_unit;
@@ -652,6 +669,9 @@ std::vector<ReportValue> report_values(const FitReport& report) {
   scalar("points", report.points, "1");
   scalar("iterations", report.iterations, "1");
   scalar("downweighted_points", report.downweighted_points, "1");
+  scalar("downweighted_fraction", report.downweighted_fraction, "1");
+  out.push_back({"downweighted",
+                 std::vector<double>(report.downweighted.begin(), report.downweighted.end()), "1"});
   vec("residual_rms", report.residual_rms_EU, 1.0, "EU");
   scalar("scalar_residual_rms", report.scalar_residual_rms_nT, "nT");
   vec("offset", l.offset_EU, 1.0, "EU");

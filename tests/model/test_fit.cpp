@@ -213,6 +213,42 @@ TEST(FitVectorTest, OutliersRobustWithinOneAndAHalfTolerancesPlainFails) {
   EXPECT_FALSE(monte_carlo(mounted_table1(), FitMethod::vector, false, 0.02, 40, 1.5, false));
 }
 
+TEST(FitVectorTest, CleanDataDownWeightThirteenPercentOfEachChannel) {
+  // MATH.md §7.3. Each channel has its own Huber weights: on Gaussian noise each clips
+  // P(|r| > 1.5σ) = 13.4 % of its residuals, and a point is down-weighted when any channel
+  // clips it, 1 − 0.866³ = 35 % of the points. downweighted_points used to add the three
+  // channels' counts: "38 of 100 points" for 3 × 13 %.
+  const SensorResponse s = mounted_table1();
+  constexpr int kRuns = 100;
+  constexpr int kPoints = 100;
+  double fraction = 0.0;
+  double points = 0.0;
+  for (int run = 0; run < kRuns; ++run) {
+    const auto pts = simulate(s, shell(kPoints, kF), 0.1, 7000 + static_cast<std::uint64_t>(run));
+    const FitReport r = fit_vector(pts);
+    ASSERT_EQ(r.downweighted.size(), static_cast<std::size_t>(r.downweighted_points));
+    ASSERT_TRUE(std::is_sorted(r.downweighted.begin(), r.downweighted.end()));
+    fraction += r.downweighted_fraction / kRuns;
+    points += static_cast<double>(r.downweighted_points) / (kRuns * kPoints);
+    FitOptions plain;
+    plain.robust = false;
+    const FitReport p = fit_vector(pts, plain);
+    EXPECT_EQ(p.downweighted_points, 0);
+    EXPECT_EQ(p.downweighted_fraction, 0.0);
+  }
+  EXPECT_NEAR(fraction, 0.134, 0.015);
+  EXPECT_NEAR(points, 1.0 - std::pow(1.0 - 0.134, 3), 0.03);
+
+  // Outliers are among the down-weighted points.
+  std::vector<FitPoint> pts = simulate(s, shell(kPoints, kF), 0.1, 7);
+  const std::vector<std::size_t> bad{5, 40, 77};
+  for (const std::size_t i : bad) pts[i].output_EU += Vec3(20.0, -20.0, 20.0);
+  const FitReport r = fit_vector(pts);
+  for (const std::size_t i : bad) {
+    EXPECT_TRUE(std::binary_search(r.downweighted.begin(), r.downweighted.end(), i)) << i;
+  }
+}
+
 TEST(FitScalarTest, NoiselessConvergesFromIdentityTo1e9) {
   const SensorResponse s = lower_sensor(kLargeP, kLargeSkew, kLargeOffset);
   const FitReport r = fit_scalar(simulate(s, shell(26, kF), 0.0, 1));

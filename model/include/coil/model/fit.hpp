@@ -172,8 +172,16 @@ struct FitReport {
   double scalar_residual_rms_nT = 0.0;
   /// Gauss–Newton (scalar) or reweighting (vector, robust) iterations; 1 otherwise.
   int iterations = 1;
-  /// Points whose robust weight ended below 1 (0 for plain LS).
+  /// Points whose robust weight ended below 1, in at least one channel for the vector and
+  /// thin-shell fits (0 for plain LS). Each channel has its own weights, so for Gaussian noise
+  /// about 1 − 0.866³ ≈ 35 % of the points (MATH.md §7.3).
   int downweighted_points = 0;
+  /// Their indices into the points given to the fit, ascending.
+  std::vector<std::size_t> downweighted;
+  /// The fraction of the fit's residuals whose robust weight ended below 1: of the N magnitude
+  /// residuals (scalar) or of the 3N channel residuals (vector, thin-shell). About 0.134 for
+  /// Gaussian noise, P(|r| > 1.5σ) (MATH.md §7.3); 0 for plain LS.
+  double downweighted_fraction = 0.0;
   /// Thin-shell details, for method thin_shell only.
   std::optional<ThinShellResult> thin_shell;
   /// The full covariance of the fitted parameters, rows and columns in covariance_parameters
