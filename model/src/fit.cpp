@@ -222,6 +222,25 @@ double condition_number(const MatrixXd& x) {
                      : std::numeric_limits<double>::infinity();
 }
 
+// The traceless symmetric Q̃ with b̂ᵀQ̃b̂ = Σ_m t_m Y_2m(b̂), t = (t_−2, …, t_2) (4π-normalised,
+// no Condon–Shortley phase): Y_20 = √5 (3z² − 1)/2, Y_2±1 = √15 xz | yz, Y_22 = √15 (x² − y²)/2,
+// Y_2−2 = √15 xy, so t_0 = Q̃zz/√5, t_2 = (Q̃xx − Q̃yy)/√15, t_−2 = 2Q̃xy/√15, t_1 = 2Q̃xz/√15,
+// t_−1 = 2Q̃yz/√15 (MATH.md §7.5).
+Mat3 traceless_quadratic(const Eigen::Matrix<double, 5, 1>& t) {
+  const double r5 = std::sqrt(5.0);
+  const double r15 = std::sqrt(15.0);
+  const double zz = r5 * t[2];
+  const double xx_minus_yy = r15 * t[4];
+  Mat3 q;
+  q(0, 0) = (xx_minus_yy - zz) / 2.0;
+  q(1, 1) = (-xx_minus_yy - zz) / 2.0;
+  q(2, 2) = zz;
+  q(0, 1) = q(1, 0) = r15 * t[0] / 2.0;
+  q(0, 2) = q(2, 0) = r15 * t[3] / 2.0;
+  q(1, 2) = q(2, 1) = r15 * t[1] / 2.0;
+  return q;
+}
+
 // Olsen 1999 / §1.1 P(u): rows are the sensor axes in the sensor's orthogonal frame.
 Mat3 olsen_p(const Vec3& u) {
   const double w2 = 1.0 - std::sin(u[1]) * std::sin(u[1]) - std::sin(u[2]) * std::sin(u[2]);
@@ -444,7 +463,6 @@ FitReport fit_scalar(std::span<const FitPoint> points, const FitOptions& options
 
 FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> degree,
                          const FitOptions& options) {
-  (void)options;
   if (degree && (*degree < 1 || *degree > kMaxThinShellDegree)) {
     throw ModelError("thin-shell fit: degree must be 1.." + std::to_string(kMaxThinShellDegree) +
                      ", got " + std::to_string(*degree));
@@ -546,7 +564,12 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
   // g[s][k] = (a00, √3 a_1x, √3 a_1y, √3 a_1z) of channel k on shell s, and its covariance.
   std::vector<std::array<Vec4, 3>> g(ns);
   std::vector<std::array<Mat4, 3>> g_cov(ns);
+  // a2[s].col(k): channel k's degree-2 coefficients (m = −2..2) on shell s (degree ≥ 2).
+  std::vector<Eigen::Matrix<double, 5, 3>> a2(ns, Eigen::Matrix<double, 5, 3>::Zero());
   Vec3 sum_r2 = Vec3::Zero();
+  VectorXd min_weight = VectorXd::Ones(static_cast<Eigen::Index>(points.size()));
+  int downweighted_residuals = 0;
+  int iterations = 1;
   const double sqrt3 = std::sqrt(3.0);
   for (std::size_t s = 0; s < ns; ++s) {
     const std::vector<std::size_t>& idx = shells[s];
@@ -563,7 +586,23 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
                        std::to_string(ts.degree) + " is rank deficient (rank " +
                        std::to_string(qr.rank()) + " of " + std::to_string(cols) + ")");
     }
-    const MatrixXd coef = qr.solve(y);
+    // Huber-reweighted per channel from the plain LS solution, as fit_vector (MATH.md §7.3).
+    const MatrixXd start = qr.solve(y);
+    MatrixXd coef(cols, 3);
+    Vec3 var;
+    for (int k = 0; k < 3; ++k) {
+      const detail::RobustSolution sol =
+          detail::robust_linear_solve(x, y.col(k), start.col(k), options);
+      coef.col(k) = sol.coef;
+      var[k] = sol.weights.variance_factor;
+      iterations = std::max(iterations, sol.iterations);
+      downweighted_residuals += sol.weights.downweighted;
+      for (Eigen::Index i = 0; i < m; ++i) {
+        const auto pi = static_cast<Eigen::Index>(idx[static_cast<std::size_t>(i)]);
+        min_weight[pi] = std::min(min_weight[pi], sol.weights.w[i]);
+      }
+    }
+    if (ts.degree >= 2) a2[s] = coef.middleRows(harmonic_index(2, -2), 5);
     const MatrixXd resid = y - x * coef;
     const MatrixXd xtx_inv = (x.transpose() * x).inverse();
     ShellFit sf;
@@ -585,9 +624,8 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
     pick(3, harmonic_index(1, 0)) = sqrt3;
     const Mat4 base_cov = pick * xtx_inv * pick.transpose();
     for (int k = 0; k < 3; ++k) {
-      const double var = resid.col(k).squaredNorm() / static_cast<double>(m - cols);
       g[s][k] = pick * coef.col(k);
-      g_cov[s][k] = var * base_cov;
+      g_cov[s][k] = var[k] * base_cov;
     }
     ts.shells.push_back(std::move(sf));
   }
@@ -628,6 +666,23 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
       ts.odd_nonlinearity.row(k) += beta_c[s] * g[s][k].segment<3>(1).transpose();
     }
   }
+  if (ts.separated && ts.degree >= 2) {
+    // a_k2m(F) = F²·t_km by least squares over the shells, then Q_k = q_k·I + Q̃_k(t_k).
+    Eigen::Matrix<double, 5, 3> num = Eigen::Matrix<double, 5, 3>::Zero();
+    double den = 0.0;
+    for (std::size_t s = 0; s < ns; ++s) {
+      const double f2 = f_shell[s] * f_shell[s];
+      num += f2 * a2[s];
+      den += f2 * f2;
+    }
+    for (int k = 0; k < 3; ++k) {
+      ts.quadratic_nonlinearity[static_cast<std::size_t>(k)] =
+          ts.even_nonlinearity[k] * Mat3::Identity() + traceless_quadratic(num.col(k) / den);
+    }
+  }
+  report.iterations = iterations;
+  set_downweighted(report, min_weight, downweighted_residuals,
+                   3 * static_cast<Eigen::Index>(points.size()));
   report.residual_rms_EU = (sum_r2 / static_cast<double>(points.size())).cwiseSqrt();
   report.linear = make_linear(theta, cov, offset_matrix_steps(theta), offset_matrix_model, true);
   report.covariance = cov;
@@ -719,6 +774,10 @@ std::vector<ReportValue> report_values(const FitReport& report) {
     scalar("thin_shell.separated", ts.separated ? 1.0 : 0.0, "1");
     vec("thin_shell.even_nonlinearity", ts.even_nonlinearity, 1.0, "EU/nT^2");
     mat("thin_shell.odd_nonlinearity", ts.odd_nonlinearity, "EU/nT^3");
+    for (std::size_t k = 0; k < 3; ++k) {
+      mat("thin_shell.quadratic_nonlinearity" + std::to_string(k + 1), ts.quadratic_nonlinearity[k],
+          "EU/nT^2");
+    }
     for (std::size_t s = 0; s < ts.shells.size(); ++s) {
       const ShellFit& sf = ts.shells[s];
       const std::string prefix = "thin_shell.shell" + std::to_string(s + 1) + ".";

@@ -408,6 +408,10 @@ TEST(FitThinShellTest, TwoShellsSeparateQuadraticNonLinearityOneShellIsBiased) {
   EXPECT_LE(rel_err(two.linear.response, s.matrix), 1e-9);
   for (int k = 0; k < 3; ++k) {
     EXPECT_NEAR(two.thin_shell->even_nonlinearity[k], q[static_cast<std::size_t>(k)].trace() / 3.0, 1e-15);
+    // The whole Q_k: trace from the two shells' a00, the rest from the degree-2 coefficients.
+    EXPECT_TRUE(
+        testing::mat_near(two.thin_shell->quadratic_nonlinearity[static_cast<std::size_t>(k)],
+                          q[static_cast<std::size_t>(k)], 1e-15));
   }
   EXPECT_GT(two.thin_shell->shells[1].rms_by_degree[2].minCoeff(), 0.1);
 
@@ -417,6 +421,62 @@ TEST(FitThinShellTest, TwoShellsSeparateQuadraticNonLinearityOneShellIsBiased) {
     EXPECT_GT(std::abs(bias), 0.3);
     EXPECT_NEAR(one.linear.offset_EU[k] - kTable1Offset[k], bias, 1e-6);
   }
+}
+
+// calibration.md A12 with outliers: Table 1 sensor plus E_k += Bᵀ Q_k B (|Q| ≈ 1e-9 /nT) and a
+// cubic E_k += κ_k B_k³ (up to 2.5 nT), σ = 0.05 nT, two shells of 90 Fibonacci directions (the
+// 45-point degree-4 grid oversampled twice) at 20 000 and 50 000 nT, and 4 of the 180 points
+// 20 nT off in one or all channels. Returns the worst channel's ‖Q̂_k − Q_k‖/‖Q_k‖.
+double a12_quadratic_error(bool robust, std::uint64_t seed, FitReport* out = nullptr,
+                           std::vector<std::size_t>* outliers = nullptr) {
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  const auto q = injected_q();
+  const Vec3 kappa(2e-14, -1e-14, 1.5e-14);
+  std::vector<Vec3> fields = shell(90, 20000.0);
+  for (const Vec3& b : shell(90, kF)) fields.push_back(b);
+  std::vector<FitPoint> pts = quadratic_points(s, q, fields);
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> n(0.0, 0.05);
+  for (FitPoint& p : pts) {
+    for (int k = 0; k < 3; ++k) p.output_EU[k] += kappa[k] * std::pow(p.field_nT[k], 3);
+    p.output_EU += Vec3(n(rng), n(rng), n(rng));
+  }
+  const std::vector<std::size_t> bad{3, 61, 100, 157};
+  pts[3].output_EU += Vec3(20.0, 20.0, 20.0);
+  pts[61].output_EU[2] -= 20.0;
+  pts[100].output_EU[0] += 20.0;
+  pts[157].output_EU += Vec3(-20.0, 20.0, -20.0);
+  FitOptions opt;
+  opt.robust = robust;
+  const FitReport r = fit_thin_shell(pts, 4, opt);
+  double worst = 0.0;
+  for (std::size_t k = 0; k < 3; ++k) {
+    worst = std::max(worst, (r.thin_shell->quadratic_nonlinearity[k] - q[k]).norm() / q[k].norm());
+  }
+  if (out) *out = r;
+  if (outliers) *outliers = bad;
+  return worst;
+}
+
+TEST(FitThinShellTest, RobustTwoShellsRecoverQuadraticWithinFivePercentDespiteOutliers) {
+  FitReport r;
+  std::vector<std::size_t> bad;
+  const double err = a12_quadratic_error(true, 21, &r, &bad);
+  EXPECT_LE(err, 0.05);
+  ASSERT_TRUE(r.thin_shell && r.thin_shell->separated);
+  for (const std::size_t i : bad) {
+    EXPECT_TRUE(std::binary_search(r.downweighted.begin(), r.downweighted.end(), i)) << i;
+  }
+  EXPECT_GT(r.iterations, 1);
+  EXPECT_NEAR(r.downweighted_fraction, 0.134, 0.03);
+  // The degree-0/1 part stays at the noise floor.
+  EXPECT_LE((r.linear.offset_EU - kTable1Offset).cwiseAbs().maxCoeff(), 0.03);
+  EXPECT_LE(rel_err(r.linear.response, lower_sensor(kTable1P, kTable1Skew, kTable1Offset).matrix),
+            2e-6);
+  // Plain least squares is pulled off by the same outliers (guards the reweighting).
+  EXPECT_GT(a12_quadratic_error(false, 21), 0.05);
+  // Over seeds, the robust fit holds.
+  for (std::uint64_t seed = 22; seed < 27; ++seed) EXPECT_LE(a12_quadratic_error(true, seed), 0.05);
 }
 
 TEST(FitThinShellTest, NoiseOnTwoShellsMeetsTwiceTheTolerance) {

@@ -62,7 +62,7 @@ inline constexpr double kMaxHarmonicCondition = 100.0;
 /// Settings shared by the fits.
 struct FitOptions {
   /// Huber-reweighted least squares (c = kHuberC, scale 1.4826·MAD); false for plain
-  /// least squares. Used by the vector and scalar fits; the thin-shell fit is plain LS.
+  /// least squares. The vector and thin-shell fits weight each channel separately.
   bool robust = true;
   /// Iteration cap of the scalar Gauss–Newton and of the robust reweighting.
   int max_iterations = 50;
@@ -156,6 +156,10 @@ struct ThinShellResult {
   Vec3 even_nonlinearity = Vec3::Zero();
   /// c_km of F·M_km + c_km F³ (degree 1), EU/nT³ (zero unless separated).
   Mat3 odd_nonlinearity = Mat3::Zero();
+  /// Q_k of E_k ⊃ Bᵀ Q_k B, symmetric, EU/nT²: q_k·I plus the traceless part from the degree-2
+  /// coefficients, a_k2m(F) = F²·(…) by least squares over the shells (MATH.md §7.5). Zero
+  /// unless separated and degree ≥ 2.
+  std::array<Mat3, 3> quadratic_nonlinearity{Mat3::Zero(), Mat3::Zero(), Mat3::Zero()};
 };
 
 /// The result of calibration.fit, whatever the method.
@@ -170,7 +174,8 @@ struct FitReport {
   Vec3 residual_rms_EU = Vec3::Zero();
   /// RMS of |B̂| − F, nT (scalar); for the others, of |response·(EU − O)| − |B|.
   double scalar_residual_rms_nT = 0.0;
-  /// Gauss–Newton (scalar) or reweighting (vector, robust) iterations; 1 otherwise.
+  /// Gauss–Newton (scalar) or reweighting (vector, thin-shell: the most of any channel and
+  /// shell) iterations; 1 for plain LS.
   int iterations = 1;
   /// Points whose robust weight ended below 1, in at least one channel for the vector and
   /// thin-shell fits (0 for plain LS). Each channel has its own weights, so for Gaussian noise
@@ -215,7 +220,8 @@ FitReport fit_scalar(std::span<const FitPoint> points, const FitOptions& options
 /// Thin-shell fit (calibration.md §3): points are grouped into shells by |B| (relative
 /// tolerance 1e-3); each channel on each shell is expanded in 4π-normalised real spherical
 /// harmonics of b̂ to degree L (1–4; the degree-1 terms scaled by |B_i|/F so small
-/// magnitude errors stay linear). One shell: O = a00, M = √3·a1m/F. Two or more:
+/// magnitude errors stay linear), by Huber-reweighted least squares per shell and channel
+/// (options.robust, as fit_vector). One shell: O = a00, M = √3·a1m/F. Two or more:
 /// a00(F) = O + qF², √3·a1m(F) = F·M + cF³ by least squares over the shells.
 /// L is `degree` when given; without it, the highest degree ≤ kMaxThinShellDegree at which
 /// every shell has (L+1)² + 1 points and a design condition number ≤ kMaxHarmonicCondition,
