@@ -2,6 +2,7 @@
 // (calibration.md §1.4, MATH.md §7.3).
 #include "robust.hpp"
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/QR>
 #include <algorithm>
@@ -64,9 +65,11 @@ RobustSolution robust_linear_solve(const Eigen::MatrixXd& x, const Eigen::Vector
   for (int it = 1; it <= options.max_iterations; ++it) {
     const HuberWeights w = huber_weights(y - x * out.coef, p, true, floor_scale);
     if (w.downweighted == 0) break;
-    const Eigen::VectorXd sw = w.w.cwiseSqrt();
-    const Eigen::VectorXd next =
-        (sw.asDiagonal() * x).colPivHouseholderQr().solve(sw.cwiseProduct(y));
+    // Weighted normal equations: the fits' designs are well conditioned (the thin-shell fit's
+    // condition number is at most kMaxHarmonicCondition), and a QR of the weighted design per
+    // iteration made a 1000-point thin-shell fit ten times slower than its plain solve.
+    const Eigen::MatrixXd xw = w.w.asDiagonal() * x;
+    const Eigen::VectorXd next = (x.transpose() * xw).ldlt().solve(xw.transpose() * y);
     const double change = (next - out.coef).cwiseAbs().maxCoeff();
     out.coef = next;
     out.iterations = std::max(out.iterations, it + 1);
