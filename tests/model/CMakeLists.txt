@@ -4,6 +4,7 @@ add_executable(test_model
   test_coil_system.cpp
   test_conventions.cpp
   test_decompose.cpp
+  test_drift.cpp
   test_fit.cpp
   test_igrf.cpp
   test_orbit.cpp
