@@ -4,7 +4,6 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
-#include <Eigen/QR>
 #include <algorithm>
 #include <cmath>
 #include <string>
@@ -43,9 +42,10 @@ HuberWeights huber_weights(const Eigen::VectorXd& r, int parameters, bool robust
     }
   }
   for (Eigen::Index i = 0; i < n; ++i) sum_psi2 += (out.w[i] * r[i]) * (out.w[i] * r[i]);
-  // Huber (1981, eq. 7.6.5): K²·Σψ²/(N − p) / (m/N)², with ψ' = 1 on the m unclipped points and
-  // 0 on the others, so K = 1 + (p/N)·var(ψ')/mean(ψ')² = 1 + (p/N)·(1 − m/N)/(m/N). Without K
-  // the 1σ of a 9-parameter fit to 100 points came out 1.3 % low (MATH.md §7.3).
+  // Huber (1981, §7.6; R's MASS::summary.rlm does the same): K²·Σψ²/(N − p) / (m/N)², with ψ' = 1
+  // on the m unclipped points and 0 on the others, so K = 1 + (p/N)·var(ψ')/mean(ψ')² = 1 +
+  // (p/N)·(1 − m/N)/(m/N). Without K the 1σ of a 9-parameter fit to 100 points came out 1.3 % low
+  // (MATH.md §7.3).
   const double frac = static_cast<double>(unclipped) / static_cast<double>(n);
   const double k =
       1.0 + static_cast<double>(parameters) / static_cast<double>(n) * (1.0 - frac) / frac;

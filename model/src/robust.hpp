@@ -21,8 +21,8 @@ struct HuberWeights {
   /// w_i = min(1, c·σ̂/|r_i|), c = kHuberC, σ̂ = 1.4826·median|r| (all 1 for plain LS).
   Eigen::VectorXd w;
   /// Huber's covariance factor K²·Σψ²/(N − n) / (m/N)², ψ = w·r, m = points with weight 1,
-  /// K = 1 + (n/N)(1 − m/N)/(m/N) (Huber 1981, eq. 7.6.5): the σ̂² that multiplies (JᵀJ)⁻¹.
-  /// For plain LS, Σr²/(N − n).
+  /// K = 1 + (n/N)(1 − m/N)/(m/N) (Huber 1981, §7.6; as R's MASS::summary.rlm): the σ̂² that
+  /// multiplies (JᵀJ)⁻¹. For plain LS, Σr²/(N − n).
   double variance_factor = 0.0;
   /// Points with weight below 1.
   int downweighted = 0;
