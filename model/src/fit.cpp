@@ -59,6 +59,19 @@ void require_spread(const std::vector<Vec3>& unit, std::string_view what) {
   }
 }
 
+// The down-weighting summary of a report: the points whose smallest weight (over the channels)
+// is below 1, and the fraction of the `residuals` residuals with a weight below 1.
+void set_downweighted(FitReport& report, const VectorXd& min_weight, int downweighted_residuals,
+                      Eigen::Index residuals) {
+  report.downweighted.clear();
+  for (Eigen::Index i = 0; i < min_weight.size(); ++i) {
+    if (min_weight[i] < 1.0) report.downweighted.push_back(static_cast<std::size_t>(i));
+  }
+  report.downweighted_points = static_cast<int>(report.downweighted.size());
+  report.downweighted_fraction =
+      static_cast<double>(downweighted_residuals) / static_cast<double>(residuals);
+}
+
 // θ → (offset, M) for the covariance propagation.
 using LinearModel = std::function<void(const VectorXd& theta, Vec3& offset, Mat3& m)>;
 
@@ -209,6 +222,25 @@ double condition_number(const MatrixXd& x) {
                      : std::numeric_limits<double>::infinity();
 }
 
+// The traceless symmetric Q̃ with b̂ᵀQ̃b̂ = Σ_m t_m Y_2m(b̂), t = (t_−2, …, t_2) (4π-normalised,
+// no Condon–Shortley phase): Y_20 = √5 (3z² − 1)/2, Y_2±1 = √15 xz | yz, Y_22 = √15 (x² − y²)/2,
+// Y_2−2 = √15 xy, so t_0 = Q̃zz/√5, t_2 = (Q̃xx − Q̃yy)/√15, t_−2 = 2Q̃xy/√15, t_1 = 2Q̃xz/√15,
+// t_−1 = 2Q̃yz/√15 (MATH.md §7.5).
+Mat3 traceless_quadratic(const Eigen::Matrix<double, 5, 1>& t) {
+  const double r5 = std::sqrt(5.0);
+  const double r15 = std::sqrt(15.0);
+  const double zz = r5 * t[2];
+  const double xx_minus_yy = r15 * t[4];
+  Mat3 q;
+  q(0, 0) = (xx_minus_yy - zz) / 2.0;
+  q(1, 1) = (-xx_minus_yy - zz) / 2.0;
+  q(2, 2) = zz;
+  q(0, 1) = q(1, 0) = r15 * t[0] / 2.0;
+  q(0, 2) = q(2, 0) = r15 * t[3] / 2.0;
+  q(1, 2) = q(2, 1) = r15 * t[1] / 2.0;
+  return q;
+}
+
 // Olsen 1999 / §1.1 P(u): rows are the sensor axes in the sensor's orthogonal frame.
 Mat3 olsen_p(const Vec3& u) {
   const double w2 = 1.0 - std::sin(u[1]) * std::sin(u[1]) - std::sin(u[2]) * std::sin(u[2]);
@@ -284,12 +316,15 @@ FitReport fit_vector(std::span<const FitPoint> points, const FitOptions& options
   MatrixXd cov = MatrixXd::Zero(12, 12);
   const Vec4 unscale(1.0, 1.0 / f_mean, 1.0 / f_mean, 1.0 / f_mean);
   int iterations = 1;
+  VectorXd min_weight = VectorXd::Ones(n);
+  int downweighted_residuals = 0;
   for (int k = 0; k < 3; ++k) {
     const detail::RobustSolution sol = detail::robust_linear_solve(x, y.col(k), coef.col(k), options);
     const Vec4 c = sol.coef;
     const HuberWeights& w = sol.weights;
     iterations = std::max(iterations, sol.iterations);
-    report.downweighted_points += w.downweighted;
+    min_weight = min_weight.cwiseMin(w.w);
+    downweighted_residuals += w.downweighted;
     const VectorXd r = y.col(k) - x * c;
     report.residual_rms_EU[k] = std::sqrt(r.squaredNorm() / static_cast<double>(n));
     theta.segment<4>(4 * k) = c.cwiseProduct(unscale);
@@ -297,6 +332,7 @@ FitReport fit_vector(std::span<const FitPoint> points, const FitOptions& options
         w.variance_factor * unscale.asDiagonal() * xtx_inv * unscale.asDiagonal();
   }
   report.iterations = iterations;
+  set_downweighted(report, min_weight, downweighted_residuals, 3 * n);
   report.linear = make_linear(theta, cov, offset_matrix_steps(theta), offset_matrix_model, true);
   report.covariance = cov;
   report.covariance_parameters = offset_matrix_parameters();
@@ -393,7 +429,7 @@ FitReport fit_scalar(std::span<const Vec3> outputs_EU, std::span<const double> m
   report.method = FitMethod::scalar;
   report.points = static_cast<int>(n);
   report.iterations = iterations;
-  report.downweighted_points = w.downweighted;
+  set_downweighted(report, w.w, w.downweighted, n);
   VectorXd step(9);
   step << Vec3::Constant(1e-6 * f_mean), Vec3::Constant(1e-7), Vec3::Constant(1e-7);
   const MatrixXd cov = w.variance_factor * cov_unit;
@@ -427,7 +463,6 @@ FitReport fit_scalar(std::span<const FitPoint> points, const FitOptions& options
 
 FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> degree,
                          const FitOptions& options) {
-  (void)options;
   if (degree && (*degree < 1 || *degree > kMaxThinShellDegree)) {
     throw ModelError("thin-shell fit: degree must be 1.." + std::to_string(kMaxThinShellDegree) +
                      ", got " + std::to_string(*degree));
@@ -529,7 +564,12 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
   // g[s][k] = (a00, √3 a_1x, √3 a_1y, √3 a_1z) of channel k on shell s, and its covariance.
   std::vector<std::array<Vec4, 3>> g(ns);
   std::vector<std::array<Mat4, 3>> g_cov(ns);
+  // a2[s].col(k): channel k's degree-2 coefficients (m = −2..2) on shell s (degree ≥ 2).
+  std::vector<Eigen::Matrix<double, 5, 3>> a2(ns, Eigen::Matrix<double, 5, 3>::Zero());
   Vec3 sum_r2 = Vec3::Zero();
+  VectorXd min_weight = VectorXd::Ones(static_cast<Eigen::Index>(points.size()));
+  int downweighted_residuals = 0;
+  int iterations = 1;
   const double sqrt3 = std::sqrt(3.0);
   for (std::size_t s = 0; s < ns; ++s) {
     const std::vector<std::size_t>& idx = shells[s];
@@ -546,7 +586,23 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
                        std::to_string(ts.degree) + " is rank deficient (rank " +
                        std::to_string(qr.rank()) + " of " + std::to_string(cols) + ")");
     }
-    const MatrixXd coef = qr.solve(y);
+    // Huber-reweighted per channel from the plain LS solution, as fit_vector (MATH.md §7.3).
+    const MatrixXd start = qr.solve(y);
+    MatrixXd coef(cols, 3);
+    Vec3 var;
+    for (int k = 0; k < 3; ++k) {
+      const detail::RobustSolution sol =
+          detail::robust_linear_solve(x, y.col(k), start.col(k), options);
+      coef.col(k) = sol.coef;
+      var[k] = sol.weights.variance_factor;
+      iterations = std::max(iterations, sol.iterations);
+      downweighted_residuals += sol.weights.downweighted;
+      for (Eigen::Index i = 0; i < m; ++i) {
+        const auto pi = static_cast<Eigen::Index>(idx[static_cast<std::size_t>(i)]);
+        min_weight[pi] = std::min(min_weight[pi], sol.weights.w[i]);
+      }
+    }
+    if (ts.degree >= 2) a2[s] = coef.middleRows(harmonic_index(2, -2), 5);
     const MatrixXd resid = y - x * coef;
     const MatrixXd xtx_inv = (x.transpose() * x).inverse();
     ShellFit sf;
@@ -568,9 +624,8 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
     pick(3, harmonic_index(1, 0)) = sqrt3;
     const Mat4 base_cov = pick * xtx_inv * pick.transpose();
     for (int k = 0; k < 3; ++k) {
-      const double var = resid.col(k).squaredNorm() / static_cast<double>(m - cols);
       g[s][k] = pick * coef.col(k);
-      g_cov[s][k] = var * base_cov;
+      g_cov[s][k] = var[k] * base_cov;
     }
     ts.shells.push_back(std::move(sf));
   }
@@ -611,6 +666,23 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
       ts.odd_nonlinearity.row(k) += beta_c[s] * g[s][k].segment<3>(1).transpose();
     }
   }
+  if (ts.separated && ts.degree >= 2) {
+    // a_k2m(F) = F²·t_km by least squares over the shells, then Q_k = q_k·I + Q̃_k(t_k).
+    Eigen::Matrix<double, 5, 3> num = Eigen::Matrix<double, 5, 3>::Zero();
+    double den = 0.0;
+    for (std::size_t s = 0; s < ns; ++s) {
+      const double f2 = f_shell[s] * f_shell[s];
+      num += f2 * a2[s];
+      den += f2 * f2;
+    }
+    for (int k = 0; k < 3; ++k) {
+      ts.quadratic_nonlinearity[static_cast<std::size_t>(k)] =
+          ts.even_nonlinearity[k] * Mat3::Identity() + traceless_quadratic(num.col(k) / den);
+    }
+  }
+  report.iterations = iterations;
+  set_downweighted(report, min_weight, downweighted_residuals,
+                   3 * static_cast<Eigen::Index>(points.size()));
   report.residual_rms_EU = (sum_r2 / static_cast<double>(points.size())).cwiseSqrt();
   report.linear = make_linear(theta, cov, offset_matrix_steps(theta), offset_matrix_model, true);
   report.covariance = cov;
@@ -652,6 +724,9 @@ std::vector<ReportValue> report_values(const FitReport& report) {
   scalar("points", report.points, "1");
   scalar("iterations", report.iterations, "1");
   scalar("downweighted_points", report.downweighted_points, "1");
+  scalar("downweighted_fraction", report.downweighted_fraction, "1");
+  out.push_back({"downweighted",
+                 std::vector<double>(report.downweighted.begin(), report.downweighted.end()), "1"});
   vec("residual_rms", report.residual_rms_EU, 1.0, "EU");
   scalar("scalar_residual_rms", report.scalar_residual_rms_nT, "nT");
   vec("offset", l.offset_EU, 1.0, "EU");
@@ -699,6 +774,10 @@ std::vector<ReportValue> report_values(const FitReport& report) {
     scalar("thin_shell.separated", ts.separated ? 1.0 : 0.0, "1");
     vec("thin_shell.even_nonlinearity", ts.even_nonlinearity, 1.0, "EU/nT^2");
     mat("thin_shell.odd_nonlinearity", ts.odd_nonlinearity, "EU/nT^3");
+    for (std::size_t k = 0; k < 3; ++k) {
+      mat("thin_shell.quadratic_nonlinearity" + std::to_string(k + 1), ts.quadratic_nonlinearity[k],
+          "EU/nT^2");
+    }
     for (std::size_t s = 0; s < ts.shells.size(); ++s) {
       const ShellFit& sf = ts.shells[s];
       const std::string prefix = "thin_shell.shell" + std::to_string(s + 1) + ".";

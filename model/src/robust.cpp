@@ -2,8 +2,8 @@
 // (calibration.md §1.4, MATH.md §7.3).
 #include "robust.hpp"
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
-#include <Eigen/QR>
 #include <algorithm>
 #include <cmath>
 #include <string>
@@ -42,8 +42,14 @@ HuberWeights huber_weights(const Eigen::VectorXd& r, int parameters, bool robust
     }
   }
   for (Eigen::Index i = 0; i < n; ++i) sum_psi2 += (out.w[i] * r[i]) * (out.w[i] * r[i]);
+  // Huber (1981, §7.6; R's MASS::summary.rlm does the same): K²·Σψ²/(N − p) / (m/N)², with ψ' = 1
+  // on the m unclipped points and 0 on the others, so K = 1 + (p/N)·var(ψ')/mean(ψ')² = 1 +
+  // (p/N)·(1 − m/N)/(m/N). Without K the 1σ of a 9-parameter fit to 100 points came out 1.3 % low
+  // (MATH.md §7.3).
   const double frac = static_cast<double>(unclipped) / static_cast<double>(n);
-  out.variance_factor = sum_psi2 / static_cast<double>(n - parameters) / (frac * frac);
+  const double k =
+      1.0 + static_cast<double>(parameters) / static_cast<double>(n) * (1.0 - frac) / frac;
+  out.variance_factor = k * k * sum_psi2 / static_cast<double>(n - parameters) / (frac * frac);
   out.downweighted = static_cast<int>(n - unclipped);
   return out;
 }
@@ -59,9 +65,11 @@ RobustSolution robust_linear_solve(const Eigen::MatrixXd& x, const Eigen::Vector
   for (int it = 1; it <= options.max_iterations; ++it) {
     const HuberWeights w = huber_weights(y - x * out.coef, p, true, floor_scale);
     if (w.downweighted == 0) break;
-    const Eigen::VectorXd sw = w.w.cwiseSqrt();
-    const Eigen::VectorXd next =
-        (sw.asDiagonal() * x).colPivHouseholderQr().solve(sw.cwiseProduct(y));
+    // Weighted normal equations: the fits' designs are well conditioned (the thin-shell fit's
+    // condition number is at most kMaxHarmonicCondition), and a QR of the weighted design per
+    // iteration made a 1000-point thin-shell fit ten times slower than its plain solve.
+    const Eigen::MatrixXd xw = w.w.asDiagonal() * x;
+    const Eigen::VectorXd next = (x.transpose() * xw).ldlt().solve(xw.transpose() * y);
     const double change = (next - out.coef).cwiseAbs().maxCoeff();
     out.coef = next;
     out.iterations = std::max(out.iterations, it + 1);

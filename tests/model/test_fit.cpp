@@ -3,6 +3,7 @@
 
 #include <Eigen/Cholesky>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numeric>
 #include <random>
@@ -212,6 +213,42 @@ TEST(FitVectorTest, OutliersRobustWithinOneAndAHalfTolerancesPlainFails) {
   EXPECT_FALSE(monte_carlo(mounted_table1(), FitMethod::vector, false, 0.02, 40, 1.5, false));
 }
 
+TEST(FitVectorTest, CleanDataDownWeightThirteenPercentOfEachChannel) {
+  // MATH.md §7.3. Each channel has its own Huber weights: on Gaussian noise each clips
+  // P(|r| > 1.5σ) = 13.4 % of its residuals, and a point is down-weighted when any channel
+  // clips it, 1 − 0.866³ = 35 % of the points. downweighted_points used to add the three
+  // channels' counts: "38 of 100 points" for 3 × 13 %.
+  const SensorResponse s = mounted_table1();
+  constexpr int kRuns = 100;
+  constexpr int kPoints = 100;
+  double fraction = 0.0;
+  double points = 0.0;
+  for (int run = 0; run < kRuns; ++run) {
+    const auto pts = simulate(s, shell(kPoints, kF), 0.1, 7000 + static_cast<std::uint64_t>(run));
+    const FitReport r = fit_vector(pts);
+    ASSERT_EQ(r.downweighted.size(), static_cast<std::size_t>(r.downweighted_points));
+    ASSERT_TRUE(std::is_sorted(r.downweighted.begin(), r.downweighted.end()));
+    fraction += r.downweighted_fraction / kRuns;
+    points += static_cast<double>(r.downweighted_points) / (kRuns * kPoints);
+    FitOptions plain;
+    plain.robust = false;
+    const FitReport p = fit_vector(pts, plain);
+    EXPECT_EQ(p.downweighted_points, 0);
+    EXPECT_EQ(p.downweighted_fraction, 0.0);
+  }
+  EXPECT_NEAR(fraction, 0.134, 0.015);
+  EXPECT_NEAR(points, 1.0 - std::pow(1.0 - 0.134, 3), 0.03);
+
+  // Outliers are among the down-weighted points.
+  std::vector<FitPoint> pts = simulate(s, shell(kPoints, kF), 0.1, 7);
+  const std::vector<std::size_t> bad{5, 40, 77};
+  for (const std::size_t i : bad) pts[i].output_EU += Vec3(20.0, -20.0, 20.0);
+  const FitReport r = fit_vector(pts);
+  for (const std::size_t i : bad) {
+    EXPECT_TRUE(std::binary_search(r.downweighted.begin(), r.downweighted.end(), i)) << i;
+  }
+}
+
 TEST(FitScalarTest, NoiselessConvergesFromIdentityTo1e9) {
   const SensorResponse s = lower_sensor(kLargeP, kLargeSkew, kLargeOffset);
   const FitReport r = fit_scalar(simulate(s, shell(26, kF), 0.0, 1));
@@ -273,6 +310,56 @@ TEST(FitScalarTest, ReportsTheFullCovariance) {
   EXPECT_EQ(v.covariance(0, 4), 0.0);
 }
 
+TEST(FitScalarTest, ReportedSigmaMatchesMonteCarloScatterPlainAndRobust) {
+  // MATH.md §7.3: 300 runs of 100 points, σ = 0.1 nT, Gaussian. Pooled over the three offsets
+  // (and, separately, over all nine parameters) the mean reported 1σ matches the RMS scatter
+  // to ±5 %; one parameter alone scatters by 1/√600 ≈ 4 % over 300 runs, which is how a single
+  // offset could appear 8 % low. Before Huber's K factor the robust fit's pooled ratio was 0.98
+  // (10 000 runs: 0.987 on the offsets, plain LS 1.004); now 1.00.
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  const TriangularDecomposition truth = decompose_lower(s.matrix);
+  const Vec3 u_true = convention_parameters(Convention::olsen1999, truth.triad());
+  constexpr int kRuns = 300;
+  constexpr int kPoints = 100;
+  for (const bool robust : {false, true}) {
+    SCOPED_TRACE(robust ? "robust" : "plain");
+    std::array<double, 9> err2{};
+    std::array<double, 9> sigma{};
+    int downweighted = 0;
+    for (int run = 0; run < kRuns; ++run) {
+      FitOptions opt;
+      opt.robust = robust;
+      const FitReport r = fit_scalar(
+          simulate(s, shell(kPoints, kF), 0.1, 5000 + static_cast<std::uint64_t>(run)), opt);
+      downweighted += r.downweighted_points;
+      const OlsenParameters& o = r.linear.olsen;
+      for (std::size_t k = 0; k < 3; ++k) {
+        const auto c = static_cast<Eigen::Index>(k);
+        const std::array<double, 3> e{r.linear.offset_EU[c] - kTable1Offset[c],
+                                      o.s[c] - 1.0 / truth.p[c], o.u[c] - u_true[c]};
+        const std::array<double, 3> sg{r.linear.offset_sigma_EU[c], o.s_sigma[c], o.u_sigma[c]};
+        for (std::size_t t = 0; t < 3; ++t) {
+          err2[3 * t + k] += e[t] * e[t] / kRuns;
+          sigma[3 * t + k] += sg[t] / kRuns;
+        }
+      }
+    }
+    const double offsets =
+        (sigma[0] + sigma[1] + sigma[2]) / 3.0 / std::sqrt((err2[0] + err2[1] + err2[2]) / 3.0);
+    double z2 = 0.0;
+    for (std::size_t j = 0; j < 9; ++j) z2 += err2[j] / (sigma[j] * sigma[j]) / 9.0;
+    EXPECT_NEAR(offsets, 1.0, 0.05);
+    EXPECT_NEAR(1.0 / std::sqrt(z2), 1.0, 0.05);
+    // Clean Gaussian data: P(|r| > 1.5σ) = 13.4 %.
+    const double fraction = static_cast<double>(downweighted) / (kRuns * kPoints);
+    if (robust) {
+      EXPECT_NEAR(fraction, 0.134, 0.02);
+    } else {
+      EXPECT_EQ(downweighted, 0);
+    }
+  }
+}
+
 TEST(FitScalarTest, OutliersRobustWithinOneAndAHalfTolerancesPlainFails) {
   const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
   EXPECT_TRUE(monte_carlo(s, FitMethod::scalar, true, 0.02, 30, 1.5, false));
@@ -321,6 +408,10 @@ TEST(FitThinShellTest, TwoShellsSeparateQuadraticNonLinearityOneShellIsBiased) {
   EXPECT_LE(rel_err(two.linear.response, s.matrix), 1e-9);
   for (int k = 0; k < 3; ++k) {
     EXPECT_NEAR(two.thin_shell->even_nonlinearity[k], q[static_cast<std::size_t>(k)].trace() / 3.0, 1e-15);
+    // The whole Q_k: trace from the two shells' a00, the rest from the degree-2 coefficients.
+    EXPECT_TRUE(
+        testing::mat_near(two.thin_shell->quadratic_nonlinearity[static_cast<std::size_t>(k)],
+                          q[static_cast<std::size_t>(k)], 1e-15));
   }
   EXPECT_GT(two.thin_shell->shells[1].rms_by_degree[2].minCoeff(), 0.1);
 
@@ -330,6 +421,62 @@ TEST(FitThinShellTest, TwoShellsSeparateQuadraticNonLinearityOneShellIsBiased) {
     EXPECT_GT(std::abs(bias), 0.3);
     EXPECT_NEAR(one.linear.offset_EU[k] - kTable1Offset[k], bias, 1e-6);
   }
+}
+
+// calibration.md A12 with outliers: Table 1 sensor plus E_k += Bᵀ Q_k B (|Q| ≈ 1e-9 /nT) and a
+// cubic E_k += κ_k B_k³ (up to 2.5 nT), σ = 0.05 nT, two shells of 90 Fibonacci directions (the
+// 45-point degree-4 grid oversampled twice) at 20 000 and 50 000 nT, and 4 of the 180 points
+// 20 nT off in one or all channels. Returns the worst channel's ‖Q̂_k − Q_k‖/‖Q_k‖.
+double a12_quadratic_error(bool robust, std::uint64_t seed, FitReport* out = nullptr,
+                           std::vector<std::size_t>* outliers = nullptr) {
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  const auto q = injected_q();
+  const Vec3 kappa(2e-14, -1e-14, 1.5e-14);
+  std::vector<Vec3> fields = shell(90, 20000.0);
+  for (const Vec3& b : shell(90, kF)) fields.push_back(b);
+  std::vector<FitPoint> pts = quadratic_points(s, q, fields);
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> n(0.0, 0.05);
+  for (FitPoint& p : pts) {
+    for (int k = 0; k < 3; ++k) p.output_EU[k] += kappa[k] * std::pow(p.field_nT[k], 3);
+    p.output_EU += Vec3(n(rng), n(rng), n(rng));
+  }
+  const std::vector<std::size_t> bad{3, 61, 100, 157};
+  pts[3].output_EU += Vec3(20.0, 20.0, 20.0);
+  pts[61].output_EU[2] -= 20.0;
+  pts[100].output_EU[0] += 20.0;
+  pts[157].output_EU += Vec3(-20.0, 20.0, -20.0);
+  FitOptions opt;
+  opt.robust = robust;
+  const FitReport r = fit_thin_shell(pts, 4, opt);
+  double worst = 0.0;
+  for (std::size_t k = 0; k < 3; ++k) {
+    worst = std::max(worst, (r.thin_shell->quadratic_nonlinearity[k] - q[k]).norm() / q[k].norm());
+  }
+  if (out) *out = r;
+  if (outliers) *outliers = bad;
+  return worst;
+}
+
+TEST(FitThinShellTest, RobustTwoShellsRecoverQuadraticWithinFivePercentDespiteOutliers) {
+  FitReport r;
+  std::vector<std::size_t> bad;
+  const double err = a12_quadratic_error(true, 21, &r, &bad);
+  EXPECT_LE(err, 0.05);
+  ASSERT_TRUE(r.thin_shell && r.thin_shell->separated);
+  for (const std::size_t i : bad) {
+    EXPECT_TRUE(std::binary_search(r.downweighted.begin(), r.downweighted.end(), i)) << i;
+  }
+  EXPECT_GT(r.iterations, 1);
+  EXPECT_NEAR(r.downweighted_fraction, 0.134, 0.03);
+  // The degree-0/1 part stays at the noise floor.
+  EXPECT_LE((r.linear.offset_EU - kTable1Offset).cwiseAbs().maxCoeff(), 0.03);
+  EXPECT_LE(rel_err(r.linear.response, lower_sensor(kTable1P, kTable1Skew, kTable1Offset).matrix),
+            2e-6);
+  // Plain least squares is pulled off by the same outliers (guards the reweighting).
+  EXPECT_GT(a12_quadratic_error(false, 21), 0.05);
+  // Over seeds, the robust fit holds.
+  for (std::uint64_t seed = 22; seed < 27; ++seed) EXPECT_LE(a12_quadratic_error(true, seed), 0.05);
 }
 
 TEST(FitThinShellTest, NoiseOnTwoShellsMeetsTwiceTheTolerance) {
