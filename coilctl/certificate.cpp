@@ -148,14 +148,23 @@ Downweighting downweighting(const json& fit, const std::map<long, PointFit>& poi
         "every weight.";
     return d;
   }
+  // Sensor fits name the down-weighted points by their position among the fitted points, which
+  // is also the order of `residuals`, whose rows start with the sweep index.
   const json* positions = at_pointer(fit, "/values/downweighted/values");
+  const json* residuals = at_pointer(fit, "/residuals");
   d.note = "The fit down-weighted " + std::to_string(count) + " of " + std::to_string(fitted) +
            " points. ";
-  if (positions != nullptr && positions->is_array() && !positions->empty()) {
-    d.note +=
-        "This method's reply gives neither residuals nor weights per point; it names them only "
-        "by their position among the fitted points (from 0): " +
-        list_text(*positions, "%.0f") + ". They are not marked.";
+  if (positions != nullptr && positions->is_array() && !positions->empty() && residuals != nullptr &&
+      residuals->is_array()) {
+    for (const auto& position : *positions) {
+      if (!position.is_number()) continue;
+      const auto k = static_cast<std::size_t>(position.get<double>());
+      if (k < residuals->size() && (*residuals)[k].is_array() && !(*residuals)[k].empty() &&
+          (*residuals)[k][0].is_number()) {
+        d.indices.insert((*residuals)[k][0].get<long>());
+      }
+    }
+    d.note += "They are ringed in the charts and shaded in the table of points.";
   } else if (count > 0) {
     d.note += "This method's reply gives only that count, not which points, so none is marked.";
   }

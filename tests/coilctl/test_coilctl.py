@@ -570,9 +570,11 @@ class CoilCalibrationCliTest(unittest.TestCase):
                     if name.startswith("conventions.") for i in range(3)]
         parser, text = self.check_certificate(page, fit, expected, "sensor-certificate")
         for words in ("Magnetometer dut", "coil-sim,simulated magnetometer,dut", "vector",
-                      "gives only that count"):
+                      "ringed in the charts"):
             self.assertIn(words, text)
-        self.assertEqual(parser.down_rows, 0)
+        # The points the fit names as down-weighted (by position) are the rows shaded.
+        self.assertEqual(parser.down_rows, fit["downweighted_points"])
+        self.assertEqual(parser.down_rows, len(fit["values"]["downweighted"]["values"]))
 
 
 if __name__ == "__main__":

@@ -593,6 +593,11 @@ def sweep_config():
     sim["sources"].update({"resolution_A": 0.0, "noise_A": 0.0})
     dut = sim["magnetometers"]["dut"]
     dut.update({"rate_hz": 500.0, "temperature_coeff_ppm_per_C": 0.0, "noise_nT": 0.1})
+    # A drifting background, which the zero-field points of a sweep measure; coils whose field
+    # follows the current at once, so that what a point measures after a long ramp (to zero and
+    # back) is the field, not the tail of the coils' L/R lag.
+    sim["background_drift_nT_per_s"] = [0.05, -0.04, 0.03]
+    sim["coil_time_constant_s"] = 0.0005
     return cfg
 
 
@@ -635,18 +640,37 @@ class SweepTest(unittest.TestCase):
             self.assertAlmostEqual(math.dist(p.target_nT, [0, 0, 0]), 20000.0, delta=1e-6)
         fit = c.calibration_fit(sweep_id=sid, method="vector")
         truth = self.cfg["simulation"]["magnetometers"]["dut"]
+        # The drift correction refers the sweep to its first zero-field point: the offsets are
+        # what that point measured, the sensor's offsets plus the background's drift since coild
+        # started (which the fit cannot tell apart from an offset).
+        first_zero = next(p for p in result.points if p.zero)
         for i in range(3):
             self.assertAlmostEqual(fit.p[i], truth["p"][i], delta=5e-6)
-            self.assertAlmostEqual(fit.offsets_EU[i], truth["offsets_nT"][i], delta=0.1)
+            self.assertAlmostEqual(fit.offsets_EU[i], first_zero.eu_mean[i], delta=0.05)
+            self.assertAlmostEqual(fit.offsets_EU[i], truth["offsets_nT"][i], delta=1.0)
         arcsec = math.pi / 648000
         self.assertAlmostEqual(fit.gamma[0], truth["gamma1"] * arcsec, delta=1.0 * arcsec)
         self.assertAlmostEqual(fit.xi[0], truth["xi1"] * arcsec, delta=1.0 * arcsec)
         self.assertAlmostEqual(fit.xi[1], truth["xi2"] * arcsec, delta=1.0 * arcsec)
         self.assertLess(max(fit.residual_rms_EU), 0.1)
         self.assertEqual(len(fit.residuals), 60)
-        # The same points handed back as a list fit to the same numbers.
+        # The three zero-field points measured the background's drift (the sweep config's) and
+        # it was taken out: the offsets above are the sweep start's.
+        drift = fit.raw["drift"]
+        self.assertEqual(drift["zero_points"], 3)
+        self.assertTrue(drift["corrected"])
+        zeros = [p for p in result.points if p.zero]
+        elapsed_s = (datetime.fromisoformat(zeros[-1].raw["t_end"].replace("Z", "+00:00")) -
+                     datetime.fromisoformat(zeros[0].raw["t_end"].replace("Z", "+00:00"))).total_seconds()
+        rate = self.cfg["simulation"]["background_drift_nT_per_s"]
+        for i in range(3):
+            self.assertAlmostEqual(drift["drift_EU"][-1][i], rate[i] * elapsed_s, delta=0.05)
+        # The same points handed back as a list fit to the same numbers (their times, by which
+        # the drift is interpolated, come back to the microsecond).
         again = c.calibration_fit(points=result.points, method="vector")
-        self.assertEqual(again.p, fit.p)
+        self.assertTrue(again.raw["drift"]["corrected"])
+        for i in range(3):
+            self.assertAlmostEqual(again.p[i], fit.p[i], delta=1e-11)
         with self.assertRaises(InvalidStateError) as e:
             flat = [dict(p.raw, target_nT=[p.target_nT[0], p.target_nT[1], 0.0],
                          field_nT=[p.target_nT[0], p.target_nT[1], 0.0]) for p in shell]

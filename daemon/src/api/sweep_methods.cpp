@@ -1,4 +1,5 @@
 // sweep.start, sweep.status, sweep.pause, sweep.resume, sweep.cancel, sweep.result, calibration.fit.
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -8,6 +9,7 @@
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/json.hpp"
 #include "coil/model/directions.hpp"
+#include "coil/model/drift.hpp"
 #include "coil/model/fit.hpp"
 #include "coil/protocol/params.hpp"
 
@@ -126,6 +128,15 @@ SweepPoint sweep_point_from_json(const json& j, const std::string& path) {
   if (auto it = j.find("field_nT"); it != j.end() && !it->is_null()) p.field_nT = vec_at(*it, path + "/field_nT");
   if (auto it = j.find("temperature_C"); it != j.end() && it->is_number()) p.temperature_C = it->get<double>();
   if (auto it = j.find("count"); it != j.end() && it->is_number_unsigned()) p.count = it->get<std::size_t>();
+  // The times let the drift correction work on a result file as on the sweep itself.
+  auto time_at = [&](const char* key) -> std::optional<std::chrono::system_clock::time_point> {
+    auto it = j.find(key);
+    return it != j.end() && it->is_string() ? parse_iso_time(it->get<std::string>()) : std::nullopt;
+  };
+  if (auto start = time_at("t_start"), end = time_at("t_end"); start && end) {
+    p.t_start = *start;
+    p.t_end = *end;
+  }
   return p;
 }
 
@@ -256,16 +267,39 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
         points.push_back(sweep_point_from_json((*raw_points)[i], fmt::format("/params/points/{}", i)));
       }
     }
-    // Zero-field points track the background; they are not on any shell.
+    // Zero-field points are not on any shell: what they measure is the offset plus the
+    // background's drift, which is taken out of the shell points (interpolated at their times)
+    // before the fit. Points without times (a file that lacks them) are fitted as they are.
     std::vector<model::FitPoint> fit_points;
     std::vector<std::size_t> index;
+    std::vector<model::TimedZero> zeros;
+    std::vector<double> times_s;
+    const bool timed = std::all_of(points.begin(), points.end(), [](const SweepPoint& p) {
+      return p.t_start != std::chrono::system_clock::time_point{};
+    });
+    const auto t0 = points.empty() ? std::chrono::system_clock::time_point{} : points.front().t_start;
+    auto mid_s = [&](const SweepPoint& p) {
+      return std::chrono::duration<double>(p.t_start - t0 + (p.t_end - p.t_start) / 2).count();
+    };
     for (const auto& sp : points) {
-      if (sp.zero) continue;
+      if (sp.zero) {
+        if (timed) zeros.push_back({mid_s(sp), sp.eu_mean});
+        continue;
+      }
       fit_points.push_back({sp.field_nT.value_or(sp.target_nT), sp.eu_mean});
+      times_s.push_back(mid_s(sp));
       index.push_back(sp.index);
     }
     try {
-      return fit_json(method_name, model::fit(method, fit_points, degree), fit_points, index);
+      const model::DriftCorrection drift = model::correct_drift(zeros, times_s, fit_points);
+      json out = fit_json(method_name, model::fit(method, fit_points, degree), fit_points, index);
+      out["drift"] = {{"zero_points", drift.zero_points},
+                      {"corrected", drift.zero_points >= 2},
+                      {"max_abs_drift_EU", drift.max_abs_drift_EU},
+                      {"max_abs_drift_per_channel_EU", vec_json(drift.max_abs_drift_per_channel_EU)},
+                      {"drift_EU", json::array()}};
+      for (const auto& d : drift.drift_EU) out["drift"]["drift_EU"].push_back(vec_json(d));
+      return out;
     } catch (const model::ModelError& e) {
       throw RpcError(ErrorCode::invalid_state, fmt::format("the fit was refused: {}", e.what()),
                      json{{"points", fit_points.size()}});

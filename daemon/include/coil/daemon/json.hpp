@@ -21,6 +21,8 @@ nlohmann::json vec_json(const Vec3& v);
 nlohmann::json optional_vec(const std::optional<Vec3>& v);
 /// "2026-12-15T13:02:12.123456Z"
 std::string iso_time(std::chrono::system_clock::time_point t);
+/// The time iso_time wrote ("2026-12-13T05:24:35.396432Z", fraction optional); nothing else.
+std::optional<std::chrono::system_clock::time_point> parse_iso_time(const std::string& text);
 
 nlohmann::json to_json(const Average& a);
 nlohmann::json to_json(const Fault& f);
