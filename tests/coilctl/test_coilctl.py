@@ -6,7 +6,6 @@ import math
 import os
 import shutil
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
@@ -14,12 +13,11 @@ import threading
 import time
 import unittest
 import xml.dom.minidom
-import zlib
 
 # The shared test helpers, beside test_coild.py.
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "daemon"))
-from coild_test_support import (REPO, coil_calibration_config, free_port, load_config,  # noqa: E402
-                                start_coild, write_config)
+from coild_test_support import (REPO, assert_coil_fit_within_floors, coil_calibration_config,  # noqa: E402
+                                distinct_colours, free_port, load_config, start_coild, write_config)
 
 COILD = os.environ.get("COILD", "coild")
 COILCTL = os.environ.get("COILCTL", "coilctl")
@@ -321,58 +319,6 @@ class CalibrateTest(unittest.TestCase):
                 self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
 
 
-def png_pixels(path):
-    """The pixels of an 8-bit RGB or RGBA PNG (as Chromium writes screenshots), row by row as
-    bytes, decoded with zlib and struct alone."""
-    with open(path, "rb") as f:
-        data = f.read()
-    if data[:8] != b"\x89PNG\r\n\x1a\n":
-        raise ValueError(f"{path} is not a PNG")
-    pos, idat = 8, []
-    while pos < len(data):
-        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
-        body = data[pos + 8:pos + 8 + length]
-        if kind == b"IHDR":
-            width, height, depth, colour, _, _, interlace = struct.unpack(">IIBBBBB", body)
-            if depth != 8 or colour not in (2, 6) or interlace:
-                raise ValueError(f"{path}: not an 8-bit RGB(A) PNG without interlace")
-        elif kind == b"IDAT":
-            idat.append(body)
-        pos += 12 + length
-    bpp = 3 if colour == 2 else 4
-    stride = width * bpp
-    raw = zlib.decompress(b"".join(idat))
-    rows, prev = [], bytearray(stride)
-    for y in range(height):
-        start = y * (stride + 1)
-        kind, line = raw[start], bytearray(raw[start + 1:start + 1 + stride])
-        # The five PNG filters (ISO/IEC 15948 §9.2), each undone against the row above.
-        if kind == 1:
-            for i in range(bpp, stride):
-                line[i] = (line[i] + line[i - bpp]) & 0xFF
-        elif kind == 2:
-            line = bytearray((a + b) & 0xFF for a, b in zip(line, prev))
-        elif kind == 3:
-            for i in range(stride):
-                left = line[i - bpp] if i >= bpp else 0
-                line[i] = (line[i] + (left + prev[i]) // 2) & 0xFF
-        elif kind == 4:
-            for i in range(stride):
-                a = line[i - bpp] if i >= bpp else 0
-                b, c = prev[i], (prev[i - bpp] if i >= bpp else 0)
-                p = a + b - c
-                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-                line[i] = (line[i] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 0xFF
-        rows.append(bytes(line))
-        prev = line
-    return width, height, bpp, rows
-
-
-def distinct_pixel_values(path):
-    width, _, bpp, rows = png_pixels(path)
-    return len({row[i:i + bpp] for row in rows for i in range(0, width * bpp, bpp)})
-
-
 class CertificateParser(html.parser.HTMLParser):
     """The parts of a certificate page a test checks: the cells that name a number of the fit
     (data-fit, data-sigma) with their text, the shaded rows of down-weighted points, and every
@@ -450,22 +396,11 @@ class CoilCalibrationCliTest(unittest.TestCase):
         return r
 
     def test_fit_recovers_the_hidden_coil(self):
-        fit, truth = self.fit, self.cfg["simulation"]
+        fit = self.fit
         self.assertEqual((fit["method"], fit["magnetometer"], fit["points"]),
                          ("coil-scalar", "scalar", self.DIRECTIONS))
-        # Within 3x the floors of reference/calibration.md for N points of noise sigma at field F,
-        # as the acceptance test in test_coild.py; the configured coil is 2000 ppm off.
-        n, sigma, f = self.DIRECTIONS, self.SIGMA_NT, self.SHELL_NT
-        arcsec = 180 / math.pi * 3600
-        for i in range(3):
-            true_scale = truth["coil"]["scale_nT_per_A"][i]
-            self.assertLess(abs(fit["scale_nT_per_A"][i] - true_scale) / true_scale,
-                            3 * math.sqrt(5 / n) * sigma / f, fit["scale_nT_per_A"])
-            self.assertLess(abs(fit["background_nT"][i] - truth["background_nT"][i]),
-                            3 * math.sqrt(3 / n) * sigma, fit["background_nT"])
-        for name in ("gamma1", "xi1", "xi2"):
-            self.assertAlmostEqual(fit["axes"][name], truth["coil"]["axes"][name],
-                                   delta=3 * math.sqrt(15 / n) * sigma / f * arcsec)
+        # As the acceptance test in test_coild.py; the configured coil is 2000 ppm off.
+        assert_coil_fit_within_floors(self, fit, self.cfg, self.DIRECTIONS, self.SIGMA_NT, self.SHELL_NT)
         self.assertTrue(fit["calibration_id"].startswith("coil-"))
 
     def test_apply_history_revert(self):
@@ -517,7 +452,8 @@ class CoilCalibrationCliTest(unittest.TestCase):
                                capture_output=True, text=True, timeout=120)
         self.assertEqual(r.returncode, 0, r.stderr)
         print(f"\n{name} screenshot: {png}")
-        self.assertGreater(distinct_pixel_values(png), 100, "the screenshot looks blank")
+        with open(png, "rb") as f:
+            self.assertGreater(distinct_colours(f.read())[2], 100, "the screenshot looks blank")
 
         parser = CertificateParser()
         with open(page, encoding="utf-8") as f:

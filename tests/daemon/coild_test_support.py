@@ -1,15 +1,19 @@
 """What coild's end-to-end tests share: starting coild (or coil-sim) in a scratch directory, free
-ports, config files, the simulated scenes more than one suite runs. The tests talk to coild through the coild_client package in python/,
+ports, config files, the simulated scenes more than one suite runs, PNG screenshots decoded and
+coil fits judged against their floors. The tests talk to coild through the coild_client package in python/,
 which importing this module puts first on sys.path, so no install is needed."""
 import atexit
 import json
+import math
 import os
 import shutil
 import socket
+import struct
 import subprocess
 import sys
 import tempfile
 import time
+import zlib
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 PYTHON_DIR = os.path.join(REPO, "python")  # the coild_client package
@@ -157,3 +161,82 @@ def coil_calibration_config():
         {"name": "probe", "driver": "simulated", "role": "reference",
          "calibration": {"representation": "lower", "p": [1, 1, 1], "offsets": [0, 0, 0]}}]
     return cfg
+
+
+def png_pixels(data):
+    """(width, height, bytes per pixel, rows of unfiltered pixel bytes) of an 8-bit PNG."""
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        raise ValueError("not a PNG")
+    pos, idat, ihdr = 8, [], None
+    while pos < len(data):
+        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        body = data[pos + 8:pos + 8 + length]
+        if kind == b"IHDR":
+            ihdr = struct.unpack(">IIBBBBB", body)
+        elif kind == b"IDAT":
+            idat.append(body)
+        elif kind == b"IEND":
+            break
+        pos += 12 + length
+    width, height, depth, color, _, _, interlace = ihdr
+    if depth != 8 or interlace != 0 or color not in (0, 2, 4, 6):
+        raise ValueError(f"unsupported PNG (depth {depth}, colour type {color}, interlace {interlace})")
+    bpp = {0: 1, 2: 3, 4: 2, 6: 4}[color]
+    raw = zlib.decompress(b"".join(idat))
+    stride = width * bpp
+    rows, prev = [], bytearray(stride)
+    for y in range(height):
+        base = y * (stride + 1)
+        ftype, line = raw[base], bytearray(raw[base + 1:base + 1 + stride])
+        if ftype == 1:
+            for i in range(bpp, stride):
+                line[i] = (line[i] + line[i - bpp]) & 0xFF
+        elif ftype == 2:
+            for i in range(stride):
+                line[i] = (line[i] + prev[i]) & 0xFF
+        elif ftype == 3:
+            for i in range(stride):
+                left = line[i - bpp] if i >= bpp else 0
+                line[i] = (line[i] + ((left + prev[i]) >> 1)) & 0xFF
+        elif ftype == 4:
+            for i in range(stride):
+                a = line[i - bpp] if i >= bpp else 0
+                b = prev[i]
+                c = prev[i - bpp] if i >= bpp else 0
+                p = a + b - c
+                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
+                pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
+                line[i] = (line[i] + pred) & 0xFF
+        elif ftype != 0:
+            raise ValueError(f"PNG filter {ftype}")
+        rows.append(line)
+        prev = line
+    return width, height, bpp, rows
+
+
+def distinct_colours(data):
+    """(width, height, number of distinct pixel values) of a PNG: a blank screenshot has a few."""
+    width, height, bpp, rows = png_pixels(data)
+    seen = set()
+    for line in rows:
+        for i in range(0, len(line), bpp):
+            seen.add(bytes(line[i:i + bpp]))
+    return width, height, len(seen)
+
+
+def assert_coil_fit_within_floors(test, fit, cfg, n, sigma=0.05, field_nT=50000.0):
+    """A coil-scalar fit of `n` points of noise `sigma` at total field `field_nT` has the hidden
+    coil of `cfg` (simulation.coil, simulation.background_nT) within 3x the floors of
+    reference/calibration.md: scale sqrt(5/N)*sigma/F, angles sqrt(15/N)*sigma/F, background
+    sqrt(3/N)*sigma."""
+    truth = cfg["simulation"]
+    arcsec = 180 / math.pi * 3600
+    for i in range(3):
+        true_scale = truth["coil"]["scale_nT_per_A"][i]
+        test.assertLess(abs(fit["scale_nT_per_A"][i] - true_scale) / abs(true_scale),
+                        3 * math.sqrt(5 / n) * sigma / field_nT, fit["scale_nT_per_A"])
+        test.assertLess(abs(fit["background_nT"][i] - truth["background_nT"][i]),
+                        3 * math.sqrt(3 / n) * sigma, fit["background_nT"])
+    for name in ("gamma1", "xi1", "xi2"):
+        test.assertAlmostEqual(fit["axes"][name], truth["coil"]["axes"][name],
+                               delta=3 * math.sqrt(15 / n) * sigma / field_nT * arcsec)

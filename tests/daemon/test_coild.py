@@ -19,8 +19,9 @@ import urllib.request
 from datetime import datetime
 
 # coild_test_support first: it puts python/ (the coild_client package) on sys.path.
-from coild_test_support import (PYTHON_DIR, REPO, SIM_JSON, Daemon, coil_calibration_config,
-                                free_port, load_config, scratch_dir, start_coild, write_config)
+from coild_test_support import (PYTHON_DIR, REPO, SIM_JSON, Daemon, assert_coil_fit_within_floors,
+                                coil_calibration_config, free_port, load_config, scratch_dir,
+                                start_coild, write_config)
 from coild_client import (BusyError, Client, CoildError, FaultError, InvalidParamsError,  # noqa: E402
                           InvalidStateError, LimitError, LockedError, MethodNotFoundError,
                           ReadbackMismatchError, UnauthorizedError)
@@ -746,20 +747,8 @@ class CoilCalibrationTest(unittest.TestCase):
                     time.sleep(0.5)
                 self.assertEqual(c.sweep_status(sid).state, "done")
                 fit = c.call("calibration.fit", {"sweep_id": sid, "method": "coil-scalar"})
-                # Within 3x the floors of reference/calibration.md for N points of noise sigma
-                # at total field F (the sweep averages 4 samples a point: a sigma to spare).
-                truth = cfg["simulation"]
-                n, sigma, f = 400, 0.05, 50000.0
-                arcsec = 180 / math.pi * 3600
-                for i in range(3):
-                    true_scale = truth["coil"]["scale_nT_per_A"][i]
-                    self.assertLess(abs(fit["scale_nT_per_A"][i] - true_scale) / abs(true_scale),
-                                    3 * math.sqrt(5 / n) * sigma / f, fit["scale_nT_per_A"])
-                    self.assertLess(abs(fit["background_nT"][i] - truth["background_nT"][i]),
-                                    3 * math.sqrt(3 / n) * sigma, fit["background_nT"])
-                for name in ("gamma1", "xi1", "xi2"):
-                    self.assertAlmostEqual(fit["axes"][name], truth["coil"]["axes"][name],
-                                           delta=3 * math.sqrt(15 / n) * sigma / f * arcsec)
+                # The sweep averages 4 samples a point: a sigma to spare.
+                assert_coil_fit_within_floors(self, fit, cfg, 400)
                 self.assertEqual(len(fit["covariance"]), 9)
                 cal_id = fit["calibration_id"]
                 self.assertTrue(os.path.exists(

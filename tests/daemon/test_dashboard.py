@@ -13,16 +13,15 @@ import json
 import os
 import re
 import signal
-import struct
 import subprocess
 import tempfile
 import time
 import unittest
 import urllib.error
 import urllib.request
-import zlib
 
-from coild_test_support import Daemon, free_port, load_config, scratch_dir, write_config  # python/ on sys.path
+from coild_test_support import (Daemon, distinct_colours, free_port, load_config, scratch_dir,  # python/ on sys.path
+                                write_config)
 from coild_client import Client, CoildError
 
 COILD = os.environ["COILD"]
@@ -72,66 +71,6 @@ def wait_until(predicate, timeout, what, interval=0.1):
         time.sleep(interval)
 
 
-# ---------------------------------------------------------------- PNG, decoded with zlib
-
-def png_pixels(data):
-    """(width, height, bytes per pixel, rows of unfiltered pixel bytes) of an 8-bit PNG."""
-    if data[:8] != b"\x89PNG\r\n\x1a\n":
-        raise ValueError("not a PNG")
-    pos, idat, ihdr = 8, [], None
-    while pos < len(data):
-        length, kind = struct.unpack(">I4s", data[pos:pos + 8])
-        body = data[pos + 8:pos + 8 + length]
-        if kind == b"IHDR":
-            ihdr = struct.unpack(">IIBBBBB", body)
-        elif kind == b"IDAT":
-            idat.append(body)
-        elif kind == b"IEND":
-            break
-        pos += 12 + length
-    width, height, depth, color, _, _, interlace = ihdr
-    if depth != 8 or interlace != 0 or color not in (0, 2, 4, 6):
-        raise ValueError(f"unsupported PNG (depth {depth}, colour type {color}, interlace {interlace})")
-    bpp = {0: 1, 2: 3, 4: 2, 6: 4}[color]
-    raw = zlib.decompress(b"".join(idat))
-    stride = width * bpp
-    rows, prev = [], bytearray(stride)
-    for y in range(height):
-        base = y * (stride + 1)
-        ftype, line = raw[base], bytearray(raw[base + 1:base + 1 + stride])
-        if ftype == 1:
-            for i in range(bpp, stride):
-                line[i] = (line[i] + line[i - bpp]) & 0xFF
-        elif ftype == 2:
-            for i in range(stride):
-                line[i] = (line[i] + prev[i]) & 0xFF
-        elif ftype == 3:
-            for i in range(stride):
-                left = line[i - bpp] if i >= bpp else 0
-                line[i] = (line[i] + ((left + prev[i]) >> 1)) & 0xFF
-        elif ftype == 4:
-            for i in range(stride):
-                a = line[i - bpp] if i >= bpp else 0
-                b = prev[i]
-                c = prev[i - bpp] if i >= bpp else 0
-                p = a + b - c
-                pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
-                pred = a if pa <= pb and pa <= pc else (b if pb <= pc else c)
-                line[i] = (line[i] + pred) & 0xFF
-        elif ftype != 0:
-            raise ValueError(f"PNG filter {ftype}")
-        rows.append(line)
-        prev = line
-    return width, height, bpp, rows
-
-
-def distinct_colours(data):
-    width, height, bpp, rows = png_pixels(data)
-    seen = set()
-    for line in rows:
-        for i in range(0, len(line), bpp):
-            seen.add(bytes(line[i:i + bpp]))
-    return width, height, len(seen)
 
 
 # ---------------------------------------------------------------- W3C WebDriver over urllib
