@@ -663,9 +663,11 @@ class SweepTest(unittest.TestCase):
         zeros = [p for p in result.points if p.zero]
         elapsed_s = (datetime.fromisoformat(zeros[-1].raw["t_end"].replace("Z", "+00:00")) -
                      datetime.fromisoformat(zeros[0].raw["t_end"].replace("Z", "+00:00"))).total_seconds()
+        # Each zero point averages 20 samples of 0.1 nT noise: the difference of two is known to
+        # 0.03 nT (1 sigma); the drift over the sweep is 0.15-0.2 nT.
         rate = self.cfg["simulation"]["background_drift_nT_per_s"]
         for i in range(3):
-            self.assertAlmostEqual(drift["drift_EU"][-1][i], rate[i] * elapsed_s, delta=0.05)
+            self.assertAlmostEqual(drift["drift_EU"][-1][i], rate[i] * elapsed_s, delta=0.12)
         # The same points handed back as a list fit to the same numbers (their times, by which
         # the drift is interpolated, come back to the microsecond).
         again = c.calibration_fit(points=result.points, method="vector")
