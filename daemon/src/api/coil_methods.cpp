@@ -67,14 +67,15 @@ auto shell_points(const std::vector<SweepPoint>& sweep, Make make) {
 
 }  // namespace
 
-json Api::fit_coil(const std::string& method, std::uint64_t sweep_id) {
+json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
+  const std::string method(model::to_string(method_id));
   const SweepResult sweep = unwrap(facility_.sweeps.result(sweep_id));
   const auto& entry = magnetometer_entry(sweep.request.magnetometer, "/params/sweep_id");
   const model::CoilSystem& configured = facility_.controller.coil();
   json out{{"method", method}, {"sweep_id", sweep_id}, {"magnetometer", entry.device.name},
            {"coil_before", to_json(configured)}};
   std::optional<model::CoilSystem> fitted;
-  if (method == "coil-scalar") {
+  if (method_id == model::CoilFitMethod::coil_scalar) {
     if (entry.kind != config::MagnetometerKind::scalar) {
       throw RpcError::invalid_params(
           fmt::format("sweep {} measured with {}, a vector magnetometer; coil-scalar needs a scalar one",

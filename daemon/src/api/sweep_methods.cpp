@@ -8,6 +8,7 @@
 #include "api/errors.hpp"
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/json.hpp"
+#include "coil/model/coil_fit.hpp"
 #include "coil/model/directions.hpp"
 #include "coil/model/drift.hpp"
 #include "coil/model/fit.hpp"
@@ -250,10 +251,10 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     if (id.has_value() == (raw_points != nullptr)) {
       throw RpcError::invalid_params("give exactly one of 'sweep_id' and 'points'", "/params");
     }
-    if (method_name == "coil-scalar" || method_name == "coil-vector") {
+    if (const auto coil_method = model::parse_coil_fit_method(method_name)) {
       // The coils' own fit needs the currents of every point: only a sweep of this run has them.
       if (!id) throw RpcError::invalid_params(fmt::format("{} fits a sweep: give 'sweep_id'", method_name), "/params");
-      return fit_coil(method_name, *id);
+      return fit_coil(*coil_method, *id);
     }
     model::FitMethod method = fit_method(method_name);
     std::vector<SweepPoint> points;

@@ -12,6 +12,7 @@
 
 #include "coil/config/facility_config.hpp"
 #include "coil/daemon/coil_calibration.hpp"
+#include "coil/model/coil_fit.hpp"
 #include "coil/daemon/control_lease.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
@@ -59,7 +60,7 @@ class Api {
   void add_profile_methods(protocol::Dispatcher& d);
   void add_coil_methods(protocol::Dispatcher& d);
   /// calibration.fit of the coils themselves from sweep `sweep_id`; kept with a calibration_id.
-  nlohmann::json fit_coil(const std::string& method, std::uint64_t sweep_id);
+  nlohmann::json fit_coil(model::CoilFitMethod method, std::uint64_t sweep_id);
   /// Switches the running coil model (no current step), records and audits it.
   nlohmann::json switch_coil(const std::string& action, const std::string& id, const model::CoilSystem& next);
 
