@@ -399,6 +399,7 @@ void print_loop(const json& s) {
   print_field(std::cout, "state", s.value("state", "?") +
                                       (s["reason"].is_string() ? " (" + s["reason"].get<std::string>() + ")" : ""));
   print_field(std::cout, "settled", s.value("settled", false) ? "yes" : "no");
+  if (s.contains("limit") && s["limit"].is_string()) print_field(std::cout, "clamped by", s["limit"].get<std::string>());
   print_field(std::cout, "samples", s["samples"].dump());
   print_vec3_header(std::cout);
   print_vec3(std::cout, "error", s["error_nT"], "nT");

@@ -268,6 +268,31 @@ Outcome<double> Controller::plan_duration(const Vec3& from_A, const Vec3& to_A) 
   return duration;
 }
 
+Outcome<> Controller::check_step(const Vec3& from_A, const Vec3& to_A, double dt_s) const {
+  // For each axis the rate the step needs against the fastest the slew and compliance limits
+  // allow at the larger |I| of its two ends.
+  for (int a = 0; a < 3; ++a) {
+    const double step = std::abs(to_A[a] - from_A[a]);
+    if (step == 0.0) continue;
+    const double i_max = std::max(std::abs(from_A[a]), std::abs(to_A[a]));
+    auto rate = max_rate(a, i_max);
+    if (!rate) return rate.error();
+    const double needed = step / dt_s;
+    if (needed <= rate.value() * (1 + 1e-12)) continue;
+    const AxisLimits& l = settings_.limits[a];
+    if (l.slew_A_per_s > 0 && needed > l.slew_A_per_s) {
+      return limit_error(fmt::format("axis {} needs {:.6g} A/s over {:.6g} s, more than the slew limit {:.6g} A/s",
+                                     kAxisNames[a], needed, dt_s, l.slew_A_per_s),
+                         "slew_A_per_s", a, needed, l.slew_A_per_s);
+    }
+    const double volts = l.inductance_H * needed + l.resistance_ohm * i_max;
+    return limit_error(fmt::format("axis {} needs L·dI/dt + R·I = {:.6g} V over {:.6g} s, more than the compliance {:.6g} V",
+                                   kAxisNames[a], volts, dt_s, l.compliance_V),
+                       "compliance_V", a, volts, l.compliance_V);
+  }
+  return {};
+}
+
 Outcome<> Controller::check_writable(Origin origin) const {
   if (!adopted_) return make_error(Reason::device_unavailable, "the current sources have not been read yet");
   if (stopping_) return make_error(Reason::invalid_state, "coild is stopping");
@@ -554,24 +579,36 @@ Outcome<SetResult> Controller::set_currents(const Vec3& currents_A, Origin origi
   return start_ramp(currents_A, std::nullopt);
 }
 
-Outcome<Vec3> Controller::apply_correction(const Vec3& correction_nT) {
+Outcome<AppliedCorrection> Controller::apply_correction(const Vec3& correction_nT) {
   if (!faults_.empty()) return make_error(Reason::device_fault, "a device fault is latched");
   if (!target_is_field_ || !target_nT_ || ramp_ || stopping_) {
     return make_error(Reason::invalid_state, "no field target is being held");
   }
   if (!correction_nT.allFinite()) return make_error(Reason::invalid_argument, "non-finite correction");
-  const Vec3 field = *target_nT_ + correction_nT;
-  const Vec3 currents = coil_.currents_for(field);
-  if (auto l = check_limits(currents, field); !l) return l.error();
-  auto d = plan_duration(commanded_A_, currents);
-  if (!d) return d.error();
-  if (d.value() > settings_.tick_s) {
-    return limit_error(fmt::format("the correction needs {:.3g} s of ramp, more than one tick", d.value()),
-                       "slew_A_per_s", -1, d.value(), settings_.tick_s);
+  const Vec3 from = commanded_A_;
+  const Vec3 wanted = coil_.currents_for(*target_nT_ + correction_nT);
+  auto allowed = [&](const Vec3& to) -> Outcome<> {
+    if (auto l = check_limits(to, coil_.field_from(to)); !l) return l;
+    return check_step(from, to, settings_.tick_s);
+  };
+  AppliedCorrection applied{wanted, correction_nT, {}};
+  if (auto whole = allowed(wanted); !whole) {
+    // Clamp. Along the straight step the allowed part is an interval from the present currents:
+    // the current, field and R·I limits are convex in the currents, and the time slew and
+    // compliance need grows with the step. Bisect for its end, to 2^-40 of the step.
+    applied.limit = whole.error().limit;
+    double lo = 0.0;
+    double hi = 1.0;
+    for (int i = 0; i < 40; ++i) {
+      const double mid = 0.5 * (lo + hi);
+      (allowed(from + mid * (wanted - from)) ? lo : hi) = mid;
+    }
+    applied.currents_A = from + lo * (wanted - from);
+    applied.correction_nT = coil_.field_from(applied.currents_A) - *target_nT_;
   }
-  send(currents, false);
-  correction_nT_ = correction_nT;
-  return currents;
+  send(applied.currents_A, false);
+  correction_nT_ = applied.correction_nT;
+  return applied;
 }
 
 Outcome<> Controller::validate_field(const Vec3& target_nT) const {
@@ -586,30 +623,6 @@ Outcome<> Controller::validate_profile(std::span<const model::ProfilePoint> poin
     e.message = fmt::format("point {}: {}", index, e.message);
     e.index = index;
     return e;
-  };
-  // A step must complete within its segment's dt: for each axis the rate it needs against the
-  // fastest the slew and compliance limits allow at the larger |I| of its two ends.
-  auto check_step = [&](const Vec3& from_A, const Vec3& to_A, double dt_s) -> Outcome<> {
-    for (int a = 0; a < 3; ++a) {
-      const double step = std::abs(to_A[a] - from_A[a]);
-      if (step == 0.0) continue;
-      const double i_max = std::max(std::abs(from_A[a]), std::abs(to_A[a]));
-      auto rate = max_rate(a, i_max);
-      if (!rate) return rate.error();
-      const double needed = step / dt_s;
-      if (needed <= rate.value() * (1 + 1e-12)) continue;
-      const AxisLimits& l = settings_.limits[a];
-      if (l.slew_A_per_s > 0 && needed > l.slew_A_per_s) {
-        return limit_error(fmt::format("axis {} needs {:.6g} A/s over {:.6g} s, more than the slew limit {:.6g} A/s",
-                                       kAxisNames[a], needed, dt_s, l.slew_A_per_s),
-                           "slew_A_per_s", a, needed, l.slew_A_per_s);
-      }
-      const double volts = l.inductance_H * needed + l.resistance_ohm * i_max;
-      return limit_error(fmt::format("axis {} needs L·dI/dt + R·I = {:.6g} V over {:.6g} s, more than the compliance {:.6g} V",
-                                     kAxisNames[a], volts, dt_s, l.compliance_V),
-                         "compliance_V", a, volts, l.compliance_V);
-    }
-    return {};
   };
   const Vec3 correction = write_correction();
   Vec3 previous_A = Vec3::Zero();

@@ -59,6 +59,7 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
     status_.mode = LoopMode::open;
     status_.state = LoopState::off;
     status_.reason.clear();
+    status_.limit.clear();
     ++stale_generation_;
     stale_timer_.cancel();
     controller_.keep_correction(false);
@@ -75,11 +76,13 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
   status_.mode = LoopMode::closed;
   status_.state = LoopState::running;
   status_.reason.clear();
+  status_.limit.clear();
   // Bumpless: the integrator starts from the correction the present currents carry (zero
   // unless the loop ran before and nothing has been written since).
   status_.correction_nT = controller_.correction_nT();
   status_.settled = false;
   integral_nT_ = controller_.correction_nT();
+  clamped_ = false;
   controller_.keep_correction(true);
   last_sample_.reset();
   within_since_.reset();
@@ -122,14 +125,18 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
     status_.settled = false;
   }
   const Vec3& e = status_.error_nT;
-  const Vec3 integral = integral_nT_ + settings_.ki * dt * e;
+  // Anti-windup: while a limit clamps the correction the integrator stands still. When the clamp
+  // ends the loop takes up from the correction the currents carry, as when it closes: otherwise
+  // the proportional part kicks on the error the clamp left behind, and overshoots.
+  const Vec3 base = clamped_ ? Vec3(controller_.correction_nT() - settings_.kp * e) : integral_nT_;
+  const Vec3 integral = base + settings_.ki * dt * e;
   const Vec3 correction = settings_.kp * e + integral;
   if (correction.cwiseAbs().maxCoeff() > settings_.max_correction_nT) return suspend("correction_limit");
-  // A new target is still ramping, or a limit refuses the step: hold the currents and the
-  // integrator (no windup).
   if (auto r = controller_.apply_correction(correction); r) {
-    integral_nT_ = integral;
-    status_.correction_nT = correction;
+    clamped_ = !r.value().limit.empty();
+    if (!clamped_) integral_nT_ = integral;
+    status_.correction_nT = r.value().correction_nT;
+    status_.limit = r.value().limit;
     status_.last_latency_s = std::chrono::duration<double>(clock_.now() - arrived).count();
     latencies_[latency_count_++ % latencies_.size()] = *status_.last_latency_s;
   } else if (r.error().reason == Reason::device_fault) {

@@ -725,6 +725,7 @@
     if (loop.reason) rows.push([kv("suspended:", loop.reason)]);
     rows.push([kv("error", fmtVec(loop.error_nT, 1, "nT"))]);
     rows.push([kv("correction", fmtVec(loop.correction_nT, 1, "nT"))]);
+    if (loop.limit) rows.push([kv("clamped by", loop.limit)]);
     const lat = loop.latency;
     rows.push([kv("settled", loop.settled ? "yes" : "no"), kv("samples", fmt(loop.samples, 0))]);
     rows.push([kv("latency p50", lat ? fmtDuration(lat.p50_s) : "—"), kv("p99", lat ? fmtDuration(lat.p99_s) : "—")]);

@@ -144,13 +144,15 @@ class Reading(Result):
 @dataclass(frozen=True)
 class LoopStatus(Result):
     """The closed field loop: `error_nT` = target − measured at the last reference sample,
-    `correction_nT` what the loop adds, `latency_s` sample arrival to write (s), `latency` its
-    percentiles {samples, p50_s, p99_s, max_s}."""
+    `correction_nT` what the loop adds, `limit` the limit that clamped it (None when it went out
+    whole), `latency_s` sample arrival to write (s), `latency` its percentiles
+    {samples, p50_s, p99_s, max_s}."""
     mode: str
     state: str
     reason: str | None
     error_nT: list
     correction_nT: list
+    limit: str | None
     samples: int
     last_sample_age_s: float | None
     settled: bool

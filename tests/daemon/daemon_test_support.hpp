@@ -82,6 +82,7 @@ class ControllerRig : protected VirtualTime {
       s.limits[a] = AxisLimits{10.0, slew, compliance_V, 0.5, 2.0};
       s.channels[a] = ChannelRef{static_cast<std::size_t>(a), 0};
     }
+    configure_controller(s);
     controller_ = std::make_unique<Controller>(io_, *clock_, s, workers);
     std::optional<Outcome<bool>> started;
     controller_->async_start(2s, [&](Outcome<bool> r) { started.emplace(std::move(r)); });
@@ -96,6 +97,9 @@ class ControllerRig : protected VirtualTime {
 
   /// Adds to the simulation before the facility is built (magnetometers, noise).
   virtual void configure(drivers::sim::SimulationSettings&) {}
+
+  /// Changes the controller's settings (limits) before it is built; `coil_` is there.
+  virtual void configure_controller(ControllerSettings&) {}
 
   /// Runs virtual time until write `generation` completes; its outcome.
   Outcome<> wait_settled(std::uint64_t generation, std::chrono::milliseconds timeout = 5s) {

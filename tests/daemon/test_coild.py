@@ -180,6 +180,7 @@ class BuiltinSimTest(BuiltinDaemon):
         st = self.c.loop_status()
         self.assertTrue(st.settled, st)
         self.assertEqual((st.mode, st.state, st.reason), ("closed", "running", None))
+        self.assertIsNone(st.limit)  # settled: no limit clamps the correction
         self.assertGreater(st.samples, 10)
         self.assertLess(st.last_sample_age_s, 0.5)
         self.assertLessEqual(max(map(abs, st.error_nT)), 0.5 + 0.5)  # tolerance + reference noise

@@ -141,38 +141,83 @@ TEST_F(FieldLoopTest, AStepOfTheBackgroundIsCorrectedWithinOneSecond) {
   EXPECT_LT(offset.cwiseAbs().maxCoeff(), 1.0) << offset.transpose();
 }
 
-/// The same facility with a slew limit of 2 A/s: a correction step beyond 10 mA per 5 ms tick
-/// (about 100 nT) is refused.
-class SlewLimitedFieldLoopTest : public FieldLoopTest {
+/// The same facility with a slew limit of 2 A/s (10 mA per 5 ms tick, about 90 nT on y) and a
+/// current limit on x 50 mA (about 500 nT) above the current the target needs.
+class LimitedFieldLoopTest : public FieldLoopTest {
  protected:
+  void configure_controller(ControllerSettings& s) override {
+    x_limit_A_ = std::abs(coil_->currents_for(target_)[0]) + 0.05;
+    s.limits[0].current_A = x_limit_A_;
+  }
+
   void SetUp() override {
     build(Policy::hold, 2.0, 0.0, 0.0);
     make_loop(1e5);
     ASSERT_TRUE(controller_->set_field(target_).ok());  // a ramp at 2 A/s
     run_until([&] { return controller_->status().settled; });
     ASSERT_TRUE(controller_->status().settled);
+    ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+    for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample();
+    ASSERT_TRUE(loop_->status().settled);
   }
+
+  static constexpr double kTickSlew_A = 2.0 * 0.005;
+  double x_limit_A_ = 0.0;
 };
 
-TEST_F(SlewLimitedFieldLoopTest, ALimitStopsTheIntegratorAndNothingOvershootsWhenItClears) {
-  ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
-  for (int i = 0; i < 500 && !loop_->status().settled; ++i) sample(Vec3::Zero());
-  ASSERT_TRUE(loop_->status().settled);
-  const Vec3 before = loop_->status().correction_nT;
-  // A 5000 nT error needs steps the slew limit refuses: for 1 s nothing may wind up.
-  for (int i = 0; i < 100; ++i) sample(Vec3(5000.0, 0.0, 0.0));
-  EXPECT_LT((loop_->status().correction_nT - before).norm(), 1e-9);
-  EXPECT_EQ(loop_->status().state, LoopState::running);
-  // The limit clears with the error: the field comes back within tolerance, never beyond 2×.
-  double worst = 0.0;
-  bool settled = false;
+TEST_F(LimitedFieldLoopTest, ACorrectionBeyondOneTickOfSlewIsClampedToItNotRefused) {
+  // The loop sees 1000 nT too little on y: it needs about 0.11 A, eleven ticks of slew, and the
+  // slew clamps its first steps (until what is left fits in a tick).
+  const Vec3 offset(0.0, -1000.0, 0.0);
+  int clamped = 0;
   for (int i = 0; i < 300; ++i) {
-    sample(Vec3::Zero());
-    worst = std::max(worst, true_error().cwiseAbs().maxCoeff());
-    settled = settled || loop_->status().settled;
+    const double before = commanded()[1];
+    sample(offset);
+    const double step = std::abs(commanded()[1] - before);
+    EXPECT_LE(step, kTickSlew_A * (1 + 1e-9)) << "sample " << i;
+    if (loop_->status().limit == "slew_A_per_s") {
+      ++clamped;
+      EXPECT_GT(step, 0.999 * kTickSlew_A) << "sample " << i << ": a clamped step goes as far as the slew allows";
+    }
   }
-  EXPECT_TRUE(settled);
-  EXPECT_LE(worst, 2 * 0.5);
+  EXPECT_GE(clamped, 5);
+  EXPECT_EQ(loop_->status().limit, "");
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+  // The loop made the field it saw right: the truth is 1000 nT above the target on y.
+  EXPECT_NEAR(true_error()[1], -1000.0, 1.0);
+}
+
+TEST_F(LimitedFieldLoopTest, ALimitStopsTheIntegratorAndNothingOvershootsWhenItClears) {
+  // The loop sees 5000 nT too little on x and can give only the 500 nT the current limit leaves.
+  // For 2 s it clamps there. A winding integrator (40/s × 4500 nT a second) would pass
+  // max_correction_nT (10⁵ nT) and suspend the loop.
+  for (int i = 0; i < 200; ++i) sample(Vec3(-5000.0, 0.0, 0.0));
+  EXPECT_NEAR(commanded()[0], x_limit_A_, 1e-9);
+  EXPECT_EQ(loop_->status().limit, "current_A");
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+  const double pushed = -true_error()[0];
+  EXPECT_GT(pushed, 300.0);  // the field did follow the loop up to the limit
+  // The limit clears with the error: the field comes back within tolerance in 1 s, and from
+  // then on stays within 2× tolerance; nor does it swing past the target by more than that.
+  const double tolerance = 0.5;
+  std::optional<int> within_at;
+  double after_within = 0.0;
+  double overshoot = 0.0;
+  for (int i = 0; i < 300; ++i) {
+    sample();
+    const double e = true_error()[0];
+    overshoot = std::max(overshoot, e);  // the field went above the target by pushed; below is past it
+    if (!within_at && true_error().cwiseAbs().maxCoeff() <= tolerance) within_at = i;
+    if (within_at) after_within = std::max(after_within, true_error().cwiseAbs().maxCoeff());
+  }
+  ASSERT_TRUE(within_at);
+  EXPECT_LT(*within_at, 100);
+  EXPECT_LE(after_within, 2 * tolerance);
+  EXPECT_LE(overshoot, 2 * tolerance);
+  EXPECT_TRUE(loop_->status().settled);
+  EXPECT_EQ(loop_->status().limit, "");
+  RecordProperty("pushed_nT", std::to_string(pushed));
+  RecordProperty("samples_to_tolerance", std::to_string(*within_at));
 }
 
 TEST_F(FieldLoopTest, SwitchingStepsTheCurrentsByNoMoreThanOneCorrection) {

@@ -133,6 +133,7 @@ json to_json(const LoopStatus& s, const LoopLatency& latency) {
               {"reason", s.reason.empty() ? json(nullptr) : json(s.reason)},
               {"error_nT", vec(s.error_nT)},
               {"correction_nT", vec(s.correction_nT)},
+              {"limit", s.limit.empty() ? json(nullptr) : json(s.limit)},
               {"samples", s.samples},
               {"last_sample_age_s", s.last_sample_age_s ? json(*s.last_sample_age_s) : json(nullptr)},
               {"settled", s.settled},

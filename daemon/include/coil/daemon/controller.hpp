@@ -98,6 +98,14 @@ struct SetResult {
   double ramp_s = 0.0;  ///< planned ramp duration
 };
 
+/// A closed-loop write as it went out (Controller::apply_correction).
+struct AppliedCorrection {
+  Vec3 currents_A;
+  Vec3 correction_nT;  ///< what the currents carry: the one asked for, or less where a limit clamped it
+  std::string limit;   ///< the limit that clamped it ("slew_A_per_s", "compliance_V", "current_A",
+                       ///< "field_nT"); empty when it went out whole
+};
+
 /// Per-axis view of the present state.
 struct AxisStatus {
   double commanded_A = 0.0;  ///< coil current the controller is commanding now
@@ -167,12 +175,13 @@ class Controller {
   Outcome<> replace_coil(const model::CoilSystem& coil);
   /// The closed loop's write: command the currents for the held field target plus
   /// `correction_nT` (eq. 7), keeping the target and the pending wait. Only while a field target
-  /// is held and nothing ramps (Reason::invalid_state), nothing is latched (Reason::device_fault),
-  /// and the step is within every limit and fits in one tick (Reason::limit, nothing sent). The
-  /// correction then stays part of the currents. While kept (the loop is closed) it is part of
-  /// every later field write, so a new or moving target (a profile) keeps it; otherwise the
-  /// next field write drops it.
-  Outcome<Vec3> apply_correction(const Vec3& correction_nT);
+  /// is held and nothing ramps (Reason::invalid_state) and nothing is latched
+  /// (Reason::device_fault). A correction the limits do not allow in one tick is clamped: the
+  /// currents go as far towards it as every limit, slew and compliance allow within one tick,
+  /// and the result says which limit stopped them. The correction then stays part of the
+  /// currents. While kept (the loop is closed) it is part of every later field write, so a new
+  /// or moving target (a profile) keeps it; otherwise the next field write drops it.
+  Outcome<AppliedCorrection> apply_correction(const Vec3& correction_nT);
   void keep_correction(bool kept) { keep_correction_ = kept; }
   /// The correction the present currents carry (zero after a write that dropped it).
   const Vec3& correction_nT() const { return correction_nT_; }
@@ -257,6 +266,9 @@ class Controller {
   void finish_start();
   Outcome<> check_limits(const Vec3& currents_A, const Vec3& field_nT) const;
   Outcome<double> plan_duration(const Vec3& from_A, const Vec3& to_A) const;
+  /// Whether slew and compliance let the straight step from `from_A` to `to_A` complete within
+  /// `dt_s`; else the limit error of the first axis that cannot.
+  Outcome<> check_step(const Vec3& from_A, const Vec3& to_A, double dt_s) const;
   /// The fastest |dI/dt| axis `a` may ramp at while |I| stays ≤ `i_max`: the slew limit, and
   /// L·dI/dt + R·I ≤ V; +inf when neither applies.
   Outcome<double> max_rate(int a, double i_max) const;

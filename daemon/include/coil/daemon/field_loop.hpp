@@ -42,6 +42,7 @@ struct LoopStatus {
                        ///< correction_limit, device_fault; empty otherwise
   Vec3 error_nT = Vec3::Zero();       ///< target − measured at the last sample (coil frame)
   Vec3 correction_nT = Vec3::Zero();  ///< what the loop adds to the target now
+  std::string limit;  ///< the limit that clamped the last correction (AppliedCorrection::limit)
   std::uint64_t samples = 0;          ///< reference samples used while running
   std::optional<double> last_sample_age_s;
   bool settled = false;  ///< |error| ≤ tolerance on every axis for settle_time_s
@@ -60,13 +61,15 @@ struct LoopLatency {
 
 /// Closes the loop on every reference sample, on the controller's executor: error = target −
 /// measured (coil frame); correction = kp·error + ∫ki·error dt, sent as the currents of
-/// target + correction through U⁻¹ (Controller::apply_correction, which applies every limit).
-/// While a limit refuses a correction the integrator stands still (no windup) and the currents
-/// hold; so do they while the controller ramps to a new target (that error is the ramp's). Switching to closed starts from the present currents, its integrator from the
-/// correction they carry; switching to open keeps the present currents. The loop suspends, holding the last currents
-/// and never stepping, when the reference goes stale, sends an invalid or overloaded sample,
-/// the correction would exceed max_correction_nT, or a device fault latches; only
-/// set_mode(closed) resumes it.
+/// target + correction through U⁻¹ (Controller::apply_correction, which clamps the step to every
+/// limit). While a limit clamps the correction the integrator stands still (no windup), and when
+/// the clamp ends the loop takes up bumplessly from the currents as they are; while the
+/// controller ramps to a new target the currents hold (that error is the ramp's).
+/// Switching to closed starts from the present currents, its integrator from the correction
+/// they carry; switching to open keeps the present currents. The loop suspends, holding the
+/// last currents and never stepping, when the reference goes stale, sends an invalid or
+/// overloaded sample, the correction would exceed max_correction_nT, or a device fault
+/// latches; only set_mode(closed) resumes it.
 /// \note Control executor only.
 class FieldLoop {
  public:
@@ -105,6 +108,7 @@ class FieldLoop {
   LoopSettings settings_;
   LoopStatus status_;
   Vec3 integral_nT_ = Vec3::Zero();
+  bool clamped_ = false;  ///< a limit clamped the last correction
   std::array<double, LoopLatency::kWindow> latencies_{};  ///< a ring, the newest at latency_count_ − 1
   std::size_t latency_count_ = 0;
   std::optional<drivers::Clock::time_point> last_sample_;
