@@ -142,9 +142,14 @@ void Application::Impl::build() {
   const auto poll = drivers::seconds(config.control.tick_s);
   std::vector<SourceWorker*> workers;
   for (const auto& sc : config.current_sources) {
-    device_threads.push_back(std::make_unique<DeviceThread>());
-    sources.push_back(std::make_unique<SourceWorker>(drivers::make_current_source(sc, sim.get()), sources.size(),
-                                                     device_threads.back()->executor(), *clock, poll, sc.fault_budget));
+    auto source = drivers::make_current_source(sc, sim.get());
+    asio::any_io_executor device = io.get_executor();
+    if (source->blocks()) {
+      device_threads.push_back(std::make_unique<DeviceThread>());
+      device = device_threads.back()->executor();
+    }
+    sources.push_back(std::make_unique<SourceWorker>(std::move(source), sources.size(), device, *clock, poll,
+                                                     sc.fault_budget));
     workers.push_back(sources.back().get());
   }
   coil_calibrations = std::make_unique<CoilCalibrations>(config.data_dir);

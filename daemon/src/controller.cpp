@@ -206,8 +206,12 @@ void Controller::update_state() {
   else if ((commanded_A_.cwiseAbs().array() > settings_.readback_tolerance_A.array()).any()) next = State::holding;
   else next = State::idle;
   if (next == state_) return;
+  // Every write passes ramping → holding: at a profile's 1 kHz that would be two journal lines
+  // a millisecond. Those go to debug; leaving or entering anything else stays in the journal.
+  auto routine = [](State s) { return s == State::ramping || s == State::holding || s == State::idle; };
+  spdlog::log(routine(state_) && routine(next) ? spdlog::level::debug : spdlog::level::info, "state: {}",
+              to_string(next));
   state_ = next;
-  spdlog::info("state: {}", to_string(next));
   if (state_listener_) state_listener_(next);
 }
 

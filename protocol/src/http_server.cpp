@@ -19,7 +19,6 @@
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
-#include <boost/asio/strand.hpp>
 #include <boost/asio/use_awaitable.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
@@ -143,7 +142,7 @@ struct DynamicRoute {
 
 struct HttpState : std::enable_shared_from_this<HttpState> {
   HttpState(asio::io_context& io_context, HttpConfig cfg, Server& server)
-      : io(io_context), config(std::move(cfg)), rpc(server), acceptor(asio::make_strand(io)) {}
+      : io(io_context), config(std::move(cfg)), rpc(server), acceptor(io) {}
 
   asio::awaitable<void> accept_loop();
   asio::awaitable<void> serve(std::shared_ptr<beast::tcp_stream> stream);
@@ -336,7 +335,7 @@ void HttpState::closed(std::uint64_t id, std::exception_ptr e) {
 
 asio::awaitable<void> HttpState::accept_loop() {
   for (;;) {
-    tcp::socket socket(asio::make_strand(io));
+    tcp::socket socket(io);
     const auto [ec] = co_await acceptor.async_accept(socket, kUseTuple);
     if (ec) {
       if (ec == asio::error::operation_aborted || !acceptor.is_open()) co_return;

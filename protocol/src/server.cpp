@@ -1,6 +1,10 @@
 // Server: accept loop, session registry and the per-session reader / requests / writer.
 //
-// Each session runs on its own strand:
+// Everything runs on the one thread that runs the io_context, with no strands: the dispatcher's
+// handlers share that thread with the rest of the daemon, and a strand per session would only add
+// a hand-off to every completion. notify/publish from other threads post onto it.
+//
+// A session:
 //
 //   socket --read_loop--+--> line coroutine --+
 //                       +--> line coroutine --+--> out_ --write_loop--> socket
@@ -37,7 +41,6 @@
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
-#include <boost/asio/strand.hpp>
 #include <boost/asio/this_coro.hpp>
 #include <boost/asio/use_awaitable.hpp>
 #include <boost/asio/write.hpp>
@@ -122,7 +125,7 @@ class Session;
 
 struct ServerState : std::enable_shared_from_this<ServerState> {
   ServerState(asio::io_context& io_context, ServerConfig cfg, const Dispatcher& d)
-      : io(io_context), config(std::move(cfg)), dispatcher(d), acceptor(asio::make_strand(io)) {}
+      : io(io_context), config(std::move(cfg)), dispatcher(d), acceptor(io) {}
 
   void admit(std::unique_ptr<Transport> transport);
 
@@ -147,8 +150,8 @@ struct ServerState : std::enable_shared_from_this<ServerState> {
   std::map<std::uint64_t, std::weak_ptr<Session>> sessions;  // guarded by mutex
 };
 
-/// One connection. All members except the topic set and the atomics are touched only on the
-/// socket's strand.
+/// One connection. All members except the topic set and the atomics are touched only on the io
+/// thread.
 class Session final : public SessionContext, public std::enable_shared_from_this<Session> {
  public:
   Session(std::unique_ptr<Transport> transport, std::shared_ptr<ServerState> server, SessionInfo info)
@@ -647,7 +650,7 @@ asio::awaitable<void> reject(std::unique_ptr<Transport> transport, std::string l
 
 asio::awaitable<void> accept_loop(std::shared_ptr<ServerState> state) {
   for (;;) {
-    tcp::socket socket(asio::make_strand(state->io));
+    tcp::socket socket(state->io);
     const auto accepted = co_await state->acceptor.async_accept(socket, kUseTuple);
     if (const error_code ec = std::get<0>(accepted)) {
       if (ec == asio::error::operation_aborted || !state->acceptor.is_open()) co_return;
@@ -731,7 +734,7 @@ void Server::stop() {
       if (auto session = weak.lock()) sessions.push_back(std::move(session));
     }
   }
-  // The acceptor belongs to its strand; closing it there also ends the accept loop.
+  // Closing the acceptor on the io thread also ends the accept loop.
   asio::post(state_->acceptor.get_executor(), [state = state_] {
     error_code ignored;
     state->acceptor.close(ignored);

@@ -40,7 +40,7 @@ class Transport {
   Transport(const Transport&) = delete;
   Transport& operator=(const Transport&) = delete;
 
-  /// The session's strand: every call below is made on it.
+  /// The session's executor (the io thread's): every call below is made on it.
   virtual boost::asio::any_io_executor executor() = 0;
   /// "127.0.0.1:53012" (IPv6 as "[::1]:53012"), or "unknown".
   virtual std::string peer() const = 0;

@@ -159,6 +159,9 @@ class SimCurrentSource final : public CurrentSource {
 
   IoStats stats() const override { return link_.stats(); }
 
+  /// A configured stall is played by waiting, as a real device would make its caller wait.
+  bool blocks() const override { return facility_.device_faults(axes_).stall_s > 0.0; }
+
  private:
   /// The faults a transaction meets before the device acts: the link's, a lost reply (at
   /// once, as though the response timeout had passed), an exception reply.

@@ -7,7 +7,8 @@
 //     │  set_field/set_currents: validate, plan, and send at once (no ramp needed) or start
 //     │  the ramp timer (ticks only while moving); waiters complete on events, never on a poll
 //     │
-//     ├──post(command)──▶ SourceWorker thread ×N (own io_context; blocking driver I/O)
+//     ├──post(command)──▶ SourceWorker thread ×N (own io_context; blocking driver I/O; a
+//     │                     simulated source has no thread: its worker runs here)
 //     │                     executes in order, reads every channel back, and on its poll timer
 //     ◀──post(SourceReport)─┘ reads again; each report: channels, last command done, error
 //     │

@@ -1,4 +1,4 @@
-// One thread per current-source device: executes commands in order, reads back, and reports.
+// One worker per current-source device: executes commands in order, reads back, and reports.
 #pragma once
 
 #include <cstdint>
@@ -54,8 +54,9 @@ class DeviceThread {
 };
 
 /// Owns a CurrentSource and is the only one to talk to it, on the device's executor: a
-/// DeviceThread in coild (libmodbus contexts and serial ports are not thread-safe, and blocking
-/// device I/O must not stall the control thread), the control io_context itself in unit tests.
+/// DeviceThread in coild for a source that blocks (libmodbus contexts and serial ports are not
+/// thread-safe, and blocking device I/O must not stall the control thread); the control
+/// io_context itself for one that does not (CurrentSource::blocks) and in unit tests.
 ///
 /// Commands arrive as posted handlers and run in order; a
 /// set-point for a channel replaces one still queued for it unless an output switch of that

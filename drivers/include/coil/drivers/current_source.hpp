@@ -52,6 +52,11 @@ class CurrentSource {
 
   virtual IoStats stats() const = 0;
 
+  /// Whether a call may wait on the device (I/O, or a simulated stall). One that only computes
+  /// its answers needs no thread of its own: the daemon runs it on the control thread, which
+  /// saves every set-point two thread hand-offs.
+  virtual bool blocks() const { return true; }
+
  protected:
   CurrentSource() = default;
 };

@@ -21,7 +21,7 @@ namespace asio = boost::asio;
 /// Maps method names to handlers. Handlers run on the calling session's executor (the server's
 /// io thread); they return the `result` value or throw `RpcError` (any other exception becomes
 /// -32603 and is logged). Request lines of one session run concurrently (interleaved on the
-/// session's strand: each runs until its next co_await), and each reply is sent as soon as it
+/// io thread: each runs until its next co_await), and each reply is sent as soon as it
 /// is ready, so a waiting handler holds up neither its session nor others. Entries of one
 /// batch run one after another. A handler of a closed session is cancelled; see
 /// `SessionContext::open()`.

@@ -110,13 +110,13 @@ struct ServerStats {
 /// still running for it is cancelled (see `SessionContext`), no entry of a batch starts any
 /// more, and the close callback runs at once.
 ///
-/// Runs on the given io_context (one thread is the intended setup; several work, each session
-/// has its own strand). The server never throws or crashes because of client input.
+/// Runs on the given io_context, which one thread runs (sessions have no strands: the
+/// dispatcher's handlers live on that thread). The server never throws or crashes because of client input.
 ///
 /// Built-in method: `auth {token}` -> `{"authenticated": true}`; wrong token -> -32001.
 class Server {
  public:
-  /// Called on the session's strand right after `hello` is queued / right after it closed (for
+  /// Called on the io thread right after `hello` is queued / right after it closed (for
   /// any reason: client EOF, timeout, error, `stop()`), without waiting for its handlers in
   /// flight, which are cancelled. Exceptions thrown are logged and dropped.
   using SessionCallback = std::function<void(const SessionInfo&)>;
@@ -145,7 +145,7 @@ class Server {
   std::uint16_t port() const noexcept;
 
   /// Queues a notification to one session. Thread-safe (e.g. from a publisher thread); the send
-  /// itself happens on the session's strand. Returns false if no such session is open.
+  /// itself happens on the io thread. Returns false if no such session is open.
   bool notify(std::uint64_t session_id, std::string_view method, const nlohmann::json& params);
 
   /// Queues a notification to every session subscribed to `topic` (serialised once). Thread-safe.
