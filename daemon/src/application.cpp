@@ -1,6 +1,7 @@
 // Application: builds the facility from the config and serves it until told to stop.
 #include "coil/daemon/application.hpp"
 
+#include <cmath>
 #include <csignal>
 #include <map>
 #include <set>
@@ -194,6 +195,22 @@ void Application::Impl::build() {
       [this](const ProfileStatus& s) {
         if (server) server->publish("profile", "profile.progress", to_json(s));
       });
+  profiles->on_record([this](std::uint64_t id, const ProfileRecord& r, drivers::Clock::time_point applied) {
+    if (!log->status().active) return;
+    auto arr = [](const std::optional<model::Vec3>& v) {
+      return v ? std::optional(std::array<double, 3>{(*v)[0], (*v)[1], (*v)[2]}) : std::nullopt;
+    };
+    LogRow row;
+    row.sample.monotonic = applied;
+    row.sample.utc = clock->utc() - std::chrono::duration_cast<std::chrono::system_clock::duration>(clock->now() - applied);
+    row.calibrated_nT = arr(r.reference_nT);
+    row.target_nT = arr(r.B_nT);
+    if (r.I_A) row.commanded_A = *arr(r.I_A);
+    row.readback_A = arr(r.readback_A);
+    row.profile_point = std::pair{id, r.index};
+    row.profile_record = LogRow::ProfileTimes{r.t_scheduled_s, r.t_applied_s.value_or(NAN)};
+    log->push(std::move(row));
+  });
   api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, *coil_calibrations, loop.get()},
                               dispatcher, io.get_executor());
 

@@ -25,7 +25,8 @@ constexpr const char* kColumns =
     "Bcal_x_nT,Bcal_y_nT,Bcal_z_nT,target_x_nT,target_y_nT,target_z_nT,"
     "commanded_x_A,commanded_y_A,commanded_z_A,readback_x_A,readback_y_A,readback_z_A,"
     "field_x_nT,field_y_nT,field_z_nT,sweep_point,loop_mode,loop_state,"
-    "correction_x_nT,correction_y_nT,correction_z_nT,profile_id,profile_index,total_nT";
+    "correction_x_nT,correction_y_nT,correction_z_nT,profile_id,profile_index,total_nT,"
+    "profile_t_scheduled_s,profile_t_applied_s";
 
 void append3(std::string& out, const std::optional<std::array<double, 3>>& v) {
   for (int i = 0; i < 3; ++i) {
@@ -165,14 +166,18 @@ void DataLog::write_row(const LogRow& row) {
   line.reserve(400);
   auto utc_us = std::chrono::duration_cast<std::chrono::microseconds>(s.utc.time_since_epoch());
   double mono = std::chrono::duration<double>(s.monotonic.time_since_epoch()).count();
-  fmt::format_to(std::back_inserter(line), "{},{:.6f},{},{},{}", utc_us.count(), mono,
-                 row.magnetometer, s.sequence, drivers::to_string(s.quality));
-  for (double v : s.eu) {
+  if (row.profile_record) {
+    fmt::format_to(std::back_inserter(line), "{},{:.6f},,,,,,,", utc_us.count(), mono);
+  } else {
+    fmt::format_to(std::back_inserter(line), "{},{:.6f},{},{},{}", utc_us.count(), mono, row.magnetometer,
+                   s.sequence, drivers::to_string(s.quality));
+    for (double v : s.eu) {
+      line += ',';
+      if (std::isfinite(v)) fmt::format_to(std::back_inserter(line), "{:.10g}", v);
+    }
     line += ',';
-    if (std::isfinite(v)) fmt::format_to(std::back_inserter(line), "{:.10g}", v);
+    if (s.temperature_C) fmt::format_to(std::back_inserter(line), "{:.6g}", *s.temperature_C);
   }
-  line += ',';
-  if (s.temperature_C) fmt::format_to(std::back_inserter(line), "{:.6g}", *s.temperature_C);
   append3(line, row.calibrated_nT);
   append3(line, row.target_nT);
   append3(line, row.commanded_A);
@@ -187,6 +192,12 @@ void DataLog::write_row(const LogRow& row) {
   else line += ',';
   line += ',';
   if (row.total_nT) fmt::format_to(std::back_inserter(line), "{:.10g}", *row.total_nT);
+  if (row.profile_record) {
+    fmt::format_to(std::back_inserter(line), ",{:.9f},{:.9f}", row.profile_record->t_scheduled_s,
+                   row.profile_record->t_applied_s);
+  } else {
+    line += ",,";
+  }
   line += '\n';
   std::fputs(line.c_str(), file_);
 }

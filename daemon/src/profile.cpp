@@ -141,6 +141,7 @@ struct ProfileManager::Playback {
   Cursor cursor;
   std::uint64_t loops_done = 0;
   std::optional<ProfileRecord> last;  ///< applied, waiting for its read-back and reference
+  drivers::Clock::time_point last_applied{};  ///< when `last` was applied
   std::string error;
   std::ofstream file;
 };
@@ -441,6 +442,7 @@ void ProfileManager::record(const Cursor& c, const SetResult& r, drivers::Clock:
   rec.B_nT = r.target_nT;
   rec.I_A = r.currents_A;
   pb.last = rec;
+  pb.last_applied = now;
 }
 
 void ProfileManager::complete_last_record() {
@@ -449,6 +451,7 @@ void ProfileManager::complete_last_record() {
   pb.last->readback_A = controller_.readback_A();
   if (reference_) pb.last->reference_nT = reference_();
   write_record(*pb.last);
+  if (record_listener_) record_listener_(pb.profile->id, *pb.last, pb.last_applied);
   Profile& p = *pb.profile;
   if (p.records.size() < kMaxRecords) p.records.push_back(*pb.last);
   ++p.total_records;

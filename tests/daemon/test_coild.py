@@ -315,6 +315,8 @@ class ProfileTest(BuiltinDaemon):
         self.assertEqual(loaded.sha256, profile_sha256(points))
         describe = self.c.coil_describe()
         self.c.subscribe(["profile"])
+        log_name = f"profile{os.getpid()}"
+        self.c.log_start(log_name)
         started = time.monotonic()
         self.c.profile_play(loaded.profile_id)
         notes = []
@@ -344,6 +346,25 @@ class ProfileTest(BuiltinDaemon):
         self.assertTrue(os.path.exists(result.file))
         status = self.c.profile_status()
         self.assertEqual((status.state, status.index), ("done", len(points) - 1))
+        # The data log holds every record too: a row of its own, with no magnetometer.
+        self.c.log_stop()
+        with open(os.path.join(self.daemon.workdir, "coild-data", log_name + ".csv")) as f:
+            lines = [l for l in f.read().splitlines() if not l.startswith("#")]
+        columns = lines[0].split(",")
+        rows = [dict(zip(columns, l.split(","))) for l in lines[1:]]
+        logged = [r for r in rows if r["magnetometer"] == ""]
+        self.assertEqual(len(logged), len(records))
+        for row, r in zip(logged, records):
+            self.assertEqual((int(row["profile_id"]), int(row["profile_index"])), (loaded.profile_id, r["index"]))
+            self.assertAlmostEqual(float(row["profile_t_scheduled_s"]), r["t_scheduled_s"], places=9)
+            self.assertAlmostEqual(float(row["profile_t_applied_s"]), r["t_applied_s"], places=9)
+            for axis, i in zip("xyz", range(3)):
+                self.assertAlmostEqual(float(row[f"target_{axis}_nT"]), r["B_nT"][i], delta=1e-6 * abs(r["B_nT"][i]))
+                self.assertAlmostEqual(float(row[f"commanded_{axis}_A"]), r["I_A"][i], places=9)
+                self.assertAlmostEqual(float(row[f"readback_{axis}_A"]), r["readback_A"][i], places=9)
+                self.assertAlmostEqual(float(row[f"Bcal_{axis}_nT"]), r["reference_nT"][i], places=5)
+        samples = [r for r in rows if r["magnetometer"] != "" and r["profile_id"] != ""]
+        self.assertGreater(len(samples), len(records))  # two 100 Hz sensors name the point playing
 
     def test_a_profile_beyond_a_limit_is_refused_naming_the_point(self):
         before = self.c.facility_status()

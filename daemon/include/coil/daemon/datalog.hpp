@@ -20,7 +20,8 @@
 
 namespace coil::daemon {
 
-/// Everything one row records: the sample and the control state when it arrived.
+/// Everything one row records: the sample and the control state when it arrived, or the record
+/// of an applied profile point.
 struct LogRow {
   std::string magnetometer;
   drivers::Sample sample;
@@ -38,6 +39,14 @@ struct LogRow {
   std::optional<std::pair<std::uint64_t, std::size_t>> profile_point;
   /// |B|, nT: a scalar magnetometer's reading, or the magnitude of the calibrated field.
   std::optional<double> total_nT;
+  /// Set: not a sample but the record of an applied profile point, at `sample.utc` /
+  /// `sample.monotonic` (the instant it was applied). Magnetometer, sequence, quality, EU and
+  /// temperature are empty; Bcal is the reference's reading, target B_nT, commanded I_A.
+  struct ProfileTimes {
+    double t_scheduled_s = 0.0;
+    double t_applied_s = 0.0;
+  };
+  std::optional<ProfileTimes> profile_record;
   /// Non-empty: not a sample but an audit line, written as "# audit: ..." in sequence.
   std::string audit;
 };

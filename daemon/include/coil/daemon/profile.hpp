@@ -100,6 +100,10 @@ class ProfileManager {
   using ProgressListener = std::function<void(const ProfileStatus&)>;
   /// The reference magnetometer's latest calibrated reading (coil frame, nT), if there is one.
   using ReferenceReading = std::function<std::optional<Vec3>()>;
+  /// Every record once complete (its read-back and reference in), with the instant its point
+  /// was applied: for the data log.
+  using RecordListener =
+      std::function<void(std::uint64_t profile_id, const ProfileRecord&, drivers::Clock::time_point applied)>;
 
   static constexpr std::size_t kMaxProfiles = 16;
   static constexpr std::size_t kMaxStoredPoints = 4 * model::kMaxProfilePoints;
@@ -111,6 +115,8 @@ class ProfileManager {
   ~ProfileManager();
   ProfileManager(const ProfileManager&) = delete;
   ProfileManager& operator=(const ProfileManager&) = delete;
+
+  void on_record(RecordListener listener) { record_listener_ = std::move(listener); }
 
   /// Store a profile; `seal` validates it at once (a refusal stores nothing). Fails with
   /// invalid_argument (`path`) for times that are not strictly increasing from 0, limit (with
@@ -183,6 +189,7 @@ class ProfileManager {
   const std::filesystem::path data_dir_;
   ReferenceReading reference_;
   ProgressListener listener_;
+  RecordListener record_listener_;
   std::map<std::uint64_t, std::unique_ptr<Profile>> profiles_;
   std::uint64_t next_id_ = 1;
   std::unique_ptr<Playback> playback_;  ///< the one playing, or the last one played
