@@ -27,7 +27,11 @@ constexpr std::size_t kReadChunk = 16 * 1024;
 class LineTransport final : public Transport {
  public:
   LineTransport(tcp::socket socket, const ServerConfig& config)
-      : socket_(std::move(socket)), config_(config), chunk_(kReadChunk), deadline_(socket_.get_executor()) {}
+      : socket_(std::move(socket)), config_(config), chunk_(kReadChunk), deadline_(socket_.get_executor()) {
+    // For try_write_now's write_some only: the async operations are non-blocking regardless.
+    error_code ignored;
+    socket_.non_blocking(true, ignored);
+  }
 
   asio::any_io_executor executor() override { return socket_.get_executor(); }
   std::string peer() const override { return peer_string(socket_); }
@@ -72,6 +76,12 @@ class LineTransport final : public Transport {
     for (const auto& line : lines) buffers_.push_back(asio::buffer(*line));
     auto [ec, n] = co_await asio::async_write(socket_, buffers_, kUseTuple);
     co_return ec;
+  }
+
+  std::size_t try_write_now(std::string_view bytes) override {
+    error_code ec;
+    const std::size_t n = socket_.write_some(asio::buffer(bytes.data(), bytes.size()), ec);
+    return ec ? 0 : n;
   }
 
   asio::awaitable<void> shutdown_send() override {

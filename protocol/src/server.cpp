@@ -455,7 +455,9 @@ class Session final : public SessionContext, public std::enable_shared_from_this
           co_return;
         }
         write_signal_.expires_at(asio::steady_timer::time_point::max());
+        writer_parked_ = true;
         co_await write_signal_.async_wait(kUseTuple);
+        writer_parked_ = false;
         continue;
       }
       const std::size_t count = std::min(out_.size(), kMaxWriteBatch);
@@ -542,6 +544,19 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   }
 
   void queue(std::shared_ptr<const std::string> line) {
+    // With nothing in flight, what the socket takes at once goes now: through the writer it
+    // would wait a scheduler turn, on the critical path of every reply. The writer is woken all
+    // the same, so the lines that follow in this turn (a pipelined burst) queue behind it and
+    // go out batched.
+    if (writer_parked_ && out_.empty()) {
+      writer_parked_ = false;
+      const std::size_t sent = transport_->try_write_now(*line);
+      if (sent == line->size()) {
+        write_signal_.cancel();
+        return;
+      }
+      if (sent > 0) line = std::make_shared<const std::string>(line->substr(sent));
+    }
     queued_bytes_ += line->size();
     server_->queued_bytes += line->size();
     auto peak = server_->peak_queued_bytes.load(std::memory_order_relaxed);
@@ -611,6 +626,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   const SessionInfo info_;
   const std::size_t max_in_flight_;
   asio::steady_timer write_signal_;  // wakes the writer: output queued, closing, EOF
+  bool writer_parked_ = false;       // the writer waits on write_signal_ with nothing queued
   asio::steady_timer space_signal_;  // wakes the reader: a request completed, output written
   asio::steady_timer auth_timer_;
   std::deque<std::shared_ptr<const std::string>> out_;

@@ -9,6 +9,7 @@
 #include <memory>
 #include <span>
 #include <string>
+#include <string_view>
 
 #include <boost/asio/any_io_executor.hpp>
 #include <boost/asio/awaitable.hpp>
@@ -50,6 +51,13 @@ class Transport {
   /// Writes serialised JSON-RPC lines (each ending in '\n'), in order.
   virtual boost::asio::awaitable<boost::system::error_code> write(
       std::span<const std::shared_ptr<const std::string>> lines) = 0;
+  /// For a writer with nothing in flight: sends as much of `bytes` as the connection takes
+  /// without waiting, and says how much that was (0 also for a transport that cannot, and on
+  /// any error, which the next write() then meets). The rest goes through write().
+  virtual std::size_t try_write_now(std::string_view bytes) {
+    (void)bytes;
+    return 0;
+  }
   /// After the last write: tells the peer nothing more comes (TCP half-close, WebSocket close
   /// frame). The caller bounds how long it may take.
   virtual boost::asio::awaitable<void> shutdown_send() = 0;
