@@ -111,7 +111,8 @@ struct ServerStats {
 /// more, and the close callback runs at once.
 ///
 /// Runs on the given io_context, which one thread runs (sessions have no strands: the
-/// dispatcher's handlers live on that thread). The server never throws or crashes because of client input.
+/// dispatcher's handlers live on that thread). The server never throws or crashes because of
+/// client input.
 ///
 /// Built-in method: `auth {token}` -> `{"authenticated": true}`; wrong token -> -32001.
 class Server {
