@@ -153,7 +153,7 @@ class ServerTest : public ::testing::Test {
     });
     dispatcher_.add("blob", [](SessionContext&, const json& params) {
       Params p(params);
-      const auto bytes = p.require_int("bytes", 0, 1 << 20);
+      const auto bytes = p.require_int("bytes", 0, 1 << 24);
       p.finish();
       return json{{"blob", std::string(static_cast<std::size_t>(bytes), 'b')}};
     });
@@ -574,6 +574,31 @@ TEST_F(ServerTest, ClientNotReadingLargeRepliesIsClosedWithBoundedMemory) {
   EXPECT_LE(stats.peak_queued_bytes, config.max_queued_bytes);
   EXPECT_EQ(stats.queued_bytes, 0u);  // released with the session
   EXPECT_TRUE(client->closed_within(2s));
+}
+
+TEST_F(ServerTest, AReplyTheSocketTakesOnlyInPartArrivesWholeAndInOrder) {
+  ServerConfig config;
+  config.max_queued_bytes = 32u << 20;  // the blob's remainder and the reply behind it both fit
+  start(config);
+  auto client = connect(4096);
+  // A round trip, and the io thread's queue run dry: the writer is idle, waiting, when the next
+  // line comes in.
+  EXPECT_EQ(client->call(request(0, "whoami"))["id"], 0);
+  settle();
+  settle();
+  // 8 MiB of reply, more than the kernel's largest send buffer (4 MiB by default), then a small
+  // one, pipelined. The first goes out at once as far as the socket takes it; only its remainder
+  // queues, and the second queues behind it.
+  constexpr std::size_t kBlob = 8u << 20;
+  client->send(request(1, "blob", {{"bytes", kBlob}}).dump() + "\n" + request(2, "whoami").dump() + "\n");
+  const json big = client->read_json(10s);
+  EXPECT_EQ(big["id"], 1);
+  EXPECT_EQ(big["result"]["blob"].get<std::string>(), std::string(kBlob, 'b'));
+  EXPECT_EQ(client->read_json()["id"], 2);
+  const ServerStats stats = server_->stats();
+  EXPECT_GT(stats.peak_queued_bytes, 0u);
+  EXPECT_LT(stats.peak_queued_bytes, kBlob);  // not the whole line: part of it went at once
+  EXPECT_EQ(stats.queued_bytes, 0u);
 }
 
 TEST_F(ServerTest, AsyncHandlerDoesNotBlockOtherSessions) {
