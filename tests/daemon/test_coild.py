@@ -354,15 +354,17 @@ class ProfileTest(BuiltinDaemon):
         rows = [dict(zip(columns, l.split(","))) for l in lines[1:]]
         logged = [r for r in rows if r["magnetometer"] == ""]
         self.assertEqual(len(logged), len(records))
+        # The log writes values to 10 significant digits and times to 1 ns.
+        same = lambda text, value: self.assertAlmostEqual(float(text), value, delta=1e-9 * max(1.0, abs(value)))
         for row, r in zip(logged, records):
             self.assertEqual((int(row["profile_id"]), int(row["profile_index"])), (loaded.profile_id, r["index"]))
-            self.assertAlmostEqual(float(row["profile_t_scheduled_s"]), r["t_scheduled_s"], places=9)
-            self.assertAlmostEqual(float(row["profile_t_applied_s"]), r["t_applied_s"], places=9)
+            same(row["profile_t_scheduled_s"], r["t_scheduled_s"])
+            same(row["profile_t_applied_s"], r["t_applied_s"])
             for axis, i in zip("xyz", range(3)):
-                self.assertAlmostEqual(float(row[f"target_{axis}_nT"]), r["B_nT"][i], delta=1e-6 * abs(r["B_nT"][i]))
-                self.assertAlmostEqual(float(row[f"commanded_{axis}_A"]), r["I_A"][i], places=9)
-                self.assertAlmostEqual(float(row[f"readback_{axis}_A"]), r["readback_A"][i], places=9)
-                self.assertAlmostEqual(float(row[f"Bcal_{axis}_nT"]), r["reference_nT"][i], places=5)
+                same(row[f"target_{axis}_nT"], r["B_nT"][i])
+                same(row[f"commanded_{axis}_A"], r["I_A"][i])
+                same(row[f"readback_{axis}_A"], r["readback_A"][i])
+                same(row[f"Bcal_{axis}_nT"], r["reference_nT"][i])
         samples = [r for r in rows if r["magnetometer"] != "" and r["profile_id"] != ""]
         self.assertGreater(len(samples), len(records))  # two 100 Hz sensors name the point playing
 
