@@ -26,20 +26,6 @@ bool is_coil_fit(const json& fit) { return fit.value("method", "").rfind("coil-"
 
 // ---- reading the reply ----
 
-// A JSON pointer's reference token (RFC 6901): '~' and '/' escaped.
-std::string pointer_token(const std::string& key) {
-  std::string out;
-  for (char c : key) {
-    if (c == '~')
-      out += "~0";
-    else if (c == '/')
-      out += "~1";
-    else
-      out += c;
-  }
-  return out;
-}
-
 const json* at_pointer(const json& j, const std::string& pointer) {
   const json::json_pointer p(pointer);
   return j.contains(p) ? &j.at(p) : nullptr;
@@ -397,8 +383,12 @@ void values_table(std::ostream& out, const json& fit) {
     const std::size_t n = entry.value("values", json::array()).size();
     const bool has_sigma = values.contains(name + "_sigma") &&
                            values[name + "_sigma"].value("values", json::array()).size() == n;
-    const std::string base = "/values/" + pointer_token(name) + "/values/";
-    const std::string sigma_base = "/values/" + pointer_token(name + "_sigma") + "/values/";
+    // json_pointer escapes a name with '/' or '~' in it (RFC 6901).
+    auto values_of = [](const std::string& key) {
+      return (json::json_pointer("/values") / key / "values").to_string() + "/";
+    };
+    const std::string base = values_of(name);
+    const std::string sigma_base = values_of(name + "_sigma");
     for (std::size_t row = 0; row * 3 < n; ++row) {
       out << "<tr><td class=\"name\">" << esc(name)
           << (n > 3 ? " [row " + std::to_string(row + 1) + "]" : "") << "</td><td>"
