@@ -595,7 +595,8 @@ Outcome<AppliedCorrection> Controller::apply_correction(const Vec3& correction_n
     if (auto l = check_limits(to, coil_.field_from(to)); !l) return l;
     return check_step(from, to, settings_.tick_s);
   };
-  AppliedCorrection applied{wanted, correction_nT, {}};
+  Vec3 currents = wanted;
+  AppliedCorrection applied{correction_nT, {}};
   if (auto whole = allowed(wanted); !whole) {
     // Clamp. Along the straight step the allowed part is an interval from the present currents:
     // the current, field and R·I limits are convex in the currents, and the time slew and
@@ -607,10 +608,10 @@ Outcome<AppliedCorrection> Controller::apply_correction(const Vec3& correction_n
       const double mid = 0.5 * (lo + hi);
       (allowed(from + mid * (wanted - from)) ? lo : hi) = mid;
     }
-    applied.currents_A = from + lo * (wanted - from);
-    applied.correction_nT = coil_.field_from(applied.currents_A) - *target_nT_;
+    currents = from + lo * (wanted - from);
+    applied.correction_nT = coil_.field_from(currents) - *target_nT_;
   }
-  send(applied.currents_A, false);
+  send(currents, false);
   correction_nT_ = applied.correction_nT;
   return applied;
 }

@@ -82,7 +82,6 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
   status_.correction_nT = controller_.correction_nT();
   status_.settled = false;
   integral_nT_ = controller_.correction_nT();
-  clamped_ = false;
   controller_.keep_correction(true);
   last_sample_.reset();
   within_since_.reset();
@@ -128,13 +127,13 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
   // Anti-windup: while a limit clamps the correction the integrator stands still. When the clamp
   // ends the loop takes up from the correction the currents carry, as when it closes: otherwise
   // the proportional part kicks on the error the clamp left behind, and overshoots.
-  const Vec3 base = clamped_ ? Vec3(controller_.correction_nT() - settings_.kp * e) : integral_nT_;
+  const bool was_clamped = !status_.limit.empty();
+  const Vec3 base = was_clamped ? Vec3(controller_.correction_nT() - settings_.kp * e) : integral_nT_;
   const Vec3 integral = base + settings_.ki * dt * e;
   const Vec3 correction = settings_.kp * e + integral;
   if (correction.cwiseAbs().maxCoeff() > settings_.max_correction_nT) return suspend("correction_limit");
   if (auto r = controller_.apply_correction(correction); r) {
-    clamped_ = !r.value().limit.empty();
-    if (!clamped_) integral_nT_ = integral;
+    if (r.value().limit.empty()) integral_nT_ = integral;
     status_.correction_nT = r.value().correction_nT;
     status_.limit = r.value().limit;
     status_.last_latency_s = std::chrono::duration<double>(clock_.now() - arrived).count();

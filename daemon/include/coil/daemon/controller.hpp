@@ -101,7 +101,6 @@ struct SetResult {
 
 /// A closed-loop write as it went out (Controller::apply_correction).
 struct AppliedCorrection {
-  Vec3 currents_A;
   Vec3 correction_nT;  ///< what the currents carry: the one asked for, or less where a limit clamped it
   std::string limit;   ///< the limit that clamped it ("slew_A_per_s", "compliance_V", "current_A",
                        ///< "field_nT"); empty when it went out whole

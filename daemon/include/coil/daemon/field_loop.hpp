@@ -108,7 +108,6 @@ class FieldLoop {
   LoopSettings settings_;
   LoopStatus status_;
   Vec3 integral_nT_ = Vec3::Zero();
-  bool clamped_ = false;  ///< a limit clamped the last correction
   std::array<double, LoopLatency::kWindow> latencies_{};  ///< a ring, the newest at latency_count_ − 1
   std::size_t latency_count_ = 0;
   std::optional<drivers::Clock::time_point> last_sample_;
