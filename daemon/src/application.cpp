@@ -59,6 +59,12 @@ ControllerSettings controller_settings(const config::FacilityConfig& c) {
   return s;
 }
 
+std::array<double, 3> to_array(const model::Vec3& v) { return {v[0], v[1], v[2]}; }
+
+std::optional<std::array<double, 3>> to_array(const std::optional<model::Vec3>& v) {
+  return v ? std::optional(to_array(*v)) : std::nullopt;
+}
+
 std::string log_metadata(const config::FacilityConfig& c) {
   const auto& t = c.coil.triad;
   const auto& s = c.coil.scale_nT_per_A;
@@ -197,16 +203,13 @@ void Application::Impl::build() {
       });
   profiles->on_record([this](std::uint64_t id, const ProfileRecord& r, drivers::Clock::time_point applied) {
     if (!log->status().active) return;
-    auto arr = [](const std::optional<model::Vec3>& v) {
-      return v ? std::optional(std::array<double, 3>{(*v)[0], (*v)[1], (*v)[2]}) : std::nullopt;
-    };
     LogRow row;
     row.sample.monotonic = applied;
     row.sample.utc = clock->utc() - std::chrono::duration_cast<std::chrono::system_clock::duration>(clock->now() - applied);
-    row.calibrated_nT = arr(r.reference_nT);
-    row.target_nT = arr(r.B_nT);
-    if (r.I_A) row.commanded_A = *arr(r.I_A);
-    row.readback_A = arr(r.readback_A);
+    row.calibrated_nT = to_array(r.reference_nT);
+    row.target_nT = to_array(r.B_nT);
+    if (r.I_A) row.commanded_A = to_array(*r.I_A);
+    row.readback_A = to_array(r.readback_A);
     row.profile_point = std::pair{id, r.index};
     row.profile_record = LogRow::ProfileTimes{r.t_scheduled_s, r.t_applied_s.value_or(NAN)};
     log->push(std::move(row));
@@ -301,27 +304,26 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
   if (loop && name == config.control.loop->magnetometer) loop->on_sample(sample, calibrated);
   if (log->status().active) {
     const Status s = controller->status();
-    auto arr = [](const model::Vec3& v) { return std::array<double, 3>{v[0], v[1], v[2]}; };
     LogRow row;
     row.magnetometer = name;
     row.sample = sample;
     if (calibrated) {
-      row.calibrated_nT = arr(*calibrated);
+      row.calibrated_nT = to_array(*calibrated);
       row.total_nT = calibrated->norm();
     } else if (scalar_names.contains(name) && sample.quality == drivers::SampleQuality::valid) {
       row.total_nT = sample.eu[0];
     }
-    if (s.target_nT) row.target_nT = arr(*s.target_nT);
+    row.target_nT = to_array(s.target_nT);
     for (int a = 0; a < 3; ++a) row.commanded_A[a] = s.axes[a].commanded_A;
-    if (s.readback_A) row.readback_A = arr(*s.readback_A);
-    if (s.field_nT) row.field_nT = arr(*s.field_nT);
+    row.readback_A = to_array(s.readback_A);
+    row.field_nT = to_array(s.field_nT);
     row.sweep_point = sweeps->current_point();
     row.profile_point = profiles->current_point();
     if (loop) {
       const LoopStatus l = loop->status();
       row.loop_mode = to_string(l.mode);
       row.loop_state = to_string(l.state);
-      row.correction_nT = arr(l.correction_nT);
+      row.correction_nT = to_array(l.correction_nT);
     }
     log->push(std::move(row));
   }
