@@ -1,13 +1,16 @@
-// The Modbus register codec against hand-computed words and libmodbus's own float getters.
+// The Modbus register codec against hand-computed words and libmodbus's own float getters; the
+// request and reply PDUs of a pipelined exchange against the bytes of the Modbus specification.
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <span>
 #include <vector>
 
 #include <gtest/gtest.h>
 #include <modbus.h>
 
 #include "coil/drivers/modbus_codec.hpp"
+#include "coil/drivers/modbus_pdu.hpp"
 
 namespace coil::drivers {
 namespace {
@@ -168,6 +171,104 @@ TEST(ModbusCodec, CoilsAreZeroOrOne) {
   EXPECT_EQ(encode_register(c, 0.0).value().words[0], 0);
   const std::uint16_t on[1] = {1};
   EXPECT_EQ(decode_register(c, on).value(), 1.0);
+}
+
+using Bytes = std::vector<std::uint8_t>;
+
+Bytes bytes_of(const ModbusRequest& r) { return {r.span().begin(), r.span().end()}; }
+
+// Modbus Application Protocol V1.1b3: §6.3 and §6.4 (unit, function, address, count), §6.1 the
+// same for coils, §6.6 (address, value) and §6.12 (address, count, byte count, values).
+TEST(ModbusPdu, RequestsAreTheSpecificationsBytes) {
+  EXPECT_EQ(bytes_of(read_request(7, RegisterTable::holding, 0x0102, 2)),
+            (Bytes{0x07, 0x03, 0x01, 0x02, 0x00, 0x02}));
+  EXPECT_EQ(bytes_of(read_request(1, RegisterTable::input, 100, 1)),
+            (Bytes{0x01, 0x04, 0x00, 0x64, 0x00, 0x01}));
+  EXPECT_EQ(bytes_of(read_request(247, RegisterTable::coil, 65535, 1)),
+            (Bytes{0xF7, 0x01, 0xFF, 0xFF, 0x00, 0x01}));
+  const std::uint16_t one[] = {500};
+  EXPECT_EQ(bytes_of(write_request(1, 30, one)), (Bytes{0x01, 0x06, 0x00, 0x1E, 0x01, 0xF4}));
+  const std::uint16_t two[] = {0x4120, 0x0001};
+  EXPECT_EQ(bytes_of(write_request(2, 100, two)),
+            (Bytes{0x02, 0x10, 0x00, 0x64, 0x00, 0x02, 0x04, 0x41, 0x20, 0x00, 0x01}));
+  EXPECT_EQ(read_request(1, RegisterTable::holding, 0, 2).read_count(), 2u);
+  EXPECT_EQ(write_request(2, 100, two).read_count(), 0u);
+}
+
+ModbusReply::Kind kind_of(const ModbusRequest& q, const Bytes& reply, std::span<std::uint16_t> out = {}) {
+  return check_reply(q, reply, out).kind;
+}
+
+TEST(ModbusPdu, AReadsReplyMustCarryExactlyTheWordsAsked) {
+  using K = ModbusReply::Kind;
+  const ModbusRequest q = read_request(1, RegisterTable::holding, 100, 2);
+  std::uint16_t out[2] = {};
+  EXPECT_EQ(kind_of(q, {0x01, 0x03, 0x04, 0x41, 0x20, 0xAB, 0xCD}, out), K::ok);
+  EXPECT_EQ(out[0], 0x4120);
+  EXPECT_EQ(out[1], 0xABCD);
+  // A gateway may answer with its own unit id; libmodbus does not compare it on TCP either.
+  EXPECT_EQ(kind_of(q, {0xFF, 0x03, 0x04, 0, 0, 0, 0}, out), K::ok);
+  EXPECT_EQ(kind_of(q, {0x01, 0x03, 0x02, 0x41, 0x20}, out), K::malformed);        // one word
+  EXPECT_EQ(kind_of(q, {0x01, 0x03, 0x04, 0x41, 0x20, 0xAB}, out), K::malformed);  // cut short
+  EXPECT_EQ(kind_of(q, {0x01, 0x03, 0x04, 1, 2, 3, 4, 5}, out), K::malformed);     // one too many
+  EXPECT_EQ(kind_of(q, {0x01, 0x04, 0x04, 1, 2, 3, 4}, out), K::malformed);        // input, not holding
+  EXPECT_EQ(kind_of(q, {0x01, 0x03}, out), K::malformed);
+  EXPECT_EQ(kind_of(q, {0x01, 0x03, 0x04, 1, 2, 3, 4}, std::span(out, 1)), K::malformed);
+
+  const ModbusRequest coil = read_request(1, RegisterTable::coil, 3, 1);
+  std::uint16_t bit[1] = {7};
+  EXPECT_EQ(kind_of(coil, {0x01, 0x01, 0x01, 0x01}, bit), K::ok);
+  EXPECT_EQ(bit[0], 1);
+  // Bits past the count asked for are padding (§6.1): only bit 0 is read.
+  EXPECT_EQ(kind_of(coil, {0x01, 0x01, 0x01, 0xFE}, bit), K::ok);
+  EXPECT_EQ(bit[0], 0);
+  EXPECT_EQ(kind_of(coil, {0x01, 0x01, 0x02, 0x01, 0x00}, bit), K::malformed);
+}
+
+TEST(ModbusPdu, AWritesReplyMustEchoItAndAnExceptionCarriesAValidCode) {
+  using K = ModbusReply::Kind;
+  const std::uint16_t two[] = {0x4120, 0x0001};
+  const ModbusRequest fc16 = write_request(1, 100, two);
+  EXPECT_EQ(kind_of(fc16, {0x01, 0x10, 0x00, 0x64, 0x00, 0x02}), K::ok);
+  EXPECT_EQ(kind_of(fc16, {0x01, 0x10, 0x00, 0x64, 0x00, 0x01}), K::malformed);  // count
+  EXPECT_EQ(kind_of(fc16, {0x01, 0x10, 0x00, 0x65, 0x00, 0x02}), K::malformed);  // address
+  const std::uint16_t one[] = {500};
+  const ModbusRequest fc6 = write_request(1, 30, one);
+  EXPECT_EQ(kind_of(fc6, {0x01, 0x06, 0x00, 0x1E, 0x01, 0xF4}), K::ok);
+  EXPECT_EQ(kind_of(fc6, {0x01, 0x06, 0x00, 0x1E, 0x01, 0xF5}), K::malformed);  // value
+
+  const ModbusReply refused = check_reply(fc16, Bytes{0x01, 0x90, 0x04}, {});
+  EXPECT_EQ(refused.kind, K::exception);
+  EXPECT_EQ(refused.exception_code, 4);
+  EXPECT_EQ(check_reply(fc16, Bytes{0x01, 0x90, 0x0B}, {}).exception_code, 11);
+  EXPECT_EQ(kind_of(fc16, {0x01, 0x90, 0x00}), K::malformed);
+  EXPECT_EQ(kind_of(fc16, {0x01, 0x90, 0x0C}), K::malformed);
+  EXPECT_EQ(kind_of(fc16, {0x01, 0x90, 0x02, 0x00}), K::malformed);
+  EXPECT_EQ(kind_of(fc16, {0x01, 0x83, 0x02}), K::malformed);  // another request's exception
+}
+
+// Messaging on TCP/IP Implementation Guide V1.0b §3.1.3: transaction id, protocol id 0 and the
+// length of the unit id and PDU that follow.
+TEST(ModbusPdu, TcpFramesCarryTheirOwnTransactionIds) {
+  std::vector<std::uint8_t> frames;
+  append_tcp_frame(0x1234, read_request(1, RegisterTable::holding, 100, 2), frames);
+  append_tcp_frame(0xFFFF, write_request(1, 30, std::vector<std::uint16_t>{500}), frames);
+  EXPECT_EQ(frames, (Bytes{0x12, 0x34, 0x00, 0x00, 0x00, 0x06, 0x01, 0x03, 0x00, 0x64, 0x00, 0x02,
+                           0xFF, 0xFF, 0x00, 0x00, 0x00, 0x06, 0x01, 0x06, 0x00, 0x1E, 0x01, 0xF4}));
+
+  const Bytes reply{0x12, 0x34, 0x00, 0x00, 0x00, 0x07, 0x01, 0x03, 0x04, 0x41, 0x20, 0x00, 0x00};
+  const auto split = split_tcp_frame(reply);
+  ASSERT_TRUE(split);
+  EXPECT_EQ(split->transaction, 0x1234);
+  EXPECT_EQ(Bytes(split->reply.begin(), split->reply.end()),
+            (Bytes{0x01, 0x03, 0x04, 0x41, 0x20, 0x00, 0x00}));
+  Bytes other_protocol = reply;
+  other_protocol[3] = 0x01;
+  EXPECT_FALSE(split_tcp_frame(other_protocol));
+  Bytes wrong_length = reply;
+  wrong_length[5] = 0x08;
+  EXPECT_FALSE(split_tcp_frame(wrong_length));
+  EXPECT_FALSE(split_tcp_frame(Bytes{0x12, 0x34, 0x00, 0x00, 0x00, 0x00}));
 }
 
 }  // namespace

@@ -1,5 +1,8 @@
-// libFuzzer harness: the Modbus register codec. Any register spec decodes any words without
-// crashing, and a value it accepts to encode decodes back to itself within one count.
+// libFuzzer harness: the Modbus register codec and the pipelined exchange's reply check. Any
+// register spec decodes any words without crashing, and a value it accepts to encode decodes
+// back to itself within one count. Any reply bytes are checked against any request without
+// reading or writing out of bounds, and a read's reply is accepted only with its words in it;
+// any bytes split as a Modbus TCP frame stay within it.
 #include <fuzzer/FuzzedDataProvider.h>
 
 #include <array>
@@ -7,10 +10,45 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstdlib>
+#include <vector>
 
 #include "coil/drivers/modbus_codec.hpp"
+#include "coil/drivers/modbus_pdu.hpp"
 
 using namespace coil::drivers;
+
+namespace {
+
+void check_any_reply(FuzzedDataProvider& in, const RegisterSpec& spec, std::size_t n) {
+  const int unit = in.ConsumeIntegral<std::uint8_t>();
+  const std::array<std::uint16_t, 2> words{in.ConsumeIntegral<std::uint16_t>(),
+                                           in.ConsumeIntegral<std::uint16_t>()};
+  const bool write = in.ConsumeBool();
+  const ModbusRequest request = write ? write_request(unit, spec.address, std::span(words.data(), n))
+                                      : read_request(unit, spec.table, spec.address, n);
+  const std::vector<std::uint8_t> framed = in.ConsumeBytes<std::uint8_t>(in.ConsumeIntegralInRange(0, 24));
+  if (const auto split = split_tcp_frame(framed)) {
+    if (split->reply.size() + 6 != framed.size() || split->reply.data() != framed.data() + 6) std::abort();
+  }
+  const std::vector<std::uint8_t> reply = in.ConsumeBytes<std::uint8_t>(in.ConsumeIntegralInRange(0, 16));
+  std::array<std::uint16_t, 2> out{0xDEAD, 0xDEAD};
+  const ModbusReply checked = check_reply(request, reply, std::span(out.data(), n));
+  if (checked.kind == ModbusReply::Kind::exception &&
+      (checked.exception_code < 1 || checked.exception_code > 11)) {
+    std::abort();
+  }
+  if (checked.kind != ModbusReply::Kind::ok || write) return;
+  if (reply[1] != request.function()) std::abort();
+  if (spec.table == RegisterTable::coil) {
+    if (out[0] != (reply[3] & 1u)) std::abort();
+    return;
+  }
+  for (std::size_t i = 0; i < n; ++i) {
+    if (out[i] != ((reply[3 + 2 * i] << 8) | reply[4 + 2 * i])) std::abort();
+  }
+}
+
+}  // namespace
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   FuzzedDataProvider in(data, size);
@@ -26,6 +64,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   std::array<std::uint16_t, 2> words{in.ConsumeIntegral<std::uint16_t>(), in.ConsumeIntegral<std::uint16_t>()};
 
   const std::size_t n = register_word_count(spec);
+  check_any_reply(in, spec, n);
   if (n < 1 || n > 2) std::abort();
   (void)decode_register(spec, std::span<const std::uint16_t>(words.data(), in.ConsumeBool() ? n : 1));
 
