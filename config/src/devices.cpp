@@ -298,6 +298,11 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
          tcp ? NumberRule::integer_between(0, 255) : NumberRule::integer_between(1, 247));
     read(obj, "response_timeout_s", settings.response_timeout_s, NumberRule::positive_up_to(60));
     read(obj, "retries", settings.retries, NumberRule::integer_between(0, 10));
+    if (tcp) {
+      read(obj, "pipeline", settings.pipeline);
+    } else if (auto n = obj.get("pipeline")) {
+      n->fail("is for modbus-tcp only", "nothing (a serial line carries one request at a time)");
+    }
     read_reconnect(obj, settings.reconnect_min_s, settings.reconnect_max_s);
     if (link) settings.link = *link;
     settings.channels = std::move(modbus_channels);

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <stdexcept>
+#include <utility>
 
 #include "coil/drivers/modbus_codec.hpp"
 
@@ -171,26 +172,6 @@ Result<void> ModbusCurrentSource::write_value(const RegisterSpec& spec, double v
   });
 }
 
-Result<std::uint32_t> ModbusCurrentSource::read_raw(const RegisterSpec& spec) {
-  std::array<std::uint16_t, 2> words{};
-  const std::size_t n = register_word_count(spec);
-  auto r = transact([&] { return link_.read(spec.table, spec.address, std::span(words.data(), n)); });
-  if (!r) return r.error();
-  if (n == 1) return std::uint32_t{words[0]};
-  return spec.word_order == WordOrder::big ? (std::uint32_t{words[0]} << 16) | words[1]
-                                           : (std::uint32_t{words[1]} << 16) | words[0];
-}
-
-Result<double> ModbusCurrentSource::read_value(const RegisterSpec& spec) {
-  std::array<std::uint16_t, 2> words{};
-  const std::size_t n = register_word_count(spec);
-  auto r = transact([&] { return link_.read(spec.table, spec.address, std::span(words.data(), n)); });
-  if (!r) return r.error();
-  auto v = decode_register(spec, std::span<const std::uint16_t>(words.data(), n));
-  if (!v) return Error{v.error().code, name_ + ": " + v.error().message};
-  return v;
-}
-
 Result<void> ModbusCurrentSource::set_current(std::size_t channel, double amps) {
   if (auto r = check_channel(channel); !r) return r;
   return write_value(settings_.channels[channel].setpoint, amps);
@@ -210,30 +191,68 @@ Result<void> ModbusCurrentSource::set_output(std::size_t channel, bool on) {
   return write_value(spec, on ? 1.0 : 0.0);
 }
 
-Result<ChannelState> ModbusCurrentSource::read_channel(std::size_t channel) {
-  if (auto r = check_channel(channel); !r) return r.error();
+Result<ChannelState> ModbusCurrentSource::exchange_channel(std::size_t channel,
+                                                           const std::optional<ModbusWrite>& write) {
   const auto& ch = settings_.channels[channel];
+  // The registers of a ChannelState, in the order they are read.
+  const RegisterSpec& setpoint = ch.readback ? *ch.readback : ch.setpoint;
+  const std::array<const RegisterSpec*, 4> specs{&setpoint, ch.measured ? &*ch.measured : nullptr,
+                                                 ch.output ? &*ch.output : nullptr,
+                                                 ch.status ? &*ch.status : nullptr};
+  std::array<std::array<std::uint16_t, 2>, 4> words{};
+  std::array<ModbusRead, 4> reads;
+  std::size_t n = 0;
+  for (std::size_t i = 0; i < specs.size(); ++i) {
+    if (specs[i] == nullptr) continue;
+    reads[n++] = {specs[i]->table, specs[i]->address,
+                  std::span(words[i].data(), register_word_count(*specs[i]))};
+  }
+  if (auto r = transact([&] { return link_.exchange(write, std::span(reads.data(), n)); }); !r) {
+    return r.error();
+  }
+  const auto current = [&](std::size_t i) -> Result<double> {
+    auto v = decode_register(*specs[i], std::span<const std::uint16_t>(
+                                            words[i].data(), register_word_count(*specs[i])));
+    if (!v) return Error{v.error().code, name_ + ": " + v.error().message};
+    return v;
+  };
+  // An output or status register holds a raw state, not a current.
+  const auto raw = [&](std::size_t i) -> std::uint32_t {
+    if (register_word_count(*specs[i]) == 1) return words[i][0];
+    const auto [hi, lo] = specs[i]->word_order == WordOrder::big
+                              ? std::pair{words[i][0], words[i][1]}
+                              : std::pair{words[i][1], words[i][0]};
+    return (std::uint32_t{hi} << 16) | lo;
+  };
   ChannelState state;
-  auto sp = read_value(ch.readback ? *ch.readback : ch.setpoint);
+  auto sp = current(0);
   if (!sp) return sp.error();
   state.setpoint_A = sp.value();
   if (ch.measured) {
-    auto m = read_value(*ch.measured);
+    auto m = current(1);
     if (!m) return m.error();
     state.measured_A = m.value();
   }
-  if (ch.output) {
-    auto o = read_raw(*ch.output);
-    if (!o) return o.error();
-    state.output_on = o.value() != 0;
-  }
+  if (ch.output) state.output_on = raw(2) != 0;
   if (ch.status) {
-    auto s = read_raw(*ch.status);
-    if (!s) return s.error();
-    state.status = s.value();
+    state.status = raw(3);
     state.fault = fault_text(state.status, ch.status_fault_mask);
   }
   return state;
+}
+
+Result<ChannelState> ModbusCurrentSource::read_channel(std::size_t channel) {
+  if (auto r = check_channel(channel); !r) return r.error();
+  return exchange_channel(channel, std::nullopt);
+}
+
+Result<ChannelState> ModbusCurrentSource::set_current_and_read(std::size_t channel, double amps) {
+  if (auto r = check_channel(channel); !r) return r.error();
+  const RegisterSpec& spec = settings_.channels[channel].setpoint;
+  auto encoded = encode_register(spec, amps);
+  if (!encoded) return Error{encoded.error().code, name_ + ": " + encoded.error().message};
+  const RegisterWords w = encoded.value();
+  return exchange_channel(channel, ModbusWrite{spec.address, w.span()});
 }
 
 }  // namespace coil::drivers

@@ -2,13 +2,20 @@
 #include "coil/drivers/modbus_link.hpp"
 
 #include <algorithm>
+#include <array>
 #include <cerrno>
 #include <cmath>
 #include <cstring>
 #include <stdexcept>
 #include <variant>
+#include <vector>
 
 #include <modbus.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <sys/socket.h>
+
+#include "coil/drivers/modbus_pdu.hpp"
 
 namespace coil::drivers {
 namespace {
@@ -37,6 +44,15 @@ void set_timeout(modbus_t* ctx, double seconds) {
   modbus_set_byte_timeout(ctx, 0, 0);
 }
 
+// A server that leaves Nagle's algorithm on (a libmodbus server does) holds each reply behind the
+// first until the one before it is acknowledged, and Linux delays that acknowledgement by up to
+// 40 ms. TCP_QUICKACK sends an acknowledgement still pending at once. A failure only costs the
+// delay, so it is not an error.
+void acknowledge_at_once(modbus_t* ctx) noexcept {
+  const int one = 1;
+  (void)::setsockopt(modbus_get_socket(ctx), IPPROTO_TCP, TCP_QUICKACK, &one, sizeof one);
+}
+
 }  // namespace
 
 std::string modbus_exception_text(int code) {
@@ -61,7 +77,9 @@ void ModbusLink::Free::operator()(_modbus* ctx) const noexcept {
 }
 
 ModbusLink::ModbusLink(std::string device_name, const ModbusSettings& settings)
-    : name_(std::move(device_name)) {
+    : name_(std::move(device_name)),
+      unit_(settings.unit),
+      pipelined_(settings.pipeline && std::holds_alternative<TcpEndpoint>(settings.link)) {
   modbus_t* ctx = nullptr;
   if (const auto* tcp = std::get_if<TcpEndpoint>(&settings.link)) {
     ctx = modbus_new_tcp_pi(tcp->host.c_str(), std::to_string(tcp->port).c_str());
@@ -170,6 +188,67 @@ Result<void> ModbusLink::write_coil(int address, bool on) {
   if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
   if (modbus_write_bit(ctx_.get(), address, on ? 1 : 0) == 1) return {};
   return error_from_errno(errno, "write", RegisterTable::coil, address);
+}
+
+Result<void> ModbusLink::exchange(const std::optional<ModbusWrite>& write,
+                                  std::span<const ModbusRead> reads) {
+  if (!pipelined_) {
+    if (write) {
+      auto r = write->words.size() == 1 ? write_register(write->address, write->words[0])
+                                        : write_registers(write->address, write->words);
+      if (!r) return r;
+    }
+    for (const ModbusRead& rd : reads) {
+      if (auto r = read(rd.table, rd.address, rd.out); !r) return r;
+    }
+    return {};
+  }
+  if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  const std::size_t first_read = write ? 1 : 0;
+  std::vector<ModbusRequest> requests;
+  requests.reserve(first_read + reads.size());
+  if (write) requests.push_back(write_request(unit_, write->address, write->words));
+  for (const ModbusRead& rd : reads) {
+    requests.push_back(read_request(unit_, rd.table, rd.address, rd.out.size()));
+  }
+  const auto fail = [&](int err, std::size_t i) {
+    return i < first_read ? error_from_errno(err, "write", RegisterTable::holding, write->address)
+                          : error_from_errno(err, "read", reads[i - first_read].table,
+                                             reads[i - first_read].address);
+  };
+  modbus_t* ctx = ctx_.get();
+  // Every request in one send: one system call, and one segment for the server to wake on.
+  std::vector<std::uint8_t> frames;
+  const auto first_transaction = next_transaction_;
+  for (const ModbusRequest& q : requests) append_tcp_frame(next_transaction_++, q, frames);
+  const ssize_t sent = ::send(modbus_get_socket(ctx), frames.data(), frames.size(), MSG_NOSIGNAL);
+  if (sent != static_cast<ssize_t>(frames.size())) return fail(sent < 0 ? errno : EIO, 0);
+  std::array<std::uint8_t, MODBUS_TCP_MAX_ADU_LENGTH> adu{};
+  std::optional<Error> refused;
+  for (std::size_t i = 0; i < requests.size(); ++i) {
+    if (i > 0) acknowledge_at_once(ctx);
+    const int n = modbus_receive_confirmation(ctx, adu.data());
+    // No reply or a broken link: the owner flushes what may still come, or reconnects.
+    if (n < 0) return fail(errno, i);
+    const auto frame = split_tcp_frame(std::span(adu.data(), static_cast<std::size_t>(n)));
+    // A reply to another transaction (one that came after its request timed out) is not this
+    // one's: the owner flushes, and a retry asks again.
+    if (!frame || frame->transaction != static_cast<std::uint16_t>(first_transaction + i)) {
+      return fail(EMBBADDATA, i);
+    }
+    const std::span<std::uint16_t> out =
+        i < first_read ? std::span<std::uint16_t>() : reads[i - first_read].out;
+    const ModbusReply checked = check_reply(requests[i], frame->reply, out);
+    switch (checked.kind) {
+      case ModbusReply::Kind::ok: break;
+      case ModbusReply::Kind::exception:
+        if (!refused) refused = fail(MODBUS_ENOBASE + checked.exception_code, i);
+        break;
+      case ModbusReply::Kind::malformed: return fail(EMBBADDATA, i);
+    }
+  }
+  if (refused) return *refused;
+  return {};
 }
 
 }  // namespace coil::drivers

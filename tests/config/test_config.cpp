@@ -133,6 +133,8 @@ const BadCase kBadCases[] = {
     {"bad_source_baud_fraction", "/current_sources/1/baud",
      "96000.5 is not an integer; allowed: 50..4000000"},
     {"bad_source_parity", "/current_sources/1/parity", "\"X\" unknown; allowed: N, E, O"},
+    {"bad_source_rtu_pipeline", "/current_sources/1/pipeline",
+     "true is for modbus-tcp only; allowed: nothing (a serial line carries one request at a time)"},
     {"bad_source_rtu_unit", "/current_sources/1/unit", "0 is out of range; allowed: 1..247"},
     {"bad_source_rtu_host", "/current_sources/1/host", "unknown key"},
     {"bad_source_setpoint_missing", "/current_sources/1/setpoint", "missing; required"},
@@ -719,6 +721,7 @@ TEST(CurrentSources, ModbusTcpMultiChannelExample) {
   EXPECT_EQ(m.unit, 1);
   EXPECT_DOUBLE_EQ(m.response_timeout_s, 0.3);
   EXPECT_EQ(m.retries, 1);
+  EXPECT_TRUE(m.pipeline);
   ASSERT_EQ(m.channels.size(), 3u);
   const auto& ch = m.channels[1];
   EXPECT_EQ(ch.setpoint.table, drivers::RegisterTable::holding);
@@ -749,6 +752,7 @@ TEST(CurrentSources, ModbusRtuExample) {
   EXPECT_EQ(line.data_bits, 8);
   EXPECT_EQ(line.stop_bits, 1);
   EXPECT_EQ(m.retries, 2);
+  EXPECT_FALSE(m.pipeline);
   ASSERT_EQ(m.channels.size(), 1u);
   EXPECT_EQ(m.channels[0].setpoint.type, drivers::RegisterType::int16);
   EXPECT_DOUBLE_EQ(m.channels[0].setpoint.scale, 0.001);

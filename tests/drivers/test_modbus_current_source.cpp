@@ -49,6 +49,11 @@ ModbusSettings tcp_settings(std::uint16_t port, std::vector<ModbusChannel> chann
   return s;
 }
 
+ModbusSettings pipelined(ModbusSettings s) {
+  s.pipeline = true;
+  return s;
+}
+
 ModbusChannel channel(RegisterSpec setpoint) {
   ModbusChannel c;
   c.setpoint = setpoint;
@@ -167,6 +172,35 @@ TEST(ModbusPymodbus, ReadsWhatTheServerSetsAndNamesFaultBits) {
   ASSERT_TRUE(st);
   EXPECT_TRUE(*st.value().output_on);
   EXPECT_TRUE(st.value().fault.empty());
+}
+
+// pymodbus (an asyncio server that reads requests as its buffer holds them) answers a pipelined
+// exchange of every register kind in order.
+TEST(ModbusPymodbus, APipelinedExchangeReadsEveryRegisterKind) {
+  auto server = PymodbusServer::tcp();
+  ModbusChannel ch = channel(reg(0, RegisterType::int32, WordOrder::little, 0.0001));
+  ch.readback = reg(2, RegisterType::float32, WordOrder::little, 1.0);
+  ch.measured = reg(10, RegisterType::int32, WordOrder::big, 0.0001, 0.0, RegisterTable::input);
+  ch.output = reg(5, RegisterType::uint16, WordOrder::big, 1.0, 0.0, RegisterTable::coil);
+  ch.status = reg(20, RegisterType::uint32, WordOrder::big, 1.0, 0.0, RegisterTable::input);
+  ModbusCurrentSource source("psu_x", pipelined(tcp_settings(server.port(), {ch})));
+  ASSERT_TRUE(source.connect());
+  server.set('h', 2, expected_words(RegisterType::float32, WordOrder::little, 3.5));
+  server.set('i', 10, expected_words(RegisterType::int32, WordOrder::big, 34999.0));
+  server.set('c', 5, {1});
+  server.set('i', 20, {0x0001, 0x0004});
+  auto st = source.set_current_and_read(0, -2.0);
+  ASSERT_TRUE(st) << st.error().message;
+  EXPECT_EQ(server.get('h', 0, 2), expected_words(RegisterType::int32, WordOrder::little, -20000.0));
+  EXPECT_EQ(st.value().setpoint_A, 3.5);
+  EXPECT_NEAR(*st.value().measured_A, 3.4999, 1e-12);
+  EXPECT_TRUE(*st.value().output_on);
+  EXPECT_EQ(st.value().status, 0x00010004u);
+  for (int i = 0; i < 50; ++i) {
+    auto again = source.read_channel(0);
+    ASSERT_TRUE(again) << again.error().message;
+    EXPECT_EQ(again.value().status, 0x00010004u);
+  }
 }
 
 TEST(ModbusPymodbus, RtuOverSocatPtyPair) {
@@ -337,6 +371,89 @@ TEST(ModbusLibmodbus, ATimingOutDeviceDoesNotBlockAnother) {
   EXPECT_LT(worst, 0.05) << "the fast device waited on the slow one";
   EXPECT_EQ(slow.stats().errors, 6u);
   EXPECT_EQ(fast.stats().errors, 0u);
+}
+
+// A set-point and its read-back as one pipelined exchange: a float32 set-point, its read-back, a
+// status register and an output coil, against a libmodbus server (which leaves Nagle's algorithm
+// on, so its second reply waits for our acknowledgement of the first).
+ModbusChannel pipelined_channel() {
+  ModbusChannel ch = channel(reg(10, RegisterType::float32, WordOrder::big, 1.0));
+  ch.readback = reg(12, RegisterType::float32, WordOrder::big, 1.0);
+  ch.output = reg(3, RegisterType::uint16, WordOrder::big, 1.0, 0.0, RegisterTable::coil);
+  ch.status = reg(40, RegisterType::uint16, WordOrder::big, 1.0);
+  ch.status_fault_mask = 0x0001;
+  return ch;
+}
+
+TEST(ModbusLibmodbus, APipelinedSetPointAndItsReadBackAreOneExchange) {
+  LibmodbusTcpServer server;
+  ModbusCurrentSource source("psu_pipe", pipelined(tcp_settings(server.port(), {pipelined_channel()})));
+  ASSERT_TRUE(source.connect());
+  const std::vector<std::uint16_t> readback = expected_words(RegisterType::float32, WordOrder::big, -0.75);
+  server.set_holding(12, readback[0]);
+  server.set_holding(13, readback[1]);
+  server.set_holding(40, 0x0003);
+  server.reset_counts();
+  auto st = source.set_current_and_read(0, 2.5);
+  ASSERT_TRUE(st) << st.error().message;
+  const std::uint16_t written[2] = {server.holding(10), server.holding(11)};
+  EXPECT_EQ(modbus_get_float_abcd(written), 2.5f);
+  EXPECT_EQ(st.value().setpoint_A, -0.75);
+  EXPECT_EQ(st.value().status, 3u);
+  EXPECT_EQ(st.value().fault, "status 0x0003: fault bit 0");
+  EXPECT_FALSE(*st.value().output_on);
+  EXPECT_EQ(server.function_count(MODBUS_FC_WRITE_MULTIPLE_REGISTERS), 1);
+  EXPECT_EQ(server.function_count(MODBUS_FC_READ_HOLDING_REGISTERS), 2);
+  EXPECT_EQ(server.function_count(MODBUS_FC_READ_COILS), 1);
+  // One exchange is one transaction in the statistics, as a single read or write is.
+  EXPECT_EQ(source.stats().errors, 0u);
+
+  // Every request of the exchange is out before a reply comes: a server that reads requests but
+  // answers none sees all four, per attempt (retries = 1), where one transaction at a time would
+  // show it one.
+  server.set_stall(true);
+  const auto before = server.requests();
+  auto stalled = source.set_current_and_read(0, 1.0);
+  ASSERT_FALSE(stalled);
+  EXPECT_EQ(stalled.error().code, Errc::timeout);
+  EXPECT_NE(stalled.error().message.find("write holding register 10"), std::string::npos)
+      << stalled.error().message;
+  EXPECT_EQ(server.requests() - before, 8u);
+  // Nothing of the stalled exchanges is taken for the next one.
+  server.set_stall(false);
+  st = source.set_current_and_read(0, 1.5);
+  ASSERT_TRUE(st) << st.error().message;
+  EXPECT_EQ(st.value().setpoint_A, -0.75);
+  EXPECT_EQ(server.holding(10), expected_words(RegisterType::float32, WordOrder::big, 1.5)[0]);
+}
+
+TEST(ModbusLibmodbus, AWriteRefusedInAPipelineStillTakesTheRepliesBehindIt) {
+  LibmodbusTcpServer server;
+  ModbusCurrentSource source("psu_pipe", pipelined(tcp_settings(server.port(), {pipelined_channel()})));
+  ASSERT_TRUE(source.connect());
+  server.set_exception(10, MODBUS_EXCEPTION_ILLEGAL_DATA_VALUE);
+  auto r = source.set_current_and_read(0, 2.5);
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::device_exception);
+  EXPECT_NE(r.error().message.find("psu_pipe: write holding register 10: Modbus exception 3 "
+                                   "(illegal data value)"),
+            std::string::npos)
+      << r.error().message;
+  // The three read replies behind the refusal were taken: the next exchange reads its own.
+  server.set_exception(10, 0);
+  server.set_holding(40, 0x0000);
+  auto st = source.set_current_and_read(0, 2.5);
+  ASSERT_TRUE(st) << st.error().message;
+  EXPECT_EQ(st.value().status, 0u);
+  EXPECT_TRUE(st.value().fault.empty());
+  EXPECT_EQ(source.stats().reconnects, 0u);
+  // A refused read names its own register.
+  server.set_exception(40, MODBUS_EXCEPTION_ILLEGAL_DATA_ADDRESS);
+  r = source.set_current_and_read(0, 2.0);
+  ASSERT_FALSE(r);
+  EXPECT_NE(r.error().message.find("read holding register 40: Modbus exception 2"),
+            std::string::npos)
+      << r.error().message;
 }
 
 TEST(ModbusCurrentSource, RejectsUnusableMapsAndChannels) {

@@ -49,6 +49,13 @@ class CurrentSource {
   virtual Result<ChannelState> read_channel(std::size_t channel) = 0;
   /// Switch the output of `channel` on or off.
   virtual Result<void> set_output(std::size_t channel, bool on) = 0;
+  /// Program the set-point of `channel` and read the channel back: what a verified set-point
+  /// needs, as one exchange where the link can carry both at once (a pipelined Modbus TCP link),
+  /// else set_current() then read_channel(). A failed write is the result, with nothing read.
+  virtual Result<ChannelState> set_current_and_read(std::size_t channel, double amps) {
+    if (auto r = set_current(channel, amps); !r) return r.error();
+    return read_channel(channel);
+  }
 
   virtual IoStats stats() const = 0;
 

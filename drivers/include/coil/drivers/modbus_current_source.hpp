@@ -2,6 +2,7 @@
 #pragma once
 
 #include <chrono>
+#include <optional>
 #include <string>
 
 #include "coil/drivers/current_source.hpp"
@@ -15,10 +16,11 @@ namespace coil::drivers {
 ///
 /// Set-points: 32-bit values are written with one FC16 transaction, 16-bit ones with FC6; an
 /// output coil with FC5, an output holding register with FC6/FC16. Reads use FC3 (holding), FC4
-/// (input) or FC1 (coil) per the map. A timeout is retried `retries` times; an I/O error drops
-/// the link, after which calls fail fast with Errc::not_connected until the back-off allows one
-/// reconnect attempt. Nothing is re-sent after a reconnect. Status bits in `status_fault_mask`
-/// become ChannelState::fault.
+/// (input) or FC1 (coil) per the map. A channel's reads, and a set-point's write before them in
+/// set_current_and_read(), make one exchange, pipelined on Modbus TCP when `pipeline` is set. A
+/// timeout is retried `retries` times; an I/O error drops the link, after which calls fail fast
+/// with Errc::not_connected until the back-off allows one reconnect attempt. Nothing is re-sent
+/// after a reconnect. Status bits in `status_fault_mask` become ChannelState::fault.
 /// \note All methods but stats() on one device thread; stats() from any thread.
 class ModbusCurrentSource final : public CurrentSource {
  public:
@@ -36,6 +38,8 @@ class ModbusCurrentSource final : public CurrentSource {
   Result<void> set_current(std::size_t channel, double amps) override;
   Result<ChannelState> read_channel(std::size_t channel) override;
   Result<void> set_output(std::size_t channel, bool on) override;
+  /// One exchange: the set-point's write and the channel's reads (pipelined if so configured).
+  Result<ChannelState> set_current_and_read(std::size_t channel, double amps) override;
 
   IoStats stats() const override { return stats_.snapshot(); }
 
@@ -45,8 +49,9 @@ class ModbusCurrentSource final : public CurrentSource {
   void lose_link();
   Result<void> check_channel(std::size_t channel) const;
   Result<void> write_value(const RegisterSpec& spec, double value);
-  Result<double> read_value(const RegisterSpec& spec);
-  Result<std::uint32_t> read_raw(const RegisterSpec& spec);
+  /// The write (if any) and the reads of `channel`'s state as one transaction, then the state.
+  Result<ChannelState> exchange_channel(std::size_t channel,
+                                        const std::optional<ModbusWrite>& write);
   /// One Modbus transaction with timing, statistics, retry on timeout and link-loss handling.
   template <class Op>
   Result<void> transact(Op&& op);

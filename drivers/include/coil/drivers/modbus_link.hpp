@@ -3,6 +3,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <span>
 #include <string>
 
@@ -12,6 +13,19 @@
 struct _modbus;  // libmodbus's modbus_t; kept opaque so only modbus_link.cpp includes <modbus.h>
 
 namespace coil::drivers {
+
+/// The write of a ModbusLink::exchange: `words` (1 or 2) at holding register `address`.
+struct ModbusWrite {
+  int address = 0;
+  std::span<const std::uint16_t> words;
+};
+
+/// A read of a ModbusLink::exchange: `out.size()` (1 or 2) words, or bits as 0/1, of `table`.
+struct ModbusRead {
+  RegisterTable table = RegisterTable::holding;
+  int address = 0;
+  std::span<std::uint16_t> out;
+};
 
 /// A Modbus master link to one device: `TcpEndpoint` → Modbus TCP, `SerialLine` → Modbus RTU.
 ///
@@ -43,6 +57,14 @@ class ModbusLink {
   /// FC5.
   Result<void> write_coil(int address, bool on);
 
+  /// The write, if any, then every read, in order. Pipelined (ModbusSettings::pipeline, Modbus
+  /// TCP): every request goes out before the first reply is awaited and the replies are taken in
+  /// order, one round trip for all. Otherwise one transaction after the other, as the single
+  /// calls make them. Errors as theirs; an exception reply does not end a pipelined exchange
+  /// early (the replies behind it are still taken, so the link stays in step), and the first
+  /// failure is the result.
+  Result<void> exchange(const std::optional<ModbusWrite>& write, std::span<const ModbusRead> reads);
+
   /// Drop any bytes still in flight (a late reply after a timeout) before the next request.
   void flush() noexcept;
 
@@ -56,6 +78,9 @@ class ModbusLink {
   };
   std::string name_;
   std::unique_ptr<_modbus, Free> ctx_;
+  int unit_;
+  bool pipelined_;
+  std::uint16_t next_transaction_ = 0;  ///< of the pipelined exchanges' own requests
   bool open_ = false;
 };
 

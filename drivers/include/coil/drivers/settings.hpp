@@ -61,6 +61,11 @@ struct ModbusSettings {
   int retries = 1;  ///< extra attempts after a timeout before the call fails
   double reconnect_min_s = 0.5;
   double reconnect_max_s = 20.0;
+  /// Modbus TCP only: send a set-point's write and its read-back (or a read-back's several reads)
+  /// back to back and take the replies in order, one round trip instead of one per transaction.
+  /// The protocol lets a client keep several transactions open; a server or gateway that takes
+  /// only one at a time needs this off.
+  bool pipeline = false;
   std::vector<ModbusChannel> channels;
 };
 
