@@ -61,7 +61,7 @@ void SourceWorker::start(Listener listener) {
   listener_ = std::move(listener);
   asio::post(device_, [this] {
     // The first read at once: the controller adopts what the device holds before anything else.
-    read_and_report(std::nullopt);
+    read_and_report(std::nullopt, std::nullopt);
     arm_poll();
   });
 }
@@ -102,10 +102,12 @@ void SourceWorker::set_poll(drivers::Clock::duration period) {
 }
 
 void SourceWorker::post(Command command) {
+  in_flight_.fetch_add(1, std::memory_order_relaxed);
   asio::post(device_, [this, command] { enqueue(command); });
 }
 
 void SourceWorker::enqueue(Command command) {
+  const bool last_in_flight = in_flight_.fetch_sub(1, std::memory_order_relaxed) == 1;
   if (stopped_) return;
   if (command.amps) {
     auto same = std::find_if(queue_.begin(), queue_.end(), [&](const Command& c) {
@@ -130,11 +132,12 @@ void SourceWorker::enqueue(Command command) {
   } else {
     queue_.push_back(command);
   }
-  if (!draining_) {
+  // Run once every command posted so far is queued, so that ramp steps still waiting collapse
+  // into one write; the last of them drains at once, with no further turn of the executor.
+  if (last_in_flight) {
+    drain();
+  } else {
     draining_ = true;
-    // Run once every command posted so far is queued, so that ramp steps still waiting
-    // collapse into one write.
-    asio::post(device_, [this] { drain(); });
   }
 }
 
@@ -172,6 +175,7 @@ void SourceWorker::drain() {
   draining_ = false;
   if (stopped_) return;
   std::optional<drivers::Error> error;
+  std::optional<std::vector<drivers::ChannelState>> read_back;
   if (ensure_connected(error)) {
     while (!queue_.empty()) {
       Command c = queue_.front();
@@ -181,6 +185,15 @@ void SourceWorker::drain() {
         continue;
       }
       // A set-point or switch is absolute, so sending it again is safe.
+      if (c.amps && queue_.empty() && channel_count_ == 1) {
+        // The batch's last write on a one-channel source takes the read-back with it: one
+        // exchange, which a pipelined link makes one round trip.
+        auto r = within_budget([&] { return source_->set_current_and_read(c.channel, *c.amps); });
+        done_ = c.seq;
+        if (r) read_back.emplace(1, std::move(r).value());
+        else error = r.error();
+        break;
+      }
       drivers::Result<void> r = within_budget([&] {
         return c.amps ? source_->set_current(c.channel, *c.amps)
                       : source_->set_output(c.channel, c.output_on);
@@ -195,7 +208,7 @@ void SourceWorker::drain() {
   // A failed command makes the rest stale: the controller decides anew.
   if (!queue_.empty()) done_ = queue_.back().seq;
   queue_.clear();
-  read_and_report(std::move(error));
+  read_and_report(std::move(error), std::move(read_back));
 }
 
 void SourceWorker::arm_poll() {
@@ -203,21 +216,26 @@ void SourceWorker::arm_poll() {
   poll_timer_.async_wait([this, armed = ++poll_generation_](boost::system::error_code ec) {
     // A wait replaced by set_poll() may complete without an error: only the latest re-arms.
     if (ec || stopped_ || armed != poll_generation_) return;
-    if (!draining_) read_and_report(std::nullopt);
+    if (!draining_) read_and_report(std::nullopt, std::nullopt);
     arm_poll();
   });
 }
 
-void SourceWorker::read_and_report(std::optional<drivers::Error> error) {
+void SourceWorker::read_and_report(std::optional<drivers::Error> error,
+                                   std::optional<std::vector<drivers::ChannelState>> read_back) {
   SourceReport report;
   report.worker = index_;
-  if (!error && ensure_connected(error)) {
+  if (!error && (read_back || ensure_connected(error))) {
     std::vector<drivers::ChannelState> states;
-    states.reserve(channel_count_);
-    for (std::size_t c = 0; c < channel_count_ && !error; ++c) {
-      auto r = within_budget([&] { return source_->read_channel(c); });
-      if (r) states.push_back(std::move(r).value());
-      else error = r.error();
+    if (read_back) {
+      states = std::move(*read_back);
+    } else {
+      states.reserve(channel_count_);
+      for (std::size_t c = 0; c < channel_count_ && !error; ++c) {
+        auto r = within_budget([&] { return source_->read_channel(c); });
+        if (r) states.push_back(std::move(r).value());
+        else error = r.error();
+      }
     }
     if (!error) {
       report.channels = std::move(states);
