@@ -2,8 +2,9 @@
 """bench_core: coild's control core against the floors of ../shared/bench, in one run.
 
   1. field.set with wait through three Modbus TCP sources (three `fastmodbus` servers), slew and
-     compliance unlimited, against `mbfloor`: bare libmodbus writing and reading back the same
-     three set-points one after another, against the same servers;
+     compliance unlimited, with and without `pipeline`, against `mbfloor`: bare libmodbus writing
+     and reading back the same three set-points one after another, against the same servers,
+     taking turns with coild in rounds;
   2. field.set without wait on the simulated facility against `rpcbench`'s bare C echo;
   3. CPU of coild holding a field with no client, over 10 s.
 
@@ -13,6 +14,7 @@ import json
 import os
 import shutil
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -21,6 +23,7 @@ import time
 from coild_test_support import free_port, strip_comments
 
 ROUNDS = 5000
+CHUNKS = 5
 
 
 def build_floors(src, out):
@@ -74,9 +77,9 @@ def coil_sim_sources(ports):
             for a, p in zip("xyz", ports)]
 
 
-def rpcbench(tool, port, request):
+def rpcbench(tool, port, request, rounds=ROUNDS):
     setup = json.dumps({"jsonrpc": "2.0", "id": 0, "method": "control.acquire"})
-    out = subprocess.check_output([tool, str(port), str(ROUNDS), setup, json.dumps(request)], text=True)
+    out = subprocess.check_output([tool, str(port), str(rounds), setup, json.dumps(request)], text=True)
     d50, d99, e50, e99, rate = (float(x) for x in out.split())
     return d50, d99, e50, e99, rate
 
@@ -113,18 +116,30 @@ def main():
                            "setpoint": {"table": "holding", "address": 100, "type": "float32"},
                            "readback": {"table": "input", "address": 100, "type": "float32"}}]}
             for i, (axis, p) in enumerate(zip("xyz", ports))]
-        # fastmodbus serves one client after another: the floor first, then coild.
-        floor = subprocess.check_output([os.path.join(tmp, "mbfloor")] + [str(p) for p in ports] + [str(ROUNDS)],
-                                        text=True)
-        f50, f99 = (float(x) for x in floor.split())
-        coild_mb, port = start_coild(coild, modbus, tmp, "modbus")
-        procs.append(coild_mb)
+        # fastmodbus serves one client after another. The machine drifts over a run, so the floor
+        # and coild (one transaction at a time, then pipelined) take turns in CHUNKS rounds; each
+        # ratio is the median over the rounds of coild's p50 over the floor's in the same round.
+        chunk = ROUNDS // CHUNKS
+
+        def mbfloor():
+            out = subprocess.check_output([os.path.join(tmp, "mbfloor")] + [str(p) for p in ports] + [str(chunk)],
+                                          text=True)
+            return tuple(float(x) for x in out.split())
+
         # The same target each time: a write re-programs every device all the same.
         wait_req = {"jsonrpc": "2.0", "id": 1, "method": "field.set",
                     "params": {"B_nT": [1000.0, -2000.0, 3000.0], "wait": True}}
-        m50, m99, _, _, _ = rpcbench(os.path.join(tmp, "rpcbench"), port, wait_req)
-        coild_mb.terminate()
-        coild_mb.wait()
+        floors, waits = [], {False: [], True: []}
+        for _ in range(CHUNKS):
+            floors.append(mbfloor())
+            for pipeline in (False, True):
+                for source in modbus["current_sources"]:
+                    source["pipeline"] = pipeline
+                coild_mb, port = start_coild(coild, modbus, tmp, f"modbus-{pipeline}")
+                procs.append(coild_mb)
+                waits[pipeline].append(rpcbench(os.path.join(tmp, "rpcbench"), port, wait_req, chunk)[:2])
+                coild_mb.terminate()
+                coild_mb.wait()
 
         # 2. and 3. The simulated facility.
         coild_sim, port = start_coild(coild, sim, tmp, "sim")
@@ -138,7 +153,14 @@ def main():
 
         print("| path | coild p50 / p99 (µs) | floor p50 / p99 (µs) | p50 ratio |")
         print("|---|---|---|---|")
-        print(f"| field.set wait, 3 Modbus TCP sources | {m50:.1f} / {m99:.1f} | {f50:.1f} / {f99:.1f} (mbfloor) | {m50 / f50:.2f}x |")
+        f50, f99 = (statistics.median(f[k] for f in floors) for k in (0, 1))
+        for pipeline, runs in waits.items():
+            label = "pipelined" if pipeline else "one transaction at a time"
+            m50, m99 = (statistics.median(r[k] for r in runs) for k in (0, 1))
+            ratios = [r[0] / f[0] for r, f in zip(runs, floors)]
+            print(f"| field.set wait, 3 Modbus TCP sources, {label} | {m50:.1f} / {m99:.1f} "
+                  f"| {f50:.1f} / {f99:.1f} (mbfloor) | {statistics.median(ratios):.2f}x "
+                  f"(rounds {min(ratios):.2f}–{max(ratios):.2f}x) |")
         print(f"| field.set no wait, simulated | {d50:.1f} / {d99:.1f} | {e50:.1f} / {e99:.1f} (C echo) | {d50 / e50:.2f}x (p99 {d99 / e99:.2f}x) |")
         print(f"| holding, no client | {100 * idle:.2f} % of one core | | |")
     finally:

@@ -864,14 +864,16 @@ def backdoor(port, request):
 
 
 def modbus_config(source_ports, stream_port, reference_port=None):
-    """sim.json with its sources on Modbus TCP and its DUT as a TCP line stream, all served by
-    coil-sim; with `reference_port`, the reference (and so the closed loop) too, as a stream."""
+    """sim.json with its sources on Modbus TCP (pipelined, so every fault test drives that path;
+    the driver tests cover one transaction at a time) and its DUT as a TCP line stream, all
+    served by coil-sim; with `reference_port`, the reference (and so the closed loop) too, as a
+    stream."""
     cfg = load_sim()
     reference = next(m for m in cfg["magnetometers"] if m["name"] == "reference")
     f32 = {"table": "holding", "address": 0, "type": "float32", "word_order": "big"}
     cfg["current_sources"] = [
         {"name": f"psu-{a}", "axis": a, "driver": "modbus-tcp", "host": "127.0.0.1", "port": port,
-         "unit": 1, "response_timeout_s": 0.2, "setpoint": f32, "readback": f32,
+         "unit": 1, "response_timeout_s": 0.2, "pipeline": True, "setpoint": f32, "readback": f32,
          "measured": {"table": "input", "address": 0, "type": "float32", "word_order": "big"},
          "output": {"table": "coil", "address": 0}}
         for a, port in zip("xyz", source_ports)]
