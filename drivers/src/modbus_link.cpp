@@ -53,6 +53,10 @@ void acknowledge_at_once(modbus_t* ctx) noexcept {
   (void)::setsockopt(modbus_get_socket(ctx), IPPROTO_TCP, TCP_QUICKACK, &one, sizeof one);
 }
 
+// Late replies one exchange skips at most before it calls the stream garbled: more than the
+// requests of the exchanges a retry can have left behind.
+constexpr int kMaxLateReplies = 64;
+
 }  // namespace
 
 std::string modbus_exception_text(int code) {
@@ -225,17 +229,24 @@ Result<void> ModbusLink::exchange(const std::optional<ModbusWrite>& write,
   if (sent != static_cast<ssize_t>(frames.size())) return fail(sent < 0 ? errno : EIO, 0);
   std::array<std::uint8_t, MODBUS_TCP_MAX_ADU_LENGTH> adu{};
   std::optional<Error> refused;
+  int late = 0;
   for (std::size_t i = 0; i < requests.size(); ++i) {
-    if (i > 0) acknowledge_at_once(ctx);
-    const int n = modbus_receive_confirmation(ctx, adu.data());
-    // No reply or a broken link: the owner flushes what may still come, or reconnects.
-    if (n < 0) return fail(errno, i);
-    const auto frame = split_tcp_frame(std::span(adu.data(), static_cast<std::size_t>(n)));
-    // A reply to another transaction (one that came after its request timed out) is not this
-    // one's: the owner flushes, and a retry asks again.
-    if (!frame || frame->transaction != static_cast<std::uint16_t>(first_transaction + i)) {
-      return fail(EMBBADDATA, i);
+    const auto transaction = static_cast<std::uint16_t>(first_transaction + i);
+    std::optional<TcpReply> frame;
+    for (;;) {
+      if (i > 0 || late > 0) acknowledge_at_once(ctx);
+      const int n = modbus_receive_confirmation(ctx, adu.data());
+      // No reply or a broken link: the owner flushes what may still come, or reconnects.
+      if (n < 0) return fail(errno, i);
+      frame = split_tcp_frame(std::span(adu.data(), static_cast<std::size_t>(n)));
+      if (!frame || frame->transaction == transaction) break;
+      // A reply to an earlier exchange's request, which came after that exchange timed out (a
+      // retry asks at once, so it comes while this one waits): not this one's, and skipped.
+      const auto behind = static_cast<std::uint16_t>(transaction - frame->transaction);
+      if (behind >= 0x8000 || ++late > kMaxLateReplies) break;
     }
+    // Not a Modbus TCP frame, a reply to a request not yet made, or too many late ones.
+    if (!frame || frame->transaction != transaction) return fail(EMBBADDATA, i);
     const std::span<std::uint16_t> out =
         i < first_read ? std::span<std::uint16_t>() : reads[i - first_read].out;
     const ModbusReply checked = check_reply(requests[i], frame->reply, out);

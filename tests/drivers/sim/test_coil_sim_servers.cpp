@@ -195,6 +195,37 @@ TEST_F(CoilSimModbusTcp, DisconnectIsReportedWithinTheTimeoutAndRecoversWithoutR
   EXPECT_NEAR(facility_->source_state(1).setpoint_A, 1.5, 1e-12);  // nothing re-sent
 }
 
+// A reply that comes after its request timed out is not taken for a later request's: a pipelined
+// exchange numbers its requests and skips the late replies. A stall holds the first exchange's
+// replies past its timeout, so they come while the next exchange waits; they carry 1 A, and the
+// next exchange wrote 2 A. With every request numbered 0 (libmodbus's raw send) it would read 1 A.
+TEST(CoilSimModbusTcpPipelined, ALateReplyIsSkippedNotTakenForALaterRequests) {
+  auto facility = realtime_facility();
+  auto server = make_modbus_server("mb", modbus_settings(TcpEndpoint{"127.0.0.1", 0}), {1, 2},
+                                   *facility);
+  ModbusSettings client = modbus_settings(TcpEndpoint{"127.0.0.1", server->port()});
+  client.pipeline = true;
+  auto driver = make_current_source({"mb", CurrentSourceDriver::modbus_tcp, {1, 2}, client}, nullptr);
+  ASSERT_TRUE(driver->connect());
+  facility->set_source_faults(1, InjectedFaults{.stall_s = 0.15});
+  auto late = driver->set_current_and_read(0, 1.0);
+  ASSERT_FALSE(late);
+  EXPECT_EQ(late.error().code, Errc::timeout);
+  facility->clear_faults();
+  const auto t0 = SteadyTime::now();
+  auto own = driver->set_current_and_read(0, 2.0);
+  // It waited out the stall: the late replies came first, during this exchange.
+  EXPECT_GT(std::chrono::duration<double>(SteadyTime::now() - t0).count(), 0.02);
+  ASSERT_TRUE(own) << own.error().message;
+  EXPECT_NEAR(own.value().setpoint_A, 2.0, 1e-12);
+  EXPECT_NEAR(facility->source_state(1).setpoint_A, 2.0, 1e-12);
+  for (int i = 0; i < 20; ++i) {
+    auto again = driver->set_current_and_read(0, 0.1 * i);
+    ASSERT_TRUE(again) << again.error().message;
+    EXPECT_NEAR(again.value().setpoint_A, 0.1 * i, 1e-4);
+  }
+}
+
 TEST_F(CoilSimModbusTcp, MbpollReadsTheServedRegisters) {
   ASSERT_EQ(facility_->set_setpoint(1, 1.2345), SetpointOutcome::accepted);
   // Holding 0..1: the int32 big-endian set-point of channel 0, 12345 counts of 0.1 mA.

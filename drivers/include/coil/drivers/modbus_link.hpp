@@ -62,7 +62,8 @@ class ModbusLink {
   /// order, one round trip for all. Otherwise one transaction after the other, as the single
   /// calls make them. Errors as theirs; an exception reply does not end a pipelined exchange
   /// early (the replies behind it are still taken, so the link stays in step), and the first
-  /// failure is the result.
+  /// failure is the result. Each request carries a transaction id of its own, so a late reply
+  /// to an earlier exchange that timed out is skipped, not taken for this one's.
   Result<void> exchange(const std::optional<ModbusWrite>& write, std::span<const ModbusRead> reads);
 
   /// Drop any bytes still in flight (a late reply after a timeout) before the next request.
