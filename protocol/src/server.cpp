@@ -548,8 +548,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     // would wait a scheduler turn, on the critical path of every reply. The writer is woken all
     // the same, so the lines that follow in this turn (a pipelined burst) queue behind it and
     // go out batched.
-    if (writer_parked_ && out_.empty()) {
-      writer_parked_ = false;
+    if (std::exchange(writer_parked_, false)) {
       const std::size_t sent = transport_->try_write_now(*line);
       if (sent == line->size()) {
         write_signal_.cancel();
@@ -626,7 +625,7 @@ class Session final : public SessionContext, public std::enable_shared_from_this
   const SessionInfo info_;
   const std::size_t max_in_flight_;
   asio::steady_timer write_signal_;  // wakes the writer: output queued, closing, EOF
-  bool writer_parked_ = false;       // the writer waits on write_signal_ with nothing queued
+  bool writer_parked_ = false;       // the writer waits on write_signal_, and no line has come since
   asio::steady_timer space_signal_;  // wakes the reader: a request completed, output written
   asio::steady_timer auth_timer_;
   std::deque<std::shared_ptr<const std::string>> out_;
