@@ -161,14 +161,19 @@ Result<void> ModbusCurrentSource::check_channel(std::size_t channel) const {
                                                 std::to_string(settings_.channels.size()) + ")");
 }
 
-Result<void> ModbusCurrentSource::write_value(const RegisterSpec& spec, double value) {
+Result<RegisterWords> ModbusCurrentSource::encode(const RegisterSpec& spec, double value) const {
   auto encoded = encode_register(spec, value);
   if (!encoded) return Error{encoded.error().code, name_ + ": " + encoded.error().message};
+  return encoded;
+}
+
+Result<void> ModbusCurrentSource::write_value(const RegisterSpec& spec, double value) {
+  auto encoded = encode(spec, value);
+  if (!encoded) return encoded.error();
   const RegisterWords w = encoded.value();
   return transact([&]() -> Result<void> {
     if (spec.table == RegisterTable::coil) return link_.write_coil(spec.address, w.words[0] != 0);
-    if (w.count == 1) return link_.write_register(spec.address, w.words[0]);
-    return link_.write_registers(spec.address, w.span());
+    return link_.exchange(ModbusWrite{spec.address, w.span()}, {});
   });
 }
 
@@ -249,8 +254,8 @@ Result<ChannelState> ModbusCurrentSource::read_channel(std::size_t channel) {
 Result<ChannelState> ModbusCurrentSource::set_current_and_read(std::size_t channel, double amps) {
   if (auto r = check_channel(channel); !r) return r.error();
   const RegisterSpec& spec = settings_.channels[channel].setpoint;
-  auto encoded = encode_register(spec, amps);
-  if (!encoded) return Error{encoded.error().code, name_ + ": " + encoded.error().message};
+  auto encoded = encode(spec, amps);
+  if (!encoded) return encoded.error();
   const RegisterWords w = encoded.value();
   return exchange_channel(channel, ModbusWrite{spec.address, w.span()});
 }

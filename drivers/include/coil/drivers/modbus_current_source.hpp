@@ -6,6 +6,7 @@
 #include <string>
 
 #include "coil/drivers/current_source.hpp"
+#include "coil/drivers/modbus_codec.hpp"
 #include "coil/drivers/modbus_link.hpp"
 #include "coil/drivers/reconnect_backoff.hpp"
 #include "coil/drivers/settings.hpp"
@@ -48,6 +49,9 @@ class ModbusCurrentSource final : public CurrentSource {
   Result<void> ensure_link();
   void lose_link();
   Result<void> check_channel(std::size_t channel) const;
+  /// `value` in the words of `spec`, or an error naming the device.
+  Result<RegisterWords> encode(const RegisterSpec& spec, double value) const;
+  /// A coil with FC5; a register as ModbusLink::exchange writes it (pipelined or not).
   Result<void> write_value(const RegisterSpec& spec, double value);
   /// The write (if any) and the reads of `channel`'s state as one transaction, then the state.
   Result<ChannelState> exchange_channel(std::size_t channel,
