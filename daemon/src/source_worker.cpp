@@ -134,11 +134,7 @@ void SourceWorker::enqueue(Command command) {
   }
   // Run once every command posted so far is queued, so that ramp steps still waiting collapse
   // into one write; the last of them drains at once, with no further turn of the executor.
-  if (last_in_flight) {
-    drain();
-  } else {
-    draining_ = true;
-  }
+  if (last_in_flight) drain();
 }
 
 bool SourceWorker::ensure_connected(std::optional<drivers::Error>& error) {
@@ -172,10 +168,9 @@ auto SourceWorker::within_budget(Transaction&& transaction) {
 }
 
 void SourceWorker::drain() {
-  draining_ = false;
   if (stopped_) return;
   std::optional<drivers::Error> error;
-  std::optional<std::vector<drivers::ChannelState>> read_back;
+  std::optional<ReadBack> read_back;
   if (ensure_connected(error)) {
     while (!queue_.empty()) {
       Command c = queue_.front();
@@ -185,12 +180,12 @@ void SourceWorker::drain() {
         continue;
       }
       // A set-point or switch is absolute, so sending it again is safe.
-      if (c.amps && queue_.empty() && channel_count_ == 1) {
-        // The batch's last write on a one-channel source takes the read-back with it: one
-        // exchange, which a pipelined link makes one round trip.
+      if (c.amps && queue_.empty()) {
+        // The batch's last write takes its channel's read-back with it: one exchange, which a
+        // pipelined link makes one round trip.
         auto r = within_budget([&] { return source_->set_current_and_read(c.channel, *c.amps); });
         done_ = c.seq;
-        if (r) read_back.emplace(1, std::move(r).value());
+        if (r) read_back = ReadBack{c.channel, std::move(r).value()};
         else error = r.error();
         break;
       }
@@ -216,26 +211,27 @@ void SourceWorker::arm_poll() {
   poll_timer_.async_wait([this, armed = ++poll_generation_](boost::system::error_code ec) {
     // A wait replaced by set_poll() may complete without an error: only the latest re-arms.
     if (ec || stopped_ || armed != poll_generation_) return;
-    if (!draining_) read_and_report(std::nullopt, std::nullopt);
+    // Commands still queued mean a drain is to come, which reads back after them.
+    if (queue_.empty()) read_and_report(std::nullopt, std::nullopt);
     arm_poll();
   });
 }
 
 void SourceWorker::read_and_report(std::optional<drivers::Error> error,
-                                   std::optional<std::vector<drivers::ChannelState>> read_back) {
+                                   std::optional<ReadBack> read_back) {
   SourceReport report;
   report.worker = index_;
-  if (!error && (read_back || ensure_connected(error))) {
+  if (!error && ensure_connected(error)) {
     std::vector<drivers::ChannelState> states;
-    if (read_back) {
-      states = std::move(*read_back);
-    } else {
-      states.reserve(channel_count_);
-      for (std::size_t c = 0; c < channel_count_ && !error; ++c) {
-        auto r = within_budget([&] { return source_->read_channel(c); });
-        if (r) states.push_back(std::move(r).value());
-        else error = r.error();
+    states.reserve(channel_count_);
+    for (std::size_t c = 0; c < channel_count_ && !error; ++c) {
+      if (read_back && read_back->channel == c) {
+        states.push_back(std::move(read_back->state));
+        continue;
       }
+      auto r = within_budget([&] { return source_->read_channel(c); });
+      if (r) states.push_back(std::move(r).value());
+      else error = r.error();
     }
     if (!error) {
       report.channels = std::move(states);

@@ -17,6 +17,40 @@ using namespace std::chrono_literals;
 
 class ControllerTest : public ::testing::Test, protected ControllerRig {};
 
+class SourceWorkerTest : public ::testing::Test, protected VirtualTime {};
+
+// One source with three channels, three set-points in one batch: the last goes with its own
+// channel's read-back (set_current_and_read), the others are read after it, and the one report
+// has each channel's state in its own place.
+TEST_F(SourceWorkerTest, ABatchsLastSetPointReadsBackItsOwnChannelAndTheOthersTheirs) {
+  drivers::sim::SimulationSettings sim;
+  sim.sources.range_A = 20;
+  drivers::sim::SimulatedFacility facility(
+      sim, model::CoilSystem(model::Triad::from_skew({0, 0, 0}), Vec3::Constant(10000), Vec3::Zero()), clock_);
+  for (int a = 0; a < 3; ++a) facility.set_output(a, true);
+  const drivers::CurrentSourceConfig c{"psu-xyz", drivers::CurrentSourceDriver::simulated, {0, 1, 2},
+                                       drivers::SimulatedSourceSettings{{0, 1, 2}}};
+  SourceWorker worker(drivers::sim::make_simulated_current_source(c, facility), 0, io_.get_executor(), *clock_, 1s);
+  std::vector<SourceReport> reports;
+  worker.start([&](SourceReport r) { reports.push_back(std::move(r)); });
+  run();
+  reports.clear();
+  worker.command_current(0, 1.25);
+  worker.command_current(1, -2.5);
+  const std::uint64_t last = worker.command_current(2, 3.75);
+  run();
+  ASSERT_EQ(reports.size(), 1u);
+  EXPECT_EQ(reports[0].done, last);
+  ASSERT_TRUE(reports[0].channels) << (reports[0].error ? reports[0].error->message : "");
+  const auto& channels = *reports[0].channels;
+  ASSERT_EQ(channels.size(), 3u);
+  EXPECT_EQ(channels[0].setpoint_A, 1.25);
+  EXPECT_EQ(channels[1].setpoint_A, -2.5);
+  EXPECT_EQ(channels[2].setpoint_A, 3.75);
+  worker.stop();
+  run();
+}
+
 TEST_F(ControllerTest, GivenSourcesAtCurrentWhenStartingThenAdoptsWithoutWriting) {
   preset_ = Vec3(3.2, -1.5, 0.25);
   build();

@@ -9,9 +9,9 @@
 //     │
 //     ├──post(command)──▶ SourceWorker thread ×N (own io_context; blocking driver I/O; a
 //     │                     simulated source has no thread: its worker runs here)
-//     │                     executes in order, reads every channel back (a lone set-point and
-//     │                     its read-back as one exchange, pipelined on Modbus TCP), and on its
-//     │                     poll timer reads again
+//     │                     executes in order, reads every channel back (a batch's last
+//     │                     set-point and its read-back as one exchange, pipelined on Modbus
+//     │                     TCP), and on its poll timer reads again
 //     ◀──post(SourceReport)─┘ each report: channels, last command done, error
 //     │
 //     ◀──post(sample)──── MagnetometerWorker thread ×M (blocking read_sample loop; a

@@ -62,9 +62,9 @@ class DeviceThread {
 /// Commands arrive as posted handlers and run in order; a
 /// set-point for a channel replaces one still queued for it unless an output switch of that
 /// channel lies between them. After each batch the worker reads every channel back and
-/// reports; a one-channel source's last set-point of the batch takes that read-back with it, as
-/// one exchange (CurrentSource::set_current_and_read). It also reads and reports every `poll`
-/// on its own timer.
+/// reports; the batch's last set-point takes its channel's read-back with it, as one exchange
+/// (CurrentSource::set_current_and_read). It also reads and reports every `poll` on its own
+/// timer.
 ///
 /// The fault budget: a transaction that fails in a way that may pass (a timeout, a garbled
 /// reply, a lost link) is tried again at once, and only `fault_budget` failures in a row are
@@ -115,9 +115,13 @@ class SourceWorker {
   void drain();
   void arm_poll();
   bool ensure_connected(std::optional<drivers::Error>& error);
-  /// Report `error`, or else `read_back` (the channels a write just read), or else read them.
-  void read_and_report(std::optional<drivers::Error> error,
-                       std::optional<std::vector<drivers::ChannelState>> read_back);
+  /// A channel a write has just read back.
+  struct ReadBack {
+    std::size_t channel;
+    drivers::ChannelState state;
+  };
+  /// Report `error`, or else every channel: `read_back`'s as it is, the others read now.
+  void read_and_report(std::optional<drivers::Error> error, std::optional<ReadBack> read_back);
   template <class Transaction>
   auto within_budget(Transaction&& transaction);
 
@@ -138,7 +142,6 @@ class SourceWorker {
   drivers::Timer poll_timer_;
   std::uint64_t poll_generation_ = 0;
   std::deque<Command> queue_;
-  bool draining_ = false;  ///< commands are queued for a drain that the last in flight makes
   bool opened_ = false;
   drivers::Clock::time_point next_connect_{};
   drivers::Clock::duration connect_retry_;
