@@ -208,14 +208,14 @@ TEST(CoilSimModbusTcpPipelined, ALateReplyIsSkippedNotTakenForALaterRequests) {
   auto driver = make_current_source({"mb", CurrentSourceDriver::modbus_tcp, {1, 2}, client}, nullptr);
   ASSERT_TRUE(driver->connect());
   facility->set_source_faults(1, InjectedFaults{.stall_s = 0.15});
+  const auto stalled_at = SteadyTime::now();
   auto late = driver->set_current_and_read(0, 1.0);
   ASSERT_FALSE(late);
   EXPECT_EQ(late.error().code, Errc::timeout);
   facility->clear_faults();
-  const auto t0 = SteadyTime::now();
   auto own = driver->set_current_and_read(0, 2.0);
-  // It waited out the stall: the late replies came first, during this exchange.
-  EXPECT_GT(std::chrono::duration<double>(SteadyTime::now() - t0).count(), 0.02);
+  // It ended after the stall (0.15 s, past the 0.1 s timeout): the late replies came during it.
+  EXPECT_GE(SteadyTime::now() - stalled_at, 150ms);
   ASSERT_TRUE(own) << own.error().message;
   EXPECT_NEAR(own.value().setpoint_A, 2.0, 1e-12);
   EXPECT_NEAR(facility->source_state(1).setpoint_A, 2.0, 1e-12);
