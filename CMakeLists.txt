@@ -13,15 +13,33 @@ option(COIL_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer
 option(COIL_FUZZ "Build the libFuzzer harnesses of tests/fuzz (clang; implies COIL_SANITIZE)" OFF)
 option(COIL_BUILD_TESTS "Build the test suite" ON)
 option(COIL_BUILD_BENCHMARKS "Build the benchmarks" ON)
-# Unity builds: each target compiles its sources in batches of up to 8 as one translation unit,
-# so the headers every source shares (Asio, nlohmann/json, CLI11, spdlog, Eigen, GoogleTest) are
-# parsed and their inline code generated once per batch instead of once per source. Sources must
-# then not define the same internal name twice (a shared helper belongs in a header). OFF gives
-# the one-source-per-unit build, for quick rebuilds of a single edited file.
-option(COIL_UNITY_BUILD "Compile each target's sources in batches (CMake unity build)" ON)
+# Unity builds: each target compiles all its sources as one translation unit, so the headers they
+# share (Asio, nlohmann/json, CLI11, spdlog, Eigen, GoogleTest) are parsed, and the inline code
+# and debug info of the templates they use generated, once per target instead of once per source.
+# coil_daemon's 25 sources at -O2 -g took 127 CPU s in four batches of 8 (CMake's default) and take
+# 92 s as one unit. Eigen-heavy coil_model gains little: its sources share few instantiations.
+# Sources must not define the same internal name twice (a shared helper belongs in a header). OFF gives one unit per source, for quick rebuilds
+# of a single edited file.
+option(COIL_UNITY_BUILD "Compile each target's sources as one translation unit (CMake unity build)" ON)
 set(CMAKE_UNITY_BUILD ${COIL_UNITY_BUILD})
+set(CMAKE_UNITY_BUILD_BATCH_SIZE 0)
 
 add_compile_options(-Wall -Wextra -Wpedantic)
+# RelWithDebInfo's -g costs a quarter of every compile here (coil_daemon's Asio and json code:
+# 45 s with -g, 33 s with -g1, 33 s with none; coil_model's Eigen: 99 s against 81 s), almost all
+# of it in the variable locations of inlined template code. Line tables (-g1) keep what a test
+# failure, a sanitizer report, perf or a backtrace needs: function, file and line of every frame.
+# "full" brings back locals and arguments for a debugger session; the Debug presets (asan) always
+# have them.
+set(COIL_DEBUG_INFO lines CACHE STRING "Debug info of a RelWithDebInfo build: lines (-g1) or full (-g)")
+set_property(CACHE COIL_DEBUG_INFO PROPERTY STRINGS lines full)
+if(NOT COIL_DEBUG_INFO MATCHES "^(lines|full)$")
+  message(FATAL_ERROR "COIL_DEBUG_INFO is '${COIL_DEBUG_INFO}'; allowed: lines, full")
+endif()
+if(COIL_DEBUG_INFO STREQUAL "lines")
+  # After CMAKE_CXX_FLAGS_RELWITHDEBINFO's -g on the command line, and the last -g level wins.
+  add_compile_options($<$<CONFIG:RelWithDebInfo>:-g1>)
+endif()
 if(COIL_SANITIZE OR COIL_FUZZ)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)

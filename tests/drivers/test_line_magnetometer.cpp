@@ -16,7 +16,7 @@ namespace {
 
 using namespace std::chrono_literals;
 
-LineMagnetometerSettings settings(Link link) {
+LineMagnetometerSettings magnetometer_settings(Link link) {
   LineMagnetometerSettings s;
   s.link = std::move(link);
   s.reconnect_min_s = 0.2;
@@ -25,7 +25,7 @@ LineMagnetometerSettings settings(Link link) {
 }
 
 TEST(MagnetometerLineParser, ValidLinesWithScaleAndTemperature) {
-  auto s = settings(TcpEndpoint{});
+  auto s = magnetometer_settings(TcpEndpoint{});
   s.columns.xyz = {2, 0, 1};
   s.columns.scale = {10.0, 1.0, -1.0};
   s.columns.temperature = 3;
@@ -40,7 +40,7 @@ TEST(MagnetometerLineParser, ValidLinesWithScaleAndTemperature) {
 
 TEST(MagnetometerLineParser, ScalarLinesGiveTheTotalFieldAndHonourTheQuality) {
   // A GSM-19-like Overhauser line: time, |B| in pT, signal quality 0..99.
-  auto s = settings(TcpEndpoint{});
+  auto s = magnetometer_settings(TcpEndpoint{});
   s.separator = " ";
   s.columns.total = 1;
   s.columns.quality = 2;
@@ -60,7 +60,7 @@ TEST(MagnetometerLineParser, ScalarLinesGiveTheTotalFieldAndHonourTheQuality) {
 }
 
 TEST(MagnetometerLineParser, BlankSeparatorSplitsOnRuns) {
-  auto s = settings(TcpEndpoint{});
+  auto s = magnetometer_settings(TcpEndpoint{});
   s.separator = " ";
   const auto p = parse_magnetometer_line("  12.5 \t -3.25   1e2 ", s);
   ASSERT_EQ(p.quality, SampleQuality::valid) << p.problem;
@@ -68,7 +68,7 @@ TEST(MagnetometerLineParser, BlankSeparatorSplitsOnRuns) {
 }
 
 TEST(MagnetometerLineParser, MalformedLinesAreInvalidNeverNumbers) {
-  const auto s = settings(TcpEndpoint{});
+  const auto s = magnetometer_settings(TcpEndpoint{});
   for (const char* bad : {"", "garbage", "1.0,2.0", "1.0,2.0,3.0,4.0", "1.0,2.0,3.0\x01",
                           "1.0,,3.0", "NaN,1,2", "1,nan,2", "1,2,inf", "1,2,3x", "0x10,1,2",
                           "1,2,3.0.0", "1.0,2.0,3.01.0,2.0,3.0", "\xff\xfe,1,2", "1 2 3"}) {
@@ -80,7 +80,7 @@ TEST(MagnetometerLineParser, MalformedLinesAreInvalidNeverNumbers) {
 }
 
 TEST(MagnetometerLineParser, ExplicitColumnCountAndRange) {
-  auto s = settings(TcpEndpoint{});
+  auto s = magnetometer_settings(TcpEndpoint{});
   s.columns.column_count = 5;
   s.range_nT = 100000.0;
   EXPECT_EQ(parse_magnetometer_line("1,2,3", s).quality, SampleQuality::invalid);
@@ -93,7 +93,7 @@ TEST(MagnetometerLineParser, ExplicitColumnCountAndRange) {
 TEST(MagnetometerLineParser, AColumnBeyondTheCountIsInvalidNotARead) {
   // fuzz_line_magnetometer found this reading past the fields: the constructor refuses such
   // settings, but the parser is public and must stay within the line for any settings.
-  auto s = settings(TcpEndpoint{});
+  auto s = magnetometer_settings(TcpEndpoint{});
   s.columns.column_count = 2;
   s.columns.xyz = {0, 1, 4};
   const auto p = parse_magnetometer_line("1,2", s);
@@ -106,7 +106,7 @@ TEST(MagnetometerLineParser, AColumnBeyondTheCountIsInvalidNotARead) {
 
 TEST(LineMagnetometer, TcpStreamCountsMalformedLines) {
   test::LineServer server([](const std::string&) { return std::nullopt; });
-  LineMagnetometer mag("mag_tcp", settings(TcpEndpoint{"127.0.0.1", server.port()}));
+  LineMagnetometer mag("mag_tcp", magnetometer_settings(TcpEndpoint{"127.0.0.1", server.port()}));
   ASSERT_TRUE(mag.connect());
   EXPECT_EQ(mag.identity(), "tcp 127.0.0.1:" + std::to_string(server.port()));
   for (int i = 0; i < 100 && !server.has_peer(); ++i) std::this_thread::sleep_for(5ms);
@@ -142,7 +142,7 @@ TEST(LineMagnetometer, TcpStreamCountsMalformedLines) {
 
 TEST(LineMagnetometer, PartialLineThenPeerGone) {
   test::LineServer server([](const std::string&) { return std::nullopt; });
-  auto s = settings(TcpEndpoint{"127.0.0.1", server.port()});
+  auto s = magnetometer_settings(TcpEndpoint{"127.0.0.1", server.port()});
   s.range_nT = 50.0;
   LineMagnetometer mag("mag_part", s);
   ASSERT_TRUE(mag.connect());
@@ -161,7 +161,7 @@ TEST(LineMagnetometer, PartialLineThenPeerGone) {
 
 TEST(LineMagnetometer, SerialStreamOverPtyDropsTheFirstPartialLine) {
   test::PtyPair pty;
-  auto s = settings(SerialLine{pty.slave_path(), 115200, 'N', 8, 1});
+  auto s = magnetometer_settings(SerialLine{pty.slave_path(), 115200, 'N', 8, 1});
   s.separator = " ";
   s.columns.temperature = 3;
   LineMagnetometer mag("mag_pty", s);
@@ -189,7 +189,7 @@ TEST(LineMagnetometer, ScpiQueryModeOverTcp) {
     if (l == "FETC?") return ++n == 2 ? "OVL,OVL,OVL" : "100.0,200.0,300.0";
     return std::nullopt;
   });
-  auto s = settings(TcpEndpoint{"127.0.0.1", server.port()});
+  auto s = magnetometer_settings(TcpEndpoint{"127.0.0.1", server.port()});
   s.query = "FETC?";
   LineMagnetometer mag("mag_scpi", s);
   ASSERT_TRUE(mag.connect());

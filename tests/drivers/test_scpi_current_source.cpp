@@ -70,7 +70,7 @@ struct FakeBop {
 
 // A generous reply timeout by default, so a loaded machine (a clean-room build beside the tests)
 // does not turn a slow pty into a failure; the timeout test sets its own short one.
-ScpiSettings settings(Link link, double reply_timeout_s = 1.0) {
+ScpiSettings scpi_settings(Link link, double reply_timeout_s = 1.0) {
   ScpiSettings s;
   s.link = std::move(link);
   s.reply_timeout_s = reply_timeout_s;
@@ -107,7 +107,7 @@ void exercise(ScpiCurrentSource& source, test::LineServer& server, FakeBop& bop)
 TEST(ScpiCurrentSource, TcpSessionCommandsAndReplies) {
   FakeBop bop;
   test::LineServer server([&](const std::string& l) { return bop.handle(l); });
-  ScpiCurrentSource source("bop_tcp", settings(TcpEndpoint{"127.0.0.1", server.port()}));
+  ScpiCurrentSource source("bop_tcp", scpi_settings(TcpEndpoint{"127.0.0.1", server.port()}));
   exercise(source, server, bop);
 }
 
@@ -115,7 +115,7 @@ TEST(ScpiCurrentSource, SerialOverOpenpty) {
   FakeBop bop;
   test::PtyPair pty;
   test::LineServer server(pty.master_fd(), [&](const std::string& l) { return bop.handle(l); });
-  ScpiCurrentSource source("bop_pty", settings(SerialLine{pty.slave_path(), 9600, 'N', 8, 1}));
+  ScpiCurrentSource source("bop_pty", scpi_settings(SerialLine{pty.slave_path(), 9600, 'N', 8, 1}));
   exercise(source, server, bop);
 }
 
@@ -126,7 +126,7 @@ TEST(ScpiCurrentSource, SerialOverSocatPtyPair) {
   ASSERT_GE(fd, 0);
   {
     test::LineServer server(fd, [&](const std::string& l) { return bop.handle(l); });
-    ScpiCurrentSource source("bop_socat", settings(SerialLine{pty.b(), 115200, 'N', 8, 1}));
+    ScpiCurrentSource source("bop_socat", scpi_settings(SerialLine{pty.b(), 115200, 'N', 8, 1}));
     exercise(source, server, bop);
   }
   ::close(fd);
@@ -135,7 +135,7 @@ TEST(ScpiCurrentSource, SerialOverSocatPtyPair) {
 TEST(ScpiCurrentSource, ErrorQueueBecomesDeviceException) {
   FakeBop bop;
   test::LineServer server([&](const std::string& l) { return bop.handle(l); });
-  ScpiCurrentSource source("bop_err", settings(TcpEndpoint{"127.0.0.1", server.port()}));
+  ScpiCurrentSource source("bop_err", scpi_settings(TcpEndpoint{"127.0.0.1", server.port()}));
   ASSERT_TRUE(source.connect());
   auto r = source.set_current(0, 99.0);
   ASSERT_FALSE(r);
@@ -150,7 +150,7 @@ TEST(ScpiCurrentSource, ErrorQueueBecomesDeviceException) {
 TEST(ScpiCurrentSource, ReplyTimeoutThenBackOffReconnectWithoutResend) {
   FakeBop bop;
   test::LineServer server([&](const std::string& l) { return bop.handle(l); });
-  ScpiCurrentSource source("bop_to", settings(TcpEndpoint{"127.0.0.1", server.port()}, 0.15));
+  ScpiCurrentSource source("bop_to", scpi_settings(TcpEndpoint{"127.0.0.1", server.port()}, 0.15));
   ASSERT_TRUE(source.connect());
   ASSERT_TRUE(source.set_current(0, 1.5));
   bop.mute_curr_query = true;
