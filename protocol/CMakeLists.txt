@@ -18,5 +18,3 @@ target_link_libraries(coil_protocol
   PRIVATE spdlog::spdlog
 )
 target_compile_features(coil_protocol PUBLIC cxx_std_20)
-# Beast is heavy and its names clash with the unity batch's: a translation unit of its own.
-set_source_files_properties(src/http_server.cpp PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)

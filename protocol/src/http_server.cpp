@@ -35,11 +35,11 @@ namespace websocket = beast::websocket;
 using boost::system::error_code;
 using tcp = asio::ip::tcp;
 using namespace asio::experimental::awaitable_operators;
+using detail::kAcceptBackoff;
+using detail::kUseTuple;
 
 namespace {
 
-constexpr auto kUseTuple = asio::as_tuple(asio::use_awaitable);
-constexpr std::chrono::milliseconds kAcceptBackoff{100};
 constexpr std::chrono::seconds kHandshakeTimeout{10};
 
 /// JSON-RPC over WebSocket text frames. Beast allows one read and one write (close counts as a

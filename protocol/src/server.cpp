@@ -56,15 +56,14 @@ using boost::system::error_code;
 using nlohmann::json;
 using tcp = asio::ip::tcp;
 using namespace asio::experimental::awaitable_operators;
+using detail::kAcceptBackoff;
+using detail::kUseTuple;
 
 namespace {
 
-constexpr auto kUseTuple = asio::as_tuple(asio::use_awaitable);
 /// How long a closing session waits for the client to close its side after our last byte, so
 /// that unread input does not turn our final error line into a connection reset.
 constexpr std::chrono::milliseconds kLinger{1000};
-/// Back-off after a failed accept (e.g. EMFILE), so a full fd table does not spin the io thread.
-constexpr std::chrono::milliseconds kAcceptBackoff{100};
 constexpr std::size_t kMaxWriteBatch = 64;
 
 std::string fatal_line(ErrorCode code, std::string message, std::string_view reason,

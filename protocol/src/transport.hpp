@@ -12,13 +12,20 @@
 #include <string_view>
 
 #include <boost/asio/any_io_executor.hpp>
+#include <boost/asio/as_tuple.hpp>
 #include <boost/asio/awaitable.hpp>
 #include <boost/asio/ip/tcp.hpp>
+#include <boost/asio/use_awaitable.hpp>
 #include <boost/system/error_code.hpp>
 
 #include "coil/protocol/server.hpp"
 
 namespace coil::protocol::detail {
+
+/// The completion token of every transport and listener coroutine: errors as values, not throws.
+constexpr auto kUseTuple = boost::asio::as_tuple(boost::asio::use_awaitable);
+/// Back-off after a failed accept (e.g. EMFILE), so a full fd table does not spin the io thread.
+constexpr std::chrono::milliseconds kAcceptBackoff{100};
 
 /// What one read produced.
 struct Inbound {

@@ -5,8 +5,6 @@ add_executable(test_protocol
   test_server.cpp
   test_http_server.cpp
 )
-# Beast's client side is heavy: a translation unit of its own.
-set_source_files_properties(test_http_server.cpp PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
 target_link_libraries(test_protocol PRIVATE coil::protocol spdlog::spdlog GTest::gtest_main)
 gtest_discover_tests(test_protocol TEST_PREFIX protocol. DISCOVERY_TIMEOUT 30 PROPERTIES LABELS protocol)
 
