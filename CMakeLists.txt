@@ -18,19 +18,19 @@ option(COIL_BUILD_BENCHMARKS "Build the benchmarks" ON)
 # and debug info of the templates they use generated, once per target instead of once per source.
 # coil_daemon's 25 sources at -O2 -g took 127 CPU s in four batches of 8 (CMake's default) and take
 # 92 s as one unit. Eigen-heavy coil_model gains little: its sources share few instantiations.
-# Sources must not define the same internal name twice (a shared helper belongs in a header). OFF gives one unit per source, for quick rebuilds
-# of a single edited file.
+# Sources must not define the same internal name twice (a shared helper belongs in a header).
+# OFF gives one unit per source, for quick rebuilds of a single edited file.
 option(COIL_UNITY_BUILD "Compile each target's sources as one translation unit (CMake unity build)" ON)
 set(CMAKE_UNITY_BUILD ${COIL_UNITY_BUILD})
 set(CMAKE_UNITY_BUILD_BATCH_SIZE 0)
 
 add_compile_options(-Wall -Wextra -Wpedantic)
-# RelWithDebInfo's -g costs a quarter of every compile here (coil_daemon's Asio and json code:
-# 45 s with -g, 33 s with -g1, 33 s with none; coil_model's Eigen: 99 s against 81 s), almost all
-# of it in the variable locations of inlined template code. Line tables (-g1) keep what a test
-# failure, a sanitizer report, perf or a backtrace needs: function, file and line of every frame.
-# "full" brings back locals and arguments for a debugger session; the Debug presets (asan) always
-# have them.
+# RelWithDebInfo's -g costs a quarter to a third of a compile here, almost all of it in the variable
+# locations of inlined template code. Compiled alone: coil_daemon as one unit 92 s with -g, 58 s
+# with -g1; one of its former batches 44.9 s with -g, 33.1 s with -g1, 33.4 s with none; coil_model
+# batch 90 s with -g, 75 s without. Line tables (-g1) keep what a test failure, a sanitizer report,
+# perf or a backtrace needs: function, file and line of every frame. "full" brings back locals and
+# arguments for a debugger session; the Debug presets (asan) always have them.
 set(COIL_DEBUG_INFO lines CACHE STRING "Debug info of a RelWithDebInfo build: lines (-g1) or full (-g)")
 set_property(CACHE COIL_DEBUG_INFO PROPERTY STRINGS lines full)
 if(NOT COIL_DEBUG_INFO MATCHES "^(lines|full)$")
