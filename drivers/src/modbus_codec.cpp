@@ -137,4 +137,8 @@ Result<double> decode_register(const RegisterSpec& spec, std::span<const std::ui
   return raw * spec.scale + spec.offset;
 }
 
+std::uint32_t register_raw(const RegisterSpec& spec, std::span<const std::uint16_t> words) noexcept {
+  return register_word_count(spec) == 1 ? words[0] : join32(spec, words);
+}
+
 }  // namespace coil::drivers

@@ -205,30 +205,24 @@ Result<ChannelState> ModbusCurrentSource::exchange_channel(std::size_t channel,
                                                  ch.output ? &*ch.output : nullptr,
                                                  ch.status ? &*ch.status : nullptr};
   std::array<std::array<std::uint16_t, 2>, 4> words{};
+  std::array<std::span<std::uint16_t>, 4> got{};  // per entry of `specs`
   std::array<ModbusRead, 4> reads;
   std::size_t n = 0;
   for (std::size_t i = 0; i < specs.size(); ++i) {
     if (specs[i] == nullptr) continue;
-    reads[n++] = {specs[i]->table, specs[i]->address,
-                  std::span(words[i].data(), register_word_count(*specs[i]))};
+    got[i] = std::span(words[i].data(), register_word_count(*specs[i]));
+    reads[n++] = {specs[i]->table, specs[i]->address, got[i]};
   }
   if (auto r = transact([&] { return link_.exchange(write, std::span(reads.data(), n)); }); !r) {
     return r.error();
   }
   const auto current = [&](std::size_t i) -> Result<double> {
-    auto v = decode_register(*specs[i], std::span<const std::uint16_t>(
-                                            words[i].data(), register_word_count(*specs[i])));
+    auto v = decode_register(*specs[i], got[i]);
     if (!v) return Error{v.error().code, name_ + ": " + v.error().message};
     return v;
   };
   // An output or status register holds a raw state, not a current.
-  const auto raw = [&](std::size_t i) -> std::uint32_t {
-    if (register_word_count(*specs[i]) == 1) return words[i][0];
-    const auto [hi, lo] = specs[i]->word_order == WordOrder::big
-                              ? std::pair{words[i][0], words[i][1]}
-                              : std::pair{words[i][1], words[i][0]};
-    return (std::uint32_t{hi} << 16) | lo;
-  };
+  const auto raw = [&](std::size_t i) { return register_raw(*specs[i], got[i]); };
   ChannelState state;
   auto sp = current(0);
   if (!sp) return sp.error();

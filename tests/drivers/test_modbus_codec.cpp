@@ -173,6 +173,17 @@ TEST(ModbusCodec, CoilsAreZeroOrOne) {
   EXPECT_EQ(decode_register(c, on).value(), 1.0);
 }
 
+// A state register is its bits: scale and offset do not apply, the word order does.
+TEST(ModbusCodec, RawContentIsTheWordOrTheWordsJoinedInTheirOrder) {
+  const std::uint16_t words[2] = {0x8001, 0x0004};
+  EXPECT_EQ(register_raw(spec(RegisterType::uint32, WordOrder::big, 0.001, 5.0), words), 0x80010004u);
+  EXPECT_EQ(register_raw(spec(RegisterType::int32, WordOrder::little), words), 0x00048001u);
+  EXPECT_EQ(register_raw(spec(RegisterType::int16, WordOrder::little, 0.5), words), 0x8001u);
+  RegisterSpec coil = spec(RegisterType::float32, WordOrder::big);
+  coil.table = RegisterTable::coil;
+  EXPECT_EQ(register_raw(coil, words), 0x8001u);
+}
+
 using Bytes = std::vector<std::uint8_t>;
 
 Bytes bytes_of(const ModbusRequest& r) { return {r.span().begin(), r.span().end()}; }

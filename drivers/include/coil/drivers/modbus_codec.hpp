@@ -39,4 +39,10 @@ Result<RegisterWords> encode_register(const RegisterSpec& spec, double value);
 /// \note Thread-safe (pure).
 Result<double> decode_register(const RegisterSpec& spec, std::span<const std::uint16_t> words);
 
+/// The unscaled content of `words` (at least register_word_count(spec) of them): the word of a
+/// 16-bit register or coil, the two words of a 32-bit one joined in the spec's word order. For
+/// registers that hold a state (an output switch, status bits), not a quantity.
+/// \note Thread-safe (pure).
+std::uint32_t register_raw(const RegisterSpec& spec, std::span<const std::uint16_t> words) noexcept;
+
 }  // namespace coil::drivers

@@ -17,8 +17,8 @@
 
 namespace coil::drivers {
 
-/// A request as modbus_send_raw_request() takes it: unit id, function code, data. libmodbus adds
-/// the MBAP header (TCP) or the CRC (RTU).
+/// A request without its framing: unit id, function code, data. append_tcp_frame() puts the
+/// MBAP header in front.
 struct ModbusRequest {
   std::array<std::uint8_t, 11> bytes{};  ///< the longest: FC16 of two registers
   std::size_t size = 0;
