@@ -143,13 +143,22 @@ TEST(ModbusPymodbus, EveryTypeAndWordOrderReadBackOnTheServer) {
   EXPECT_EQ(source.stats().errors, 0u);
 }
 
-TEST(ModbusPymodbus, ReadsWhatTheServerSetsAndNamesFaultBits) {
-  auto server = PymodbusServer::tcp();
-  ModbusChannel ch = channel(reg(0, RegisterType::float32, WordOrder::little, 1.0));
+// `setpoint` and a register of every other kind, at the addresses the pymodbus tests set: a
+// float32 read-back (holding 2), an int32 measured current (input 10), an output coil (5) and
+// status bits of `status` type (input 20).
+ModbusChannel every_register(RegisterSpec setpoint, RegisterType status) {
+  ModbusChannel ch = channel(setpoint);
   ch.readback = reg(2, RegisterType::float32, WordOrder::little, 1.0);
   ch.measured = reg(10, RegisterType::int32, WordOrder::big, 0.0001, 0.0, RegisterTable::input);
   ch.output = reg(5, RegisterType::uint16, WordOrder::big, 1.0, 0.0, RegisterTable::coil);
-  ch.status = reg(20, RegisterType::uint16, WordOrder::big, 1.0, 0.0, RegisterTable::input);
+  ch.status = reg(20, status, WordOrder::big, 1.0, 0.0, RegisterTable::input);
+  return ch;
+}
+
+TEST(ModbusPymodbus, ReadsWhatTheServerSetsAndNamesFaultBits) {
+  auto server = PymodbusServer::tcp();
+  ModbusChannel ch = every_register(reg(0, RegisterType::float32, WordOrder::little, 1.0),
+                                    RegisterType::uint16);
   ch.status_fault_mask = 0x0005;
   ModbusCurrentSource source("psu_x", tcp_settings(server.port(), {ch}));
   ASSERT_TRUE(source.connect());
@@ -178,11 +187,8 @@ TEST(ModbusPymodbus, ReadsWhatTheServerSetsAndNamesFaultBits) {
 // exchange of every register kind in order.
 TEST(ModbusPymodbus, APipelinedExchangeReadsEveryRegisterKind) {
   auto server = PymodbusServer::tcp();
-  ModbusChannel ch = channel(reg(0, RegisterType::int32, WordOrder::little, 0.0001));
-  ch.readback = reg(2, RegisterType::float32, WordOrder::little, 1.0);
-  ch.measured = reg(10, RegisterType::int32, WordOrder::big, 0.0001, 0.0, RegisterTable::input);
-  ch.output = reg(5, RegisterType::uint16, WordOrder::big, 1.0, 0.0, RegisterTable::coil);
-  ch.status = reg(20, RegisterType::uint32, WordOrder::big, 1.0, 0.0, RegisterTable::input);
+  ModbusChannel ch = every_register(reg(0, RegisterType::int32, WordOrder::little, 0.0001),
+                                    RegisterType::uint32);
   ModbusCurrentSource source("psu_x", pipelined(tcp_settings(server.port(), {ch})));
   ASSERT_TRUE(source.connect());
   server.set('h', 2, expected_words(RegisterType::float32, WordOrder::little, 3.5));
@@ -394,6 +400,7 @@ TEST(ModbusLibmodbus, APipelinedSetPointAndItsReadBackAreOneExchange) {
   server.set_holding(13, readback[1]);
   server.set_holding(40, 0x0003);
   server.reset_counts();
+  const std::uint64_t ok_before = source.stats().ok;
   auto st = source.set_current_and_read(0, 2.5);
   ASSERT_TRUE(st) << st.error().message;
   const std::uint16_t written[2] = {server.holding(10), server.holding(11)};
@@ -406,6 +413,7 @@ TEST(ModbusLibmodbus, APipelinedSetPointAndItsReadBackAreOneExchange) {
   EXPECT_EQ(server.function_count(MODBUS_FC_READ_HOLDING_REGISTERS), 2);
   EXPECT_EQ(server.function_count(MODBUS_FC_READ_COILS), 1);
   // One exchange is one transaction in the statistics, as a single read or write is.
+  EXPECT_EQ(source.stats().ok - ok_before, 1u);
   EXPECT_EQ(source.stats().errors, 0u);
 
   // Every request of the exchange is out before a reply comes: a server that reads requests but

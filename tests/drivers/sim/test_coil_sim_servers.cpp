@@ -8,6 +8,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <memory>
 #include <string>
@@ -222,7 +223,8 @@ TEST(CoilSimModbusTcpPipelined, ALateReplyIsSkippedNotTakenForALaterRequests) {
   for (int i = 0; i < 20; ++i) {
     auto again = driver->set_current_and_read(0, 0.1 * i);
     ASSERT_TRUE(again) << again.error().message;
-    EXPECT_NEAR(again.value().setpoint_A, 0.1 * i, 1e-4);
+    // Noise-free physics: the set-point comes back as exactly the int32 count written (1e-4 A).
+    EXPECT_EQ(again.value().setpoint_A, std::round(0.1 * i / 1e-4) * 1e-4);
   }
 }
 
