@@ -375,9 +375,14 @@ class CoilCalibrationCliTest(unittest.TestCase):
         cls.cfg = coil_calibration_config()
         cls.coild = start_coild(COILD, cls.cfg)
         cls.addClassCleanup(cls.coild.stop)
-        # The certificates and their screenshots stay for a person to look at.
-        cls.out = os.environ.get("TEST_OUTPUT_DIR") or tempfile.mkdtemp(prefix="coilctl-certificates-")
-        os.makedirs(cls.out, exist_ok=True)
+        # The certificates and their screenshots stay in TEST_OUTPUT_DIR (ctest gives the build
+        # tree's) for a person to look at; without it they go with the run.
+        cls.out = os.environ.get("TEST_OUTPUT_DIR")
+        if cls.out:
+            os.makedirs(cls.out, exist_ok=True)
+        else:
+            cls.out = tempfile.mkdtemp(prefix="coilctl-certificates-")
+            cls.addClassCleanup(shutil.rmtree, cls.out, ignore_errors=True)
         cls.certificate = os.path.join(cls.out, "coil-certificate.html")
         r = cls.ctl("--json", "coil", "calibrate", "--scalar", "scalar",
                     "--fibonacci", str(cls.DIRECTIONS), "--report", cls.certificate)
