@@ -77,11 +77,29 @@ if(COIL_BUILD_TESTS)
   find_package(GTest REQUIRED)
 endif()
 
+# Test executables (not the benchmarks) compile at -O0 in every build type: the code they test is
+# in the libraries, which keep the build type's optimisation, and a test's own code (fixtures,
+# expectations, GoogleTest's macros, the reference computations) runs in microseconds either way.
+# Their units, compiled alone at -O2 against -O0 (CPU s): test_protocol 56.0 -> 31.7, test_model
+# 48.4 -> 27.7, test_config 31.2 -> 14.3, test_drivers 30.3 -> 18.9, test_daemon 28.3 -> 24.5;
+# 209 -> 129 s for the seven, a sixth of the build. -O1 saves half as much. What -O0 loses is the
+# flow analysis some warnings need (-Wmaybe-uninitialized) in test code; ON gives it back.
+option(COIL_OPTIMIZE_TESTS "Compile the test executables with the build type's optimisation" OFF)
+set(COIL_TEST_COMPILE_OPTIONS)
+if(NOT COIL_OPTIMIZE_TESTS)
+  # After CMAKE_CXX_FLAGS_<CONFIG>'s -O2 on the command line; the last -O wins.
+  set(COIL_TEST_COMPILE_OPTIONS -O0)
+endif()
+# coil_test_executable(<target>): <target> is a test, compiled with COIL_TEST_COMPILE_OPTIONS.
+function(coil_test_executable target)
+  target_compile_options(${target} PRIVATE ${COIL_TEST_COMPILE_OPTIONS})
+endfunction()
+
 # ---- Precompiled headers -------------------------------------------------------------------
 # coil_precompile(<target> <set>) gives <target> the precompiled headers of one header set, built
 # once by an anchor target made on first use and shared with REUSE_FROM:
 #   core   the standard library and Eigen       (model, drivers)
-#   test   core + GoogleTest/GoogleMock         (tests of model and drivers)
+#   test   core + GoogleTest/GoogleMock         (tests), with the tests' COIL_TEST_COMPILE_OPTIONS
 # A set pays only where parsing it costs more than loading it: loading a precompiled header takes
 # time in proportion to its size, and most of a translation unit's time here is code generation
 # at -O2 -g. Measured per translation unit (CPU s, same machine, same time): model/src/
@@ -99,6 +117,7 @@ set(COIL_PCH_core
 set(COIL_PCH_test ${COIL_PCH_core} <gmock/gmock.h> <gtest/gtest.h>)
 set(COIL_PCH_core_LIBS Eigen3::Eigen)
 set(COIL_PCH_test_LIBS Eigen3::Eigen GTest::gtest GTest::gmock)
+set(COIL_PCH_test_OPTIONS ${COIL_TEST_COMPILE_OPTIONS})
 
 # coil_precompile(<target> <set>): <target> compiles with the precompiled headers of <set>.
 function(coil_precompile target set)
@@ -112,6 +131,7 @@ function(coil_precompile target set)
     add_library(${anchor} OBJECT ${source})
     target_link_libraries(${anchor} PRIVATE ${COIL_PCH_${set}_LIBS})
     target_precompile_headers(${anchor} PRIVATE ${COIL_PCH_${set}})
+    target_compile_options(${anchor} PRIVATE ${COIL_PCH_${set}_OPTIONS})
   endif()
   # Only the libraries' compile definitions and include directories: linking is the target's own.
   foreach(lib ${COIL_PCH_${set}_LIBS})

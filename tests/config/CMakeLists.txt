@@ -5,6 +5,7 @@ cmake_path(NORMAL_PATH COIL_CONFIG_DIR)
 
 add_executable(test_config test_config.cpp)
 target_link_libraries(test_config PRIVATE coil::config GTest::gmock GTest::gtest_main)
+coil_test_executable(test_config)
 target_compile_definitions(test_config PRIVATE
   COIL_TEST_CONFIG_DATA="${CMAKE_CURRENT_SOURCE_DIR}/data"
   COIL_CONFIG_SOURCE_DIR="${COIL_CONFIG_DIR}")
@@ -14,6 +15,7 @@ gtest_discover_tests(test_config TEST_PREFIX config. DISCOVERY_TIMEOUT 30 PROPER
 # does); one CTest per shipped config so a broken example fails by name.
 add_executable(config_check config_check.cpp)
 target_link_libraries(config_check PRIVATE coil::config)
+coil_test_executable(config_check)
 file(GLOB COIL_SHIPPED_CONFIGS CONFIGURE_DEPENDS
      ${COIL_CONFIG_DIR}/sim.json ${COIL_CONFIG_DIR}/examples/*.json)
 foreach(file ${COIL_SHIPPED_CONFIGS})

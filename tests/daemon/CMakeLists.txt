@@ -2,6 +2,7 @@ add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_field
                            test_profile.cpp
                            test_sweep.cpp)
 target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gtest_main)
+coil_test_executable(test_daemon)
 coil_precompile(test_daemon test)
 gtest_discover_tests(test_daemon DISCOVERY_TIMEOUT 30)
 

@@ -6,7 +6,7 @@
 
 #include <gtest/gtest.h>
 
-#include <Eigen/Dense>
+#include <Eigen/Cholesky>
 
 #include <cmath>
 #include <filesystem>
@@ -300,21 +300,23 @@ TEST_F(FieldLoopTest, ALatchedDeviceFaultSuspendsTheLoop) {
 }
 
 /// Per axis, the amplitude of the `period_s` sine in `e` (sampled every kSample), fitted by
-/// least squares together with an offset and a drift so that neither leaks into it.
+/// least squares together with an offset and a drift so that neither leaks into it. The normal
+/// equations of the four columns are fixed-size: (1, t, sin, cos) over two periods is well
+/// conditioned, and a dynamic QR would bring Eigen's blocked Householder and matrix-product code
+/// into this test binary for this one fit.
 Vec3 sine_amplitude(const std::vector<Vec3>& e, double period_s) {
-  const auto n = static_cast<Eigen::Index>(e.size());
-  Eigen::MatrixXd design(n, 4);
-  for (Eigen::Index i = 0; i < n; ++i) {
-    const double t = static_cast<double>(i) * 0.01, w = 2 * M_PI / period_s;
-    design.row(i) << 1.0, t, std::sin(w * t), std::cos(w * t);
+  const double w = 2 * M_PI / period_s;
+  Eigen::Matrix4d normal = Eigen::Matrix4d::Zero();
+  Eigen::Matrix<double, 4, 3> moments = Eigen::Matrix<double, 4, 3>::Zero();
+  for (std::size_t i = 0; i < e.size(); ++i) {
+    const double t = static_cast<double>(i) * 0.01;
+    const Eigen::Vector4d row(1.0, t, std::sin(w * t), std::cos(w * t));
+    normal += row * row.transpose();
+    moments += row * e[i].transpose();
   }
+  const Eigen::Matrix<double, 4, 3> c = normal.ldlt().solve(moments);
   Vec3 amplitude;
-  for (int a = 0; a < 3; ++a) {
-    Eigen::VectorXd y(n);
-    for (Eigen::Index i = 0; i < n; ++i) y[i] = e[static_cast<std::size_t>(i)][a];
-    const Eigen::Vector4d c = design.colPivHouseholderQr().solve(y);
-    amplitude[a] = std::hypot(c[2], c[3]);
-  }
+  for (int a = 0; a < 3; ++a) amplitude[a] = std::hypot(c(2, a), c(3, a));
   return amplitude;
 }
 

@@ -8,6 +8,7 @@ list(FILTER COIL_DRIVER_TEST_SOURCES EXCLUDE REGEX "/bench_[^/]*\\.cpp$")
 add_executable(test_drivers ${COIL_DRIVER_TEST_SOURCES})
 target_link_libraries(test_drivers PRIVATE coil::sim_servers PkgConfig::MODBUS Boost::headers
                                            Threads::Threads GTest::gtest GTest::gtest_main)
+coil_test_executable(test_drivers)
 coil_precompile(test_drivers test)
 target_compile_definitions(test_drivers PRIVATE
   COIL_DRIVER_PEERS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/peers"

@@ -15,6 +15,7 @@ add_executable(test_model
   test_types.cpp
 )
 target_link_libraries(test_model PRIVATE coil::model GTest::gmock GTest::gtest_main)
+coil_test_executable(test_model)
 coil_precompile(test_model test)
 gtest_discover_tests(test_model DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 20)
 
@@ -30,6 +31,7 @@ if(TARGET coilctl)
                                              GTest::gtest_main)
   target_compile_definitions(test_coilctl PRIVATE COILCTL_PATH="$<TARGET_FILE:coilctl>")
   add_dependencies(test_coilctl coilctl)
+  coil_test_executable(test_coilctl)
   gtest_discover_tests(test_coilctl DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 30)
 endif()
 

@@ -6,6 +6,7 @@ add_executable(test_protocol
   test_http_server.cpp
 )
 target_link_libraries(test_protocol PRIVATE coil::protocol spdlog::spdlog GTest::gtest_main)
+coil_test_executable(test_protocol)
 gtest_discover_tests(test_protocol TEST_PREFIX protocol. DISCOVERY_TIMEOUT 30 PROPERTIES LABELS protocol)
 
 if(COIL_BUILD_BENCHMARKS)
