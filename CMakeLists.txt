@@ -143,6 +143,26 @@ function(coil_precompile target set)
   target_precompile_headers(${target} REUSE_FROM ${anchor})
 endfunction()
 
+# ---- Asio and Beast, compiled once --------------------------------------------------------------
+# Both libraries' "separate compilation" mode: their non-template code (the epoll reactor, the
+# scheduler, socket operations, error categories; Beast's HTTP parser, WebSocket framing and
+# deflate) is compiled here once, and every other unit sees only its declarations instead of
+# parsing and optimising it again. Every target that includes Asio or Beast links coil::asio,
+# which carries the two definitions that select the mode; a unit compiled without them would
+# carry its own inline copies, which is harmless but wasteful. Compiled alone (CPU s): coil_protocol
+# 80.9 -> 67.7, coil_daemon 65.4 -> 62.2; the two sources here take about 20 together.
+set(COIL_ASIO_SOURCES ${PROJECT_BINARY_DIR}/asio/asio.cpp ${PROJECT_BINARY_DIR}/asio/beast.cpp)
+file(CONFIGURE OUTPUT ${PROJECT_BINARY_DIR}/asio/asio.cpp
+     CONTENT "// Asio's separately compiled implementation (BOOST_ASIO_SEPARATE_COMPILATION).\n#include <boost/asio/impl/src.hpp>\n")
+file(CONFIGURE OUTPUT ${PROJECT_BINARY_DIR}/asio/beast.cpp
+     CONTENT "// Beast's separately compiled implementation (BOOST_BEAST_SEPARATE_COMPILATION).\n#include <boost/beast/src.hpp>\n")
+# Two archive members, so that a program without HTTP (coilctl, coil-sim) links no Beast code.
+add_library(coil_asio STATIC ${COIL_ASIO_SOURCES})
+set_target_properties(coil_asio PROPERTIES UNITY_BUILD OFF)
+target_compile_definitions(coil_asio PUBLIC BOOST_ASIO_SEPARATE_COMPILATION BOOST_BEAST_SEPARATE_COMPILATION)
+target_link_libraries(coil_asio PUBLIC Boost::headers Threads::Threads)
+add_library(coil::asio ALIAS coil_asio)
+
 # Library folders, in the one direction their dependencies point.
 add_subdirectory(model)
 add_subdirectory(protocol)

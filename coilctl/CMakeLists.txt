@@ -13,5 +13,5 @@ add_executable(coilctl
   sweep.cpp
 )
 target_link_libraries(coilctl PRIVATE coil::model CLI11::CLI11 nlohmann_json::nlohmann_json
-                      Boost::headers Threads::Threads)
+                      coil::asio)
 install(TARGETS coilctl RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

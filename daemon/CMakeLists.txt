@@ -52,7 +52,7 @@ add_library(coil::daemon ALIAS coil_daemon)
 target_include_directories(coil_daemon PUBLIC include ${CMAKE_CURRENT_BINARY_DIR}/include PRIVATE src)
 target_compile_definitions(coil_daemon PRIVATE COIL_CHARTJS="${COIL_CHARTJS}")
 target_link_libraries(coil_daemon
-  PUBLIC coil::config coil::drivers coil::model coil::protocol Boost::headers nlohmann_json::nlohmann_json
+  PUBLIC coil::config coil::drivers coil::model coil::protocol coil::asio nlohmann_json::nlohmann_json
   PRIVATE spdlog::spdlog PkgConfig::SYSTEMD OpenSSL::Crypto Threads::Threads)
 
 coil_precompile(coil_daemon core)

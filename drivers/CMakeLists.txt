@@ -10,7 +10,7 @@ add_library(coil_drivers STATIC ${COIL_DRIVERS_SOURCES})
 add_library(coil::drivers ALIAS coil_drivers)
 target_include_directories(coil_drivers PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>)
 target_link_libraries(coil_drivers
-  PUBLIC coil::model Boost::headers
+  PUBLIC coil::model coil::asio
   PRIVATE PkgConfig::MODBUS Threads::Threads)
 coil_precompile(coil_drivers core)
 

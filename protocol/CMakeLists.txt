@@ -14,7 +14,7 @@ target_include_directories(coil_protocol PUBLIC
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
 )
 target_link_libraries(coil_protocol
-  PUBLIC Boost::headers nlohmann_json::nlohmann_json Threads::Threads
+  PUBLIC coil::asio nlohmann_json::nlohmann_json
   PRIVATE spdlog::spdlog
 )
 target_compile_features(coil_protocol PUBLIC cxx_std_20)

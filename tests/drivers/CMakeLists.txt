@@ -6,7 +6,7 @@ file(GLOB COIL_DRIVER_TEST_SOURCES CONFIGURE_DEPENDS
 list(FILTER COIL_DRIVER_TEST_SOURCES EXCLUDE REGEX "/bench_[^/]*\\.cpp$")
 
 add_executable(test_drivers ${COIL_DRIVER_TEST_SOURCES})
-target_link_libraries(test_drivers PRIVATE coil::sim_servers PkgConfig::MODBUS Boost::headers
+target_link_libraries(test_drivers PRIVATE coil::sim_servers PkgConfig::MODBUS coil::asio
                                            Threads::Threads GTest::gtest GTest::gtest_main)
 coil_test_executable(test_drivers)
 coil_precompile(test_drivers test)
