@@ -80,10 +80,11 @@ endif()
 # Test executables (not the benchmarks) compile at -O0 in every build type: the code they test is
 # in the libraries, which keep the build type's optimisation, and a test's own code (fixtures,
 # expectations, GoogleTest's macros, the reference computations) runs in microseconds either way.
-# Their units, compiled alone at -O2 against -O0 (CPU s): test_protocol 56.0 -> 31.7, test_model
-# 48.4 -> 27.7, test_config 31.2 -> 14.3, test_drivers 30.3 -> 18.9, test_daemon 28.3 -> 24.5;
-# 209 -> 129 s for the seven, a sixth of the build. -O1 saves half as much. What -O0 loses is the
-# flow analysis some warnings need (-Wmaybe-uninitialized) in test code; ON gives it back.
+# Their units, compiled two at a time at -O2 against -O0 (wall s): test_protocol 56.0 -> 31.7,
+# test_model 48.4 -> 27.7, test_config 31.2 -> 14.3, test_drivers 30.3 -> 18.9, test_daemon
+# 28.3 -> 24.5; 209 -> 129 s for the seven, a sixth of the build. -O1 saves half as much. What -O0
+# loses is the flow analysis some warnings need (-Wmaybe-uninitialized) in test code; ON gives it
+# back.
 option(COIL_OPTIMIZE_TESTS "Compile the test executables with the build type's optimisation" OFF)
 set(COIL_TEST_COMPILE_OPTIONS)
 if(NOT COIL_OPTIMIZE_TESTS)
@@ -149,17 +150,18 @@ endfunction()
 # deflate) is compiled here once, and every other unit sees only its declarations instead of
 # parsing and optimising it again. Every target that includes Asio or Beast links coil::asio,
 # which carries the two definitions that select the mode; a unit compiled without them would
-# carry its own inline copies, which is harmless but wasteful. Compiled alone (CPU s): coil_protocol
-# 80.9 -> 67.7, coil_daemon 65.4 -> 62.2; the two sources here take about 20 together.
+# carry its own inline copies, which is harmless but wasteful. Compiled two at a time (user CPU s):
+# coil_protocol 80.9 -> 67.7, coil_daemon 65.4 -> 62.2; the two sources here take about 20 together.
 set(COIL_ASIO_SOURCES ${PROJECT_BINARY_DIR}/asio/asio.cpp ${PROJECT_BINARY_DIR}/asio/beast.cpp)
 file(CONFIGURE OUTPUT ${PROJECT_BINARY_DIR}/asio/asio.cpp
-     CONTENT "// Asio's separately compiled implementation (BOOST_ASIO_SEPARATE_COMPILATION).\n#include <boost/asio/impl/src.hpp>\n")
+     CONTENT "// Asio, separately compiled.\n#include <boost/asio/impl/src.hpp>\n")
 file(CONFIGURE OUTPUT ${PROJECT_BINARY_DIR}/asio/beast.cpp
-     CONTENT "// Beast's separately compiled implementation (BOOST_BEAST_SEPARATE_COMPILATION).\n#include <boost/beast/src.hpp>\n")
+     CONTENT "// Beast, separately compiled.\n#include <boost/beast/src.hpp>\n")
 # Two archive members, so that a program without HTTP (coilctl, coil-sim) links no Beast code.
 add_library(coil_asio STATIC ${COIL_ASIO_SOURCES})
 set_target_properties(coil_asio PROPERTIES UNITY_BUILD OFF)
-target_compile_definitions(coil_asio PUBLIC BOOST_ASIO_SEPARATE_COMPILATION BOOST_BEAST_SEPARATE_COMPILATION)
+target_compile_definitions(coil_asio
+  PUBLIC BOOST_ASIO_SEPARATE_COMPILATION BOOST_BEAST_SEPARATE_COMPILATION)
 target_link_libraries(coil_asio PUBLIC Boost::headers Threads::Threads)
 add_library(coil::asio ALIAS coil_asio)
 
