@@ -11,15 +11,12 @@ target_compile_definitions(test_config PRIVATE
   COIL_CONFIG_SOURCE_DIR="${COIL_CONFIG_DIR}")
 gtest_discover_tests(test_config TEST_PREFIX config. DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 20 LABELS config)
 
-# `config_check FILE…`: validates each file and prints its description (what coild --check-config
-# does); one CTest per shipped config so a broken example fails by name.
-add_executable(config_check config_check.cpp)
-target_link_libraries(config_check PRIVATE coil::config)
-coil_test_executable(config_check)
+# One CTest per shipped config, so a broken example fails by name: coild --check-config validates
+# it and prints its description, as an operator would check it.
 file(GLOB COIL_SHIPPED_CONFIGS CONFIGURE_DEPENDS
      ${COIL_CONFIG_DIR}/sim.json ${COIL_CONFIG_DIR}/examples/*.json)
 foreach(file ${COIL_SHIPPED_CONFIGS})
   file(RELATIVE_PATH name ${COIL_CONFIG_DIR} ${file})
-  add_test(NAME "config.parses:config/${name}" COMMAND config_check ${file})
+  add_test(NAME "config.parses:config/${name}" COMMAND coild --check-config ${file})
   set_tests_properties("config.parses:config/${name}" PROPERTIES LABELS config)
 endforeach()
