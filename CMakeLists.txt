@@ -96,53 +96,13 @@ function(coil_test_executable target)
   target_compile_options(${target} PRIVATE ${COIL_TEST_COMPILE_OPTIONS})
 endfunction()
 
-# ---- Precompiled headers -------------------------------------------------------------------
-# coil_precompile(<target> <set>) gives <target> the precompiled headers of one header set, built
-# once by an anchor target made on first use and shared with REUSE_FROM:
-#   core   the standard library and Eigen       (model, drivers)
-#   test   core + GoogleTest/GoogleMock         (tests), with the tests' COIL_TEST_COMPILE_OPTIONS
-# A set pays only where parsing it costs more than loading it: loading a precompiled header takes
-# time in proportion to its size, and most of a translation unit's time here is code generation
-# at -O2 -g. Measured per translation unit (CPU s, same machine, same time): model/src/
-# coil_system.cpp 4.7 -> 3.2 with core; the five protocol sources with a 270 MB Asio + json +
-# spdlog set 75 -> 82 in all, so there is no such set.
-# g++ uses a precompiled header only if every macro its headers test is defined as when it was
-# built, so each set carries the definitions of its libraries (gtest's threading) to every user;
-# -Winvalid-pch (CMake adds it) reports a mismatch. -DCMAKE_DISABLE_PRECOMPILE_HEADERS=ON builds
-# without them (checks that sources include what they use).
-set(COIL_PCH_core
-  <algorithm> <array> <atomic> <chrono> <cmath> <cstdint> <cstdio> <cstring> <deque>
-  <functional> <limits> <map> <memory> <mutex> <optional> <random> <set> <span> <sstream>
-  <stdexcept> <string> <string_view> <thread> <utility> <variant> <vector>
-  <Eigen/Core>)
-set(COIL_PCH_test ${COIL_PCH_core} <gmock/gmock.h> <gtest/gtest.h>)
-set(COIL_PCH_core_LIBS Eigen3::Eigen)
-set(COIL_PCH_test_LIBS Eigen3::Eigen GTest::gtest GTest::gmock)
-set(COIL_PCH_test_OPTIONS ${COIL_TEST_COMPILE_OPTIONS})
-
-# coil_precompile(<target> <set>): <target> compiles with the precompiled headers of <set>.
-function(coil_precompile target set)
-  if(NOT DEFINED COIL_PCH_${set})
-    message(FATAL_ERROR "coil_precompile(${target} ${set}): no header set '${set}'")
-  endif()
-  set(anchor coil_pch_${set})
-  if(NOT TARGET ${anchor})
-    set(source ${PROJECT_BINARY_DIR}/pch/${set}.cpp)
-    file(CONFIGURE OUTPUT ${source} CONTENT "// Anchor of the '${set}' precompiled headers.\n")
-    add_library(${anchor} OBJECT ${source})
-    target_link_libraries(${anchor} PRIVATE ${COIL_PCH_${set}_LIBS})
-    target_precompile_headers(${anchor} PRIVATE ${COIL_PCH_${set}})
-    target_compile_options(${anchor} PRIVATE ${COIL_PCH_${set}_OPTIONS})
-  endif()
-  # Only the libraries' compile definitions and include directories: linking is the target's own.
-  foreach(lib ${COIL_PCH_${set}_LIBS})
-    target_compile_definitions(${target} PRIVATE
-      $<TARGET_PROPERTY:${lib},INTERFACE_COMPILE_DEFINITIONS>)
-    target_include_directories(${target} SYSTEM PRIVATE
-      $<TARGET_PROPERTY:${lib},INTERFACE_INCLUDE_DIRECTORIES>)
-  endforeach()
-  target_precompile_headers(${target} REUSE_FROM ${anchor})
-endfunction()
+# ---- No precompiled headers ----------------------------------------------------------------
+# With one unit per target, a precompiled header would save each target one parse of the headers
+# it holds, and that parse is a small part of a unit whose time goes to instantiating and
+# generating template code. Measured alone, CPU s: the standard library + Eigen set took 4.6 to
+# build and saved coil_model nothing, coil_drivers 0.6, coil_daemon about 1; the same set with
+# GoogleTest (5.5 to build) saved test_model 1.1 and test_daemon 1.2; a 360 MB set with json,
+# spdlog, Asio and Beast saved test_protocol 0.8 and coil_daemon 1.3.
 
 # ---- Asio and Beast, compiled once --------------------------------------------------------------
 # Both libraries' "separate compilation" mode: their non-template code (the epoll reactor, the

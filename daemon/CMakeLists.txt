@@ -55,8 +55,6 @@ target_link_libraries(coil_daemon
   PUBLIC coil::config coil::drivers coil::model coil::protocol coil::asio nlohmann_json::nlohmann_json
   PRIVATE spdlog::spdlog PkgConfig::SYSTEMD OpenSSL::Crypto Threads::Threads)
 
-coil_precompile(coil_daemon core)
-
 add_executable(coild main.cpp)
 target_link_libraries(coild PRIVATE coil::daemon coil::config CLI11::CLI11 spdlog::spdlog)
 

@@ -12,6 +12,5 @@ target_include_directories(coil_drivers PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT
 target_link_libraries(coil_drivers
   PUBLIC coil::model coil::asio
   PRIVATE PkgConfig::MODBUS Threads::Threads)
-coil_precompile(coil_drivers core)
 
 add_subdirectory(sim_servers)

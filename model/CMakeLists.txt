@@ -36,4 +36,3 @@ add_library(coil::model ALIAS coil_model)
 target_include_directories(coil_model PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                       PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(coil_model PUBLIC Eigen3::Eigen PRIVATE PkgConfig::GEOGRAPHICLIB)
-coil_precompile(coil_model core)

@@ -3,7 +3,6 @@ add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_field
                            test_sweep.cpp)
 target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gtest_main)
 coil_test_executable(test_daemon)
-coil_precompile(test_daemon test)
 gtest_discover_tests(test_daemon DISCOVERY_TIMEOUT 30)
 
 # End to end through the socket, with a client in Python's standard library.

@@ -9,7 +9,6 @@ add_executable(test_drivers ${COIL_DRIVER_TEST_SOURCES})
 target_link_libraries(test_drivers PRIVATE coil::sim_servers PkgConfig::MODBUS coil::asio
                                            Threads::Threads GTest::gtest GTest::gtest_main)
 coil_test_executable(test_drivers)
-coil_precompile(test_drivers test)
 target_compile_definitions(test_drivers PRIVATE
   COIL_DRIVER_PEERS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/peers"
   COIL_SIM_BINARY="$<TARGET_FILE:coil-sim>")
@@ -21,7 +20,6 @@ if(COIL_BUILD_BENCHMARKS)
                                ${CMAKE_CURRENT_SOURCE_DIR}/peers.cpp)
   target_link_libraries(bench_drivers PRIVATE coil::drivers PkgConfig::MODBUS Threads::Threads
                                               benchmark::benchmark)
-  coil_precompile(bench_drivers core)
   target_compile_definitions(bench_drivers PRIVATE
     COIL_DRIVER_PEERS_DIR="${CMAKE_CURRENT_SOURCE_DIR}/peers")
 endif()

@@ -16,7 +16,6 @@ add_executable(test_model
 )
 target_link_libraries(test_model PRIVATE coil::model GTest::gmock GTest::gtest_main)
 coil_test_executable(test_model)
-coil_precompile(test_model test)
 gtest_discover_tests(test_model DISCOVERY_TIMEOUT 30 PROPERTIES TIMEOUT 20)
 
 if(COIL_BUILD_BENCHMARKS)
