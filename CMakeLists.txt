@@ -12,7 +12,9 @@ endif()
 option(COIL_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(COIL_FUZZ "Build the libFuzzer harnesses of tests/fuzz (clang; implies COIL_SANITIZE)" OFF)
 option(COIL_BUILD_TESTS "Build the test suite" ON)
-option(COIL_BUILD_BENCHMARKS "Build the benchmarks" ON)
+# The benchmarks take 26 of a clean build's 357 CPU s and only a measurement needs them: the bench
+# preset (COIL_BUILD_BENCHMARKS=ON) builds them, and CI builds them after the tests.
+option(COIL_BUILD_BENCHMARKS "Build the benchmarks" OFF)
 # Unity builds: each target compiles all its sources as one translation unit, so the headers they
 # share (Asio, nlohmann/json, CLI11, spdlog, Eigen, GoogleTest) are parsed, and the inline code
 # and debug info of the templates they use generated, once per target instead of once per source.

@@ -1,5 +1,7 @@
 include(GoogleTest)
-find_package(benchmark REQUIRED)
+if(COIL_BUILD_BENCHMARKS)
+  find_package(benchmark REQUIRED)
+endif()
 
 add_subdirectory(model)
 add_subdirectory(protocol)
