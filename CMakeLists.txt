@@ -12,8 +12,8 @@ endif()
 option(COIL_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(COIL_FUZZ "Build the libFuzzer harnesses of tests/fuzz (clang; implies COIL_SANITIZE)" OFF)
 option(COIL_BUILD_TESTS "Build the test suite" ON)
-# The benchmarks take 26 of a clean build's 357 CPU s and only a measurement needs them: the bench
-# preset (COIL_BUILD_BENCHMARKS=ON) builds them, and CI builds them after the tests.
+# The benchmarks took 26 of the 357 CPU s of a clean build with them, and only a measurement needs
+# them: the bench preset (COIL_BUILD_BENCHMARKS=ON) builds them, and CI builds them after the tests.
 option(COIL_BUILD_BENCHMARKS "Build the benchmarks" OFF)
 # Unity builds: each target compiles all its sources as one translation unit, so the headers they
 # share (Asio, nlohmann/json, CLI11, spdlog, Eigen, GoogleTest) are parsed, and the inline code
@@ -103,8 +103,8 @@ endfunction()
 # it holds, and that parse is a small part of a unit whose time goes to instantiating and
 # generating template code. Measured alone, CPU s: the standard library + Eigen set took 4.6 to
 # build and saved coil_model nothing, coil_drivers 0.6, coil_daemon about 1; the same set with
-# GoogleTest (5.5 to build) saved test_model 1.1 and test_daemon 1.2; a 360 MB set with json,
-# spdlog, Asio and Beast saved test_protocol 0.8 and coil_daemon 1.3.
+# GoogleTest (5.5 to build) saved test_model 1.1 and test_daemon 1.2; adding json, spdlog and Asio
+# (240 MB) saved coil_daemon 1.3, and Beast too (360 MB) saved test_protocol 0.8.
 
 # ---- Asio and Beast, compiled once --------------------------------------------------------------
 # Both libraries' "separate compilation" mode: their non-template code (the epoll reactor, the
