@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <array>
 #include <cerrno>
+#include <chrono>
 #include <cmath>
 #include <cstring>
 #include <stdexcept>
@@ -13,6 +14,7 @@
 #include <modbus.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
+#include <poll.h>
 #include <sys/socket.h>
 
 #include "coil/drivers/modbus_pdu.hpp"
@@ -48,9 +50,9 @@ void set_timeout(modbus_t* ctx, double seconds) {
 // first until the one before it is acknowledged, and Linux delays that acknowledgement by up to
 // 40 ms. TCP_QUICKACK sends an acknowledgement still pending at once. A failure only costs the
 // delay, so it is not an error.
-void acknowledge_at_once(modbus_t* ctx) noexcept {
+void acknowledge_at_once(int socket) noexcept {
   const int one = 1;
-  (void)::setsockopt(modbus_get_socket(ctx), IPPROTO_TCP, TCP_QUICKACK, &one, sizeof one);
+  (void)::setsockopt(socket, IPPROTO_TCP, TCP_QUICKACK, &one, sizeof one);
 }
 
 // Late replies one exchange skips at most before it calls the stream garbled: more than the
@@ -83,7 +85,9 @@ void ModbusLink::Free::operator()(_modbus* ctx) const noexcept {
 ModbusLink::ModbusLink(std::string device_name, const ModbusSettings& settings)
     : name_(std::move(device_name)),
       unit_(settings.unit),
-      pipelined_(settings.pipeline && std::holds_alternative<TcpEndpoint>(settings.link)) {
+      pipelined_(settings.pipeline && std::holds_alternative<TcpEndpoint>(settings.link)),
+      response_timeout_(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+          std::chrono::duration<double>(std::max(settings.response_timeout_s, 0.001)))) {
   modbus_t* ctx = nullptr;
   if (const auto* tcp = std::get_if<TcpEndpoint>(&settings.link)) {
     ctx = modbus_new_tcp_pi(tcp->host.c_str(), std::to_string(tcp->port).c_str());
@@ -121,10 +125,12 @@ Result<void> ModbusLink::open() {
 void ModbusLink::close() noexcept {
   if (open_) modbus_close(ctx_.get());
   open_ = false;
+  received_.clear();
 }
 
 void ModbusLink::flush() noexcept {
   if (open_) modbus_flush(ctx_.get());
+  received_.clear();
 }
 
 Error ModbusLink::error_from_errno(int err, const char* what, RegisterTable table,
@@ -194,6 +200,44 @@ Result<void> ModbusLink::write_coil(int address, bool on) {
   return error_from_errno(errno, "write", RegisterTable::coil, address);
 }
 
+int ModbusLink::receive_frame(int socket, bool acknowledge, std::size_t& size) {
+  const auto deadline = std::chrono::steady_clock::now() + response_timeout_;
+  // A reply held back for an acknowledgement comes while acknowledge_at_once() runs (on the
+  // loopback, within the call), so the read goes first; the first reply is never there yet.
+  bool wait = !acknowledge;
+  for (;;) {
+    const std::optional<std::size_t> framed = tcp_frame_size(received_);
+    if (!framed) return EMBBADDATA;
+    if (*framed != 0 && received_.size() >= *framed) {
+      size = *framed;
+      return 0;
+    }
+    if (acknowledge) acknowledge_at_once(socket);
+    acknowledge = false;
+    if (wait) {
+      const auto left = deadline - std::chrono::steady_clock::now();
+      if (left <= std::chrono::steady_clock::duration::zero()) return ETIMEDOUT;
+      const auto seconds = std::chrono::duration_cast<std::chrono::seconds>(left);
+      const timespec timeout{static_cast<time_t>(seconds.count()),
+                             static_cast<long>(std::chrono::nanoseconds(left - seconds).count())};
+      pollfd readable{socket, POLLIN, 0};
+      const int ready = ::ppoll(&readable, 1, &timeout, nullptr);
+      if (ready < 0 && errno != EINTR) return errno;
+      if (ready <= 0) continue;
+    }
+    // All that has come: when replies arrive close together, one call takes them all.
+    std::array<std::uint8_t, 4 * kMaxTcpFrameBytes> chunk;
+    const ssize_t got = ::recv(socket, chunk.data(), chunk.size(), MSG_DONTWAIT);
+    if (got == 0) return ECONNRESET;
+    wait = got < 0;
+    if (got < 0) {
+      if (errno == EAGAIN || errno == EWOULDBLOCK || errno == EINTR) continue;
+      return errno;
+    }
+    received_.insert(received_.end(), chunk.begin(), chunk.begin() + got);
+  }
+}
+
 Result<void> ModbusLink::exchange(const std::optional<ModbusWrite>& write,
                                   std::span<const ModbusRead> reads) {
   if (!pipelined_) {
@@ -220,36 +264,41 @@ Result<void> ModbusLink::exchange(const std::optional<ModbusWrite>& write,
                           : error_from_errno(err, "read", reads[i - first_read].table,
                                              reads[i - first_read].address);
   };
-  modbus_t* ctx = ctx_.get();
+  const int socket = modbus_get_socket(ctx_.get());
   // Every request in one send: one system call, and one segment for the server to wake on.
   std::vector<std::uint8_t> frames;
   const auto first_transaction = next_transaction_;
   for (const ModbusRequest& q : requests) append_tcp_frame(next_transaction_++, q, frames);
-  const ssize_t sent = ::send(modbus_get_socket(ctx), frames.data(), frames.size(), MSG_NOSIGNAL);
+  const ssize_t sent = ::send(socket, frames.data(), frames.size(), MSG_NOSIGNAL);
   if (sent != static_cast<ssize_t>(frames.size())) return fail(sent < 0 ? errno : EIO, 0);
-  std::array<std::uint8_t, MODBUS_TCP_MAX_ADU_LENGTH> adu{};
+  const auto take = [this](std::size_t n) {
+    received_.erase(received_.begin(), received_.begin() + static_cast<std::ptrdiff_t>(n));
+  };
   std::optional<Error> refused;
   int late = 0;
   for (std::size_t i = 0; i < requests.size(); ++i) {
     const auto transaction = static_cast<std::uint16_t>(first_transaction + i);
     std::optional<TcpReply> frame;
+    std::size_t frame_size = 0;
     for (;;) {
-      if (i > 0 || late > 0) acknowledge_at_once(ctx);
-      const int n = modbus_receive_confirmation(ctx, adu.data());
-      // No reply or a broken link: the owner flushes what may still come, or reconnects.
-      if (n < 0) return fail(errno, i);
-      frame = split_tcp_frame(std::span(adu.data(), static_cast<std::size_t>(n)));
+      // No reply, a broken link or a garbled stream: the owner flushes, or reconnects.
+      if (const int err = receive_frame(socket, i > 0 || late > 0, frame_size); err != 0) {
+        return fail(err, i);
+      }
+      frame = split_tcp_frame(std::span(received_.data(), frame_size));
       if (!frame || frame->transaction == transaction) break;
       // A reply to an earlier exchange's request, which came after that exchange timed out (a
       // retry asks at once, so it comes while this one waits): not this one's, and skipped.
       const auto behind = static_cast<std::uint16_t>(transaction - frame->transaction);
       if (behind >= 0x8000 || ++late > kMaxLateReplies) break;
+      take(frame_size);
     }
     // Not a Modbus TCP frame, a reply to a request not yet made, or too many late ones.
     if (!frame || frame->transaction != transaction) return fail(EMBBADDATA, i);
     const std::span<std::uint16_t> out =
         i < first_read ? std::span<std::uint16_t>() : reads[i - first_read].out;
     const ModbusReply checked = check_reply(requests[i], frame->reply, out);
+    take(frame_size);
     switch (checked.kind) {
       case ModbusReply::Kind::ok: break;
       case ModbusReply::Kind::exception:

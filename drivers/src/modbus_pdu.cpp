@@ -119,6 +119,15 @@ void append_tcp_frame(std::uint16_t transaction, const ModbusRequest& request,
                 request.bytes.begin() + static_cast<std::ptrdiff_t>(request.size));
 }
 
+std::optional<std::size_t> tcp_frame_size(std::span<const std::uint8_t> stream) noexcept {
+  if (stream.size() < kMbapBytes) return 0;
+  const std::size_t length = word_at(stream, 4);  // the unit id and the PDU
+  if (word_at(stream, 2) != 0 || length < 2 || kMbapBytes + length > kMaxTcpFrameBytes) {
+    return std::nullopt;
+  }
+  return kMbapBytes + length;
+}
+
 std::optional<TcpReply> split_tcp_frame(std::span<const std::uint8_t> frame) noexcept {
   if (frame.size() <= kMbapBytes || word_at(frame, 2) != 0 ||
       word_at(frame, 4) != frame.size() - kMbapBytes) {

@@ -133,6 +133,43 @@ class LibmodbusTcpServer {
   std::thread thread_;
 };
 
+/// A Modbus TCP server on 127.0.0.1 on bare sockets, in its own thread, for the framing no
+/// conforming server sends: it answers every request that one read of a client brings (FC1, FC3,
+/// FC4 and FC5, FC6, FC16 on one map of registers and coils), and passes all the replies, in one
+/// buffer, through `reshape`, whose bytes it sends in one write instead; `close` then ends the
+/// link.
+class ScriptedModbusTcpServer {
+ public:
+  struct Reply {
+    std::vector<std::uint8_t> bytes;
+    bool close = false;
+  };
+  /// Takes the replies to one read's requests.
+  using Reshape = std::function<Reply(std::vector<std::uint8_t> replies)>;
+
+  ScriptedModbusTcpServer();
+  ~ScriptedModbusTcpServer();
+
+  std::uint16_t port() const { return port_; }
+  /// Replies go out as they are while no reshape is set.
+  void set_reshape(Reshape reshape);
+  void set_register(int address, std::uint16_t value);
+
+ private:
+  void run();
+  /// The replies to the whole frames at the start of `in` (which loses them), and their count.
+  std::size_t answer(std::vector<std::uint8_t>& in, std::vector<std::uint8_t>& out);
+
+  int listen_fd_ = -1;
+  std::uint16_t port_ = 0;
+  std::mutex mutex_;
+  Reshape reshape_;
+  std::array<std::uint16_t, 256> registers_{};
+  std::array<bool, 256> coils_{};
+  std::atomic<bool> stop_{false};
+  std::thread thread_;
+};
+
 /// openpty() in raw mode: the driver opens slave_path(), the test uses master_fd().
 class PtyPair {
  public:

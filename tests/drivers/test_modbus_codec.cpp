@@ -282,5 +282,34 @@ TEST(ModbusPdu, TcpFramesCarryTheirOwnTransactionIds) {
   EXPECT_FALSE(split_tcp_frame(Bytes{0x12, 0x34, 0x00, 0x00, 0x00, 0x00}));
 }
 
+// A frame's size from its MBAP header: known once six bytes are in, refused when the header
+// cannot start one (the stream cannot then be resynchronised).
+TEST(ModbusPdu, AFramesSizeIsKnownFromItsFirstSixBytes) {
+  const Bytes reply{0x12, 0x34, 0x00, 0x00, 0x00, 0x07, 0x01, 0x03, 0x04, 0x41, 0x20, 0x00, 0x00};
+  for (std::size_t n = 0; n < 6; ++n) {
+    EXPECT_EQ(tcp_frame_size(std::span(reply.data(), n)), std::optional<std::size_t>(0)) << n;
+  }
+  for (std::size_t n = 6; n <= reply.size(); ++n) {
+    EXPECT_EQ(tcp_frame_size(std::span(reply.data(), n)), std::optional<std::size_t>(13)) << n;
+  }
+  Bytes two = reply;
+  two.insert(two.end(), reply.begin(), reply.end());
+  EXPECT_EQ(tcp_frame_size(two), std::optional<std::size_t>(13));
+  Bytes other_protocol = reply;
+  other_protocol[2] = 0x01;
+  EXPECT_FALSE(tcp_frame_size(other_protocol));
+  // A length of 1 leaves no function code; 255 makes a frame longer than the 260 bytes of an ADU.
+  for (std::uint8_t length : {0x00, 0x01}) {
+    Bytes short_length = reply;
+    short_length[5] = length;
+    EXPECT_FALSE(tcp_frame_size(short_length)) << int(length);
+  }
+  Bytes longest = reply;
+  longest[5] = 254;
+  EXPECT_EQ(tcp_frame_size(longest), std::optional<std::size_t>(kMaxTcpFrameBytes));
+  longest[5] = 255;
+  EXPECT_FALSE(tcp_frame_size(longest));
+}
+
 }  // namespace
 }  // namespace coil::drivers

@@ -23,6 +23,7 @@ namespace {
 using namespace std::chrono_literals;
 using test::LibmodbusTcpServer;
 using test::PymodbusServer;
+using test::ScriptedModbusTcpServer;
 using Clock = std::chrono::steady_clock;
 
 RegisterSpec reg(int address, RegisterType type = RegisterType::int16,
@@ -462,6 +463,73 @@ TEST(ModbusLibmodbus, AWriteRefusedInAPipelineStillTakesTheRepliesBehindIt) {
   EXPECT_NE(r.error().message.find("read holding register 40: Modbus exception 2"),
             std::string::npos)
       << r.error().message;
+}
+
+// What a conforming server does not send, from a server on bare sockets: the replies of a
+// pipelined exchange together behind a late one, a frame that is not Modbus TCP, and a frame cut
+// short by a closed link.
+TEST(ModbusScripted, RepliesThatComeTogetherAreTakenInTurnAndALateOneAheadIsSkipped) {
+  ScriptedModbusTcpServer server;
+  const std::vector<std::uint16_t> readback = expected_words(RegisterType::float32, WordOrder::big, -0.75);
+  server.set_register(12, readback[0]);
+  server.set_register(13, readback[1]);
+  server.set_register(40, 0x0001);
+  ModbusCurrentSource source("psu_pipe", pipelined(tcp_settings(server.port(), {pipelined_channel()})));
+  ASSERT_TRUE(source.connect());
+  server.set_reshape([](std::vector<std::uint8_t> replies) {
+    // The first reply again, as the answer to the request before it: one write, five frames.
+    const std::size_t first = 6u + ((replies[4] << 8) | replies[5]);
+    std::vector<std::uint8_t> late(replies.begin(), replies.begin() + static_cast<std::ptrdiff_t>(first));
+    const auto transaction = static_cast<std::uint16_t>(((late[0] << 8) | late[1]) - 1);
+    late[0] = static_cast<std::uint8_t>(transaction >> 8);
+    late[1] = static_cast<std::uint8_t>(transaction);
+    late.insert(late.end(), replies.begin(), replies.end());
+    return ScriptedModbusTcpServer::Reply{std::move(late)};
+  });
+  for (double amps : {2.5, -1.25}) {
+    auto st = source.set_current_and_read(0, amps);
+    ASSERT_TRUE(st) << st.error().message;
+    EXPECT_EQ(st.value().setpoint_A, -0.75);
+    EXPECT_EQ(st.value().fault, "status 0x0001: fault bit 0");
+    EXPECT_FALSE(*st.value().output_on);
+  }
+  EXPECT_EQ(source.stats().errors, 0u);
+}
+
+TEST(ModbusScripted, AFrameThatIsNotModbusTcpIsAProtocolErrorAndTheNextExchangeStartsClean) {
+  ScriptedModbusTcpServer server;
+  ModbusCurrentSource source("psu_pipe", pipelined(tcp_settings(server.port(), {pipelined_channel()})));
+  ASSERT_TRUE(source.connect());
+  server.set_reshape([](std::vector<std::uint8_t> replies) {
+    replies[3] = 0x01;  // protocol id 1
+    return ScriptedModbusTcpServer::Reply{std::move(replies)};
+  });
+  auto r = source.set_current_and_read(0, 2.5);
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::protocol_error);
+  EXPECT_NE(r.error().message.find("psu_pipe: write holding register 10: malformed reply"), std::string::npos)
+      << r.error().message;
+  server.set_reshape(nullptr);
+  auto st = source.set_current_and_read(0, 1.5);
+  ASSERT_TRUE(st) << st.error().message;
+  EXPECT_EQ(st.value().setpoint_A, 0.0);
+  EXPECT_EQ(source.stats().reconnects, 0u);
+}
+
+TEST(ModbusScripted, AFrameCutShortByAClosedLinkIsAnIoErrorAndTheLinkIsLost) {
+  ScriptedModbusTcpServer server;
+  ModbusCurrentSource source("psu_pipe", pipelined(tcp_settings(server.port(), {pipelined_channel()})));
+  ASSERT_TRUE(source.connect());
+  server.set_reshape([](std::vector<std::uint8_t> replies) {
+    replies.resize(9);  // the header and the first bytes of the write's reply
+    return ScriptedModbusTcpServer::Reply{std::move(replies), true};
+  });
+  auto r = source.set_current_and_read(0, 2.5);
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::io_error);
+  EXPECT_NE(r.error().message.find("psu_pipe: write holding register 10: "), std::string::npos)
+      << r.error().message;
+  EXPECT_FALSE(source.stats().connected);
 }
 
 TEST(ModbusCurrentSource, RejectsUnusableMapsAndChannels) {

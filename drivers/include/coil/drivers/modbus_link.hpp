@@ -1,11 +1,13 @@
 // ModbusLink: one libmodbus context (TCP or RTU) with errors mapped onto Errc.
 #pragma once
 
+#include <chrono>
 #include <cstdint>
 #include <memory>
 #include <optional>
 #include <span>
 #include <string>
+#include <vector>
 
 #include "coil/drivers/result.hpp"
 #include "coil/drivers/settings.hpp"
@@ -73,6 +75,13 @@ class ModbusLink {
 
  private:
   Error error_from_errno(int err, const char* what, RegisterTable table, int address) const;
+  /// Receives until `received_` starts with a whole Modbus TCP frame, whose length goes to
+  /// `size`, within the response timeout; `acknowledge`: acknowledge what has come before it
+  /// waits (see acknowledge_at_once). 0, or the errno of the failure (EMBBADDATA: not a frame).
+  /// libmodbus takes one reply in up to three reads, each after a select(); this takes all that
+  /// has come in one read, and is what a pipelined exchange's replies, which often come together,
+  /// need.
+  int receive_frame(int socket, bool acknowledge, std::size_t& size);
 
   struct Free {
     void operator()(_modbus* ctx) const noexcept;
@@ -81,7 +90,11 @@ class ModbusLink {
   std::unique_ptr<_modbus, Free> ctx_;
   int unit_;
   bool pipelined_;
+  std::chrono::steady_clock::duration response_timeout_;  ///< of each reply a pipelined exchange awaits
   std::uint16_t next_transaction_ = 0;  ///< of the pipelined exchanges' own requests
+  /// What a pipelined exchange has received and not yet taken: a reply that came with the one
+  /// before it, or the start of one.
+  std::vector<std::uint8_t> received_;
   bool open_ = false;
 };
 

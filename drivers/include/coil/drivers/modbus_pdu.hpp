@@ -3,7 +3,7 @@
 // transaction at a time (modbus_read_registers() waits for its reply), and its raw send gives
 // every request transaction id 0, which would let a reply that comes after its request timed out
 // pass for a later request's. So a pipelined exchange frames and numbers its own requests here,
-// takes each reply with modbus_receive_confirmation() and checks it here. Pure functions, no I/O.
+// and finds and checks their replies here in what it receives. Pure functions, no I/O.
 #pragma once
 
 #include <array>
@@ -62,7 +62,18 @@ struct TcpReply {
   std::span<const std::uint8_t> reply;
 };
 
-/// Split `frame` (MBAP header and PDU, as modbus_receive_confirmation() returns it); nothing if
+/// The longest Modbus TCP frame: the MBAP header and a PDU of 253 bytes (§4.1 of the protocol
+/// specification).
+inline constexpr std::size_t kMaxTcpFrameBytes = 260;
+
+/// How many bytes of `stream` the Modbus TCP frame at its start takes, once its header is in: 0
+/// while fewer than its first 6 bytes (transaction id, protocol id, length) are; nothing if they
+/// cannot start a frame (protocol id not 0, or a length that leaves no function code or makes the
+/// frame longer than kMaxTcpFrameBytes), after which the stream cannot be resynchronised.
+/// \note Thread-safe (pure).
+std::optional<std::size_t> tcp_frame_size(std::span<const std::uint8_t> stream) noexcept;
+
+/// Split `frame` (MBAP header and PDU, as tcp_frame_size() delimits it); nothing if
 /// its header is not a Modbus TCP one (too short, protocol id not 0, a length not the rest).
 /// \note Thread-safe (pure).
 std::optional<TcpReply> split_tcp_frame(std::span<const std::uint8_t> frame) noexcept;
