@@ -66,7 +66,10 @@ Controller::Controller(asio::io_context& io, drivers::Clock& clock, ControllerSe
       sent_(workers_.size(), 0),
       tick_timer_(clock, io.get_executor()),
       readback_timer_(clock, io.get_executor()),
-      slow_poll_timer_(clock, io.get_executor()) {}
+      slow_poll_timer_(clock, io.get_executor()) {
+  inbox_.sent.assign(workers_.size(), 0);
+  inbox_.reported.assign(workers_.size(), 0);
+}
 
 Controller::~Controller() = default;
 
@@ -82,9 +85,7 @@ Pending<bool> Controller::start(drivers::Clock::duration timeout) {
   starting_.emplace(io_.get_executor());
   Pending<bool> started = *starting_;
   for (auto* w : workers_) {
-    w->start([this](SourceReport r) {
-      asio::post(io_, [this, r = std::move(r)]() mutable { on_report(std::move(r)); });
-    });
+    w->start([this](SourceReport r) { deliver(std::move(r)); });
   }
   start_timer_ = std::make_unique<drivers::Timer>(clock_, io_.get_executor());
   start_timer_->expires_after(timeout);
@@ -109,6 +110,40 @@ void Controller::finish_start() {
   adopt(true);
   update_state();
   starting_->complete(all);
+}
+
+void Controller::deliver(SourceReport report) {
+  std::unique_lock lock(inbox_.mutex);
+  const std::size_t worker = report.worker;
+  inbox_.reported[worker] = report.done;
+  bool others_busy = false;
+  for (std::size_t j = 0; j < inbox_.sent.size(); ++j) {
+    others_busy = others_busy || (j != worker && inbox_.reported[j] < inbox_.sent[j]);
+  }
+  // Of two workers that finish together each sees the other done (both update `reported` under
+  // the lock), so the last of a batch always posts.
+  const bool wake = report.error.has_value() || !others_busy;
+  inbox_.reports.push_back(std::move(report));
+  if (!wake || inbox_.posted) return;
+  inbox_.posted = true;
+  lock.unlock();
+  asio::post(io_, [this] { take_reports(); });
+}
+
+void Controller::take_reports() {
+  {
+    std::lock_guard lock(inbox_.mutex);
+    taken_.swap(inbox_.reports);
+    inbox_.posted = false;
+  }
+  for (auto& r : taken_) on_report(std::move(r));
+  taken_.clear();
+}
+
+void Controller::note_sent(std::size_t worker, std::uint64_t seq) {
+  sent_[worker] = seq;
+  std::lock_guard lock(inbox_.mutex);
+  inbox_.sent[worker] = seq;
 }
 
 void Controller::on_report(SourceReport report) {
@@ -318,7 +353,7 @@ void Controller::send(const Vec3& currents_A, bool every_axis) {
     if (axis_faulted(a)) continue;  // a faulted device gets no further set-points
     if (!every_axis && currents_A[a] == commanded_A_[a]) continue;
     const auto& ref = settings_.channels[a];
-    sent_[ref.worker] = workers_[ref.worker]->command_current(ref.channel, to_device(a, currents_A[a]));
+    note_sent(ref.worker, workers_[ref.worker]->command_current(ref.channel, to_device(a, currents_A[a])));
     commanded_A_[a] = currents_A[a];
   }
 }
@@ -370,7 +405,7 @@ SetResult Controller::start_ramp(const Vec3& currents_A, std::optional<Vec3> tar
     if (output_on_[a]) continue;
     const auto& ref = settings_.channels[a];
     workers_[ref.worker]->command_current(ref.channel, to_device(a, 0.0));
-    sent_[ref.worker] = workers_[ref.worker]->command_output(ref.channel, true);
+    note_sent(ref.worker, workers_[ref.worker]->command_output(ref.channel, true));
     output_on_[a] = true;
   }
   target_is_field_ = target_nT.has_value();
@@ -401,6 +436,10 @@ void Controller::arm_tick() {
   tick_timer_.async_wait([this, generation = generation_](boost::system::error_code ec) {
     // A timer cancelled after it fell due still completes without error: check the generation.
     if (ec || generation != generation_ || !ramp_) return;
+    // Reports waiting for a busy device are taken every tick too: while a ramp keeps every
+    // device busy from one tick to the next, none of them leaves the others idle.
+    take_reports();
+    if (generation != generation_ || !ramp_) return;
     step();
     update_state();
   });
@@ -435,11 +474,15 @@ void Controller::ramp_done() {
   set_poll(true);
   // A device with nothing left to do reads back at once, so settling waits for no poll.
   for (std::size_t i = 0; i < workers_.size(); ++i) {
-    if (snaps_[i].done >= sent_[i]) sent_[i] = workers_[i]->refresh();
+    if (snaps_[i].done >= sent_[i]) note_sent(i, workers_[i]->refresh());
   }
   readback_timer_.expires_at(ramp_end_ + drivers::seconds(settings_.readback_timeout_s));
   readback_timer_.async_wait([this, generation = generation_](boost::system::error_code ec) {
     if (ec || generation != generation_ || !verifying_) return;
+    // Reports waiting for a busy device are taken first: they may settle the write, and the
+    // device to blame is the one still busy, not those that have answered.
+    take_reports();
+    if (generation != generation_ || !verifying_) return;
     // Name the first axis still off, or else the first device that has not read back.
     for (std::size_t i = 0; i < workers_.size(); ++i) {
       const Snapshot& s = snaps_[i];
@@ -515,7 +558,7 @@ void Controller::settle() {
     for (int a = 0; a < 3; ++a) {
       if (axis_faulted(a)) continue;
       const auto& ref = settings_.channels[a];
-      sent_[ref.worker] = workers_[ref.worker]->command_output(ref.channel, false);
+      note_sent(ref.worker, workers_[ref.worker]->command_output(ref.channel, false));
       output_on_[a] = false;
     }
     switch_off_after_ramp_ = false;

@@ -72,8 +72,9 @@ class ControllerRig : protected VirtualTime {
     for (int a = 0; a < 3; ++a) {
       drivers::CurrentSourceConfig c{std::string("psu-") + "xyz"[a], drivers::CurrentSourceDriver::simulated, {a},
                                      drivers::SimulatedSourceSettings{{a}}};
+      auto device = a == held_axis_ ? held_device_.get_executor() : io_.get_executor();
       workers_.push_back(std::make_unique<SourceWorker>(drivers::sim::make_simulated_current_source(c, *facility_),
-                                                        a, io_.get_executor(), *clock_, kPoll));
+                                                        a, device, *clock_, kPoll));
       workers.push_back(workers_.back().get());
     }
     ControllerSettings s{*coil_, {}, Vec3::Constant(200000), {}, {}, 0.005, Vec3::Constant(1e-6), 0.5, on_fault,
@@ -86,11 +87,22 @@ class ControllerRig : protected VirtualTime {
     controller_ = std::make_unique<Controller>(io_, *clock_, s, workers);
     std::optional<Outcome<bool>> started;
     controller_->async_start(2s, [&](Outcome<bool> r) { started.emplace(std::move(r)); });
-    run();
+    run_held_device();
     ASSERT_TRUE(started && started->ok() && started->value());
   }
 
   double settle_time_s_ = 0.0;  ///< set before build()
+  /// Set before build(): this axis's worker runs on an executor of its own, which only
+  /// run_held_device() runs, so that the test decides when that device is done with a command.
+  std::optional<int> held_axis_;
+
+  /// Runs the held device's handlers (its commands and polls), then what they started here.
+  void run_held_device() {
+    run();
+    held_device_.poll();
+    held_device_.restart();
+    run();
+  }
 
   /// The coil the simulation really has, given the one the controller is configured with.
   virtual model::CoilSystem true_coil(const model::CoilSystem& configured) { return configured; }
@@ -118,6 +130,7 @@ class ControllerRig : protected VirtualTime {
   Vec3 preset_ = Vec3::Zero();
   std::unique_ptr<model::CoilSystem> coil_;
   std::unique_ptr<drivers::sim::SimulatedFacility> facility_;
+  boost::asio::io_context held_device_;  ///< outlives the workers, whose handlers it may hold
   std::vector<std::unique_ptr<SourceWorker>> workers_;
   std::unique_ptr<Controller> controller_;
 };

@@ -256,6 +256,69 @@ TEST_F(ControllerTest, LostRepliesWithinTheFaultBudgetAreCountedNotLatched) {
   EXPECT_EQ(controller_->status().devices[1].stats.transient_errors, 2u);
 }
 
+// The reports of a batch reach the controller together, taken when the last busy device
+// reports; an error report is taken at once; the read-back timeout takes what waits before it
+// judges. The z worker runs on an executor the test runs: a device still busy with its exchange.
+// Each step is one write within the 5 ms tick at 20 A/s.
+const Vec3 kStep(0.05, 0.06, 0.07);
+
+TEST_F(ControllerTest, ABatchsReportsAreTakenWhenTheLastBusyDeviceHasReported) {
+  held_axis_ = 2;
+  build();
+  SetResult r = controller_->set_currents(kStep).value();
+  run();
+  EXPECT_DOUBLE_EQ(facility_->read_source(0).setpoint_A, kStep[0]);
+  EXPECT_DOUBLE_EQ(facility_->read_source(1).setpoint_A, kStep[1]);
+  EXPECT_DOUBLE_EQ(*controller_->status().axes[0].setpoint_readback_A, 0.0);  // waits for z
+  run_held_device();
+  const Status s = controller_->status();
+  for (int a = 0; a < 3; ++a) EXPECT_DOUBLE_EQ(*s.axes[a].setpoint_readback_A, kStep[a]) << a;
+  EXPECT_TRUE(s.settled);
+  EXPECT_TRUE(wait_settled(r.generation).ok());
+}
+
+TEST_F(ControllerTest, AnErrorReportIsTakenAtOnceWhileAnotherDeviceIsBusy) {
+  held_axis_ = 2;
+  build(Policy::hold);
+  drivers::sim::InjectedFaults lost;
+  lost.disconnected = true;
+  facility_->set_source_faults(0, lost);
+  ASSERT_TRUE(controller_->set_currents(kStep).ok());
+  run();
+  ASSERT_EQ(controller_->faults().size(), 1u);
+  EXPECT_EQ(controller_->faults()[0].device, "psu-x");
+  EXPECT_EQ(controller_->status().state, State::fault);
+}
+
+TEST_F(ControllerTest, TheReadBackTimeoutBlamesTheDeviceStillBusyNotThoseWhoseReportsWait) {
+  held_axis_ = 2;
+  build();
+  SetResult r = controller_->set_currents(kStep).value();
+  std::optional<Outcome<>> done;
+  controller_->async_wait_settled(r.generation, 5s, [&](Outcome<> o) { done.emplace(std::move(o)); });
+  advance(600ms);  // past the rig's 0.5 s read-back timeout, with z still busy
+  ASSERT_TRUE(done);
+  ASSERT_FALSE(done->ok());
+  EXPECT_EQ(done->error().reason, Reason::readback_mismatch);
+  EXPECT_EQ(done->error().device, "psu-z");
+  ASSERT_EQ(controller_->faults().size(), 1u);
+  EXPECT_NE(controller_->faults()[0].message.find("psu-z: read-back mismatch: read-back not received in time"),
+            std::string::npos)
+      << controller_->faults()[0].message;
+  EXPECT_DOUBLE_EQ(*controller_->status().axes[0].setpoint_readback_A, kStep[0]);
+}
+
+TEST_F(ControllerTest, WhileARampKeepsADeviceBusyEachTickTakesTheReportsThatWait) {
+  held_axis_ = 2;
+  build();
+  ASSERT_TRUE(controller_->set_currents(Vec3(1.0, 1.0, 1.0)).ok());  // 50 ms at 20 A/s
+  for (int tick = 0; tick < 4; ++tick) advance(5ms);
+  // The fourth tick has taken x's report of the third step, 0.3 A.
+  const double x = *controller_->status().axes[0].setpoint_readback_A;
+  EXPECT_GT(x, 0.2);
+  EXPECT_LT(x, 0.5);
+}
+
 TEST_F(ControllerTest, FaultWithRampToZeroPolicyRampsTheHealthyAxes) {
   build(Policy::ramp_to_zero);
   SetResult r = controller_->set_currents(Vec3(1.0, 2.0, 3.0)).value();

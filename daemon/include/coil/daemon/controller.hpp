@@ -12,7 +12,11 @@
 //     │                     executes in order, reads every channel back (a batch's last
 //     │                     set-point and its read-back as one exchange, pipelined on Modbus
 //     │                     TCP), and on its poll timer reads again
-//     ◀──post(SourceReport)─┘ each report: channels, last command done, error
+//     ◀──inbox(SourceReport)┘ each report: channels, last command done, error. The report that
+//     │                     leaves no worker busy with a command posts the control thread to
+//     │                     take every report waiting (one wake for a batch sent to N devices,
+//     │                     not N), and so does an error report, at once; a ramp tick and the
+//     │                     read-back timeout take what waits before they act
 //     │
 //     ◀──post(sample)──── MagnetometerWorker thread ×M (blocking read_sample loop; a
 //     │                     simulated one has no thread: a timer here takes each sample)
@@ -29,6 +33,7 @@
 #include <chrono>
 #include <cstdint>
 #include <functional>
+#include <mutex>
 #include <optional>
 #include <span>
 #include <string>
@@ -304,8 +309,26 @@ class Controller {
   std::vector<SourceWorker*> workers_;
   model::CoilSystem coil_;
 
+  /// The device threads' reports on their way to the control thread (see the diagram above). A
+  /// report waits here only while another worker is still busy with a command, so at most as
+  /// long as that worker's exchange or a ramp tick; until then status() shows the read-back
+  /// before it.
+  struct Inbox {
+    std::mutex mutex;
+    std::vector<SourceReport> reports;
+    std::vector<std::uint64_t> sent;      ///< per worker: the last command sent (as sent_)
+    std::vector<std::uint64_t> reported;  ///< per worker: the last command a report has done
+    bool posted = false;                  ///< a take_reports() is on its way
+  };
+  /// On the device thread of `report`'s worker.
+  void deliver(SourceReport report);
+  void take_reports();
+  void note_sent(std::size_t worker, std::uint64_t seq);
+
   std::vector<Snapshot> snaps_;
   std::vector<std::uint64_t> sent_;  ///< per worker: the last command sent
+  Inbox inbox_;
+  std::vector<SourceReport> taken_;  ///< take_reports()'s, kept for its capacity
   State state_ = State::idle;
   bool adopted_ = false;
   std::optional<Pending<bool>> starting_;

@@ -88,7 +88,7 @@ class SourceWorker {
   std::size_t channel_count() const { return channel_count_; }
 
   /// Start reading; every report goes to `listener`, called on the device executor (the
-  /// controller posts it on to its own).
+  /// controller's puts it in its inbox, see controller.hpp).
   void start(Listener listener);
   /// Stop polling and disconnect, on the device executor; call before the executor stops.
   void stop();
