@@ -219,6 +219,9 @@ LibmodbusTcpServer::LibmodbusTcpServer(std::uint16_t port) {
   listen_fd_ = modbus_tcp_listen(ctx_, 8);
   if (listen_fd_ < 0) throw std::runtime_error("libmodbus server cannot listen");
   port_ = local_port(listen_fd_);
+  if (::socketpair(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0, held_replies_.data()) != 0) {
+    throw std::runtime_error(std::string("socketpair: ") + std::strerror(errno));
+  }
   thread_ = std::thread([this] { run(); });
 }
 
@@ -226,6 +229,7 @@ LibmodbusTcpServer::~LibmodbusTcpServer() {
   stop_ = true;
   thread_.join();
   ::close(listen_fd_);
+  for (int fd : held_replies_) ::close(fd);
   modbus_mapping_free(map_);
   modbus_free(ctx_);
 }
@@ -253,9 +257,13 @@ void LibmodbusTcpServer::set_holding(int address, std::uint16_t value) {
   map_->tab_registers[address] = value;
 }
 
+void LibmodbusTcpServer::set_reshape(Reshape reshape) {
+  std::lock_guard lock(mutex_);
+  reshape_ = std::move(reshape);
+}
+
 void LibmodbusTcpServer::run() {
   std::vector<int> clients;
-  const int header = modbus_get_header_length(ctx_);
   while (!stop_) {
     std::vector<pollfd> fds{{listen_fd_, POLLIN, 0}};
     for (int c : clients) fds.push_back({c, POLLIN, 0});
@@ -265,22 +273,34 @@ void LibmodbusTcpServer::run() {
       if (c >= 0) clients.push_back(c);
     }
     for (std::size_t i = 1; i < fds.size(); ++i) {
-      if (!(fds[i].revents & (POLLIN | POLLHUP | POLLERR))) continue;
-      const int fd = fds[i].fd;
-      std::uint8_t query[MODBUS_TCP_MAX_ADU_LENGTH];
-      modbus_set_socket(ctx_, fd);
-      const int rc = modbus_receive(ctx_, query);
-      if (rc <= 0) {
-        if (rc < 0) {
-          ::close(fd);
-          std::erase(clients, fd);
-        }
-        continue;
-      }
-      ++requests_;
-      const int fc = query[header];
-      ++fc_count_[static_cast<std::size_t>(fc)];
-      if (stall_) continue;
+      if (!(fds[i].revents & (POLLIN | POLLHUP | POLLERR)) || serve(fds[i].fd)) continue;
+      ::close(fds[i].fd);
+      std::erase(clients, fds[i].fd);
+    }
+  }
+  for (int c : clients) ::close(c);
+}
+
+bool LibmodbusTcpServer::serve(int fd) {
+  Reshape reshape;
+  {
+    std::lock_guard lock(mutex_);
+    reshape = reshape_;
+  }
+  const int header = modbus_get_header_length(ctx_);
+  std::vector<std::uint8_t> replies;
+  // Reshaped, every request already in is answered before anything goes out.
+  for (bool more = true; more;) {
+    std::uint8_t query[MODBUS_TCP_MAX_ADU_LENGTH];
+    modbus_set_socket(ctx_, fd);
+    const int rc = modbus_receive(ctx_, query);
+    if (rc < 0) return false;
+    if (rc == 0) break;  // not for this unit, or nothing whole yet
+    ++requests_;
+    const int fc = query[header];
+    ++fc_count_[static_cast<std::size_t>(fc)];
+    if (!stall_) {
+      modbus_set_socket(ctx_, reshape ? held_replies_[0] : fd);
       const int address = (query[header + 1] << 8) | query[header + 2];
       std::lock_guard lock(mutex_);
       if (auto it = exceptions_.find(address); it != exceptions_.end()) {
@@ -289,134 +309,17 @@ void LibmodbusTcpServer::run() {
         modbus_reply(ctx_, query, rc, map_);
       }
     }
-  }
-  for (int c : clients) ::close(c);
-}
-
-// ---- ScriptedModbusTcpServer ----------------------------------------------------------------
-
-ScriptedModbusTcpServer::ScriptedModbusTcpServer() : listen_fd_(listen_loopback()) {
-  port_ = local_port(listen_fd_);
-  thread_ = std::thread([this] { run(); });
-}
-
-ScriptedModbusTcpServer::~ScriptedModbusTcpServer() {
-  stop_ = true;
-  thread_.join();
-  ::close(listen_fd_);
-}
-
-void ScriptedModbusTcpServer::set_reshape(Reshape reshape) {
-  std::lock_guard lock(mutex_);
-  reshape_ = std::move(reshape);
-}
-
-void ScriptedModbusTcpServer::set_register(int address, std::uint16_t value) {
-  std::lock_guard lock(mutex_);
-  registers_.at(static_cast<std::size_t>(address)) = value;
-}
-
-std::size_t ScriptedModbusTcpServer::answer(std::vector<std::uint8_t>& in, std::vector<std::uint8_t>& out) {
-  const auto word = [](const std::uint8_t* b) { return static_cast<std::uint16_t>((b[0] << 8) | b[1]); };
-  std::size_t requests = 0;
-  std::lock_guard lock(mutex_);
-  // MBAP header (transaction, protocol, length of what follows), unit id, function code, data.
-  while (in.size() >= 8 && in.size() >= 6u + word(&in[4])) {
-    const std::size_t size = 6u + word(&in[4]);
-    const std::uint8_t* q = in.data();
-    const std::uint8_t fc = q[7];
-    const std::size_t address = word(&q[8]) % registers_.size();
-    std::vector<std::uint8_t> pdu{fc};
-    const auto put = [&](std::uint16_t w) {
-      pdu.push_back(static_cast<std::uint8_t>(w >> 8));
-      pdu.push_back(static_cast<std::uint8_t>(w));
-    };
-    switch (fc) {
-      case 0x01: {
-        const std::size_t n = word(&q[10]);
-        pdu.push_back(static_cast<std::uint8_t>((n + 7) / 8));
-        for (std::size_t byte = 0; byte < (n + 7) / 8; ++byte) {
-          std::uint8_t bits = 0;
-          for (std::size_t b = 0; b < 8 && 8 * byte + b < n; ++b) {
-            if (coils_[(address + 8 * byte + b) % coils_.size()]) bits |= static_cast<std::uint8_t>(1u << b);
-          }
-          pdu.push_back(bits);
-        }
-        break;
-      }
-      case 0x03:
-      case 0x04: {
-        const std::size_t n = word(&q[10]);
-        pdu.push_back(static_cast<std::uint8_t>(2 * n));
-        for (std::size_t i = 0; i < n; ++i) put(registers_[(address + i) % registers_.size()]);
-        break;
-      }
-      case 0x05:
-        coils_[address % coils_.size()] = word(&q[10]) == 0xFF00;
-        pdu.insert(pdu.end(), q + 8, q + 12);
-        break;
-      case 0x06:
-        registers_[address] = word(&q[10]);
-        pdu.insert(pdu.end(), q + 8, q + 12);
-        break;
-      case 0x10: {
-        const std::size_t n = word(&q[10]);
-        for (std::size_t i = 0; i < n; ++i) registers_[(address + i) % registers_.size()] = word(&q[13 + 2 * i]);
-        pdu.insert(pdu.end(), q + 8, q + 12);
-        break;
-      }
-      default: pdu = {static_cast<std::uint8_t>(fc | 0x80), 0x01};  // illegal function
+    std::uint8_t chunk[MODBUS_TCP_MAX_ADU_LENGTH];
+    for (ssize_t n; reshape && (n = ::recv(held_replies_[1], chunk, sizeof chunk, MSG_DONTWAIT)) > 0;) {
+      replies.insert(replies.end(), chunk, chunk + n);
     }
-    out.insert(out.end(), q, q + 4);  // the transaction and protocol ids
-    const auto length = static_cast<std::uint16_t>(pdu.size() + 1);
-    out.push_back(static_cast<std::uint8_t>(length >> 8));
-    out.push_back(static_cast<std::uint8_t>(length));
-    out.push_back(q[6]);  // unit id
-    out.insert(out.end(), pdu.begin(), pdu.end());
-    in.erase(in.begin(), in.begin() + static_cast<std::ptrdiff_t>(size));
-    ++requests;
+    pollfd pending{fd, POLLIN, 0};
+    more = reshape && ::poll(&pending, 1, 0) > 0;
   }
-  return requests;
-}
-
-void ScriptedModbusTcpServer::run() {
-  std::map<int, std::vector<std::uint8_t>> clients;  // each with what it sent and is not answered
-  while (!stop_) {
-    std::vector<pollfd> fds{{listen_fd_, POLLIN, 0}};
-    for (const auto& c : clients) fds.push_back({c.first, POLLIN, 0});
-    if (::poll(fds.data(), fds.size(), 20) <= 0) continue;
-    if (fds[0].revents & POLLIN) {
-      const int c = ::accept4(listen_fd_, nullptr, nullptr, SOCK_CLOEXEC);
-      if (c >= 0) clients[c];
-    }
-    for (std::size_t i = 1; i < fds.size(); ++i) {
-      if (!(fds[i].revents & (POLLIN | POLLHUP | POLLERR))) continue;
-      const int fd = fds[i].fd;
-      std::uint8_t chunk[1024];
-      const ssize_t got = ::recv(fd, chunk, sizeof chunk, 0);
-      bool close = got <= 0;
-      if (!close) {
-        auto& in = clients[fd];
-        in.insert(in.end(), chunk, chunk + got);
-        std::vector<std::uint8_t> out;
-        const std::size_t requests = answer(in, out);
-        Reshape reshape;
-        {
-          std::lock_guard lock(mutex_);
-          reshape = reshape_;
-        }
-        Reply reply{std::move(out), false};
-        if (reshape && requests > 0) reply = reshape(std::move(reply.bytes));
-        if (!reply.bytes.empty()) (void)::send(fd, reply.bytes.data(), reply.bytes.size(), MSG_NOSIGNAL);
-        close = reply.close;
-      }
-      if (close) {
-        ::close(fd);
-        clients.erase(fd);
-      }
-    }
-  }
-  for (const auto& c : clients) ::close(c.first);
+  if (replies.empty()) return true;
+  const Reply reply = reshape(std::move(replies));
+  if (!reply.bytes.empty()) (void)::send(fd, reply.bytes.data(), reply.bytes.size(), MSG_NOSIGNAL);
+  return !reply.close;
 }
 
 // ---- PtyPair ---------------------------------------------------------------------------------

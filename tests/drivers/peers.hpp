@@ -100,9 +100,18 @@ class SocatPtyPair {
 };
 
 /// A libmodbus Modbus TCP server on 127.0.0.1 in its own thread, serving several clients,
-/// counting function codes and able to inject exceptions and stalls.
+/// counting function codes and able to inject exceptions and stalls, and to send its replies
+/// framed as no conforming server does (set_reshape).
 class LibmodbusTcpServer {
  public:
+  struct Reply {
+    std::vector<std::uint8_t> bytes;
+    bool close = false;  ///< end the link after the bytes
+  };
+  /// Takes the replies, as libmodbus built them, to every request a client had sent by the time
+  /// the server read; returns what the server sends instead, in one write.
+  using Reshape = std::function<Reply(std::vector<std::uint8_t> replies)>;
+
   explicit LibmodbusTcpServer(std::uint16_t port = 0);
   ~LibmodbusTcpServer();
 
@@ -116,9 +125,13 @@ class LibmodbusTcpServer {
   std::uint16_t holding(int address);
   void set_holding(int address, std::uint16_t value);
   std::uint64_t requests() const { return requests_.load(); }
+  /// Replies go out one by one, as libmodbus sends them, while no reshape is set.
+  void set_reshape(Reshape reshape);
 
  private:
   void run();
+  /// Serves what client `fd` has sent; false once the link is closed.
+  bool serve(int fd);
 
   modbus_t* ctx_ = nullptr;
   modbus_mapping_t* map_ = nullptr;
@@ -126,46 +139,12 @@ class LibmodbusTcpServer {
   std::uint16_t port_ = 0;
   std::mutex mutex_;
   std::map<int, int> exceptions_;
+  Reshape reshape_;
+  /// A reshaped reply is sent into [0] and taken back from [1].
+  std::array<int, 2> held_replies_{-1, -1};
   std::array<std::atomic<int>, 256> fc_count_{};
   std::atomic<std::uint64_t> requests_{0};
   std::atomic<bool> stall_{false};
-  std::atomic<bool> stop_{false};
-  std::thread thread_;
-};
-
-/// A Modbus TCP server on 127.0.0.1 on bare sockets, in its own thread, for the framing no
-/// conforming server sends: it answers every request that one read of a client brings (FC1, FC3,
-/// FC4 and FC5, FC6, FC16 on one map of registers and coils), and passes all the replies, in one
-/// buffer, through `reshape`, whose bytes it sends in one write instead; `close` then ends the
-/// link.
-class ScriptedModbusTcpServer {
- public:
-  struct Reply {
-    std::vector<std::uint8_t> bytes;
-    bool close = false;
-  };
-  /// Takes the replies to one read's requests.
-  using Reshape = std::function<Reply(std::vector<std::uint8_t> replies)>;
-
-  ScriptedModbusTcpServer();
-  ~ScriptedModbusTcpServer();
-
-  std::uint16_t port() const { return port_; }
-  /// Replies go out as they are while no reshape is set.
-  void set_reshape(Reshape reshape);
-  void set_register(int address, std::uint16_t value);
-
- private:
-  void run();
-  /// The replies to the whole frames at the start of `in` (which loses them), and their count.
-  std::size_t answer(std::vector<std::uint8_t>& in, std::vector<std::uint8_t>& out);
-
-  int listen_fd_ = -1;
-  std::uint16_t port_ = 0;
-  std::mutex mutex_;
-  Reshape reshape_;
-  std::array<std::uint16_t, 256> registers_{};
-  std::array<bool, 256> coils_{};
   std::atomic<bool> stop_{false};
   std::thread thread_;
 };

@@ -23,7 +23,6 @@ namespace {
 using namespace std::chrono_literals;
 using test::LibmodbusTcpServer;
 using test::PymodbusServer;
-using test::ScriptedModbusTcpServer;
 using Clock = std::chrono::steady_clock;
 
 RegisterSpec reg(int address, RegisterType type = RegisterType::int16,
@@ -465,15 +464,15 @@ TEST(ModbusLibmodbus, AWriteRefusedInAPipelineStillTakesTheRepliesBehindIt) {
       << r.error().message;
 }
 
-// What a conforming server does not send, from a server on bare sockets: the replies of a
-// pipelined exchange together behind a late one, a frame that is not Modbus TCP, and a frame cut
-// short by a closed link.
-TEST(ModbusScripted, RepliesThatComeTogetherAreTakenInTurnAndALateOneAheadIsSkipped) {
-  ScriptedModbusTcpServer server;
+// What a conforming server does not send, from the libmodbus server with its replies reshaped:
+// the replies of a pipelined exchange together behind a late one, a frame that is not Modbus TCP,
+// and a frame cut short by a closed link.
+TEST(ModbusReshaped, RepliesThatComeTogetherAreTakenInTurnAndALateOneAheadIsSkipped) {
+  LibmodbusTcpServer server;
   const std::vector<std::uint16_t> readback = expected_words(RegisterType::float32, WordOrder::big, -0.75);
-  server.set_register(12, readback[0]);
-  server.set_register(13, readback[1]);
-  server.set_register(40, 0x0001);
+  server.set_holding(12, readback[0]);
+  server.set_holding(13, readback[1]);
+  server.set_holding(40, 0x0001);
   ModbusCurrentSource source("psu_pipe", pipelined(tcp_settings(server.port(), {pipelined_channel()})));
   ASSERT_TRUE(source.connect());
   server.set_reshape([](std::vector<std::uint8_t> replies) {
@@ -484,7 +483,7 @@ TEST(ModbusScripted, RepliesThatComeTogetherAreTakenInTurnAndALateOneAheadIsSkip
     late[0] = static_cast<std::uint8_t>(transaction >> 8);
     late[1] = static_cast<std::uint8_t>(transaction);
     late.insert(late.end(), replies.begin(), replies.end());
-    return ScriptedModbusTcpServer::Reply{std::move(late)};
+    return LibmodbusTcpServer::Reply{std::move(late)};
   });
   for (double amps : {2.5, -1.25}) {
     auto st = source.set_current_and_read(0, amps);
@@ -496,13 +495,13 @@ TEST(ModbusScripted, RepliesThatComeTogetherAreTakenInTurnAndALateOneAheadIsSkip
   EXPECT_EQ(source.stats().errors, 0u);
 }
 
-TEST(ModbusScripted, AFrameThatIsNotModbusTcpIsAProtocolErrorAndTheNextExchangeStartsClean) {
-  ScriptedModbusTcpServer server;
+TEST(ModbusReshaped, AFrameThatIsNotModbusTcpIsAProtocolErrorAndTheNextExchangeStartsClean) {
+  LibmodbusTcpServer server;
   ModbusCurrentSource source("psu_pipe", pipelined(tcp_settings(server.port(), {pipelined_channel()})));
   ASSERT_TRUE(source.connect());
   server.set_reshape([](std::vector<std::uint8_t> replies) {
     replies[3] = 0x01;  // protocol id 1
-    return ScriptedModbusTcpServer::Reply{std::move(replies)};
+    return LibmodbusTcpServer::Reply{std::move(replies)};
   });
   auto r = source.set_current_and_read(0, 2.5);
   ASSERT_FALSE(r);
@@ -516,13 +515,13 @@ TEST(ModbusScripted, AFrameThatIsNotModbusTcpIsAProtocolErrorAndTheNextExchangeS
   EXPECT_EQ(source.stats().reconnects, 0u);
 }
 
-TEST(ModbusScripted, AFrameCutShortByAClosedLinkIsAnIoErrorAndTheLinkIsLost) {
-  ScriptedModbusTcpServer server;
+TEST(ModbusReshaped, AFrameCutShortByAClosedLinkIsAnIoErrorAndTheLinkIsLost) {
+  LibmodbusTcpServer server;
   ModbusCurrentSource source("psu_pipe", pipelined(tcp_settings(server.port(), {pipelined_channel()})));
   ASSERT_TRUE(source.connect());
   server.set_reshape([](std::vector<std::uint8_t> replies) {
     replies.resize(9);  // the header and the first bytes of the write's reply
-    return ScriptedModbusTcpServer::Reply{std::move(replies), true};
+    return LibmodbusTcpServer::Reply{std::move(replies), true};
   });
   auto r = source.set_current_and_read(0, 2.5);
   ASSERT_FALSE(r);
