@@ -63,7 +63,6 @@ Controller::Controller(asio::io_context& io, drivers::Clock& clock, ControllerSe
       workers_(std::move(workers)),
       coil_(settings_.coil),
       snaps_(workers_.size()),
-      sent_(workers_.size(), 0),
       tick_timer_(clock, io.get_executor()),
       readback_timer_(clock, io.get_executor()),
       slow_poll_timer_(clock, io.get_executor()) {
@@ -141,7 +140,6 @@ void Controller::take_reports() {
 }
 
 void Controller::note_sent(std::size_t worker, std::uint64_t seq) {
-  sent_[worker] = seq;
   std::lock_guard lock(inbox_.mutex);
   inbox_.sent[worker] = seq;
 }
@@ -175,7 +173,7 @@ void Controller::on_report(SourceReport report) {
   if (stopped_ && !switch_off_after_ramp_ && settled_ && !stopped_->done()) {
     bool all_done = true;
     for (std::size_t i = 0; i < workers_.size(); ++i) {
-      all_done = all_done && (worker_faulted(i) || snaps_[i].done >= sent_[i]);
+      all_done = all_done && (worker_faulted(i) || snaps_[i].done >= inbox_.sent[i]);
     }
     if (all_done) stopped_->complete({});
   }
@@ -474,7 +472,7 @@ void Controller::ramp_done() {
   set_poll(true);
   // A device with nothing left to do reads back at once, so settling waits for no poll.
   for (std::size_t i = 0; i < workers_.size(); ++i) {
-    if (snaps_[i].done >= sent_[i]) note_sent(i, workers_[i]->refresh());
+    if (snaps_[i].done >= inbox_.sent[i]) note_sent(i, workers_[i]->refresh());
   }
   readback_timer_.expires_at(ramp_end_ + drivers::seconds(settings_.readback_timeout_s));
   readback_timer_.async_wait([this, generation = generation_](boost::system::error_code ec) {
@@ -486,7 +484,7 @@ void Controller::ramp_done() {
     // Name the first axis still off, or else the first device that has not read back.
     for (std::size_t i = 0; i < workers_.size(); ++i) {
       const Snapshot& s = snaps_[i];
-      if (!worker_faulted(i) && (s.done < sent_[i] || !s.connected)) {
+      if (!worker_faulted(i) && (s.done < inbox_.sent[i] || !s.connected)) {
         latch(workers_[i]->name(), Reason::readback_mismatch,
               fmt::format("{}: read-back mismatch: read-back not received in time", workers_[i]->name()));
         update_state();
@@ -527,7 +525,7 @@ void Controller::verify() {
   if (!verifying_ || settled_ || failure_) return;
   for (std::size_t i = 0; i < workers_.size(); ++i) {
     // A faulted device has its fault; the others must have caught up.
-    if (!worker_faulted(i) && (snaps_[i].done < sent_[i] || !snaps_[i].connected)) return;
+    if (!worker_faulted(i) && (snaps_[i].done < inbox_.sent[i] || !snaps_[i].connected)) return;
   }
   for (int a = 0; a < 3; ++a) {
     if (!axis_faulted(a) && readback_mismatch(a)) {

@@ -316,7 +316,9 @@ class Controller {
   struct Inbox {
     std::mutex mutex;
     std::vector<SourceReport> reports;
-    std::vector<std::uint64_t> sent;      ///< per worker: the last command sent (as sent_)
+    /// Per worker: the last command sent. Only the control thread writes it (note_sent, under
+    /// the lock), so it reads it without the lock.
+    std::vector<std::uint64_t> sent;
     std::vector<std::uint64_t> reported;  ///< per worker: the last command a report has done
     bool posted = false;                  ///< a take_reports() is on its way
   };
@@ -326,7 +328,6 @@ class Controller {
   void note_sent(std::size_t worker, std::uint64_t seq);
 
   std::vector<Snapshot> snaps_;
-  std::vector<std::uint64_t> sent_;  ///< per worker: the last command sent
   Inbox inbox_;
   std::vector<SourceReport> taken_;  ///< take_reports()'s, kept for its capacity
   State state_ = State::idle;
