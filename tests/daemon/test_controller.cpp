@@ -313,10 +313,9 @@ TEST_F(ControllerTest, WhileARampKeepsADeviceBusyEachTickTakesTheReportsThatWait
   build();
   ASSERT_TRUE(controller_->set_currents(Vec3(1.0, 1.0, 1.0)).ok());  // 50 ms at 20 A/s
   for (int tick = 0; tick < 4; ++tick) advance(5ms);
-  // The fourth tick has taken x's report of the third step, 0.3 A.
-  const double x = *controller_->status().axes[0].setpoint_readback_A;
-  EXPECT_GT(x, 0.2);
-  EXPECT_LT(x, 0.5);
+  // The fourth tick (at 20 ms) has taken x's report of the third step: 15 of 50 ms, 0.3 A.
+  EXPECT_NEAR(*controller_->status().axes[0].setpoint_readback_A, 0.3, 1e-12);
+  EXPECT_NEAR(facility_->read_source(0).setpoint_A, 0.4, 1e-12);  // the fourth step's, waiting
 }
 
 TEST_F(ControllerTest, FaultWithRampToZeroPolicyRampsTheHealthyAxes) {
