@@ -48,6 +48,10 @@ void validate(const std::string& name, const ModbusSettings& s) {
   }
 }
 
+const char* table_label(RegisterTable t) noexcept {
+  return t == RegisterTable::input ? "input register" : "holding register";
+}
+
 // "status 0x0005: fault bits 0, 2"
 std::string fault_text(std::uint32_t status, std::uint32_t mask) {
   const std::uint32_t bits = status & mask;
@@ -219,6 +223,13 @@ Result<ChannelState> ModbusCurrentSource::exchange_channel(std::size_t channel,
   const auto current = [&](std::size_t i) -> Result<double> {
     auto v = decode_register(*specs[i], got[i]);
     if (!v) return Error{v.error().code, name_ + ": " + v.error().message};
+    // A float32 register can hold NaN or Inf: the device's number, and no current.
+    if (!std::isfinite(v.value())) {
+      return make_error(Errc::device_fault, name_ + ": " + table_label(specs[i]->table) + " " +
+                                                std::to_string(specs[i]->address) +
+                                                ": not a finite current (" +
+                                                std::to_string(v.value()) + ")");
+    }
     return v;
   };
   // An output or status register holds a raw state, not a current.
@@ -238,6 +249,21 @@ Result<ChannelState> ModbusCurrentSource::exchange_channel(std::size_t channel,
     state.fault = fault_text(state.status, ch.status_fault_mask);
   }
   return state;
+}
+
+double ModbusCurrentSource::quantise(std::size_t channel, double amps) const {
+  if (channel >= settings_.channels.size()) return amps;
+  const RegisterSpec& spec = settings_.channels[channel].setpoint;
+  const auto words = encode_register(spec, amps);
+  if (!words) return amps;  // the write refuses it, naming the register
+  const auto held = decode_register(spec, words.value().span());
+  return held ? held.value() : amps;
+}
+
+double ModbusCurrentSource::resolution_A(std::size_t channel) const {
+  if (channel >= settings_.channels.size()) return 0.0;
+  const RegisterSpec& spec = settings_.channels[channel].setpoint;
+  return spec.type == RegisterType::float32 ? 0.0 : std::abs(spec.scale);
 }
 
 Result<ChannelState> ModbusCurrentSource::read_channel(std::size_t channel) {

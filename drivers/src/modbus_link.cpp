@@ -85,7 +85,8 @@ void ModbusLink::Free::operator()(_modbus* ctx) const noexcept {
 ModbusLink::ModbusLink(std::string device_name, const ModbusSettings& settings)
     : name_(std::move(device_name)),
       unit_(settings.unit),
-      pipelined_(settings.pipeline && std::holds_alternative<TcpEndpoint>(settings.link)),
+      tcp_(std::holds_alternative<TcpEndpoint>(settings.link)),
+      pipelined_(settings.pipeline && tcp_),
       response_timeout_(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
           std::chrono::duration<double>(std::max(settings.response_timeout_s, 0.001)))) {
   modbus_t* ctx = nullptr;
@@ -156,6 +157,10 @@ Error ModbusLink::error_from_errno(int err, const char* what, RegisterTable tabl
 
 Result<void> ModbusLink::read(RegisterTable table, int address, std::span<std::uint16_t> out) {
   if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  if (tcp_) {
+    const ModbusRead rd{table, address, out};
+    return exchange(std::nullopt, std::span(&rd, 1));
+  }
   const int n = static_cast<int>(out.size());
   int rc = -1;
   switch (table) {
@@ -183,6 +188,7 @@ Result<void> ModbusLink::read(RegisterTable table, int address, std::span<std::u
 
 Result<void> ModbusLink::write_registers(int address, std::span<const std::uint16_t> words) {
   if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  if (tcp_) return exchange(ModbusWrite{address, words}, {});
   const int n = static_cast<int>(words.size());
   if (modbus_write_registers(ctx_.get(), address, n, words.data()) == n) return {};
   return error_from_errno(errno, "write", RegisterTable::holding, address);
@@ -190,12 +196,18 @@ Result<void> ModbusLink::write_registers(int address, std::span<const std::uint1
 
 Result<void> ModbusLink::write_register(int address, std::uint16_t word) {
   if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  if (tcp_) return exchange(ModbusWrite{address, std::span(&word, 1)}, {});
   if (modbus_write_register(ctx_.get(), address, word) == 1) return {};
   return error_from_errno(errno, "write", RegisterTable::holding, address);
 }
 
 Result<void> ModbusLink::write_coil(int address, bool on) {
   if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  if (tcp_) {
+    const TcpTransaction t{write_coil_request(unit_, address, on), "write", RegisterTable::coil,
+                           address, {}};
+    return transact_tcp(std::span(&t, 1));
+  }
   if (modbus_write_bit(ctx_.get(), address, on ? 1 : 0) == 1) return {};
   return error_from_errno(errno, "write", RegisterTable::coil, address);
 }
@@ -240,7 +252,8 @@ int ModbusLink::receive_frame(int socket, bool acknowledge, std::size_t& size) {
 
 Result<void> ModbusLink::exchange(const std::optional<ModbusWrite>& write,
                                   std::span<const ModbusRead> reads) {
-  if (!pipelined_) {
+  if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
+  if (!tcp_) {
     if (write) {
       auto r = write->words.size() == 1 ? write_register(write->address, write->words[0])
                                         : write_registers(write->address, write->words);
@@ -251,53 +264,77 @@ Result<void> ModbusLink::exchange(const std::optional<ModbusWrite>& write,
     }
     return {};
   }
-  if (!open_) return make_error(Errc::not_connected, name_ + ": not connected");
-  const std::size_t first_read = write ? 1 : 0;
-  std::vector<ModbusRequest> requests;
-  requests.reserve(first_read + reads.size());
-  if (write) requests.push_back(write_request(unit_, write->address, write->words));
-  for (const ModbusRead& rd : reads) {
-    requests.push_back(read_request(unit_, rd.table, rd.address, rd.out.size()));
+  std::vector<TcpTransaction> transactions;
+  transactions.reserve((write ? 1 : 0) + reads.size());
+  if (write) {
+    transactions.push_back({write_request(unit_, write->address, write->words), "write",
+                            RegisterTable::holding, write->address, {}});
   }
+  for (const ModbusRead& rd : reads) {
+    transactions.push_back(
+        {read_request(unit_, rd.table, rd.address, rd.out.size()), "read", rd.table, rd.address,
+         rd.out});
+  }
+  return transact_tcp(transactions);
+}
+
+Result<void> ModbusLink::transact_tcp(std::span<const TcpTransaction> transactions) {
   const auto fail = [&](int err, std::size_t i) {
-    return i < first_read ? error_from_errno(err, "write", RegisterTable::holding, write->address)
-                          : error_from_errno(err, "read", reads[i - first_read].table,
-                                             reads[i - first_read].address);
+    const TcpTransaction& t = transactions[i];
+    return error_from_errno(err, t.what, t.table, t.address);
   };
   const int socket = modbus_get_socket(ctx_.get());
-  // Every request in one send: one system call, and one segment for the server to wake on.
-  std::vector<std::uint8_t> frames;
   const auto first_transaction = next_transaction_;
-  for (const ModbusRequest& q : requests) append_tcp_frame(next_transaction_++, q, frames);
-  const ssize_t sent = ::send(socket, frames.data(), frames.size(), MSG_NOSIGNAL);
-  if (sent != static_cast<ssize_t>(frames.size())) return fail(sent < 0 ? errno : EIO, 0);
+  // Pipelined, every request goes out in one send: one system call, and one segment for the
+  // server to wake on. Otherwise each request goes out once the reply before it is in.
+  const auto send_from = [&](std::size_t i) -> int {
+    std::vector<std::uint8_t> frames;
+    const std::size_t end = pipelined_ ? transactions.size() : i + 1;
+    for (std::size_t k = i; k < end; ++k) {
+      append_tcp_frame(static_cast<std::uint16_t>(first_transaction + k), transactions[k].request,
+                       frames);
+    }
+    const ssize_t sent = ::send(socket, frames.data(), frames.size(), MSG_NOSIGNAL);
+    if (sent == static_cast<ssize_t>(frames.size())) return 0;
+    return sent < 0 ? errno : EIO;
+  };
+  next_transaction_ = static_cast<std::uint16_t>(first_transaction + transactions.size());
   const auto take = [this](std::size_t n) {
     received_.erase(received_.begin(), received_.begin() + static_cast<std::ptrdiff_t>(n));
   };
   std::optional<Error> refused;
   int late = 0;
-  for (std::size_t i = 0; i < requests.size(); ++i) {
+  for (std::size_t i = 0; i < transactions.size(); ++i) {
+    if (i == 0 || !pipelined_) {
+      if (const int err = send_from(i); err != 0) return fail(err, i);
+    }
     const auto transaction = static_cast<std::uint16_t>(first_transaction + i);
     std::optional<TcpReply> frame;
     std::size_t frame_size = 0;
     for (;;) {
       // No reply, a broken link or a garbled stream: the owner flushes, or reconnects.
-      if (const int err = receive_frame(socket, i > 0 || late > 0, frame_size); err != 0) {
+      if (const int err = receive_frame(socket, (pipelined_ && i > 0) || late > 0, frame_size);
+          err != 0) {
         return fail(err, i);
       }
       frame = split_tcp_frame(std::span(received_.data(), frame_size));
       if (!frame || frame->transaction == transaction) break;
-      // A reply to an earlier exchange's request, which came after that exchange timed out (a
-      // retry asks at once, so it comes while this one waits): not this one's, and skipped.
+      // A reply to an earlier request, which came after that request timed out (a retry asks
+      // at once, so it comes while this one waits): not this one's, and skipped.
       const auto behind = static_cast<std::uint16_t>(transaction - frame->transaction);
       if (behind >= 0x8000 || ++late > kMaxLateReplies) break;
       take(frame_size);
     }
     // Not a Modbus TCP frame, a reply to a request not yet made, or too many late ones.
     if (!frame || frame->transaction != transaction) return fail(EMBBADDATA, i);
-    const std::span<std::uint16_t> out =
-        i < first_read ? std::span<std::uint16_t>() : reads[i - first_read].out;
-    const ModbusReply checked = check_reply(requests[i], frame->reply, out);
+    const TcpTransaction& t = transactions[i];
+    // The server copies the unit id of the request into its reply (Messaging on TCP/IP
+    // Implementation Guide V1.0b, §4.4.2); another one is another device's reply.
+    if (frame->reply.empty() || frame->reply[0] != t.request.bytes[0]) {
+      take(frame_size);
+      return fail(EMBBADSLAVE, i);
+    }
+    const ModbusReply checked = check_reply(t.request, frame->reply, t.out);
     take(frame_size);
     switch (checked.kind) {
       case ModbusReply::Kind::ok: break;

@@ -1,6 +1,6 @@
 // Modbus PDUs and TCP frames for a pipelined exchange (see modbus_pdu.hpp); the layouts are those
 // of the Modbus Application Protocol Specification V1.1b3, §6.1 (FC1), §6.3 (FC3), §6.4 (FC4),
-// §6.6 (FC6) and §6.12 (FC16), and of the MBAP header, all with big-endian words.
+// §6.5 (FC5), §6.6 (FC6) and §6.12 (FC16), and of the MBAP header, all with big-endian words.
 #include "coil/drivers/modbus_pdu.hpp"
 
 namespace coil::drivers {
@@ -9,6 +9,7 @@ namespace {
 constexpr std::uint8_t kReadCoils = 0x01;
 constexpr std::uint8_t kReadHolding = 0x03;
 constexpr std::uint8_t kReadInput = 0x04;
+constexpr std::uint8_t kWriteCoil = 0x05;
 constexpr std::uint8_t kWriteSingle = 0x06;
 constexpr std::uint8_t kWriteMultiple = 0x10;
 constexpr std::uint8_t kExceptionBit = 0x80;
@@ -67,6 +68,12 @@ ModbusRequest write_request(int unit, int address, std::span<const std::uint16_t
   return r;
 }
 
+ModbusRequest write_coil_request(int unit, int address, bool on) noexcept {
+  ModbusRequest r = head(unit, kWriteCoil, address);
+  put_word(r, on ? 0xFF00 : 0x0000);
+  return r;
+}
+
 ModbusReply check_reply(const ModbusRequest& request, std::span<const std::uint8_t> reply,
                         std::span<std::uint16_t> out) noexcept {
   if (reply.size() < 3) return kMalformed;
@@ -80,9 +87,10 @@ ModbusReply check_reply(const ModbusRequest& request, std::span<const std::uint8
   const auto body = reply.subspan(2);
   const auto asked = request.span().subspan(2);
   switch (function) {
+    case kWriteCoil:
     case kWriteSingle:
     case kWriteMultiple:
-      // FC6 echoes address and value, FC16 address and count: the request's first four bytes.
+      // FC5 and FC6 echo address and value, FC16 address and count: the request's first four bytes.
       if (body.size() != 4) return kMalformed;
       for (std::size_t i = 0; i < 4; ++i) {
         if (body[i] != asked[i]) return kMalformed;

@@ -184,6 +184,11 @@ Result<void> ScpiCurrentSource::set_current(std::size_t channel, double amps) {
   return check_error_queue(line);
 }
 
+double ScpiCurrentSource::quantise(std::size_t, double amps) const {
+  const double step = settings_.resolution_A;
+  return step > 0.0 && std::isfinite(amps) ? std::round(amps / step) * step : amps;
+}
+
 Result<void> ScpiCurrentSource::set_output(std::size_t channel, bool on) {
   if (auto r = check_channel(channel); !r) return r;
   if (auto r = ensure_link(); !r) return r;

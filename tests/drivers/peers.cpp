@@ -282,6 +282,10 @@ void LibmodbusTcpServer::run() {
 }
 
 bool LibmodbusTcpServer::serve(int fd) {
+  // The stall is the subject of the tests that ask for it.
+  if (const long ms = delay_ms_.exchange(0); ms > 0) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(ms));
+  }
   Reshape reshape;
   {
     std::lock_guard lock(mutex_);

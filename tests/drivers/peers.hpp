@@ -122,6 +122,9 @@ class LibmodbusTcpServer {
   void set_exception(int address, int code);
   /// While set, requests are read but never answered.
   void set_stall(bool on) { stall_ = on; }
+  /// The next request waits `delay` before the server reads it; then it and every request that
+  /// came meanwhile are answered in order: late replies, as from a device that stalled.
+  void delay_next(std::chrono::milliseconds delay) { delay_ms_ = delay.count(); }
   std::uint16_t holding(int address);
   void set_holding(int address, std::uint16_t value);
   std::uint64_t requests() const { return requests_.load(); }
@@ -145,6 +148,7 @@ class LibmodbusTcpServer {
   std::array<std::atomic<int>, 256> fc_count_{};
   std::atomic<std::uint64_t> requests_{0};
   std::atomic<bool> stall_{false};
+  std::atomic<long> delay_ms_{0};
   std::atomic<bool> stop_{false};
   std::thread thread_;
 };

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <functional>
 #include <stdexcept>
 #include <string>
 #include <thread>
@@ -529,6 +530,125 @@ TEST(ModbusReshaped, AFrameCutShortByAClosedLinkIsAnIoErrorAndTheLinkIsLost) {
   EXPECT_NE(r.error().message.find("psu_pipe: write holding register 10: "), std::string::npos)
       << r.error().message;
   EXPECT_FALSE(source.stats().connected);
+}
+
+// The one-at-a-time link (pipeline off, the default) frames its own requests too: a reply is
+// taken only by its transaction id, from the unit asked, in a Modbus TCP frame.
+TEST(ModbusOneAtATime, RepliesToRequestsThatTimedOutAreSkippedWhenTheDeviceResumes) {
+  LibmodbusTcpServer server;
+  ModbusSettings settings = tcp_settings(server.port(), {channel(reg(40))});
+  settings.retries = 3;  // 0.1 s each: the third try outlasts the 0.25 s stall
+  ModbusCurrentSource source("psu_late", settings);
+  ASSERT_TRUE(source.connect());
+  server.delay_next(250ms);
+  auto r = source.set_current(0, 1.234);
+  ASSERT_TRUE(r) << r.error().message;
+  // The replies to the tries that timed out came first, and were not taken for the last one's.
+  EXPECT_EQ(server.holding(40), 1234);
+  EXPECT_EQ(source.stats().errors, 2u) << source.stats().last_error;
+  auto st = source.read_channel(0);
+  ASSERT_TRUE(st) << st.error().message;
+  EXPECT_DOUBLE_EQ(st.value().setpoint_A, 1.234);
+}
+
+// A late reply ahead of the right one, in the same read: skipped, on every exchange.
+TEST(ModbusOneAtATime, ALateReplyAheadOfTheRightOneIsSkipped) {
+  LibmodbusTcpServer server;
+  server.set_holding(40, 777);
+  ModbusCurrentSource source("psu_late", tcp_settings(server.port(), {channel(reg(40))}));
+  ASSERT_TRUE(source.connect());
+  server.set_reshape([](std::vector<std::uint8_t> reply) {
+    std::vector<std::uint8_t> late = reply;
+    const auto transaction = static_cast<std::uint16_t>(((late[0] << 8) | late[1]) - 1);
+    late[0] = static_cast<std::uint8_t>(transaction >> 8);
+    late[1] = static_cast<std::uint8_t>(transaction);
+    late[late.size() - 1] ^= 0x55;  // another value: taking it would show
+    late.insert(late.end(), reply.begin(), reply.end());
+    return LibmodbusTcpServer::Reply{std::move(late)};
+  });
+  for (int i = 0; i < 3; ++i) {
+    auto st = source.read_channel(0);
+    ASSERT_TRUE(st) << st.error().message;
+    EXPECT_DOUBLE_EQ(st.value().setpoint_A, 0.777);
+  }
+  EXPECT_EQ(source.stats().errors, 0u);
+}
+
+struct BadFrame {
+  const char* what;
+  std::function<void(std::vector<std::uint8_t>&)> spoil;
+  const char* message;
+};
+
+class ModbusOneAtATimeBadFrame : public ::testing::TestWithParam<BadFrame> {};
+
+TEST_P(ModbusOneAtATimeBadFrame, IsAProtocolErrorAndTheNextExchangeStartsClean) {
+  LibmodbusTcpServer server;
+  server.set_holding(40, 500);
+  ModbusCurrentSource source("psu_bad", tcp_settings(server.port(), {channel(reg(40))}));
+  ASSERT_TRUE(source.connect());
+  server.set_reshape([&](std::vector<std::uint8_t> reply) {
+    GetParam().spoil(reply);
+    return LibmodbusTcpServer::Reply{std::move(reply)};
+  });
+  const auto t0 = Clock::now();
+  auto r = source.read_channel(0);
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::protocol_error) << r.error().message;
+  EXPECT_NE(r.error().message.find(GetParam().message), std::string::npos) << r.error().message;
+  // Judged on the frame itself, not after waiting out the response timeout for bytes that
+  // a length of 65535 promises.
+  EXPECT_LT(seconds_since(t0), 0.09);
+  server.set_reshape(nullptr);
+  auto st = source.read_channel(0);
+  ASSERT_TRUE(st) << st.error().message;
+  EXPECT_DOUBLE_EQ(st.value().setpoint_A, 0.5);
+}
+
+INSTANTIATE_TEST_SUITE_P(
+    Replies, ModbusOneAtATimeBadFrame,
+    ::testing::Values(
+        BadFrame{"WrongUnit", [](std::vector<std::uint8_t>& f) { f[6] = 7; },
+                 "psu_bad: read holding register 40: reply from the wrong unit"},
+        BadFrame{"ProtocolId7", [](std::vector<std::uint8_t>& f) { f[3] = 7; },
+                 "psu_bad: read holding register 40: malformed reply"},
+        BadFrame{"Length65535OnAShortFrame",
+                 [](std::vector<std::uint8_t>& f) { f[4] = 0xFF, f[5] = 0xFF; },
+                 "psu_bad: read holding register 40: malformed reply"}),
+    [](const ::testing::TestParamInfo<BadFrame>& info) { return std::string(info.param.what); });
+
+TEST(ModbusCurrentSource, AFloatRegisterHoldingNanOrInfIsADeviceFaultNamingTheRegister) {
+  LibmodbusTcpServer server;
+  ModbusChannel ch = channel(reg(10, RegisterType::float32, WordOrder::big, 1.0));
+  ch.measured = reg(100, RegisterType::float32, WordOrder::big, 1.0, 0.0, RegisterTable::holding);
+  ModbusCurrentSource source("psu_nan", tcp_settings(server.port(), {ch}));
+  ASSERT_TRUE(source.connect());
+  for (double bad : {std::nan(""), HUGE_VAL}) {
+    const std::vector<std::uint16_t> words = expected_words(RegisterType::float32, WordOrder::big, bad);
+    server.set_holding(100, words[0]);
+    server.set_holding(101, words[1]);
+    auto r = source.read_channel(0);
+    ASSERT_FALSE(r) << *r.value().measured_A;
+    EXPECT_EQ(r.error().code, Errc::device_fault);
+    EXPECT_NE(r.error().message.find("psu_nan: holding register 100: not a finite current ("),
+              std::string::npos)
+        << r.error().message;
+  }
+}
+
+TEST(ModbusCurrentSource, QuantisesToWhatItsSetPointRegisterCarries) {
+  ModbusChannel milli = channel(reg(10, RegisterType::int16, WordOrder::big, 0.001));
+  ModbusChannel offset = channel(reg(20, RegisterType::uint16, WordOrder::big, 0.0005, -10.0));
+  ModbusChannel single = channel(reg(30, RegisterType::float32, WordOrder::big, 1.0));
+  ModbusCurrentSource source("psu_q", tcp_settings(1, {milli, offset, single}));
+  EXPECT_DOUBLE_EQ(source.quantise(0, -0.248159), -0.248);
+  EXPECT_DOUBLE_EQ(source.resolution_A(0), 0.001);
+  // (x − offset)/scale = 19 503.4 counts → 19 503 → 19 503·0.0005 − 10
+  EXPECT_DOUBLE_EQ(source.quantise(1, -0.2483), 19503 * 0.0005 - 10.0);
+  EXPECT_DOUBLE_EQ(source.resolution_A(1), 0.0005);
+  EXPECT_EQ(source.quantise(2, 0.1), static_cast<double>(0.1f));
+  EXPECT_EQ(source.resolution_A(2), 0.0);
+  EXPECT_EQ(source.quantise(0, 40.0), 40.0) << "beyond int16: the write refuses it";
 }
 
 TEST(ModbusCurrentSource, RejectsUnusableMapsAndChannels) {

@@ -109,6 +109,12 @@ class SimCurrentSource final : public CurrentSource {
   std::size_t channel_count() const override { return axes_.size(); }
 
   Result<void> connect() override { return link_.connect(facility_.device_faults(axes_)); }
+  double quantise(std::size_t, double amps) const override {
+    return quantise_setpoint(facility_.settings().sources, amps);
+  }
+  double resolution_A(std::size_t) const override {
+    return facility_.settings().sources.resolution_A;
+  }
   void disconnect() noexcept override { link_.disconnect(); }
 
   Result<void> set_current(std::size_t channel, double amps) override {

@@ -165,6 +165,11 @@ void SimulatedFacility::retarget_locked(Axis& a, Clock::time_point t) {
   a.target_A = a.output_on ? a.setpoint_A : 0.0;
 }
 
+double quantise_setpoint(const SimSourceSettings& sources, double amps) noexcept {
+  const double step = sources.resolution_A;
+  return step > 0.0 ? std::round(amps / step) * step : amps;
+}
+
 SetpointOutcome SimulatedFacility::set_setpoint(int axis, double amps) {
   check_axis(axis);
   const SimSourceSettings& src = settings_.sources;
@@ -172,9 +177,7 @@ SetpointOutcome SimulatedFacility::set_setpoint(int axis, double amps) {
   std::lock_guard lock(mutex_);
   Axis& a = *axes_[static_cast<std::size_t>(axis)];
   if (a.faults.readback_frozen) return SetpointOutcome::accepted;
-  const double q =
-      src.resolution_A > 0.0 ? std::round(amps / src.resolution_A) * src.resolution_A : amps;
-  a.setpoint_A = q;
+  a.setpoint_A = quantise_setpoint(src, amps);
   retarget_locked(a, clock_->now());
   return SetpointOutcome::accepted;
 }

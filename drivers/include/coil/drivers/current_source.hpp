@@ -59,6 +59,15 @@ class CurrentSource {
 
   virtual IoStats stats() const = 0;
 
+  /// The set-point `channel` holds, and reads back, when asked for `amps`: an integer register's
+  /// nearest count, a float32's rounding, a step of the configured resolution; `amps` itself
+  /// for a source that takes any value (or a value its write will refuse anyway).
+  /// \note Thread-safe: it reads only the settings (the controller calls it on its own thread).
+  virtual double quantise(std::size_t /*channel*/, double amps) const { return amps; }
+  /// The set-point step of `channel` in A; 0 where it is exact or a float's relative rounding.
+  /// \note Thread-safe, as quantise().
+  virtual double resolution_A(std::size_t /*channel*/) const { return 0.0; }
+
   /// Whether a call may wait on the device (I/O, or a simulated stall). One that only computes
   /// its answers needs no thread of its own: the daemon runs it on the control thread, which
   /// saves every set-point two thread hand-offs.

@@ -43,6 +43,10 @@ class ModbusCurrentSource final : public CurrentSource {
   Result<ChannelState> set_current_and_read(std::size_t channel, double amps) override;
 
   IoStats stats() const override { return stats_.snapshot(); }
+  /// Through the set-point register's own encoding.
+  double quantise(std::size_t channel, double amps) const override;
+  /// |scale| of an integer set-point register; 0 for float32.
+  double resolution_A(std::size_t channel) const override;
 
  private:
   Result<void> open_and_probe();

@@ -1,4 +1,7 @@
-// ModbusLink: one libmodbus context (TCP or RTU) with errors mapped onto Errc.
+// ModbusLink: a Modbus master link, with errors mapped onto Errc. libmodbus connects (TCP) and
+// carries Modbus RTU whole; every Modbus TCP transaction is framed, numbered and checked here
+// (modbus_pdu), so one rule covers both the one-at-a-time and the pipelined exchange: a reply
+// belongs to the request whose transaction id it carries, from the unit asked.
 #pragma once
 
 #include <chrono>
@@ -9,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "coil/drivers/modbus_pdu.hpp"
 #include "coil/drivers/result.hpp"
 #include "coil/drivers/settings.hpp"
 
@@ -82,6 +86,18 @@ class ModbusLink {
   /// has come in one read, and is what a pipelined exchange's replies, which often come together,
   /// need.
   int receive_frame(int socket, bool acknowledge, std::size_t& size);
+  /// One Modbus TCP request of an exchange, and what its errors and its reply's words name.
+  struct TcpTransaction {
+    ModbusRequest request;
+    const char* what;  ///< "read" or "write"
+    RegisterTable table;
+    int address;
+    std::span<std::uint16_t> out;  ///< a read's words (bits as 0/1); empty for a write
+  };
+  /// Every Modbus TCP transaction, pipelined or one at a time: each request numbered, a reply
+  /// taken only by its own transaction id (a late one skipped), with the unit id, protocol id and
+  /// length of the request checked.
+  Result<void> transact_tcp(std::span<const TcpTransaction> transactions);
 
   struct Free {
     void operator()(_modbus* ctx) const noexcept;
@@ -89,11 +105,12 @@ class ModbusLink {
   std::string name_;
   std::unique_ptr<_modbus, Free> ctx_;
   int unit_;
+  bool tcp_;        ///< Modbus TCP: every transaction framed here; RTU: libmodbus's own
   bool pipelined_;
   std::chrono::steady_clock::duration response_timeout_;  ///< of each reply a pipelined exchange awaits
-  std::uint16_t next_transaction_ = 0;  ///< of the pipelined exchanges' own requests
-  /// What a pipelined exchange has received and not yet taken: a reply that came with the one
-  /// before it, or the start of one.
+  std::uint16_t next_transaction_ = 0;  ///< of the next Modbus TCP request
+  /// What a Modbus TCP exchange has received and not yet taken: a reply that came with the one
+  /// before it, a late one, or the start of one.
   std::vector<std::uint8_t> received_;
   bool open_ = false;
 };

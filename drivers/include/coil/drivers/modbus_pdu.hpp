@@ -1,9 +1,10 @@
-// Modbus request and reply PDUs, and their Modbus TCP frames, for a pipelined exchange: several
-// transactions sent before the first reply. libmodbus builds a request and checks its reply one
-// transaction at a time (modbus_read_registers() waits for its reply), and its raw send gives
-// every request transaction id 0, which would let a reply that comes after its request timed out
-// pass for a later request's. So a pipelined exchange frames and numbers its own requests here,
-// and finds and checks their replies here in what it receives. Pure functions, no I/O.
+// Modbus request and reply PDUs, and their Modbus TCP frames. libmodbus builds a request and
+// checks its reply one transaction at a time, and takes a reply whose transaction id is an
+// earlier request's (one that came after that request timed out) as a malformed answer to the
+// next; its raw send gives every request transaction id 0. So ModbusLink frames and numbers its
+// own Modbus TCP requests here, and finds and checks their replies here in what it receives,
+// one at a time or pipelined (several transactions sent before the first reply). Pure
+// functions, no I/O.
 #pragma once
 
 #include <array>
@@ -33,6 +34,8 @@ struct ModbusRequest {
 ModbusRequest read_request(int unit, RegisterTable table, int address, std::size_t count) noexcept;
 /// FC6 for one word, FC16 for two, at holding register `address` (as ModbusLink's own writes).
 ModbusRequest write_request(int unit, int address, std::span<const std::uint16_t> words) noexcept;
+/// FC5: coil `address` on (0xFF00) or off (0x0000).
+ModbusRequest write_coil_request(int unit, int address, bool on) noexcept;
 
 /// What a reply says of the request it answers.
 struct ModbusReply {
@@ -44,8 +47,7 @@ struct ModbusReply {
 /// Check `reply` (unit id, function code, data: the ADU without MBAP header or CRC) against
 /// `request`. A read's reply must carry exactly the words (bits) asked for, which go to `out`
 /// (bits as 0/1; `out` holds request.read_count()); a write's reply must echo its address and
-/// value (FC6) or count (FC16). The unit id is not compared, as libmodbus does not on TCP
-/// (a gateway may answer with its own).
+/// value (FC5, FC6) or count (FC16). The unit id is the caller's to compare.
 /// \note Thread-safe (pure).
 ModbusReply check_reply(const ModbusRequest& request, std::span<const std::uint8_t> reply,
                         std::span<std::uint16_t> out) noexcept;

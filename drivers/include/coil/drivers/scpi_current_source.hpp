@@ -38,6 +38,9 @@ class ScpiCurrentSource final : public CurrentSource {
   Result<void> set_output(std::size_t channel, bool on) override;
 
   IoStats stats() const override { return stats_.snapshot(); }
+  /// To the nearest step of ScpiSettings::resolution_A (none when 0).
+  double quantise(std::size_t channel, double amps) const override;
+  double resolution_A(std::size_t) const override { return settings_.resolution_A; }
 
  private:
   Result<void> open_and_identify();

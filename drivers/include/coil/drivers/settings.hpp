@@ -91,6 +91,8 @@ struct ScpiSettings {
   double reply_timeout_s = 1.0;
   double reconnect_min_s = 0.5;
   double reconnect_max_s = 20.0;
+  /// The set-point step the instrument programs and reports, A (0: as sent).
+  double resolution_A = 0.0;
 };
 
 // ---- Magnetometer line streams --------------------------------------------------------------

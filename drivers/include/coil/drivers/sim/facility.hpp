@@ -37,6 +37,9 @@ struct MagnetometerReading {
   bool dead_zone = false;      ///< (scalar) the field lies in the sensor's dead zone: no reading
 };
 
+/// The set-point a simulated source holds for `amps`: the nearest step of sources.resolution_A.
+double quantise_setpoint(const SimSourceSettings& sources, double amps) noexcept;
+
 /// Why set_setpoint refused a value.
 enum class SetpointOutcome {
   accepted,      ///< programmed (or, with readback_frozen, acknowledged and ignored)
