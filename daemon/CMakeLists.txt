@@ -38,6 +38,7 @@ add_library(coil_daemon
   src/controller.cpp
   src/datalog.cpp
   src/error.cpp
+  src/instance_lock.cpp
   src/field_loop.cpp
   src/magnetometer_worker.cpp
   src/metrics.cpp

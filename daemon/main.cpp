@@ -10,12 +10,15 @@
 
 #include "coil/config/load.hpp"
 #include "coil/daemon/application.hpp"
+#include "coil/daemon/instance_lock.hpp"
 #include "coil/daemon/version.hpp"
 
 namespace {
 
 // sysexits.h EX_CONFIG: systemd's RestartPreventExitStatus keeps a bad config from looping.
 constexpr int kExitConfig = 78;
+// EX_CANTCREAT: another coild holds the facility; restarting does not free it.
+constexpr int kExitLocked = 73;
 constexpr int kExitInvalid = 2;
 
 coil::config::FacilityConfig load(const std::string& path) {
@@ -50,7 +53,11 @@ int main(int argc, char** argv) {
   if (!check_path.empty()) {
     try {
       auto config = coil::config::load_file(check_path);
-      std::cout << coil::config::describe(config).dump(2) << '\n';
+      const nlohmann::json description = coil::config::describe(config);
+      for (const auto& warning : description["warnings"]) {
+        std::cerr << "warning: " << warning.get<std::string>() << '\n';
+      }
+      std::cout << description.dump(2) << '\n';
       return 0;
     } catch (const coil::config::ConfigError& e) {
       std::cerr << e.what() << '\n';
@@ -68,6 +75,9 @@ int main(int argc, char** argv) {
   } catch (const coil::config::ConfigError& e) {
     std::cerr << e.what() << '\n';
     return kExitConfig;
+  } catch (const coil::daemon::InstanceLockError& e) {
+    spdlog::critical("{}", e.what());
+    return kExitLocked;
   } catch (const std::invalid_argument& e) {
     spdlog::critical("{}", e.what());
     return kExitConfig;

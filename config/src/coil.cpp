@@ -263,6 +263,7 @@ void read_control(const Node& node, ControlConfig& control) {
   }
   read(obj, "settle_time_s", control.settle_time_s, NumberRule::between(0.0, 60.0));
   read(obj, "readback_timeout_s", control.readback_timeout_s, NumberRule::positive_up_to(3600));
+  read(obj, "hold_tolerance_time_s", control.hold_tolerance_time_s, NumberRule::positive_up_to(3600));
   if (auto n = obj.get("loop")) {
     Object loop(*n, "an object { magnetometer, kp, ki, max_correction_nT, tolerance_nT, settle_time_s, "
                     "stale_after_s }");

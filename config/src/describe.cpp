@@ -1,9 +1,12 @@
 // The derived description of a facility config (coild --check-config, logs).
+#include <cmath>
+#include <cstdio>
 #include <string>
 #include <variant>
 
 #include "coil/config/load.hpp"
 #include "coil/drivers/factory.hpp"
+#include "coil/drivers/modbus_codec.hpp"
 #include "coil/model/conventions.hpp"
 
 namespace coil::config {
@@ -136,6 +139,43 @@ json describe_simulation(const drivers::sim::SimulationSettings& sim) {
 
 }  // namespace
 
+AxisResolution axis_resolution(const FacilityConfig& config, const model::CoilSystem& coil) {
+  AxisResolution out;
+  for (int axis = 0; axis < 3; ++axis) {
+    const auto& channel = config.axis_channels[static_cast<std::size_t>(axis)];
+    if (channel.source >= config.current_sources.size()) continue;
+    const auto& settings = config.current_sources[channel.source].settings;
+    double device_step = 0.0;
+    if (const auto* modbus = std::get_if<drivers::ModbusSettings>(&settings)) {
+      if (channel.channel < modbus->channels.size()) {
+        device_step = drivers::register_step(modbus->channels[channel.channel].setpoint);
+      }
+    } else if (const auto* scpi = std::get_if<drivers::ScpiSettings>(&settings)) {
+      device_step = scpi->resolution_A;
+    } else if (config.simulation) {
+      device_step = config.simulation->sources.resolution_A;
+    }
+    const double step_A = std::abs(channel.calibration.gain) * device_step;
+    // One count on this axis moves the centre field by this column of eq. 8 times the step.
+    const double step_nT = coil.field_per_current().col(axis).norm() * step_A;
+    out.setpoint_step_A[axis] = step_A;
+    out.field_resolution_nT[axis] = step_nT;
+    const double tolerance_nT = config.control.readback_tolerance_A
+                                    ? *config.control.readback_tolerance_A *
+                                          coil.field_per_current().col(axis).norm()
+                                    : config.control.readback_tolerance_nT;
+    if (step_nT > tolerance_nT) {
+      char text[200];
+      std::snprintf(text, sizeof text,
+                    "axis %s: the set-point resolves %.6g A = %.3g nT, coarser than the read-back "
+                    "tolerance %.3g nT; fields are reached to ±%.3g nT",
+                    kAxisNames[axis], step_A, step_nT, tolerance_nT, step_nT / 2);
+      out.warnings.emplace_back(text);
+    }
+  }
+  return out;
+}
+
 json describe_coil(const model::CoilSystem& system, const CoilConfig& config) {
   json coil = describe_triad(system.triad());
   coil["convention"] = config.convention;
@@ -168,6 +208,7 @@ json describe(const FacilityConfig& config) {
                     {"settle_time_s", config.control.settle_time_s},
                     {"readback_timeout_s", config.control.readback_timeout_s}};
 
+  const AxisResolution resolution = axis_resolution(config, config.coil.system());
   json sources = json::array();
   for (const auto& source : config.current_sources) sources.push_back(describe_source(source));
   out["current_sources"] = sources;
@@ -180,9 +221,12 @@ json describe(const FacilityConfig& config) {
                        : json(nullptr)},
         {"channel", channel.channel},
         {"calibration",
-         {{"gain", channel.calibration.gain}, {"offset_A", channel.calibration.offset_A}}}};
+         {{"gain", channel.calibration.gain}, {"offset_A", channel.calibration.offset_A}}},
+        {"setpoint_step_A", resolution.setpoint_step_A[static_cast<int>(axis)]},
+        {"field_resolution_nT", resolution.field_resolution_nT[static_cast<int>(axis)]}};
   }
   out["axes"] = axes;
+  out["warnings"] = resolution.warnings;
 
   json magnetometers = json::array();
   for (const auto& entry : config.magnetometers) {

@@ -312,6 +312,7 @@ void read_source(const Node& node, std::size_t index, FacilityConfig& config, De
     auto link = read_link(obj, tcp, 5025);
     read(obj, "terminator", settings.terminator);
     read(obj, "reply_timeout_s", settings.reply_timeout_s, NumberRule::positive_up_to(60));
+    read(obj, "resolution_A", settings.resolution_A, NumberRule::between(0.0, 1.0));
     if (auto n = obj.get("commands")) read_scpi_commands(*n, settings.commands);
     read_reconnect(obj, settings.reconnect_min_s, settings.reconnect_max_s);
     if (link) settings.link = *link;

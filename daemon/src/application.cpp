@@ -1,5 +1,6 @@
 // Application: builds the facility from the config and serves it until told to stop.
 #include "coil/daemon/application.hpp"
+#include "coil/daemon/instance_lock.hpp"
 
 #include <cmath>
 #include <csignal>
@@ -45,9 +46,14 @@ Policy to_policy(config::SafePolicy p) {
 }
 
 ControllerSettings controller_settings(const config::FacilityConfig& c) {
-  ControllerSettings s{c.coil.system(), {}, c.coil.limits.field_nT, {}, {}, c.control.tick_s,
-                       c.control.tolerance_A(c.coil.scale_nT_per_A), c.control.readback_timeout_s,
-                       to_policy(c.policy.on_fault), c.control.settle_time_s};
+  ControllerSettings s{.coil = c.coil.system(),
+                       .field_limit_nT = c.coil.limits.field_nT,
+                       .tick_s = c.control.tick_s,
+                       .readback_tolerance_A = c.control.tolerance_A(c.coil.scale_nT_per_A),
+                       .readback_timeout_s = c.control.readback_timeout_s,
+                       .on_fault = to_policy(c.policy.on_fault),
+                       .settle_time_s = c.control.settle_time_s,
+                       .hold_tolerance_time_s = c.control.hold_tolerance_time_s};
   for (int a = 0; a < 3; ++a) {
     const auto& l = c.coil.limits;
     s.limits[a] = AxisLimits{l.current_A[a], l.slew_A_per_s[a],
@@ -95,6 +101,8 @@ std::string log_metadata(const config::FacilityConfig& c) {
 struct Application::Impl {
   config::FacilityConfig config;
   ApplicationOptions options;
+  /// First taken, last released: nothing below runs without them.
+  std::unique_ptr<InstanceLocks> locks;
   asio::io_context io{1};
   std::shared_ptr<drivers::SteadyClock> clock = std::make_shared<drivers::SteadyClock>();
   std::unique_ptr<drivers::sim::SimulatedFacility> sim;
@@ -128,6 +136,7 @@ struct Application::Impl {
   bool stopping = false;
 
   Impl(config::FacilityConfig c, ApplicationOptions o) : config(std::move(c)), options(std::move(o)) {}
+  ~Impl();
 
   void build();
   void start();
@@ -141,6 +150,9 @@ struct Application::Impl {
 };
 
 void Application::Impl::build() {
+  // Before a port is bound or a device opened: a second coild on this data_dir or these
+  // devices would fight the first over the hardware.
+  locks = std::make_unique<InstanceLocks>(config);
   if (config.simulation) {
     sim = std::make_unique<drivers::sim::SimulatedFacility>(
         *config.simulation, drivers::sim::SimulatedFacility::true_coil(*config.simulation, config.coil.system()),
@@ -276,6 +288,9 @@ void Application::Impl::build_http() {
 }
 
 void Application::Impl::start() {
+  // The ports first: a coild that cannot serve fails here, before it has touched a device.
+  server->listen();
+  if (http) http->listen();
   // Nothing else runs yet: drive the control thread here until every source has been read
   // (or the adoption timeout), so that the API opens on a facility whose currents are known.
   auto guard = asio::make_work_guard(io);
@@ -399,15 +414,19 @@ Application::Application(config::FacilityConfig config, ApplicationOptions optio
   spdlog::info("coild {} listening on port {} ({})", kVersion, impl_->server->port(), impl_->config.source_name);
 }
 
-Application::~Application() {
-  if (impl_->server) impl_->server->stop();
-  if (impl_->http) impl_->http->stop();
-  impl_->sweeps->stop();
-  impl_->profiles->shutdown();
-  for (auto& m : impl_->magnetometers) m->stop();
-  for (auto& s : impl_->sources) s->stop();
-  for (auto& t : impl_->device_threads) t->stop();
+// Also when build() or start() threw, from whatever was built by then: the device threads are
+// joined before the workers whose handlers they run are destroyed.
+Application::Impl::~Impl() {
+  if (server) server->stop();
+  if (http) http->stop();
+  if (sweeps) sweeps->stop();
+  if (profiles) profiles->shutdown();
+  for (auto& m : magnetometers) m->stop();
+  for (auto& s : sources) s->stop();
+  for (auto& t : device_threads) t->stop();
 }
+
+Application::~Application() = default;
 
 std::uint16_t Application::port() const { return impl_->server->port(); }
 

@@ -31,6 +31,11 @@ constexpr double kHoldPoll_s = 0.25;
 /// How long a field is held before the read-back slows to kHoldPoll_s, s.
 constexpr double kSlowDown_s = 1.0;
 
+/// A move of one axis from `from` to `to` that ends nearer zero on the same side (or at zero).
+bool toward_zero(double from, double to) {
+  return to == 0.0 || (std::signbit(to) == std::signbit(from) && std::abs(to) <= std::abs(from));
+}
+
 Error limit_error(std::string message, std::string limit, int axis, double value, double max) {
   Error e = make_error(Reason::limit, std::move(message));
   e.limit = std::move(limit);
@@ -151,11 +156,16 @@ void Controller::on_report(SourceReport report) {
   s.connected = report.connected;
   s.done = report.done;
   s.stats = std::move(report.stats);
+  std::optional<std::string> bad;
   if (report.channels) {
     s.channels = std::move(*report.channels);
     s.read_time = report.read_time;
     s.adopted = true;
+    bad = implausible(report.worker, s);
+    s.plausible = !bad;
   }
+  // A number no source can carry is the device's fault, whenever it comes.
+  if (bad) latch(workers_[report.worker]->name(), Reason::device_fault, *bad);
   if (!adopted_) {
     if (std::all_of(snaps_.begin(), snaps_.end(), [](const Snapshot& x) { return x.adopted; })) finish_start();
     return;
@@ -170,6 +180,7 @@ void Controller::on_report(SourceReport report) {
     }
   }
   if (verifying_) verify();
+  else if (settled_ && !ramp_) supervise_hold();
   if (stopped_ && !switch_off_after_ramp_ && settled_ && !stopped_->done()) {
     bool all_done = true;
     for (std::size_t i = 0; i < workers_.size(); ++i) {
@@ -184,7 +195,7 @@ void Controller::adopt(bool at_start) {
   for (int a = 0; a < 3; ++a) {
     const auto& ref = settings_.channels[a];
     const auto& snap = snaps_[ref.worker];
-    if (!snap.adopted) continue;
+    if (!snap.adopted || !snap.plausible) continue;
     const auto& ch = snap.channels[ref.channel];
     output_on_[a] = ch.output_on.value_or(true);
     commanded_A_[a] = output_on_[a] ? from_device(a, ch.setpoint_A) : 0.0;
@@ -197,6 +208,78 @@ void Controller::adopt(bool at_start) {
                commanded_A_[0], commanded_A_[1], commanded_A_[2]);
   // What the devices hold is verified like any write: measured current must follow.
   ramp_done();
+  // fault.clear adopts a current beyond its limit as it is: the operator has seen it.
+  if (at_start) check_held_limits();
+}
+
+std::optional<std::string> Controller::implausible(std::size_t worker, const Snapshot& snap) const {
+  const std::string& device = workers_[worker]->name();
+  for (int a = 0; a < 3; ++a) {
+    const auto& ref = settings_.channels[a];
+    if (ref.worker != worker || ref.channel >= snap.channels.size()) continue;
+    const auto& ch = snap.channels[ref.channel];
+    const double limit = settings_.limits[a].current_A;
+    // No source carries ten times the current its coil is limited to: such a number is the
+    // register's or the reply's, not the coil's.
+    const double most = limit > 0 ? 10 * limit : std::numeric_limits<double>::infinity();
+    const auto check = [&](const char* what, double device_A) -> std::optional<std::string> {
+      const double coil_A = std::isfinite(device_A) ? from_device(a, device_A) : device_A;
+      if (std::isfinite(coil_A) && std::abs(coil_A) <= most) return std::nullopt;
+      return fmt::format("{}: axis {}: {} {:.6g} A is not a current the source can carry ({})",
+                         device, kAxisNames[a], what, device_A,
+                         std::isfinite(coil_A) ? fmt::format("beyond 10 × the {:.6g} A limit", limit)
+                                               : std::string("not finite"));
+    };
+    if (auto why = check("set-point read back", ch.setpoint_A)) return why;
+    if (ch.measured_A) {
+      if (auto why = check("measured current", *ch.measured_A)) return why;
+    }
+  }
+  return std::nullopt;
+}
+
+void Controller::check_held_limits() {
+  for (int a = 0; a < 3; ++a) {
+    const double limit = settings_.limits[a].current_A;
+    const auto& ref = settings_.channels[a];
+    if (limit <= 0 || !snaps_[ref.worker].plausible || std::abs(commanded_A_[a]) <= limit) continue;
+    const std::string& device = workers_[ref.worker]->name();
+    latch(device, Reason::limit,
+          fmt::format("{}: axis {} holds {:.6g} A, beyond its current limit {:.6g} A; fault.clear "
+                      "adopts it, and from there only writes toward zero are taken",
+                      device, kAxisNames[a], commanded_A_[a], limit),
+          a);
+  }
+}
+
+void Controller::supervise_hold() {
+  const auto now = clock_.now();
+  for (int a = 0; a < 3; ++a) {
+    const auto& ref = settings_.channels[a];
+    const Snapshot& snap = snaps_[ref.worker];
+    // A device still busy with a command (a closed-loop correction) reads back before it next.
+    if (axis_faulted(a) || !snap.adopted || !snap.plausible ||
+        snap.done < inbox_.sent[ref.worker]) {
+      continue;
+    }
+    const auto what = readback_mismatch(a);
+    if (!what) {
+      off_since_[a].reset();
+      continue;
+    }
+    const std::string& device = workers_[ref.worker]->name();
+    if (!off_since_[a]) {
+      off_since_[a] = now;
+      spdlog::warn("{}: axis {} reads back off what was written while holding: {}", device,
+                   kAxisNames[a], *what);
+    }
+    if (now - *off_since_[a] < drivers::seconds(settings_.hold_tolerance_time_s)) continue;
+    off_since_[a].reset();
+    latch(device, Reason::readback_mismatch,
+          fmt::format("{}: read-back mismatch while holding: axis {}: {} for {:.3g} s", device,
+                      kAxisNames[a], *what, settings_.hold_tolerance_time_s),
+          a);
+  }
 }
 
 void Controller::latch(std::string device, Reason reason, std::string message, std::optional<int> axis) {
@@ -225,7 +308,14 @@ void Controller::latch(std::string device, Reason reason, std::string message, s
 
 bool Controller::worker_faulted(std::size_t worker) const {
   const std::string& name = workers_[worker]->name();
-  return std::any_of(faults_.begin(), faults_.end(), [&](const Fault& f) { return f.device == name; });
+  return std::any_of(faults_.begin(), faults_.end(), [&](const Fault& f) {
+    return f.device == name && f.reason != Reason::limit;
+  });
+}
+
+bool Controller::device_fault_latched() const {
+  return std::any_of(faults_.begin(), faults_.end(),
+                     [](const Fault& f) { return f.reason != Reason::limit; });
 }
 
 bool Controller::axis_faulted(int axis) const { return worker_faulted(settings_.channels[axis].worker); }
@@ -248,11 +338,15 @@ void Controller::update_state() {
   if (state_listener_) state_listener_(next);
 }
 
-Outcome<> Controller::check_limits(const Vec3& currents_A, const Vec3& field_nT) const {
+Outcome<> Controller::check_limits(const Vec3& from_A, const Vec3& currents_A,
+                                   const Vec3& field_nT) const {
   if (!field_nT.allFinite() || !currents_A.allFinite()) {
     return make_error(Reason::invalid_argument, "the request gives non-finite currents or field");
   }
-  for (int a = 0; a < 3; ++a) {
+  std::array<bool, 3> down{};
+  for (int a = 0; a < 3; ++a) down[a] = toward_zero(from_A[a], currents_A[a]);
+  const bool all_down = down[0] && down[1] && down[2];
+  for (int a = 0; a < 3 && !all_down; ++a) {
     double limit = settings_.field_limit_nT[a];
     if (limit > 0 && std::abs(field_nT[a]) > limit) {
       return limit_error(fmt::format("|B_{}| = {:.6g} nT exceeds the field limit {:.6g} nT",
@@ -261,6 +355,7 @@ Outcome<> Controller::check_limits(const Vec3& currents_A, const Vec3& field_nT)
     }
   }
   for (int a = 0; a < 3; ++a) {
+    if (down[a]) continue;
     const AxisLimits& l = settings_.limits[a];
     double i = std::abs(currents_A[a]);
     if (l.current_A > 0 && i > l.current_A) {
@@ -277,9 +372,15 @@ Outcome<> Controller::check_limits(const Vec3& currents_A, const Vec3& field_nT)
   return {};
 }
 
-Outcome<double> Controller::max_rate(int a, double i_max) const {
+Outcome<double> Controller::max_rate(int a, double from_A, double to_A) const {
   const AxisLimits& l = settings_.limits[a];
   double rate = l.slew_A_per_s > 0 ? l.slew_A_per_s : std::numeric_limits<double>::infinity();
+  if (l.inductance_H > 0 && l.compliance_V > 0 && toward_zero(from_A, to_A)) {
+    // Toward zero the inductance's voltage opposes R·I: |R·I − L·|dI/dt|| ≤ V, tightest where
+    // |I| is smallest, at the end of the ramp.
+    return std::min(rate, (l.compliance_V + l.resistance_ohm * std::abs(to_A)) / l.inductance_H);
+  }
+  const double i_max = std::max(std::abs(from_A), std::abs(to_A));
   if (l.inductance_H > 0 && l.compliance_V > 0) {
     const double headroom = l.compliance_V - l.resistance_ohm * i_max;
     if (headroom <= 0) {
@@ -298,7 +399,7 @@ Outcome<double> Controller::plan_duration(const Vec3& from_A, const Vec3& to_A) 
     const double step = std::abs(to_A[a] - from_A[a]);
     if (step == 0.0) continue;
     // L·dI/dt + R·I ≤ V along the whole path; |I| is largest at one end of a straight ramp.
-    auto rate = max_rate(a, std::max(std::abs(from_A[a]), std::abs(to_A[a])));
+    auto rate = max_rate(a, from_A[a], to_A[a]);
     if (!rate) return rate.error();
     if (std::isfinite(rate.value())) duration = std::max(duration, step / rate.value());
   }
@@ -312,7 +413,7 @@ Outcome<> Controller::check_step(const Vec3& from_A, const Vec3& to_A, double dt
     const double step = std::abs(to_A[a] - from_A[a]);
     if (step == 0.0) continue;
     const double i_max = std::max(std::abs(from_A[a]), std::abs(to_A[a]));
-    auto rate = max_rate(a, i_max);
+    auto rate = max_rate(a, from_A[a], to_A[a]);
     if (!rate) return rate.error();
     const double needed = step / dt_s;
     if (needed <= rate.value() * (1 + 1e-12)) continue;
@@ -349,11 +450,23 @@ Outcome<> Controller::check_writable(Origin origin) const {
 void Controller::send(const Vec3& currents_A, bool every_axis) {
   for (int a = 0; a < 3; ++a) {
     if (axis_faulted(a)) continue;  // a faulted device gets no further set-points
-    if (!every_axis && currents_A[a] == commanded_A_[a]) continue;
     const auto& ref = settings_.channels[a];
-    note_sent(ref.worker, workers_[ref.worker]->command_current(ref.channel, to_device(a, currents_A[a])));
-    commanded_A_[a] = currents_A[a];
+    // Commanded is what the channel carries, so that its read-back can be held to it exactly.
+    const double device_A = workers_[ref.worker]->quantise(ref.channel, to_device(a, currents_A[a]));
+    const double coil_A = from_device(a, device_A);
+    if (!every_axis && coil_A == commanded_A_[a]) continue;
+    note_sent(ref.worker, workers_[ref.worker]->command_current(ref.channel, device_A));
+    commanded_A_[a] = coil_A;
   }
+}
+
+double Controller::quantised(int axis, double coil_A) const {
+  const auto& ref = settings_.channels[axis];
+  return from_device(axis, workers_[ref.worker]->quantise(ref.channel, to_device(axis, coil_A)));
+}
+
+Vec3 Controller::quantised(const Vec3& coil_A) const {
+  return {quantised(0, coil_A[0]), quantised(1, coil_A[1]), quantised(2, coil_A[2])};
 }
 
 void Controller::begin_generation() {
@@ -361,6 +474,8 @@ void Controller::begin_generation() {
   settled_ = false;
   failure_.reset();
   verifying_ = false;
+  overdue_ = false;
+  off_since_ = {};
   readback_timer_.cancel();
   tick_timer_.cancel();
   for (auto& w : waiters_) {
@@ -481,41 +596,61 @@ void Controller::ramp_done() {
     // device to blame is the one still busy, not those that have answered.
     take_reports();
     if (generation != generation_ || !verifying_) return;
-    // Name the first axis still off, or else the first device that has not read back.
+    // A device still busy with the write has not had its say: its driver bounds every
+    // exchange, so its report comes, and a device that stopped answering is its own fault
+    // (timeout, unavailable), not a read-back mismatch. Its report decides (verify()).
     for (std::size_t i = 0; i < workers_.size(); ++i) {
-      const Snapshot& s = snaps_[i];
-      if (!worker_faulted(i) && (s.done < inbox_.sent[i] || !s.connected)) {
-        latch(workers_[i]->name(), Reason::readback_mismatch,
-              fmt::format("{}: read-back mismatch: read-back not received in time", workers_[i]->name()));
-        update_state();
+      if (!worker_faulted(i) && snaps_[i].done < inbox_.sent[i]) {
+        overdue_ = true;
         return;
       }
     }
-    for (int a = 0; a < 3; ++a) {
-      if (axis_faulted(a)) continue;
-      const auto what = readback_mismatch(a);
-      if (!what) continue;
-      const std::string& device = workers_[settings_.channels[a].worker]->name();
-      latch(device, Reason::readback_mismatch,
-            fmt::format("{}: read-back mismatch: axis {}: {}", device, kAxisNames[a], *what), a);
+    latch_readback_timeout();
+  });
+  verify();
+}
+
+void Controller::latch_readback_timeout() {
+  // Name the first device that has not read back, or else the first axis still off.
+  for (std::size_t i = 0; i < workers_.size(); ++i) {
+    if (!worker_faulted(i) && !snaps_[i].connected) {
+      latch(workers_[i]->name(), Reason::readback_mismatch,
+            fmt::format("{}: read-back mismatch: read-back not received in time", workers_[i]->name()));
       update_state();
       return;
     }
-  });
-  verify();
+  }
+  for (int a = 0; a < 3; ++a) {
+    if (axis_faulted(a)) continue;
+    const auto what = readback_mismatch(a);
+    if (!what) continue;
+    const std::string& device = workers_[settings_.channels[a].worker]->name();
+    latch(device, Reason::readback_mismatch,
+          fmt::format("{}: read-back mismatch: axis {}: {}", device, kAxisNames[a], *what), a);
+    update_state();
+    return;
+  }
 }
 
 std::optional<std::string> Controller::readback_mismatch(int axis) const {
   const auto& ref = settings_.channels[axis];
   const auto& ch = snaps_[ref.worker].channels[ref.channel];
   const double tol = settings_.readback_tolerance_A[axis];
+  const double step = workers_[ref.worker]->resolution_A(ref.channel);
   const bool output_off = ch.output_on && !*ch.output_on;
   const double want_device = to_device(axis, commanded_A_[axis]);
   const double want_coil = output_off ? 0.0 : commanded_A_[axis];
-  if (!output_off && std::abs(ch.setpoint_A - want_device) > tol) {
-    return fmt::format("set-point read back {:.6g} A, commanded {:.6g} A", ch.setpoint_A, want_device);
+  // A channel with a known step holds exactly the quantised command (a thousandth of a step
+  // covers the float arithmetic); one without is held to the read-back tolerance, since how
+  // the device rounds what it reports is not known.
+  const double setpoint_tol = step > 0 ? 1e-3 * step : tol;
+  if (!output_off && std::abs(ch.setpoint_A - want_device) > setpoint_tol) {
+    return fmt::format("set-point read back {:.9g} A, commanded {:.9g} A", ch.setpoint_A,
+                       want_device);
   }
-  if (ch.measured_A && std::abs(*ch.measured_A - want_coil) > tol) {
+  // The measured current is the quantised one plus the device's own error: within the
+  // tolerance, or half a step where that is coarser.
+  if (ch.measured_A && std::abs(*ch.measured_A - want_coil) > std::max(tol, 0.5 * step)) {
     return fmt::format("measured {:.6g} A, commanded {:.6g} A", *ch.measured_A, want_coil);
   }
   return std::nullopt;
@@ -530,6 +665,8 @@ void Controller::verify() {
   for (int a = 0; a < 3; ++a) {
     if (!axis_faulted(a) && readback_mismatch(a)) {
       within_tolerance_since_.reset();
+      // Past the read-back timeout, the late device's read-back was the last word.
+      if (overdue_) latch_readback_timeout();
       return;
     }
   }
@@ -544,6 +681,7 @@ void Controller::verify() {
 void Controller::settle() {
   settled_ = true;
   verifying_ = false;
+  overdue_ = false;
   readback_timer_.cancel();
   set_poll(false);
   for (auto& w : waiters_) {
@@ -568,6 +706,7 @@ void Controller::settle() {
 void Controller::fail(const Error& error) {
   failure_ = error;
   verifying_ = false;
+  overdue_ = false;
   readback_timer_.cancel();
   for (auto& w : waiters_) {
     if (w.timer) w.timer->cancel();
@@ -608,8 +747,8 @@ Outcome<SetResult> Controller::set_field(const Vec3& target_nT, Origin origin) {
   if (!target_nT.allFinite()) return make_error(Reason::invalid_argument, "non-finite field");
   const Vec3 correction = write_correction();
   const Vec3 field = target_nT + correction;
-  Vec3 currents = coil_.currents_for(field);
-  if (auto l = check_limits(currents, field); !l) return l.error();
+  const Vec3 currents = quantised(coil_.currents_for(field));
+  if (auto l = check_limits(commanded_A_, currents, field); !l) return l.error();
   if (auto d = plan_duration(commanded_A_, currents); !d) return d.error();
   correction_nT_ = correction;
   return start_ramp(currents, target_nT);
@@ -618,10 +757,11 @@ Outcome<SetResult> Controller::set_field(const Vec3& target_nT, Origin origin) {
 Outcome<SetResult> Controller::set_currents(const Vec3& currents_A, Origin origin) {
   if (auto w = check_writable(origin); !w) return w.error();
   if (!currents_A.allFinite()) return make_error(Reason::invalid_argument, "non-finite currents");
-  if (auto l = check_limits(currents_A, coil_.field_from(currents_A)); !l) return l.error();
-  if (auto d = plan_duration(commanded_A_, currents_A); !d) return d.error();
+  const Vec3 currents = quantised(currents_A);
+  if (auto l = check_limits(commanded_A_, currents, coil_.field_from(currents)); !l) return l.error();
+  if (auto d = plan_duration(commanded_A_, currents); !d) return d.error();
   correction_nT_ = Vec3::Zero();
-  return start_ramp(currents_A, std::nullopt);
+  return start_ramp(currents, std::nullopt);
 }
 
 Outcome<AppliedCorrection> Controller::apply_correction(const Vec3& correction_nT) {
@@ -633,7 +773,7 @@ Outcome<AppliedCorrection> Controller::apply_correction(const Vec3& correction_n
   const Vec3 from = commanded_A_;
   const Vec3 wanted = coil_.currents_for(*target_nT_ + correction_nT);
   auto allowed = [&](const Vec3& to) -> Outcome<> {
-    if (auto l = check_limits(to, coil_.field_from(to)); !l) return l;
+    if (auto l = check_limits(from, to, coil_.field_from(to)); !l) return l;
     return check_step(from, to, settings_.tick_s);
   };
   Vec3 currents = wanted;
@@ -650,8 +790,10 @@ Outcome<AppliedCorrection> Controller::apply_correction(const Vec3& correction_n
       (allowed(from + mid * (wanted - from)) ? lo : hi) = mid;
     }
     currents = from + lo * (wanted - from);
-    applied.correction_nT = coil_.field_from(currents) - *target_nT_;
   }
+  // What goes out is what the channels carry; the loop integrates the correction they make.
+  currents = quantised(currents);
+  if (currents != wanted) applied.correction_nT = coil_.field_from(currents) - *target_nT_;
   send(currents, false);
   correction_nT_ = applied.correction_nT;
   return applied;
@@ -659,7 +801,7 @@ Outcome<AppliedCorrection> Controller::apply_correction(const Vec3& correction_n
 
 Outcome<> Controller::validate_field(const Vec3& target_nT) const {
   Vec3 currents = coil_.currents_for(target_nT);
-  if (auto l = check_limits(currents, target_nT); !l) return l;
+  if (auto l = check_limits(Vec3::Zero(), currents, target_nT); !l) return l;
   if (auto d = plan_duration(Vec3::Zero(), currents); !d) return d.error();
   return {};
 }
@@ -675,7 +817,7 @@ Outcome<> Controller::validate_profile(std::span<const model::ProfilePoint> poin
   for (std::size_t k = 0; k < points.size(); ++k) {
     const Vec3 field = points[k].B_nT + correction;
     const Vec3 currents = coil_.currents_for(field);
-    if (auto l = check_limits(currents, field); !l) return at(l.error(), k);
+    if (auto l = check_limits(Vec3::Zero(), currents, field); !l) return at(l.error(), k);
     if (k > 0) {
       if (auto s = check_step(previous_A, currents, (points[k].t_s - points[k - 1].t_s) / speed); !s) {
         return at(s.error(), k);
@@ -702,8 +844,8 @@ Outcome<> Controller::set_background(const Vec3& background_nT) {
     if (auto w = check_writable(Origin::client); !w) return w;
     const Vec3 correction = write_correction();
     const Vec3 field = *target_nT_ + correction;
-    Vec3 currents = next.currents_for(field);
-    if (auto l = check_limits(currents, field); !l) return l;
+    const Vec3 currents = quantised(next.currents_for(field));
+    if (auto l = check_limits(commanded_A_, currents, field); !l) return l;
     if (auto d = plan_duration(commanded_A_, currents); !d) return d.error();
     coil_ = next;
     correction_nT_ = correction;
@@ -729,7 +871,7 @@ Outcome<> Controller::replace_coil(const model::CoilSystem& coil) {
 std::optional<double> Controller::readback_current(int axis) const {
   const auto& ref = settings_.channels[axis];
   const auto& snap = snaps_[ref.worker];
-  if (!snap.adopted || !snap.connected) return std::nullopt;
+  if (!snap.adopted || !snap.connected || !snap.plausible) return std::nullopt;
   const auto& ch = snap.channels[ref.channel];
   if (ch.output_on && !*ch.output_on) return 0.0;
   if (ch.measured_A) return *ch.measured_A;
@@ -750,7 +892,9 @@ Status Controller::status() const {
   Status s;
   s.state = state_;
   s.target_nT = target_nT_;
-  s.settled = settled_;
+  // One read-back off while holding already unsettles the field, before it latches.
+  s.settled = settled_ && std::none_of(off_since_.begin(), off_since_.end(),
+                                       [](const auto& since) { return since.has_value(); });
   s.generation = generation_;
   s.background_nT = coil_.background_nT();
   s.faults = faults_;
@@ -761,7 +905,7 @@ Status Controller::status() const {
     ax.commanded_A = commanded_A_[a];
     ax.faulted = axis_faulted(a);
     const auto& ref = settings_.channels[a];
-    if (snaps_[ref.worker].adopted) {
+    if (snaps_[ref.worker].adopted && snaps_[ref.worker].plausible) {
       const auto& ch = snaps_[ref.worker].channels[ref.channel];
       ax.setpoint_readback_A = from_device(a, ch.setpoint_A);
       ax.measured_A = ch.measured_A;
@@ -840,7 +984,8 @@ Pending<void> Controller::begin_stop(Policy policy) {
 
 void Controller::apply(Policy policy, std::string_view why) {
   if (policy != Policy::ramp_to_zero) return;
-  if (stopping_ || !adopted_ || !faults_.empty() || program_) return;
+  // A current beyond its limit (a limit fault) is one more reason to go down, not to stay.
+  if (stopping_ || !adopted_ || device_fault_latched() || program_) return;
   spdlog::info("{}: ramping to zero", why);
   ramp_to(Vec3::Zero());
   update_state();

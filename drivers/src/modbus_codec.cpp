@@ -52,6 +52,11 @@ Result<Int> to_count(const RegisterSpec& spec, double raw, double value) {
 
 }  // namespace
 
+double register_step(const RegisterSpec& spec) noexcept {
+  if (spec.table == RegisterTable::coil || spec.type == RegisterType::float32) return 0.0;
+  return std::abs(spec.scale);
+}
+
 std::size_t register_word_count(const RegisterSpec& spec) noexcept {
   if (spec.table == RegisterTable::coil) return 1;
   switch (spec.type) {

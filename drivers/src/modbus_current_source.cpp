@@ -262,8 +262,7 @@ double ModbusCurrentSource::quantise(std::size_t channel, double amps) const {
 
 double ModbusCurrentSource::resolution_A(std::size_t channel) const {
   if (channel >= settings_.channels.size()) return 0.0;
-  const RegisterSpec& spec = settings_.channels[channel].setpoint;
-  return spec.type == RegisterType::float32 ? 0.0 : std::abs(spec.scale);
+  return register_step(settings_.channels[channel].setpoint);
 }
 
 Result<ChannelState> ModbusCurrentSource::read_channel(std::size_t channel) {

@@ -395,10 +395,16 @@ void HttpServer::add_dynamic(std::string path, Handler handler, bool needs_token
   state_->dynamics.insert_or_assign(std::move(path), detail::DynamicRoute{std::move(handler), needs_token});
 }
 
-void HttpServer::start() {
+void HttpServer::listen() {
   const auto& config = state_->config;
+  if (state_->acceptor.is_open()) return;
+  state_->port = detail::bind_and_listen(state_->acceptor, config.host, config.port,
+                                         !config.token.empty(), "HTTP");
+}
+
+void HttpServer::start() {
+  listen();
   auto& acceptor = state_->acceptor;
-  state_->port = detail::bind_and_listen(acceptor, config.host, config.port, !config.token.empty(), "HTTP");
   asio::co_spawn(acceptor.get_executor(), state_->accept_loop(), [](std::exception_ptr e) {
     if (e) spdlog::error("http: accept loop ended with an exception");
   });

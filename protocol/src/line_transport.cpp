@@ -161,8 +161,13 @@ std::uint16_t bind_and_listen(tcp::acceptor& acceptor, const std::string& host, 
   const tcp::endpoint endpoint(address, port);
   acceptor.open(endpoint.protocol());
   acceptor.set_option(tcp::acceptor::reuse_address(true));
-  acceptor.bind(endpoint);
-  acceptor.listen(asio::socket_base::max_listen_connections);
+  acceptor.bind(endpoint, ec);
+  if (!ec) acceptor.listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) {
+    acceptor.close();
+    throw std::runtime_error("cannot listen for " + std::string(what) + " on " + host + ":" +
+                             std::to_string(port) + ": " + ec.message());
+  }
   const std::uint16_t bound = acceptor.local_endpoint().port();
   spdlog::info("{}: listening on {}:{}", what, host, bound);
   return bound;

@@ -730,10 +730,16 @@ void Server::on_session_open(SessionCallback callback) { state_->on_open = std::
 
 void Server::on_session_close(SessionCallback callback) { state_->on_close = std::move(callback); }
 
-void Server::start() {
+void Server::listen() {
   const auto& config = state_->config;
+  if (state_->acceptor.is_open()) return;
+  state_->port = detail::bind_and_listen(state_->acceptor, config.host, config.port,
+                                         !config.token.empty(), "JSON-RPC");
+}
+
+void Server::start() {
+  listen();
   auto& acceptor = state_->acceptor;
-  state_->port = detail::bind_and_listen(acceptor, config.host, config.port, !config.token.empty(), "JSON-RPC");
   asio::co_spawn(acceptor.get_executor(), detail::accept_loop(state_),
                  [](std::exception_ptr e) { log_exception("accept loop", e); });
 }

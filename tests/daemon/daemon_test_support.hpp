@@ -73,8 +73,9 @@ class ControllerRig : protected VirtualTime {
       drivers::CurrentSourceConfig c{std::string("psu-") + "xyz"[a], drivers::CurrentSourceDriver::simulated, {a},
                                      drivers::SimulatedSourceSettings{{a}}};
       auto device = a == held_axis_ ? held_device_.get_executor() : io_.get_executor();
-      workers_.push_back(std::make_unique<SourceWorker>(drivers::sim::make_simulated_current_source(c, *facility_),
-                                                        a, device, *clock_, kPoll));
+      workers_.push_back(std::make_unique<SourceWorker>(
+          wrap_source(a, drivers::sim::make_simulated_current_source(c, *facility_)), a, device,
+          *clock_, kPoll));
       workers.push_back(workers_.back().get());
     }
     ControllerSettings s{*coil_, {}, Vec3::Constant(200000), {}, {}, 0.005, Vec3::Constant(1e-6), 0.5, on_fault,
@@ -109,6 +110,13 @@ class ControllerRig : protected VirtualTime {
 
   /// Adds to the simulation before the facility is built (magnetometers, noise).
   virtual void configure(drivers::sim::SimulationSettings&) {}
+
+  /// The source of `axis` as its worker gets it: the simulated one, or one that changes what
+  /// it reports.
+  virtual std::unique_ptr<drivers::CurrentSource> wrap_source(
+      int /*axis*/, std::unique_ptr<drivers::CurrentSource> source) {
+    return source;
+  }
 
   /// Changes the controller's settings (limits) before it is built; `coil_` is there.
   virtual void configure_controller(ControllerSettings&) {}

@@ -34,11 +34,21 @@ def load_sim():
 
 
 def solve_currents(describe, target, background):
-    """Eq. 7 computed here, independently: I = U^-1 (B - B_bg) / s."""
+    """Eq. 7 computed here, independently: I = U^-1 (B - B_bg) / s, each current then rounded
+    to the set-point step its channel carries (coil.describe's setpoint_step_A; 0: exact)."""
     u_inv = describe["U_inv"]
     s = describe["scale_nT_per_A"]
     d = [target[i] - background[i] for i in range(3)]
-    return [sum(u_inv[i][j] * d[j] for j in range(3)) / s[i] for i in range(3)]
+    exact = [sum(u_inv[i][j] * d[j] for j in range(3)) / s[i] for i in range(3)]
+    steps = describe["setpoint_step_A"]
+    return [round(i / q) * q if q > 0 else i for i, q in zip(exact, steps)]
+
+
+def field_of(describe, currents, background):
+    """Eq. 8 computed here: B = U diag(s) I + B_bg."""
+    u = describe["U"]
+    s = describe["scale_nT_per_A"]
+    return [sum(u[i][j] * s[j] * currents[j] for j in range(3)) + background[i] for i in range(3)]
 
 
 class BuiltinDaemon(unittest.TestCase):
@@ -76,9 +86,13 @@ class BuiltinSimTest(BuiltinDaemon):
         r = self.c.field_set(target, wait=True, timeout_s=20)
         self.assertTrue(r.settled)
         want = solve_currents(describe, target, status.background_nT)
+        want_field = field_of(describe, want, status.background_nT)
         for i in range(3):
             self.assertAlmostEqual(r.currents_A[i], want[i], delta=1e-12 * max(1, abs(want[i])))
-            self.assertAlmostEqual(r.field_nT[i], target[i], delta=1e-6)
+            # The field of the currents the 10 µA steps of sim.json carry: within half a step
+            # (0.05 nT at 10 000 nT/A) of the target, and eq. 8 of them exactly.
+            self.assertAlmostEqual(r.field_nT[i], want_field[i], delta=1e-6)
+            self.assertAlmostEqual(r.field_nT[i], target[i], delta=0.06)
         got = self.c.field_get()
         self.assertTrue(got.settled)
         # Read-back currents through eq. 8: settled means each axis within the field its

@@ -258,7 +258,7 @@ TEST_F(ControllerTest, LostRepliesWithinTheFaultBudgetAreCountedNotLatched) {
 
 // The reports of a batch reach the controller together, taken when the last busy device
 // reports; an error report is taken at once; the read-back timeout takes what waits before it
-// judges. The z worker runs on an executor the test runs: a device still busy with its exchange.
+// judges (and waits for a device still busy: test_supervision.cpp). The z worker runs on an executor the test runs: a device still busy with its exchange.
 // Each step is one write within the 5 ms tick at 20 A/s.
 const Vec3 kStep(0.05, 0.06, 0.07);
 
@@ -288,24 +288,6 @@ TEST_F(ControllerTest, AnErrorReportIsTakenAtOnceWhileAnotherDeviceIsBusy) {
   ASSERT_EQ(controller_->faults().size(), 1u);
   EXPECT_EQ(controller_->faults()[0].device, "psu-x");
   EXPECT_EQ(controller_->status().state, State::fault);
-}
-
-TEST_F(ControllerTest, TheReadBackTimeoutBlamesTheDeviceStillBusyNotThoseWhoseReportsWait) {
-  held_axis_ = 2;
-  build();
-  SetResult r = controller_->set_currents(kStep).value();
-  std::optional<Outcome<>> done;
-  controller_->async_wait_settled(r.generation, 5s, [&](Outcome<> o) { done.emplace(std::move(o)); });
-  advance(600ms);  // past the rig's 0.5 s read-back timeout, with z still busy
-  ASSERT_TRUE(done);
-  ASSERT_FALSE(done->ok());
-  EXPECT_EQ(done->error().reason, Reason::readback_mismatch);
-  EXPECT_EQ(done->error().device, "psu-z");
-  ASSERT_EQ(controller_->faults().size(), 1u);
-  EXPECT_NE(controller_->faults()[0].message.find("psu-z: read-back mismatch: read-back not received in time"),
-            std::string::npos)
-      << controller_->faults()[0].message;
-  EXPECT_DOUBLE_EQ(*controller_->status().axes[0].setpoint_readback_A, kStep[0]);
 }
 
 TEST_F(ControllerTest, WhileARampKeepsADeviceBusyEachTickTakesTheReportsThatWait) {

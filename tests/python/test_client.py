@@ -129,7 +129,9 @@ def test_field_set_waits_until_the_readback_is_within_tolerance(client):
         r = client.field_set(target, wait=True, timeout_s=20)
     assert isinstance(r, SetResult) and r.settled
     assert r.target_nT == target
-    assert max(abs(f - t) for f, t in zip(r.field_nT, target)) < 1e-6  # eq. 8 of the commanded currents
+    # eq. 8 of the commanded currents, which sim.json's 10 µA set-point steps round: within half
+    # a step (0.05 nT at 10 000 nT/A) of the target
+    assert max(abs(f - t) for f, t in zip(r.field_nT, target)) < 0.06
     got = client.field_get()
     assert got.settled and got.target_nT == target
     # Settled means every axis's read-back within the field control.readback_tolerance_nT makes;

@@ -147,6 +147,11 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     Params(params).finish();
     // The running model: the config's, a measured background, or an applied coil calibration.
     json j = config::describe_coil(controller.coil(), facility_.config.coil);
+    const config::AxisResolution resolution =
+        config::axis_resolution(facility_.config, controller.coil());
+    j["field_resolution_nT"] = vec_json(resolution.field_resolution_nT);
+    j["setpoint_step_A"] = vec_json(resolution.setpoint_step_A);
+    j["warnings"] = resolution.warnings;
     j["config_hash"] = facility_.config.hash;
     j["config_source"] = facility_.config.source_name;
     return j;

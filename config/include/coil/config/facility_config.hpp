@@ -100,6 +100,9 @@ struct ControlConfig {
   }
   /// Time a channel may take to settle after a write before it is a readback fault, s, > 0.
   double readback_timeout_s = 2.0;
+  /// While holding: how long a read-back may stay off what was written before it is a
+  /// readback fault, s, > 0.
+  double hold_tolerance_time_s = 0.5;
 };
 
 /// The device channel that drives one coil axis.

@@ -7,6 +7,7 @@
 #include <optional>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -42,6 +43,17 @@ nlohmann::json describe(const FacilityConfig& config);
 /// The `coil` part of describe() for `coil` (a running model, e.g. after a coil calibration was
 /// applied) with the limits and convention name of `config`.
 nlohmann::json describe_coil(const model::CoilSystem& coil, const CoilConfig& config);
+
+/// What each axis's set-point resolves: `setpoint_step_A` (the coil current of one count of the
+/// channel that drives it; 0 where it takes any value or a float's rounding) and
+/// `field_resolution_nT` (the field of one count at the centre, by eq. 8), with a warning for
+/// each axis whose count is coarser than control.readback_tolerance_nT.
+struct AxisResolution {
+  model::Vec3 setpoint_step_A = model::Vec3::Zero();
+  model::Vec3 field_resolution_nT = model::Vec3::Zero();
+  std::vector<std::string> warnings;
+};
+AxisResolution axis_resolution(const FacilityConfig& config, const model::CoilSystem& coil);
 
 /// A parsed "HOST:PORT" (IPv6 hosts in brackets, returned without them).
 struct HostPort {

@@ -86,6 +86,9 @@ struct ControllerSettings {
   Policy on_fault = Policy::hold;
   /// How long every axis must stay within tolerance before a write counts as settled.
   double settle_time_s = 0.0;
+  /// While holding: how long a read-back may stay off what was written before it latches a
+  /// readback_mismatch fault (a front panel, a second program, a brown-out).
+  double hold_tolerance_time_s = 0.5;
 };
 
 /// A latched fault; it stays in the list until fault.clear succeeds.
@@ -253,6 +256,9 @@ class Controller {
   struct Snapshot {
     bool adopted = false;  ///< one full read has succeeded
     bool connected = false;
+    /// Every current the last read gave is finite and one the source can carry; an implausible
+    /// one is a device fault, and no read-back of that device is used until a plausible read.
+    bool plausible = true;
     std::vector<drivers::ChannelState> channels;
     drivers::Clock::time_point read_time{};
     drivers::Clock::time_point report_time{};
@@ -269,16 +275,29 @@ class Controller {
   Pending<void> settled_waiter(std::uint64_t generation, drivers::Clock::duration timeout);
   Pending<void> begin_stop(Policy policy);
   void on_report(SourceReport report);
+  /// Why the currents `snap` holds cannot be true (non-finite, or beyond what the source can
+  /// carry: ten times the axis's current limit), naming the axis; nothing when they can.
+  std::optional<std::string> implausible(std::size_t worker, const Snapshot& snap) const;
+  /// While holding: every read-back is checked; one that stays off for hold_tolerance_time_s
+  /// latches readback_mismatch.
+  void supervise_hold();
+  /// Latch a limit fault for every axis the devices hold beyond its current limit.
+  void check_held_limits();
   void adopt(bool at_start);
   void finish_start();
-  Outcome<> check_limits(const Vec3& currents_A, const Vec3& field_nT) const;
+  /// Whether `currents_A` (and the field they make) may be commanded from `from_A`. An axis
+  /// that moves toward zero without overshooting it is never refused by the current or
+  /// compliance limit, nor is the field limit checked when every axis does: the way down from
+  /// an adopted current beyond a limit is always open.
+  Outcome<> check_limits(const Vec3& from_A, const Vec3& currents_A, const Vec3& field_nT) const;
   Outcome<double> plan_duration(const Vec3& from_A, const Vec3& to_A) const;
   /// Whether slew and compliance let the straight step from `from_A` to `to_A` complete within
   /// `dt_s`; else the limit error of the first axis that cannot.
   Outcome<> check_step(const Vec3& from_A, const Vec3& to_A, double dt_s) const;
-  /// The fastest |dI/dt| axis `a` may ramp at while |I| stays ≤ `i_max`: the slew limit, and
-  /// L·dI/dt + R·I ≤ V; +inf when neither applies.
-  Outcome<double> max_rate(int a, double i_max) const;
+  /// The fastest |dI/dt| axis `a` may ramp at from `from_A` to `to_A`: the slew limit, and
+  /// L·dI/dt + R·I ≤ V all the way (toward zero, |R·I − L·|dI/dt|| ≤ V); +inf when neither
+  /// applies.
+  Outcome<double> max_rate(int a, double from_A, double to_A) const;
   Outcome<> check_writable(Origin origin) const;
   /// The closed loop's correction a field write includes now: the present one while kept.
   Vec3 write_correction() const { return keep_correction_ ? correction_nT_ : Vec3::Zero(); }
@@ -293,6 +312,9 @@ class Controller {
   /// What is off on `axis` by the read-back tolerance (set-point, or measured current), if anything.
   std::optional<std::string> readback_mismatch(int axis) const;
   void verify();
+  /// The read-back timeout's verdict once every device has had its say: the first device
+  /// without a read-back, or else the first axis still off, latches readback_mismatch.
+  void latch_readback_timeout();
   void settle();
   void fail(const Error& error);
   void latch(std::string device, Reason reason, std::string message, std::optional<int> axis = {});
@@ -300,6 +322,12 @@ class Controller {
   bool axis_faulted(int axis) const;
   void update_state();
   std::optional<double> readback_current(int axis) const;
+  /// The coil currents the channels carry when asked for `coil_A` (each device's quantisation).
+  Vec3 quantised(const Vec3& coil_A) const;
+  double quantised(int axis, double coil_A) const;
+  /// Faults of a device (any reason but limit: a limit fault leaves the device writable, so
+  /// that the way down stays open).
+  bool device_fault_latched() const;
   double to_device(int axis, double coil_A) const;
   double from_device(int axis, double device_A) const;
 
@@ -349,6 +377,11 @@ class Controller {
   drivers::Timer slow_poll_timer_;
   bool fast_poll_ = true;  ///< workers start at tick_s
   bool verifying_ = false;  ///< the ramp has ended; waiting for the read-back
+  /// The read-back timeout fell due while a device was still busy with the write: its own
+  /// verdict (a report, or its fault) decides, and a read-back still off then is a mismatch.
+  bool overdue_ = false;
+  /// While holding: since when each axis has read back off what was written.
+  std::array<std::optional<drivers::Clock::time_point>, 3> off_since_;
   /// Since when every axis has read back within tolerance (for settle_time_s).
   std::optional<drivers::Clock::time_point> within_tolerance_since_;
   drivers::Clock::time_point ramp_end_{};

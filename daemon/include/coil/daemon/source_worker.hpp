@@ -86,6 +86,10 @@ class SourceWorker {
   const std::string& name() const { return name_; }
   std::size_t index() const { return index_; }
   std::size_t channel_count() const { return channel_count_; }
+  /// What `channel` holds when asked for `amps` (device units), and its set-point step; from any
+  /// thread (CurrentSource::quantise reads only the settings).
+  double quantise(std::size_t channel, double amps) const { return source_->quantise(channel, amps); }
+  double resolution_A(std::size_t channel) const { return source_->resolution_A(channel); }
 
   /// Start reading; every report goes to `listener`, called on the device executor (the
   /// controller's puts it in its inbox, see controller.hpp).

@@ -25,6 +25,11 @@ struct RegisterWords {
 /// \note Thread-safe (pure).
 std::size_t register_word_count(const RegisterSpec& spec) noexcept;
 
+/// The step between two values `spec` carries: |scale| for an integer register, 0 for float32
+/// (a relative rounding) and coils.
+/// \note Thread-safe (pure).
+double register_step(const RegisterSpec& spec) noexcept;
+
 /// Encode `value` (engineering units, A) as raw = (value − offset) / scale.
 /// Integer types round to the nearest count (halves away from zero); float32 is IEEE-754 single
 /// with the spec's word order (big = ABCD, little = CDAB). A coil encodes value ≠ 0 as 1.

@@ -72,6 +72,8 @@ class HttpServer {
   /// Binds and listens synchronously, then accepts on the io_context. Throws like
   /// `Server::start()`.
   void start();
+  /// Binds and listens without accepting yet, as Server::listen(). Idempotent.
+  void listen();
   /// Closes the listener and every plain HTTP connection; WebSocket sessions belong to `rpc`
   /// and close with it. Thread-safe, idempotent.
   void stop();

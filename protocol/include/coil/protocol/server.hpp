@@ -133,9 +133,12 @@ class Server {
   void on_session_open(SessionCallback callback);
   void on_session_close(SessionCallback callback);
 
-  /// Binds and listens synchronously (so `port()` is valid on return), then accepts on the
-  /// io_context. Throws boost::system::system_error if the bind fails, std::invalid_argument for
-  /// an unparsable host or a non-loopback host without a token.
+  /// Binds and listens synchronously (so `port()` is valid on return), without accepting yet:
+  /// connections wait in the backlog until start(). Throws std::runtime_error naming the address
+  /// if the bind fails, std::invalid_argument for an unparsable host or a non-loopback host
+  /// without a token. Idempotent.
+  void listen();
+  /// listen() unless done, then accepts on the io_context.
   void start();
 
   /// Closes the listener and every session (pending replies are discarded). Thread-safe,
