@@ -892,9 +892,11 @@ Status Controller::status() const {
   Status s;
   s.state = state_;
   s.target_nT = target_nT_;
-  // One read-back off while holding already unsettles the field, before it latches.
-  s.settled = settled_ && std::none_of(off_since_.begin(), off_since_.end(),
-                                       [](const auto& since) { return since.has_value(); });
+  // One read-back off while holding already unsettles the field, before it latches; a latched
+  // fault leaves it unknown.
+  s.settled = settled_ && faults_.empty() &&
+              std::none_of(off_since_.begin(), off_since_.end(),
+                           [](const auto& since) { return since.has_value(); });
   s.generation = generation_;
   s.background_nT = coil_.background_nT();
   s.faults = faults_;

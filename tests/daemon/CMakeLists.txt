@@ -13,6 +13,14 @@ set_tests_properties(coild_api PROPERTIES
   ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COILCTL=$<TARGET_FILE:coilctl>;COIL_SIM=$<TARGET_FILE:coil-sim>;PYTHONDONTWRITEBYTECODE=1"
   TIMEOUT 300)
 
+# Devices that misbehave and a second coild, end to end (coil-sim, mbpoll).
+add_test(NAME coild_supervision
+  COMMAND /usr/bin/python3 -m unittest -v test_coild_supervision
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(coild_supervision PROPERTIES
+  ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COIL_SIM=$<TARGET_FILE:coil-sim>;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 300)
+
 # The dashboard (daemon/web, served by --http-listen) in headless Chromium, driven through
 # chromedriver with W3C WebDriver in Python's standard library; screenshots go to TEST_OUTPUT_DIR.
 # .ci/install-deps installs both: a machine without them fails here rather than skipping.

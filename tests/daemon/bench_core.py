@@ -4,7 +4,8 @@
   1. field.set with wait through three Modbus TCP sources (three `fastmodbus` servers), slew and
      compliance unlimited, with and without `pipeline`, against `mbfloor`: bare libmodbus writing
      and reading back the same three set-points one after another, against the same servers,
-     taking turns with coild in rounds;
+     taking turns with coild in rounds; then the same with servers that hold each reply 2 ms, as
+     a device's own turnaround (three devices in parallel: the limit is 1/3 of the floor);
   2. field.set without wait on the simulated facility against `rpcbench`'s bare C echo;
   3. CPU of coild holding a field with no client, over 10 s.
 
@@ -24,6 +25,8 @@ from coild_test_support import free_port, strip_comments
 
 ROUNDS = 5000
 CHUNKS = 5
+TURNAROUND_US = 2000
+ROUNDS_WITH_TURNAROUND = 500
 
 
 def build_floors(src, out):
@@ -103,43 +106,54 @@ def main():
         sim["coil"]["limits"].pop("compliance_V")
         sim["simulation"]["coil_time_constant_s"] = 0.0
 
-        # 1. Three Modbus TCP sources.
-        ports = [free_port() for _ in range(3)]
-        for p in ports:
-            procs.append(subprocess.Popen([os.path.join(tmp, "fastmodbus"), str(p)]))
-            wait_port(p, procs[-1])
-        modbus = json.loads(json.dumps(sim))
-        modbus["current_sources"] = [
-            {"name": f"psu-{axis}", "driver": "modbus-tcp", "host": "127.0.0.1", "port": p, "unit": i + 1,
-             "response_timeout_s": 0.5,
-             "channels": [{"axis": axis,
-                           "setpoint": {"table": "holding", "address": 100, "type": "float32"},
-                           "readback": {"table": "input", "address": 100, "type": "float32"}}]}
-            for i, (axis, p) in enumerate(zip("xyz", ports))]
-        # fastmodbus serves one client after another. The machine drifts over a run, so the floor
-        # and coild (one transaction at a time, then pipelined) take turns in CHUNKS rounds; each
-        # ratio is the median over the rounds of coild's p50 over the floor's in the same round.
-        chunk = ROUNDS // CHUNKS
+        # 1. Three Modbus TCP sources, answering at once and then after a turnaround.
+        def modbus_run(delay_us, rounds):
+            ports = [free_port() for _ in range(3)]
+            servers = []
+            for p in ports:
+                servers.append(subprocess.Popen([os.path.join(tmp, "fastmodbus"), str(p), str(delay_us)]))
+                procs.append(servers[-1])
+                wait_port(p, servers[-1])
+            modbus = json.loads(json.dumps(sim))
+            modbus["current_sources"] = [
+                {"name": f"psu-{axis}", "driver": "modbus-tcp", "host": "127.0.0.1", "port": p, "unit": i + 1,
+                 "response_timeout_s": 0.5,
+                 "channels": [{"axis": axis,
+                               "setpoint": {"table": "holding", "address": 100, "type": "float32"},
+                               "readback": {"table": "input", "address": 100, "type": "float32"}}]}
+                for i, (axis, p) in enumerate(zip("xyz", ports))]
+            # fastmodbus serves one client after another. The machine drifts over a run, so the
+            # floor and coild (one transaction at a time, then pipelined) take turns in CHUNKS
+            # rounds; each ratio is the median over the rounds of coild's p50 over the floor's in
+            # the same round.
+            chunk = rounds // CHUNKS
 
-        def mbfloor():
-            out = subprocess.check_output([os.path.join(tmp, "mbfloor")] + [str(p) for p in ports] + [str(chunk)],
-                                          text=True)
-            return tuple(float(x) for x in out.split())
+            def mbfloor():
+                out = subprocess.check_output([os.path.join(tmp, "mbfloor")] + [str(p) for p in ports] + [str(chunk)],
+                                              text=True)
+                return tuple(float(x) for x in out.split())
 
-        # The same target each time: a write re-programs every device all the same.
-        wait_req = {"jsonrpc": "2.0", "id": 1, "method": "field.set",
-                    "params": {"B_nT": [1000.0, -2000.0, 3000.0], "wait": True}}
-        floors, waits = [], {False: [], True: []}
-        for _ in range(CHUNKS):
-            floors.append(mbfloor())
-            for pipeline in (False, True):
-                for source in modbus["current_sources"]:
-                    source["pipeline"] = pipeline
-                coild_mb, port = start_coild(coild, modbus, tmp, f"modbus-{pipeline}")
-                procs.append(coild_mb)
-                waits[pipeline].append(rpcbench(os.path.join(tmp, "rpcbench"), port, wait_req, chunk)[:2])
-                coild_mb.terminate()
-                coild_mb.wait()
+            # The same target each time: a write re-programs every device all the same.
+            wait_req = {"jsonrpc": "2.0", "id": 1, "method": "field.set",
+                        "params": {"B_nT": [1000.0, -2000.0, 3000.0], "wait": True}}
+            floors, waits = [], {False: [], True: []}
+            for _ in range(CHUNKS):
+                floors.append(mbfloor())
+                for pipeline in (False, True):
+                    for source in modbus["current_sources"]:
+                        source["pipeline"] = pipeline
+                    coild_mb, port = start_coild(coild, modbus, tmp, f"modbus-{delay_us}-{pipeline}")
+                    procs.append(coild_mb)
+                    waits[pipeline].append(rpcbench(os.path.join(tmp, "rpcbench"), port, wait_req, chunk)[:2])
+                    coild_mb.terminate()
+                    coild_mb.wait()
+            for server in servers:
+                server.terminate()
+                server.wait()
+            return floors, waits
+
+        modbus_runs = {0: modbus_run(0, ROUNDS),
+                       TURNAROUND_US: modbus_run(TURNAROUND_US, ROUNDS_WITH_TURNAROUND)}
 
         # 2. and 3. The simulated facility.
         coild_sim, port = start_coild(coild, sim, tmp, "sim")
@@ -153,14 +167,16 @@ def main():
 
         print("| path | coild p50 / p99 (µs) | floor p50 / p99 (µs) | p50 ratio |")
         print("|---|---|---|---|")
-        f50, f99 = (statistics.median(f[k] for f in floors) for k in (0, 1))
-        for pipeline, runs in waits.items():
-            label = "pipelined" if pipeline else "one transaction at a time"
-            m50, m99 = (statistics.median(r[k] for r in runs) for k in (0, 1))
-            ratios = [r[0] / f[0] for r, f in zip(runs, floors)]
-            print(f"| field.set wait, 3 Modbus TCP sources, {label} | {m50:.1f} / {m99:.1f} "
-                  f"| {f50:.1f} / {f99:.1f} (mbfloor) | {statistics.median(ratios):.2f}x "
-                  f"(rounds {min(ratios):.2f}–{max(ratios):.2f}x) |")
+        for delay_us, (floors, waits) in modbus_runs.items():
+            f50, f99 = (statistics.median(f[k] for f in floors) for k in (0, 1))
+            devices = f"{delay_us / 1000:g} ms turnaround" if delay_us else "no turnaround"
+            for pipeline, runs in waits.items():
+                label = "pipelined" if pipeline else "one transaction at a time"
+                m50, m99 = (statistics.median(r[k] for r in runs) for k in (0, 1))
+                ratios = [r[0] / f[0] for r, f in zip(runs, floors)]
+                print(f"| field.set wait, 3 Modbus TCP sources ({devices}), {label} | {m50:.1f} / {m99:.1f} "
+                      f"| {f50:.1f} / {f99:.1f} (mbfloor) | {statistics.median(ratios):.2f}x "
+                      f"(rounds {min(ratios):.2f}–{max(ratios):.2f}x) |")
         print(f"| field.set no wait, simulated | {d50:.1f} / {d99:.1f} | {e50:.1f} / {e99:.1f} (C echo) | {d50 / e50:.2f}x (p99 {d99 / e99:.2f}x) |")
         print(f"| holding, no client | {100 * idle:.2f} % of one core | | |")
     finally:

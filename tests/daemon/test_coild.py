@@ -921,16 +921,22 @@ class CoilSimFacility(unittest.TestCase):
 
     def setUp(self):
         self.workdir = scratch_dir()
-        ports = [free_port() for _ in range(3)]
+        self.sim_ports = [free_port() for _ in range(3)]
         self.stream_port = free_port()
         self.backdoor_port = free_port()
         reference_port = free_port() if self.with_reference else None
-        self.config = write_config(modbus_config(ports, self.stream_port, reference_port), self.workdir)
+        self.config = write_config(
+            self.facility_config(self.sim_ports, self.stream_port, reference_port), self.workdir)
         self.start_sim()
         # Cleanups, not tearDown: they also run when start_coild() fails, so no coil-sim is left.
         self.addCleanup(lambda: self.sim.stop())
         self.start_coild()
         self.addCleanup(lambda: self.coild.stop())
+
+    def facility_config(self, ports, stream_port, reference_port):
+        """The config coild and coil-sim share: sources on `ports`, the DUT's stream on
+        `stream_port`."""
+        return modbus_config(ports, stream_port, reference_port)
 
     def start_sim(self):
         self.sim = Daemon(COIL_SIM, ["--config", self.config, "--backdoor",

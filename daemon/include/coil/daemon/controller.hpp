@@ -23,10 +23,12 @@
 //     │
 //     └──push(row)──────▶ DataLog writer thread (file I/O)
 //
-// On every report the controller latches faults (applying the fault policy), updates what
-// status shows, and checks the pending write: settled once every device has done its last
-// command and read back within tolerance; a read-back timeout timer turns "not yet" into a
-// readback_mismatch fault.
+// On every report the controller checks the numbers (non-finite, or more than a source can
+// carry: a device fault), latches faults (applying the fault policy), updates what status
+// shows, and checks the pending write: settled once every device has done its last command and
+// read back within tolerance; a read-back timeout timer turns "not yet" into a
+// readback_mismatch fault, once every device still busy has had its say. While holding, every
+// read-back is checked the same way: one off for hold_tolerance_time_s is a readback_mismatch.
 #pragma once
 
 #include <array>
