@@ -38,14 +38,17 @@ add_library(coil_daemon
   src/controller.cpp
   src/datalog.cpp
   src/error.cpp
-  src/instance_lock.cpp
+  src/fault_book.cpp
   src/field_loop.cpp
+  src/instance_lock.cpp
+  src/limits.cpp
   src/magnetometer_worker.cpp
   src/metrics.cpp
   src/notify.cpp
   src/profile.cpp
   src/readings.cpp
   src/repeated_warning.cpp
+  src/source_bank.cpp
   src/source_worker.cpp
   src/sweep.cpp
 )

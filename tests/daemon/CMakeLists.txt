@@ -1,6 +1,6 @@
 add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_field_loop.cpp test_magnetometer_worker.cpp
                            test_profile.cpp
-                           test_supervision.cpp test_sweep.cpp)
+                           test_limits.cpp test_supervision.cpp test_sweep.cpp)
 target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gmock GTest::gtest_main)
 coil_test_executable(test_daemon)
 gtest_discover_tests(test_daemon DISCOVERY_TIMEOUT 30)

@@ -3,20 +3,20 @@
 // Threads and messages (who owns what):
 //
 //   control thread (the io_context that also runs the API server, sweeps, profile playback and
-//   magnetometer bookkeeping; Controller state is touched nowhere else)
-//     │  set_field/set_currents: validate, plan, and send at once (no ramp needed) or start
-//     │  the ramp timer (ticks only while moving); waiters complete on events, never on a poll
+//   magnetometer bookkeeping; Controller and SourceBank state is touched nowhere else)
+//     │  set_field/set_currents: validate (Limits), plan, and send at once (no ramp needed) or
+//     │  start the ramp timer (ticks only while moving); waiters complete on events, never on a
+//     │  poll
 //     │
 //     ├──post(command)──▶ SourceWorker thread ×N (own io_context; blocking driver I/O; a
 //     │                     simulated source has no thread: its worker runs here)
 //     │                     executes in order, reads every channel back (a batch's last
 //     │                     set-point and its read-back as one exchange, pipelined on Modbus
 //     │                     TCP), and on its poll timer reads again
-//     ◀──inbox(SourceReport)┘ each report: channels, last command done, error. The report that
-//     │                     leaves no worker busy with a command posts the control thread to
-//     │                     take every report waiting (one wake for a batch sent to N devices,
-//     │                     not N), and so does an error report, at once; a ramp tick and the
-//     │                     read-back timeout take what waits before they act
+//     ◀──inbox(SourceReport)┘ SourceBank's: the report that leaves no worker busy with a command
+//     │                     posts the control thread to take every report waiting (one wake for
+//     │                     a batch sent to N devices, not N), and so does an error report, at
+//     │                     once; a ramp tick and the read-back timeout take what waits first
 //     │
 //     ◀──post(sample)──── MagnetometerWorker thread ×M (blocking read_sample loop; a
 //     │                     simulated one has no thread: a timer here takes each sample)
@@ -24,56 +24,40 @@
 //     └──push(row)──────▶ DataLog writer thread (file I/O)
 //
 // On every report the controller checks the numbers (non-finite, or more than a source can
-// carry: a device fault), latches faults (applying the fault policy), updates what status
-// shows, and checks the pending write: settled once every device has done its last command and
-// read back within tolerance; a read-back timeout timer turns "not yet" into a
-// readback_mismatch fault, once every device still busy has had its say. While holding, every
-// read-back is checked the same way: one off for hold_tolerance_time_s is a readback_mismatch.
+// carry: a device fault), latches faults in the FaultBook (whose decision, hold or ramp to zero,
+// it carries out), and moves the present write through its phase: Ramping (ticks) → Verifying
+// (every device has done its last command and reads back within tolerance, for settle_time_s;
+// a read-back timeout turns "not yet" into readback_mismatch once every device still busy has
+// had its say) → Holding (every read-back still checked: one off for hold_tolerance_time_s is a
+// readback_mismatch). A fault ends a write that has not settled: Failed.
 #pragma once
 
 #include <array>
 #include <chrono>
 #include <cstdint>
 #include <functional>
-#include <mutex>
+#include <memory>
 #include <optional>
 #include <span>
 #include <string>
+#include <variant>
 #include <vector>
 
 #include <boost/asio/io_context.hpp>
 
 #include "coil/daemon/error.hpp"
+#include "coil/daemon/fault_book.hpp"
+#include "coil/daemon/limits.hpp"
 #include "coil/daemon/pending.hpp"
-#include "coil/daemon/source_worker.hpp"
+#include "coil/daemon/source_bank.hpp"
 #include "coil/drivers/clock.hpp"
 #include "coil/model/coil_system.hpp"
 #include "coil/model/profile.hpp"
 
 namespace coil::daemon {
 
-using model::Vec3;
-
 enum class State { idle, holding, ramping, sweeping, playing, fault, stopping };
 std::string_view to_string(State s) noexcept;
-
-/// What the other channels do when a device faults, or all of them on SIGTERM / client loss.
-enum class Policy { hold, ramp_to_zero };
-
-/// Limits of one coil axis. A zero slew, compliance or inductance means "no such limit".
-struct AxisLimits {
-  double current_A = 0.0;
-  double slew_A_per_s = 0.0;
-  double compliance_V = 0.0;
-  double inductance_H = 0.0;
-  double resistance_ohm = 0.0;
-};
-
-/// Which worker channel drives a coil axis.
-struct ChannelRef {
-  std::size_t worker = 0;
-  std::size_t channel = 0;
-};
 
 struct ControllerSettings {
   model::CoilSystem coil;
@@ -93,19 +77,10 @@ struct ControllerSettings {
   double hold_tolerance_time_s = 0.5;
 };
 
-/// A latched fault; it stays in the list until fault.clear succeeds.
-struct Fault {
-  std::uint64_t id = 0;
-  std::string device;
-  Reason reason = Reason::device_fault;
-  std::string message;
-  std::chrono::system_clock::time_point time;
-};
-
 /// The answer to a field/current write.
 struct SetResult {
   Vec3 target_nT;
-  Vec3 currents_A;  ///< coil currents the controller ramps to
+  Vec3 currents_A;  ///< the coil currents ramped to, as the channels carry them (quantised)
   Vec3 field_nT;    ///< the field those currents make by eq. 8
   std::uint64_t generation = 0;
   double ramp_s = 0.0;  ///< planned ramp duration
@@ -124,16 +99,9 @@ struct AxisStatus {
   std::optional<double> setpoint_readback_A;  ///< the device's set-point, as coil current
   std::optional<double> measured_A;
   std::optional<bool> output_on;
-  /// The coil current by the one read-back rule: 0 A while the output is off, else the
-  /// measured current where the device measures it, else the read-back set-point.
+  /// The coil current by the one read-back rule (SourceBank::readback_current).
   std::optional<double> readback_A;
   bool faulted = false;
-};
-
-struct DeviceStatus {
-  std::string name;
-  bool connected = false;
-  drivers::IoStats stats;
 };
 
 struct Status {
@@ -154,8 +122,9 @@ struct Status {
 enum class Origin { client, sweep, profile };
 
 /// Plans slew- and compliance-limited ramps that are straight lines in field space (every axis
-/// arrives together), sends set-points to the device workers, verifies read-back within
-/// tolerance and time, latches device faults and applies the fault policy.
+/// arrives together), sends set-points through the source bank, verifies read-back within
+/// tolerance and time, watches what it holds, latches device faults and applies the fault
+/// policy.
 ///
 /// Every member is called on the control thread (the io_context given); writes validate
 /// completely and return an Error before anything changes.
@@ -198,13 +167,14 @@ class Controller {
   /// The correction the present currents carry (zero after a write that dropped it).
   const Vec3& correction_nT() const { return correction_nT_; }
   /// Check `target_nT` against every limit without changing anything (sweep validation).
-  Outcome<> validate_field(const Vec3& target_nT) const;
-  /// Check a field profile as played at `speed` without changing anything: every point within
-  /// the current, compliance and field limits, and every step between points within slew and
-  /// compliance in its own dt (t_k − t_{k−1})/speed. With `loop`, the wrap from the last point
-  /// but one to the first (the first point replaces the last at the shared instant). The
-  /// error's `index` names the first point that fails.
-  Outcome<> validate_profile(std::span<const model::ProfilePoint> points, double speed, bool loop) const;
+  Outcome<> validate_field(const Vec3& target_nT) const {
+    return daemon::validate_field(limits_, coil_, target_nT);
+  }
+  /// Check a field profile as played at `speed` (daemon::validate_profile), with the closed
+  /// loop's correction where it is kept.
+  Outcome<> validate_profile(std::span<const model::ProfilePoint> points, double speed, bool loop) const {
+    return daemon::validate_profile(limits_, coil_, write_correction(), points, speed, loop);
+  }
 
   /// Completes when write `generation` has settled, or with its failure (the latched fault,
   /// Reason::superseded when a newer write replaced it, Reason::timeout after `timeout`).
@@ -217,9 +187,9 @@ class Controller {
   /// The two facts the closed loop needs on every sample, without building a Status.
   State state() const { return state_; }
   /// A write is still ramping toward its target (longer than one tick).
-  bool ramping() const { return ramp_.has_value(); }
-  const std::optional<Vec3>& target_nT() const { return target_nT_; }
-  const std::vector<Fault>& faults() const { return faults_; }
+  bool ramping() const { return std::holds_alternative<Ramping>(phase_); }
+  std::optional<Vec3> target_nT() const { return target_ ? std::optional(target_->nT) : std::nullopt; }
+  const std::vector<Fault>& faults() const { return faults_.all(); }
   /// All three axes' coil currents by the one read-back rule, when all are known (cheaper than
   /// status() for a caller on every point).
   std::optional<Vec3> readback_A() const;
@@ -237,11 +207,11 @@ class Controller {
     return begin_stop(policy).async_wait(std::forward<Token>(token));
   }
   /// Apply a safety policy (client loss, start-up): ramp_to_zero ramps every axis to zero
-  /// unless a fault, a sweep or the stop already decides; hold does nothing.
+  /// unless a device fault, a program or the stop already decides; hold does nothing.
   void apply(Policy policy, std::string_view why);
 
   /// Time since the least recent report of any worker (the systemd watchdog's liveness check).
-  drivers::Clock::duration report_age() const;
+  drivers::Clock::duration report_age() const { return bank_.report_age(); }
 
   const model::CoilSystem& coil() const { return coil_; }
   /// Called on the control thread after a state change / a new fault.
@@ -249,23 +219,40 @@ class Controller {
   void on_fault(std::function<void(const Fault&)> listener) { fault_listener_ = std::move(listener); }
 
  private:
-  struct Ramp {
-    Vec3 from_A;
-    Vec3 to_A;
-    drivers::Clock::time_point start;
-    double duration_s = 0.0;
+  // The present write's phase, each with what it needs. Before the first read: Starting; a
+  // write (or an adoption) ramps, then verifies; it settles into Holding or fails.
+  struct Starting {
+    std::optional<Pending<bool>> done;
   };
-  struct Snapshot {
-    bool adopted = false;  ///< one full read has succeeded
-    bool connected = false;
-    /// Every current the last read gave is finite and one the source can carry; an implausible
-    /// one is a device fault, and no read-back of that device is used until a plausible read.
-    bool plausible = true;
-    std::vector<drivers::ChannelState> channels;
-    drivers::Clock::time_point read_time{};
-    drivers::Clock::time_point report_time{};
-    std::uint64_t done = 0;
-    drivers::IoStats stats;
+  struct Ramping {
+    Ramp ramp;
+  };
+  struct Verifying {
+    /// Since when every axis has read back within tolerance (for settle_time_s).
+    std::optional<drivers::Clock::time_point> within_since;
+    /// The read-back timeout fell due while a device was still busy with the write: its own
+    /// verdict decides, and a read-back still off then is a mismatch.
+    bool overdue = false;
+  };
+  struct Holding {
+    /// Since when each axis has read back off what was written.
+    std::array<std::optional<drivers::Clock::time_point>, 3> off_since;
+  };
+  struct Failed {
+    Error error;
+  };
+  using Phase = std::variant<Starting, Ramping, Verifying, Holding, Failed>;
+
+  /// A stop in progress: with `switch_off`, the ramp to zero ends with the outputs off.
+  struct Stop {
+    Pending<void> done;
+    bool switch_off = false;
+  };
+  /// The field held: from a field write (a closed-loop correction may join it), or the field
+  /// commanded currents make.
+  struct Target {
+    Vec3 nT;
+    bool from_field = false;
   };
   struct Waiter {
     std::uint64_t generation;
@@ -276,125 +263,62 @@ class Controller {
   Pending<bool> start(drivers::Clock::duration timeout);
   Pending<void> settled_waiter(std::uint64_t generation, drivers::Clock::duration timeout);
   Pending<void> begin_stop(Policy policy);
-  void on_report(SourceReport report);
-  /// Why the currents `snap` holds cannot be true (non-finite, or beyond what the source can
-  /// carry: ten times the axis's current limit), naming the axis; nothing when they can.
-  std::optional<std::string> implausible(std::size_t worker, const Snapshot& snap) const;
-  /// While holding: every read-back is checked; one that stays off for hold_tolerance_time_s
-  /// latches readback_mismatch.
-  void supervise_hold();
+  void finish_start();
+  void on_report(std::size_t worker, const SourceReport& report);
+  void adopt(bool at_start);
   /// Latch a limit fault for every axis the devices hold beyond its current limit.
   void check_held_limits();
-  void adopt(bool at_start);
-  void finish_start();
-  /// Whether `currents_A` (and the field they make) may be commanded from `from_A`. An axis
-  /// that moves toward zero without overshooting it is never refused by the current or
-  /// compliance limit, nor is the field limit checked when every axis does: the way down from
-  /// an adopted current beyond a limit is always open.
-  Outcome<> check_limits(const Vec3& from_A, const Vec3& currents_A, const Vec3& field_nT) const;
-  Outcome<double> plan_duration(const Vec3& from_A, const Vec3& to_A) const;
-  /// Whether slew and compliance let the straight step from `from_A` to `to_A` complete within
-  /// `dt_s`; else the limit error of the first axis that cannot.
-  Outcome<> check_step(const Vec3& from_A, const Vec3& to_A, double dt_s) const;
-  /// The fastest |dI/dt| axis `a` may ramp at from `from_A` to `to_A`: the slew limit, and
-  /// L·dI/dt + R·I ≤ V all the way (toward zero, |R·I − L·|dI/dt|| ≤ V); +inf when neither
-  /// applies.
-  Outcome<double> max_rate(int a, double from_A, double to_A) const;
+  /// What the present state refuses a write of `origin` for, if anything.
   Outcome<> check_writable(Origin origin) const;
   /// The closed loop's correction a field write includes now: the present one while kept.
   Vec3 write_correction() const { return keep_correction_ ? correction_nT_ : Vec3::Zero(); }
+  Vec3 quantised(const Vec3& coil_A) const;
   SetResult start_ramp(const Vec3& currents_A, std::optional<Vec3> target_nT);
+  /// The safety ramp (never refused) of every healthy axis to `currents_A`.
   void ramp_to(const Vec3& currents_A);
-  void begin_generation();
+  void begin_generation(Phase next);
   void step();
   void arm_tick();
-  void ramp_done();
-  void set_poll(bool fast);
+  void verify_from_now();
   void send(const Vec3& currents_A, bool every_axis);
-  /// What is off on `axis` by the read-back tolerance (set-point, or measured current), if anything.
+  /// SourceBank::mismatch of `axis` against what is commanded.
   std::optional<std::string> readback_mismatch(int axis) const;
   void verify();
   /// The read-back timeout's verdict once every device has had its say: the first device
   /// without a read-back, or else the first axis still off, latches readback_mismatch.
   void latch_readback_timeout();
+  /// While holding: one read-back off for hold_tolerance_time_s latches readback_mismatch.
+  void supervise_hold(Holding& holding);
   void settle();
   void fail(const Error& error);
+  void finish_stop_when_done();
   void latch(std::string device, Reason reason, std::string message, std::optional<int> axis = {});
-  bool worker_faulted(std::size_t worker) const;
-  bool axis_faulted(int axis) const;
+  bool worker_faulted(std::size_t worker) const { return faults_.device_faulted(bank_.name(worker)); }
+  bool axis_faulted(int axis) const { return worker_faulted(bank_.worker_of(axis)); }
   void update_state();
-  std::optional<double> readback_current(int axis) const;
-  /// The coil currents the channels carry when asked for `coil_A` (each device's quantisation).
-  Vec3 quantised(const Vec3& coil_A) const;
-  double quantised(int axis, double coil_A) const;
-  /// Faults of a device (any reason but limit: a limit fault leaves the device writable, so
-  /// that the way down stays open).
-  bool device_fault_latched() const;
-  double to_device(int axis, double coil_A) const;
-  double from_device(int axis, double device_A) const;
 
   asio::io_context& io_;
   drivers::Clock& clock_;
   ControllerSettings settings_;
-  std::vector<SourceWorker*> workers_;
+  Limits limits_;
+  SourceBank bank_;
+  FaultBook faults_;
   model::CoilSystem coil_;
 
-  /// The device threads' reports on their way to the control thread (see the diagram above). A
-  /// report waits here only while another worker is still busy with a command, so at most as
-  /// long as that worker's exchange or a ramp tick; until then status() shows the read-back
-  /// before it.
-  struct Inbox {
-    std::mutex mutex;
-    std::vector<SourceReport> reports;
-    /// Per worker: the last command sent. Only the control thread writes it (note_sent, under
-    /// the lock), so it reads it without the lock.
-    std::vector<std::uint64_t> sent;
-    std::vector<std::uint64_t> reported;  ///< per worker: the last command a report has done
-    bool posted = false;                  ///< a take_reports() is on its way
-  };
-  /// On the device thread of `report`'s worker.
-  void deliver(SourceReport report);
-  void take_reports();
-  void note_sent(std::size_t worker, std::uint64_t seq);
-
-  std::vector<Snapshot> snaps_;
-  Inbox inbox_;
-  std::vector<SourceReport> taken_;  ///< take_reports()'s, kept for its capacity
+  Phase phase_;
   State state_ = State::idle;
-  bool adopted_ = false;
-  std::optional<Pending<bool>> starting_;
-  std::unique_ptr<drivers::Timer> start_timer_;
   std::optional<Origin> program_;  ///< the sweep or profile that owns the field, if any
-  bool stopping_ = false;
-  std::optional<Vec3> target_nT_;
-  bool target_is_field_ = false;
-  Vec3 commanded_A_ = Vec3::Zero();  ///< coil currents last sent (or adopted)
+  std::optional<Stop> stop_;
+  std::optional<Target> target_;
+  Vec3 commanded_A_ = Vec3::Zero();    ///< coil currents last sent (or adopted), as carried
   Vec3 correction_nT_ = Vec3::Zero();  ///< the closed loop's, added to the field target
   bool keep_correction_ = false;
   std::array<bool, 3> output_on_{true, true, true};
-  std::optional<Ramp> ramp_;
+  std::unique_ptr<drivers::Timer> start_timer_;  ///< the adoption timeout; outlives Starting
   drivers::Timer tick_timer_;
-  drivers::Clock::time_point next_tick_{};
   drivers::Timer readback_timer_;
-  drivers::Timer slow_poll_timer_;
-  bool fast_poll_ = true;  ///< workers start at tick_s
-  bool verifying_ = false;  ///< the ramp has ended; waiting for the read-back
-  /// The read-back timeout fell due while a device was still busy with the write: its own
-  /// verdict (a report, or its fault) decides, and a read-back still off then is a mismatch.
-  bool overdue_ = false;
-  /// While holding: since when each axis has read back off what was written.
-  std::array<std::optional<drivers::Clock::time_point>, 3> off_since_;
-  /// Since when every axis has read back within tolerance (for settle_time_s).
-  std::optional<drivers::Clock::time_point> within_tolerance_since_;
-  drivers::Clock::time_point ramp_end_{};
-  bool switch_off_after_ramp_ = false;
-  std::optional<Pending<void>> stopped_;
   std::uint64_t generation_ = 0;
-  bool settled_ = false;
-  std::optional<Error> failure_;  ///< why the present generation cannot settle
   std::vector<Waiter> waiters_;
-  std::vector<Fault> faults_;
-  std::uint64_t next_fault_id_ = 1;
   std::function<void(State)> state_listener_;
   std::function<void(const Fault&)> fault_listener_;
 };
