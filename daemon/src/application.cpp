@@ -1,6 +1,5 @@
 // Application: builds the facility from the config and serves it until told to stop.
 #include "coil/daemon/application.hpp"
-#include "coil/daemon/instance_lock.hpp"
 
 #include <cmath>
 #include <csignal>
@@ -19,6 +18,7 @@
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
+#include "coil/daemon/instance_lock.hpp"
 #include "coil/daemon/json.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/notify.hpp"
