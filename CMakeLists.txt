@@ -1,5 +1,9 @@
 cmake_minimum_required(VERSION 3.25)
-project(coild VERSION 0.1.0 LANGUAGES CXX)
+# VERSION is the one place the version is written: coild's hello and build info, and the Python
+# package (python/coild_client/VERSION links to it) read it.
+file(STRINGS "${CMAKE_CURRENT_LIST_DIR}/VERSION" coild_version LIMIT_COUNT 1)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS "${CMAKE_CURRENT_LIST_DIR}/VERSION")
+project(coild VERSION ${coild_version} LANGUAGES CXX)
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)

@@ -9,6 +9,8 @@ API call (daemon/API.md); error replies raise the `CoildError` subclass of their
         coild.field_set([10000.0, 0.0, 0.0], wait=True)
         print(coild.magnetometer_read("reference", samples=10).field_nT)
 """
+from importlib import resources
+
 from .client import DEFAULT_PORT, Client, ControlLease, PendingReply, SweepRun
 from .errors import (BusyError, CoildError, DeviceError, DeviceUnavailableError, FaultError,
                      InternalError, InvalidParamsError, InvalidRequestError, InvalidStateError,
@@ -20,7 +22,8 @@ from .results import (Average, AxisStatus, BackgroundMeasurement, CoilAxes, Coil
                       ProfileInfo, ProfileResult, ProfileStatus, Reading, SetResult, SweepPoint,
                       SweepResult, SweepStarted, SweepStatus)
 
-__version__ = "0.1.0"
+# The repository's VERSION, which coild's own version comes from too.
+__version__ = (resources.files(__name__) / "VERSION").read_text(encoding="utf-8").strip()
 
 __all__ = [
     "DEFAULT_PORT", "Client", "ControlLease", "PendingReply", "SweepRun",
