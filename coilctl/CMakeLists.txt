@@ -11,6 +11,7 @@ add_executable(coilctl
   remote.cpp
   svg.cpp
   sweep.cpp
+  usage.cpp
 )
 target_link_libraries(coilctl PRIVATE coil::model CLI11::CLI11 nlohmann_json::nlohmann_json
                       coil::asio)

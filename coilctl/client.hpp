@@ -21,6 +21,7 @@ enum ExitCode : int {
   kExitConnect = 2,  ///< Cannot connect to coild (or the connection was lost).
   kExitRpc = 3,      ///< coild answered with a JSON-RPC error.
   kExitTimeout = 4,  ///< No answer in time, or coild answered -32008 timeout.
+  kExitStopped = 5,  ///< A sweep or profile run ended before its end: cancelled or stopped.
 };
 
 /// The connection could not be made or was lost.
@@ -30,6 +31,11 @@ struct ConnectError : std::runtime_error {
 
 /// No reply arrived within the client's timeout.
 struct TimeoutError : std::runtime_error {
+  using std::runtime_error::runtime_error;
+};
+
+/// The run coilctl followed (a sweep, a profile) was cancelled or stopped, here or by anyone.
+struct StoppedError : std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 

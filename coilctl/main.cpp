@@ -8,6 +8,7 @@
 #include "client.hpp"
 #include "commands.hpp"
 #include "output.hpp"
+#include "usage.hpp"
 
 int main(int argc, char** argv) {
   using namespace coil::coilctl;
@@ -37,7 +38,8 @@ int main(int argc, char** argv) {
   app.footer(
       "Exit codes: 0 ok; 1 usage or local error; 2 cannot connect to coild (or connection lost);\n"
       "3 coild answered with an error (code, reason and message are printed on stderr);\n"
-      "4 timeout (no reply within --timeout, or coild's -32008 timeout).");
+      "4 timeout (no reply within --timeout, or coild's -32008 timeout);\n"
+      "5 the sweep or profile followed was cancelled or stopped (here or by another client).");
 
   add_convert_command(app);
   add_remote_commands(app, options);
@@ -47,6 +49,10 @@ int main(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
+    if (auto message = unknown_command_message(app, e)) {
+      std::cerr << "coilctl: " << *message << "\nRun with --help for more information.\n";
+      return kExitLocal;
+    }
     // app.exit prints the message (or the help); its own codes (104-114 for usage errors) are
     // not the documented ones: --help and --version are 0, every usage error is 1.
     return app.exit(e) == 0 ? kExitOk : kExitLocal;
@@ -56,6 +62,9 @@ int main(int argc, char** argv) {
   } catch (const ConnectError& e) {
     std::cerr << "coilctl: " << e.what() << '\n';
     return kExitConnect;
+  } catch (const StoppedError& e) {
+    std::cerr << "coilctl: " << e.what() << '\n';
+    return kExitStopped;
   } catch (const TimeoutError& e) {
     std::cerr << "coilctl: timeout: " << e.what() << '\n';
     return kExitTimeout;

@@ -256,6 +256,12 @@ void add_play(CLI::App& profile, const Options& o) {
     progress.finish();
     if (o->json) std::cout << status.dump(2) << '\n';
     if (status.contains("error")) throw std::runtime_error("profile stopped: " + status["error"].get<std::string>());
+    // Stopped by Ctrl-C here or by anyone's profile.stop: not the end the profile was played to.
+    if (status.value("state", "") == "stopped") {
+      throw StoppedError("profile " + *id + " was stopped at point " +
+                         status.value("index", json(nullptr)).dump() + " (t_s " +
+                         status.value("t_s", json(nullptr)).dump() + ")");
+    }
   });
 }
 

@@ -177,7 +177,8 @@ void add_set_command(CLI::App& parent, const Options& o, const std::string& name
   cmd->add_option("Y", a->v[1], "y component, " + unit)->required();
   cmd->add_option("Z", a->v[2], "z component, " + unit)->required();
   cmd->add_flag("--wait", a->wait, "return only once the readback has settled");
-  cmd->add_option("--timeout", a->timeout_s, "seconds to wait for settling with --wait")
+  // Not --timeout: that is the global reply wait, one meaning per option name.
+  cmd->add_option("--wait-timeout", a->timeout_s, "seconds coild waits for settling with --wait")
       ->capture_default_str()
       ->check(CLI::NonNegativeNumber);
   cmd->callback([o, a, method, key] {
@@ -213,7 +214,8 @@ void add_field(CLI::App& app, const Options& o) {
   auto z = std::make_shared<ZeroArgs>();
   auto* zero = app.add_subcommand("zero", "ramp to zero field (method field.zero)");
   zero->add_flag("--wait", z->wait, "return only once the readback has settled");
-  zero->add_option("--timeout", z->timeout_s, "seconds to wait for settling with --wait")
+  // Not --timeout: that is the global reply wait, one meaning per option name.
+  zero->add_option("--wait-timeout", z->timeout_s, "seconds coild waits for settling with --wait")
       ->capture_default_str()
       ->check(CLI::NonNegativeNumber);
   zero->callback([o, z] {

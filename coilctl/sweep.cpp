@@ -429,7 +429,9 @@ void require_done(Client& client, const json& final_status) {
     throw RpcFailure(0, "sweep failed: " + (e.is_string() ? e.get<std::string>() : e.dump()),
                      nullptr);
   }
-  throw std::runtime_error("sweep " + sweep_id.dump() + " was cancelled");
+  throw StoppedError("sweep " + sweep_id.dump() + " was cancelled at point " +
+                     final_status.value("point", json(nullptr)).dump() + " of " +
+                     final_status.value("total", json(nullptr)).dump());
 }
 
 void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options) {

@@ -74,7 +74,7 @@ class CoilctlTest(unittest.TestCase):
 
     def test_field_set_wait_then_get(self):
         target = [12000.0, -3000.0, 5000.0]
-        r = self.ok("field", "set", *map(str, target), "--wait", "--timeout", "60")
+        r = self.ok("field", "set", *map(str, target), "--wait", "--wait-timeout", "60")
         self.assertIn("settled:", r.stdout)
         self.assertIn("yes", r.stdout)
         got = json.loads(self.ok("--json", "field", "get").stdout)
@@ -139,6 +139,76 @@ class CoilctlTest(unittest.TestCase):
         self.assertEqual(r.returncode, 0, r.stderr)
         self.assertIn("Exit codes", r.stdout)
         self.assertEqual(self.ctl("field", "set", "--help").returncode, 0)
+
+    def test_unknown_command_names_the_nearest(self):
+        suggestions = [
+            (("stauts",), "unknown command 'stauts'; did you mean 'status'?"),
+            (("--json", "feild", "get"), "unknown command 'feild'; did you mean 'field'?"),
+            (("sweep", "cancle"), "unknown command 'sweep cancle'; did you mean 'sweep cancel'?"),
+        ]
+        for args, message in suggestions:
+            with self.subTest(args=args):
+                r = self.ctl(*args)
+                self.assertEqual(r.returncode, 1, r.stderr)
+                self.assertEqual(r.stderr.splitlines()[0], "coilctl: " + message)
+        # Nothing near: the commands there are, listed.
+        r = self.ctl("frobnicate")
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("unknown command 'frobnicate'; commands: convert, status, ", r.stderr)
+
+    def test_wait_timeout_is_the_settle_wait_and_timeout_the_reply_wait(self):
+        help_text = self.ok("field", "set", "--help").stdout
+        self.assertIn("--wait-timeout", help_text)
+        self.assertNotRegex(help_text, r"(?m)^\s+--timeout\b")
+        # 1 ms is too short to settle a ramp of kA-scale steps: coild's own -32008, exit 4, while
+        # the global --timeout (the reply wait, 30 s) is not what ran out.
+        r = self.ctl("--timeout", "30", "field", "set", "31000", "-7000", "2000", "--wait",
+                     "--wait-timeout", "0.001")
+        self.assertEqual(r.returncode, 4, f"{r.stdout}\n{r.stderr}")
+        self.assertIn("-32008", r.stderr)
+        self.ok("field", "set", "31000", "-7000", "2000", "--wait", "--wait-timeout", "60")
+
+    def wait_for_state(self, command, state, deadline_s=30.0):
+        deadline = time.monotonic() + deadline_s
+        while time.monotonic() < deadline:
+            r = self.ctl("--json", *command)
+            if r.returncode == 0 and json.loads(r.stdout).get("state") == state:
+                return
+            time.sleep(0.1)
+        self.fail(f"{' '.join(command)} never reached {state}")
+
+    def follow(self, *args):
+        return subprocess.Popen([COILCTL, "--port", str(self.port), *args], cwd=self.tmp.name,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+
+    def test_a_sweep_cancelled_and_a_profile_stopped_by_another_client_exit_5(self):
+        sweep = self.follow("sweep", "--shells", "50000", "--fibonacci", "200", "--samples", "20",
+                            "--magnetometer", "dut", "--out", "cancelled.json")
+        try:
+            self.wait_for_state(("sweep", "status"), "running")
+            self.ok("sweep", "cancel")
+            _, err = sweep.communicate(timeout=60)
+        finally:
+            sweep.kill()
+        self.assertEqual(sweep.returncode, 5, err)
+        self.assertIn("was cancelled at point", err)
+        with open(os.path.join(self.tmp.name, "cancelled.json")) as f:
+            self.assertEqual(json.load(f)["state"], "cancelled")
+
+        csv = os.path.join(self.tmp.name, "slow.csv")
+        with open(csv, "w") as f:
+            f.write("t_s,Bx_nT,By_nT,Bz_nT\n0,1000,0,0\n120,2000,0,0\n")
+        loaded = json.loads(self.ok("--json", "profile", "load", csv, "--name", "slow").stdout)
+        play = self.follow("profile", "play", str(loaded["profile_id"]))
+        try:
+            self.wait_for_state(("profile", "status"), "playing")
+            self.ok("profile", "stop")
+            _, err = play.communicate(timeout=60)
+        finally:
+            play.kill()
+        self.assertEqual(play.returncode, 5, err)
+        self.assertIn(f"profile {loaded['profile_id']} was stopped at point", err)
 
     def test_nothing_listening_exit_2(self):
         r = self.ctl("status", port=free_port(), timeout=30)
