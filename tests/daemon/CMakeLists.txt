@@ -1,5 +1,5 @@
 add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_field_loop.cpp test_magnetometer_worker.cpp
-                           test_profile.cpp
+                           test_limit_message.cpp test_profile.cpp
                            test_sweep.cpp)
 target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gtest_main)
 coil_test_executable(test_daemon)
