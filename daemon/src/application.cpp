@@ -120,6 +120,9 @@ struct Application::Impl {
   std::map<std::string, model::Vec3> measured_nT;
   /// The magnetometers of kind scalar: |B| in EU[0].
   std::set<std::string> scalar_names;
+  /// The latest valid output of every magnetometer, for /metrics.
+  std::map<std::string, MagnetometerEu> eu;
+  double started_s = 0.0;  ///< Unix time of start(), for /metrics
   SystemdNotifier notifier;
   asio::signal_set signals{io, SIGINT, SIGTERM};
   drivers::Timer watchdog_timer{*clock, io.get_executor()};
@@ -270,7 +273,8 @@ void Application::Impl::build_http() {
         return protocol::HttpResponse{
             200, "text/plain; version=0.0.4; charset=utf-8",
             render_metrics({status, measured_nT, config.coil.limits.current_A, stats.dropped_notifications,
-                            stats.sessions, requests})};
+                            stats.sessions, requests, eu, sweep_progress_ratio(*sweeps),
+                            profile_progress_ratio(*profiles), started_s})};
       },
       true);
 }
@@ -288,6 +292,7 @@ void Application::Impl::start() {
   if (config.policy.on_start == config::StartPolicy::ramp_to_zero) {
     controller->apply(Policy::ramp_to_zero, "policy.on_start");
   }
+  started_s = std::chrono::duration<double>(clock->utc().time_since_epoch()).count();
   server->start();
   if (http) http->start();
 }
@@ -301,6 +306,9 @@ void Application::Impl::on_sample(const std::string& name, const drivers::Sample
   }
   if (name == reference_name) reference_nT = calibrated;
   if (calibrated) measured_nT[name] = *calibrated;
+  if (sample.quality == drivers::SampleQuality::valid) {
+    eu[name] = {sample.eu, scalar_names.contains(name)};
+  }
   if (loop && name == config.control.loop->magnetometer) loop->on_sample(sample, calibrated);
   if (log->status().active) {
     const Status s = controller->status();

@@ -2,6 +2,7 @@
 // amperes, seconds) in the name, counters ending in _total, one HELP and TYPE per family.
 #include "metrics.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <initializer_list>
 #include <utility>
@@ -9,6 +10,9 @@
 #include <fmt/format.h>
 
 #include "coil/daemon/controller.hpp"
+#include "coil/daemon/profile.hpp"
+#include "coil/daemon/sweep.hpp"
+#include "coil/daemon/version.hpp"
 
 namespace coil::daemon {
 
@@ -89,6 +93,24 @@ void field_samples(Exposition& e, std::string_view source, const json& vector_nT
 
 }  // namespace
 
+std::optional<double> sweep_progress_ratio(const SweepManager& sweeps) {
+  auto last = sweeps.progress(std::nullopt);
+  if (!last || last.value().total == 0) return std::nullopt;
+  return static_cast<double>(last.value().point) / static_cast<double>(last.value().total);
+}
+
+std::optional<double> profile_progress_ratio(const ProfileManager& profiles) {
+  const ProfileStatus s = profiles.status();
+  if (s.profile_id == 0) return std::nullopt;
+  if (s.state == ProfileState::done) return 1.0;
+  for (const ProfileInfo& p : profiles.list()) {
+    if (p.profile_id == s.profile_id && p.duration_s > 0) {
+      return std::clamp(s.t_s / p.duration_s, 0.0, 1.0);
+    }
+  }
+  return std::nullopt;  // deleted since it played
+}
+
 void RequestMetrics::observe(std::string_view method, std::chrono::steady_clock::duration duration) {
   const double seconds = std::chrono::duration<double>(duration).count();
   std::lock_guard lock(mutex_);
@@ -131,6 +153,11 @@ std::string render_metrics(const MetricsInputs& in) {
   out.reserve(8192);
   Exposition e(out);
 
+  e.family("coild_build_info", "gauge", "Always 1; the version of coild running, in its label.");
+  e.sample("coild_build_info", {{"version", kVersion}}, 1.0);
+  e.family("coild_start_time_seconds", "gauge", "When coild started, Unix time.");
+  e.sample("coild_start_time_seconds", {}, in.start_time_s);
+
   e.family("coild_field_tesla", "gauge",
            "Field in the coil frame: source target (the set-point), coils (eq. 8 of the currents the "
            "coils carry) or a magnetometer's name (its calibrated reading).");
@@ -138,6 +165,19 @@ std::string render_metrics(const MetricsInputs& in) {
   field_samples(e, "coils", s.value("field_nT", json()));
   for (const auto& [name, b] : in.measured_nT) {
     field_samples(e, name, json::array({b[0], b[1], b[2]}));
+  }
+
+  e.family("coild_magnetometer_eu", "gauge",
+           "Each magnetometer's latest valid output in its engineering units, calibrated or not "
+           "(axis x, y, z; a scalar magnetometer's |B| as axis total).");
+  for (const auto& [name, m] : in.eu) {
+    if (m.scalar) {
+      e.sample("coild_magnetometer_eu", {{"name", name}, {"axis", "total"}}, m.eu[0]);
+      continue;
+    }
+    for (int a = 0; a < 3; ++a) {
+      e.sample("coild_magnetometer_eu", {{"name", name}, {"axis", kAxes[a]}}, m.eu[a]);
+    }
   }
 
   e.family("coild_current_amperes", "gauge",
@@ -201,6 +241,14 @@ std::string render_metrics(const MetricsInputs& in) {
     e.sample("coild_device_io_max_seconds", {{"device", d.value("name", "")}},
              count(d.value("stats", json::object()), "max_io_s"));
   }
+
+  e.family("coild_sweep_progress_ratio", "gauge",
+           "The last sweep's points done over its total (0 before the first sweep).");
+  e.sample("coild_sweep_progress_ratio", {}, in.sweep_progress.value_or(0.0));
+  e.family("coild_profile_progress_ratio", "gauge",
+           "The last playback's profile time over the profile's duration, within the pass of a "
+           "looping one (0 before the first playback, 1 once done).");
+  e.sample("coild_profile_progress_ratio", {}, in.profile_progress.value_or(0.0));
 
   in.requests.render(out);
 

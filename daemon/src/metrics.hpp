@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <string_view>
 
@@ -37,6 +38,21 @@ class RequestMetrics {
   std::map<std::string, Histogram, std::less<>> methods_;  // guarded by mutex_
 };
 
+class SweepManager;
+class ProfileManager;
+
+/// A magnetometer's latest valid output, in its engineering units (scalar: |B| in eu[0] only).
+struct MagnetometerEu {
+  std::array<double, 3> eu{};
+  bool scalar = false;
+};
+
+/// The last sweep's points done / total; none before the first sweep. Control thread.
+std::optional<double> sweep_progress_ratio(const SweepManager& sweeps);
+/// The last playback's profile time / the profile's duration (within the pass of a looping one;
+/// 1 once done); none before the first playback. Control thread.
+std::optional<double> profile_progress_ratio(const ProfileManager& profiles);
+
 /// What /metrics shows besides the status document.
 struct MetricsInputs {
   /// `facility.status` as the API returns it.
@@ -47,10 +63,17 @@ struct MetricsInputs {
   std::uint64_t notifications_dropped = 0;
   std::size_t sessions = 0;
   const RequestMetrics& requests;
+  /// Every magnetometer that has given a valid sample, calibrated or not.
+  const std::map<std::string, MagnetometerEu>& eu;
+  std::optional<double> sweep_progress;
+  std::optional<double> profile_progress;
+  /// When coild started, Unix time, s.
+  double start_time_s = 0.0;
 };
 
-/// The whole exposition: field and currents, state and faults, devices, requests, sessions,
-/// notifications and, with a loop configured, its error.
+/// The whole exposition: build info and start time, field and currents, magnetometer outputs,
+/// state and faults, devices, sweep and profile progress, requests, sessions, notifications
+/// and, with a loop configured, its error.
 std::string render_metrics(const MetricsInputs& in);
 
 }  // namespace coil::daemon

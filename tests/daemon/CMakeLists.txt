@@ -23,6 +23,15 @@ set_tests_properties(dashboard_browser PROPERTIES
   ENVIRONMENT "COILD=$<TARGET_FILE:coild>;TEST_OUTPUT_DIR=${CMAKE_CURRENT_BINARY_DIR}/dashboard;PYTHONDONTWRITEBYTECODE=1"
   TIMEOUT 600)
 
+# A real Prometheus (Debian's prometheus, .ci/install-deps) scrapes /metrics on loopback for a
+# bounded time; its query API holds every metric coild names.
+add_test(NAME prometheus_scrape
+  COMMAND /usr/bin/python3 -m unittest -v test_prometheus
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(prometheus_scrape PROPERTIES
+  ENVIRONMENT "COILD=$<TARGET_FILE:coild>;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 240)
+
 # The unit file as installed, but naming this build's coild so that verify finds it.
 set(CMAKE_INSTALL_FULL_BINDIR_SAVED ${CMAKE_INSTALL_FULL_BINDIR})
 set(CMAKE_INSTALL_FULL_BINDIR $<TARGET_FILE_DIR:coild>)
