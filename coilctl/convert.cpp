@@ -36,13 +36,15 @@ struct ConvertArgs {
   bool json = false;
 };
 
-// The options of one three-number form, named after its parameters (e.g. --u1 --u2 --u3).
+// The options of one three-number form, named after its parameters (e.g. --u1 --u2 --u3), or
+// the three values in that order without the names (`olsen1999 -299.3 -98.2 -85.5`).
 void add_form(CLI::App& convert, const std::shared_ptr<ConvertArgs>& args, std::string_view form,
               const std::array<std::string_view, 3>& names, bool angular,
               const std::string& description) {
   CLI::App* sub = convert.add_subcommand(std::string(form), description);
   for (std::size_t i = 0; i < 3; ++i) {
-    sub->add_option("--" + std::string(names[i]), args->values[i],
+    const std::string name(names[i]);
+    sub->add_option("--" + name + "," + name, args->values[i],
                     std::string(names[i]) + (angular ? ", an angle in --unit" : ", dimensionless"))
         ->required();
   }
@@ -174,7 +176,10 @@ void print_table(std::ostream& os, const Json& j, const std::string& source) {
     std::snprintf(label, sizeof label, "%-13s", name.c_str());
     os << "  " << label;
     print_named(os, c["parameters"], c["angular"].get<bool>() ? af : "%+.10f");
-    if (c["exact"].get<bool>()) {
+    if (name == "luehr1999b") {
+      // Its gamma stands out among small angles: it is a direction, not a deviation.
+      os << "   (exact; gamma: the direction of the tilt delta, any angle)\n";
+    } else if (c["exact"].get<bool>()) {
       os << "   (exact)\n";
     } else {
       os << "   (first order: column-norm error " << num(c["column_norm_error"], "%.3g") << ")\n";

@@ -299,15 +299,24 @@ void print_calibration(const json& report) {
     print_field(std::cout, "residuals", std::to_string(v.size()) + " points");
   }
   // `values` is {name: {values, unit}}: angles (arcsec) first, then the rest, one line each.
+  // A value printed here is not printed again below, except a matrix (the covariance): one
+  // line of 144 numbers is unreadable, so it goes below, row by row, and only there.
   json values = rest.contains("values") ? rest["values"] : json::object();
   rest.erase("values");
+  constexpr std::size_t kLongestLine = 12;
   for (bool angles : {true, false}) {
     std::cout << '\n' << (angles ? "angles:" : "parameters:") << '\n';
     for (const auto& [name, entry] : values.items()) {
       if (!entry.is_object() || (entry.value("unit", "") == "arcsec") != angles) continue;
+      const json& v = entry["values"];
+      if (v.is_array() && v.size() > kLongestLine && rest.contains(name)) continue;
+      rest.erase(name);
       std::string unit = entry.value("unit", "");
-      std::printf("  %-36s %s%s\n", name.c_str(), join(entry["values"], 1, 0, "%.9g").c_str(),
-                  unit.empty() || unit == "1" ? "" : (" " + unit).c_str());
+      std::printf("  %-36s %s%s%s\n", name.c_str(), join(v, 1, 0, "%.9g").c_str(),
+                  unit.empty() || unit == "1" ? "" : (" " + unit).c_str(),
+                  // Not a small angle, unlike its neighbours (README, "The config").
+                  name == "conventions.luehr1999b" ? "  (gamma: direction of the tilt delta)"
+                                                   : "");
     }
     std::fflush(stdout);
   }

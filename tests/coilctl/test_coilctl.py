@@ -210,6 +210,30 @@ class CoilctlTest(unittest.TestCase):
         self.assertEqual(play.returncode, 5, err)
         self.assertIn(f"profile {loaded['profile_id']} was stopped at point", err)
 
+    def test_readme_quick_start_writes_the_files_it_names(self):
+        with open(os.path.join(REPO, "README.md"), encoding="utf-8") as f:
+            readme = f.read()
+        block = readme[readme.index("With coild running, from another shell:"):]
+        lines = [line.split("#")[0].split()
+                 for line in block.split("\n\n")[1].splitlines() if line.strip()]
+        self.assertTrue(all(line[0] == "build/coilctl/coilctl" for line in lines), lines)
+        written = []
+        for line in lines:
+            args = line[1:]
+            if args[0] == "sweep":  # the one change: 16 points of 2 samples, not 100 of 20
+                args[args.index("--fibonacci") + 1] = "16"
+                args[args.index("--samples") + 1] = "2"
+            for option in ("--out", "--report", "--plot"):
+                if option in args:
+                    written.append(args[args.index(option) + 1])
+            self.ok(*args)
+        self.assertEqual(written, ["shell.json", "cal.html", "residuals.svg", "cal.json"])
+        with open(os.path.join(self.tmp.name, "cal.json")) as f:
+            self.assertEqual(json.load(f)["method"], "vector")
+        with open(os.path.join(self.tmp.name, "cal.html")) as f:
+            self.assertIn("<html", f.read(200))
+        xml.dom.minidom.parse(os.path.join(self.tmp.name, "residuals.svg"))
+
     def test_nothing_listening_exit_2(self):
         r = self.ctl("status", port=free_port(), timeout=30)
         self.assertEqual(r.returncode, 2, r.stderr)
@@ -349,6 +373,14 @@ class FakeFitServer(threading.Thread):
                       "gamma": [1e-5, -2e-5], "xi": [3e-6, 4e-6, -5e-6], "psi_arcsec": 4.2,
                       "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "conventions": {},
                       "residuals": residuals}
+            # As coild sends them: the covariance and other keys both as they are and flattened
+            # in `values`.
+            covariance = [[0.0123456 if i == j else 0.0 for j in range(4)] for i in range(4)]
+            report.update({"covariance": covariance, "iterations": 23, "values": {
+                "covariance": {"values": sum(covariance, []), "unit": "EU"},
+                "iterations": {"values": [23], "unit": "1"},
+                "conventions.luehr1999b": {"values": [299.589245, 132.945272, -501363.181],
+                                           "unit": "arcsec"}}})
             reply = {"jsonrpc": "2.0", "id": self.request["id"], "result": report}
             f.write((json.dumps(reply) + "\n").encode())
             f.flush()
@@ -371,6 +403,10 @@ class CalibrateTest(unittest.TestCase):
             self.assertEqual(server.request["method"], "calibration.fit")
             self.assertEqual(server.request["params"]["points"], [{"index": 0}])
             self.assertIn("+12.300", r.stdout)
+            # Each value once: the covariance as its matrix, not also as one line of 16 numbers.
+            self.assertEqual(r.stdout.count("0.0123456"), 4, r.stdout)
+            self.assertEqual(r.stdout.count("iterations"), 1, r.stdout)
+            self.assertIn("-501363.181 arcsec  (gamma: direction of the tilt delta)", r.stdout)
             self.assertIn("ppm", r.stdout)
             self.assertIn("arcsec", r.stdout)
             self.assertEqual(json.load(open(report))["method"], "vector")
@@ -387,6 +423,24 @@ class CalibrateTest(unittest.TestCase):
             subprocess.run([rsvg, "-o", png, plot], check=True, timeout=30)
             with open(png, "rb") as f:
                 self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
+
+
+class ReadmeConvertTest(unittest.TestCase):
+    def test_the_readmes_convert_examples_work_and_agree(self):
+        with open(os.path.join(REPO, "README.md"), encoding="utf-8") as f:
+            examples = [line.split("#")[0].split()[1:] for line in f
+                        if line.strip().startswith("build/coilctl/coilctl convert")]
+        self.assertEqual(len(examples), 2, examples)
+        outputs = []
+        for args in examples:
+            r = subprocess.run([COILCTL, *args, "--json"], capture_output=True, text=True,
+                               timeout=30)
+            self.assertEqual(r.returncode, 0, f"{args}: {r.stderr}")
+            outputs.append(json.loads(r.stdout))
+        # The second is the first's olsen1999 row, to the mas it is printed with: the same axes.
+        for name, merayo, olsen in zip(("d12", "d13", "d23"),
+                                       *(o["deviations"].values() for o in outputs)):
+            self.assertAlmostEqual(merayo, olsen, delta=0.01, msg=name)
 
 
 class CertificateParser(html.parser.HTMLParser):

@@ -67,6 +67,16 @@ TEST(CoilctlConvertTest, PaperTable1) {
   EXPECT_GT(j["conventions"]["goedderz1999"]["column_norm_error"].get<double>(), 1e-6);
 }
 
+TEST(CoilctlConvertTest, ValuesWithoutTheirNamesAreTakenInOrder) {
+  // The case: positional values failed with "--gamma1 is required".
+  const nlohmann::json named = convert_json(kTable1);
+  const nlohmann::json positional = convert_json("merayo2000 -0.00145114 0.00047535 0.00041433");
+  EXPECT_EQ(positional["U"], named["U"]);
+  EXPECT_NEAR(positional["deviations"]["d12"].get<double>(), 299.3, 0.05);
+  const nlohmann::json olsen = convert_json("olsen1999 -299.32 -98.2 -85.46 --unit arcsec");
+  EXPECT_NEAR(olsen["conventions"]["olsen1999"]["parameters"]["u2"].get<double>(), -98.2, 1e-6);
+}
+
 TEST(CoilctlConvertTest, OtherFormsGiveTheSameAxes) {
   const nlohmann::json table1 = convert_json(kTable1);
   const auto& d = table1["deviations"];
@@ -93,6 +103,8 @@ TEST(CoilctlConvertTest, TableOutputAndErrors) {
   EXPECT_EQ(table.exit_code, 0);
   EXPECT_THAT(table.out, ::testing::HasSubstr("d12 +299.319"));
   EXPECT_THAT(table.out, ::testing::HasSubstr("langel1994"));
+  // luehr1999b's gamma (a direction, here −139°) is said to be one, beside small angles.
+  EXPECT_THAT(table.out, ::testing::HasSubstr("(exact; gamma: the direction of the tilt delta"));
   // Coplanar axes, an unknown form and a missing parameter are refused with exit code 1.
   EXPECT_EQ(
       run_coilctl("convert unit_vectors --c1 1,0,0 --c2 0,1,0 --c3 1,1,0 2>/dev/null").exit_code,
