@@ -4,6 +4,7 @@
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <array>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -285,43 +286,78 @@ void add_result(CLI::App& profile, const Options& o) {
   });
 }
 
-/// Per axis: the target at its scheduled time, as applied (at t_applied) and as the reference
-/// magnetometer measured it.
-std::string profile_svg(const json& result) {
+/// The field the read-back currents make, eq. 8: B = U (s ∘ I) + B_background, nT.
+std::array<double, 3> eq8_field_nT(const json& describe, const json& background_nT,
+                                   const json& current_A) {
+  std::array<double, 3> b{};
+  for (int i = 0; i < 3; ++i) {
+    b[i] = background_nT[i].get<double>();
+    for (int j = 0; j < 3; ++j) {
+      b[i] += describe["U"][i][j].get<double>() * describe["scale_nT_per_A"][j].get<double>() *
+              current_A[j].get<double>();
+    }
+  }
+  return b;
+}
+
+/// Against profile time (so a playback at any speed lines up with its profile): per axis the
+/// target, the field applied (eq. 8 of the read-back currents, with the coil model and
+/// background coild runs with now) and the reference magnetometer's reading; then, as these
+/// three lie within nT of each other at a scale of µT, one panel of what differs: reference −
+/// target and applied − target, nT, per axis.
+std::string profile_svg(const json& result, const json& describe, const json& background_nT) {
   const char* axes[] = {"x", "y", "z"};
+  const char* colors[] = {"#d62728", "#2ca02c", "#1f77b4"};
   std::vector<Panel> panels;
+  Panel residuals{"B − target (nT)", {}};
   for (int a = 0; a < 3; ++a) {
     Series target{"target", "#1f77b4", {}, false, false};
-    Series applied{"applied", "#ff7f0e", {}, false, true};
+    Series applied{"applied (eq. 8)", "#ff7f0e", {}, false, true};
     Series measured{"reference", "#2ca02c", {}, false, false};
+    Series reference_error{std::string(axes[a]) + " reference", colors[a], {}, false, false};
+    Series applied_error{std::string(axes[a]) + " applied", colors[a], {}, false, true};
     for (const auto& r : result["records"]) {
+      const double t = r["t_s"].get<double>();
       const double b = r["B_nT"][a].get<double>();
-      target.points.emplace_back(r["t_scheduled_s"].get<double>(), b);
-      if (r.contains("t_applied_s")) applied.points.emplace_back(r["t_applied_s"].get<double>(), b);
+      target.points.emplace_back(t, b);
+      if (r.contains("readback_A") && r["readback_A"].is_array()) {
+        const double f = eq8_field_nT(describe, background_nT, r["readback_A"])[a];
+        applied.points.emplace_back(t, f);
+        applied_error.points.emplace_back(t, f - b);
+      }
       if (r.contains("reference_nT") && r["reference_nT"].is_array()) {
-        measured.points.emplace_back(r["t_applied_s"].get<double>(), r["reference_nT"][a].get<double>());
+        const double m = r["reference_nT"][a].get<double>();
+        measured.points.emplace_back(t, m);
+        reference_error.points.emplace_back(t, m - b);
       }
     }
     Panel panel{std::string("B_") + axes[a] + " (nT)", {std::move(target)}};
     if (!applied.points.empty()) panel.series.push_back(std::move(applied));
     if (!measured.points.empty()) panel.series.push_back(std::move(measured));
     panels.push_back(std::move(panel));
+    if (!reference_error.points.empty()) residuals.series.push_back(std::move(reference_error));
+    if (!applied_error.points.empty()) residuals.series.push_back(std::move(applied_error));
   }
-  return line_chart(Chart{"profile " + result["profile_id"].dump() + " (" + result.value("state", "") + ")",
-                          "time since the start of playback (s)", std::move(panels), false, false});
+  if (!residuals.series.empty()) panels.push_back(std::move(residuals));
+  return line_chart(Chart{"profile " + result["profile_id"].dump() + " (" +
+                              result.value("state", "") + ")",
+                          "profile time (s)", std::move(panels), false, false});
 }
 
 void add_plot(CLI::App& profile, const Options& o) {
   auto id = std::make_shared<std::string>();
   auto out = std::make_shared<std::string>();
-  auto* cmd = profile.add_subcommand("plot", "plot target against applied and measured field (SVG)");
+  auto* cmd = profile.add_subcommand(
+      "plot", "target, applied and measured field and their residuals against profile time (SVG)");
   cmd->add_option("ID", *id, "profile id")->required();
   cmd->add_option("--out", *out, "the SVG file")->required();
   cmd->callback([o, id, out] {
     Client client(o->connect);
     json r = all_records(client, *id);
+    const json describe = client.call("coil.describe");
+    const json background = client.call("facility.status")["background_nT"];
     std::ofstream f(*out, std::ios::trunc);
-    f << profile_svg(r);
+    f << profile_svg(r, describe, background);
     if (!f.flush()) throw std::runtime_error("cannot write " + *out);
     if (!o->json) std::cout << "wrote " << *out << " (" << r["records"].size() << " records)\n";
   });

@@ -96,7 +96,31 @@ Interrupt ask_on_interrupt(const json& sweep_id) {
   return Interrupt::keep_watching;
 }
 
-void save_result(Client& client, const json& sweep_id, std::string out, bool quiet) {
+/// Per point, what the coils made against what was asked: the field of the read-back currents
+/// (eq. 8, coild's `field_nT`) − the target, nT, per axis; as the profile plot's residual panel,
+/// it shows what the target and field curves, µT apart at most by nT, cannot.
+std::string sweep_residual_svg(const json& result) {
+  const char* axes[] = {"x", "y", "z"};
+  const char* colors[] = {"#d62728", "#2ca02c", "#1f77b4"};
+  Panel residuals{"B − target (nT)", {}};
+  for (int a = 0; a < 3; ++a) {
+    Series applied{std::string(axes[a]) + " applied", colors[a], {}, true, false};
+    for (const auto& p : result.value("points", json::array())) {
+      const json& field = p.value("field_nT", json());
+      const json& target = p.value("target_nT", json());
+      if (!field.is_array() || !target.is_array() || !field[a].is_number()) continue;
+      applied.points.emplace_back(p["index"].get<double>(),
+                                  field[a].get<double>() - target[a].get<double>());
+    }
+    residuals.series.push_back(std::move(applied));
+  }
+  return line_chart(Chart{"sweep " + result.value("sweep_id", json(nullptr)).dump() + " (" +
+                              result.value("state", "") + "): applied − target",
+                          "point index", {std::move(residuals)}, true, true});
+}
+
+void save_result(Client& client, const json& sweep_id, std::string out, const std::string& plot,
+                 bool quiet) {
   json result = client.call("sweep.result", {{"sweep_id", sweep_id}}, 60.0);
   if (out.empty()) {
     out =
@@ -107,6 +131,9 @@ void save_result(Client& client, const json& sweep_id, std::string out, bool qui
     std::cout << "wrote " << out << " (" << result.value("points", json::array()).size()
               << " points)\n";
   }
+  if (plot.empty()) return;
+  write_file(plot, sweep_residual_svg(result));
+  if (!quiet) std::cout << "wrote " << plot << '\n';
 }
 
 struct SweepArgs {
@@ -119,6 +146,7 @@ struct SweepArgs {
   std::string magnetometer;
   int zero_every = 0;
   std::string out;
+  std::string plot;
   bool detach = false;
 };
 
@@ -147,13 +175,13 @@ json directions_json(const SweepArgs& a) {
 // What was measured before a cancel or a failure is still worth keeping, so the result is saved
 // whatever the end, and the end is reported after.
 void save_and_report(Client& client, const json& sweep_id, const json& final_status,
-                     const std::string& out, bool quiet) {
+                     const std::string& out, const std::string& plot, bool quiet) {
   if (final_status.value("state", "") == "done") {
-    save_result(client, sweep_id, out, quiet);
+    save_result(client, sweep_id, out, plot, quiet);
     return;
   }
   try {
-    save_result(client, sweep_id, out, quiet);
+    save_result(client, sweep_id, out, plot, quiet);
   } catch (const RpcFailure&) {
   }
   require_done(client, final_status);
@@ -203,6 +231,7 @@ void add_sweep(CLI::App& app, const Options& o) {
   cmd->add_option("--zero-every", a->zero_every, "a zero-field point every K points")
       ->check(CLI::NonNegativeNumber);
   cmd->add_option("--out", a->out, "result file (default sweep-<id>.json)");
+  cmd->add_option("--plot", a->plot, "also an SVG of applied − target per point (nT)");
   cmd->add_flag("--detach", a->detach, "on Ctrl-C leave the sweep running instead of asking");
   cmd->callback([o, a, cmd] {
     if (!cmd->get_subcommands().empty()) return;
@@ -224,7 +253,7 @@ void add_sweep(CLI::App& app, const Options& o) {
     json sweep_id = started["sweep_id"];
     if (!o->json) std::cout << "sweep " << sweep_id.dump() << " started\n";
     if (auto final_status = follow_sweep(client, sweep_id, a->detach, o->json)) {
-      save_and_report(client, sweep_id, *final_status, a->out, o->json);
+      save_and_report(client, sweep_id, *final_status, a->out, a->plot, o->json);
     } else {
       std::cerr << "detached: sweep " << sweep_id.dump() << " keeps running in coild; fetch it "
                 << "with `coilctl sweep result " << sweep_id.dump() << "`\n";
@@ -237,13 +266,15 @@ void add_sweep(CLI::App& app, const Options& o) {
   add_sweep_control(*cmd, o, "cancel", "cancel a sweep");
   auto id = std::make_shared<std::string>();
   auto out = std::make_shared<std::string>();
+  auto plot = std::make_shared<std::string>();
   auto* result = cmd->add_subcommand("result", "save a sweep's result file");
   result->add_option("ID", *id, "sweep id")->required();
   result->add_option("--out", *out, "result file (default sweep-<id>.json)");
-  result->callback([o, id, out] {
+  result->add_option("--plot", *plot, "also an SVG of applied − target per point (nT)");
+  result->callback([o, id, out, plot] {
     Client client(o->connect);
     json parsed = json::parse(*id, nullptr, false);
-    save_result(client, parsed.is_number_integer() ? parsed : json(*id), *out, false);
+    save_result(client, parsed.is_number_integer() ? parsed : json(*id), *out, *plot, false);
   });
 }
 

@@ -25,7 +25,7 @@ std::optional<nlohmann::json> follow_sweep(Client& client, const nlohmann::json&
                                            bool detach_on_interrupt, bool quiet);
 
 /// Throws for a sweep whose final status `final_status` is not "done": RpcFailure carrying the
-/// daemon's error for a failed sweep, std::runtime_error for a cancelled one.
+/// daemon's error for a failed sweep, StoppedError (exit 5) for a cancelled one.
 void require_done(Client& client, const nlohmann::json& final_status);
 
 }  // namespace coil::coilctl

@@ -438,6 +438,7 @@ void ProfileManager::record(const Cursor& c, const SetResult& r, drivers::Clock:
   rec.index = c.k;
   rec.pass = c.pass;
   rec.t_scheduled_s = c.time / pb.speed;
+  rec.t_s = c.time - static_cast<double>(c.pass) * pb.profile->points.back().t_s;
   rec.t_applied_s = seconds(now - pb.start);
   rec.B_nT = r.target_nT;
   rec.I_A = r.currents_A;
@@ -582,6 +583,7 @@ Outcome<ProfileResult> ProfileManager::result(std::uint64_t id, std::size_t from
       ProfileRecord rec;
       rec.index = i;
       rec.t_scheduled_s = profile.points[i].t_s;
+      rec.t_s = profile.points[i].t_s;
       rec.B_nT = profile.points[i].B_nT;
       r.records.push_back(rec);
     }

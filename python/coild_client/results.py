@@ -420,7 +420,7 @@ class ProfileInfo(Result):
 @dataclass(frozen=True)
 class ProfileResult(Result):
     """profile.result: the records of the latest playback (dicts, as coild sends them:
-    {index, pass, t_scheduled_s, t_applied_s, B_nT, I_A, readback_A, reference_nT})."""
+    {index, pass, t_scheduled_s, t_s, t_applied_s, B_nT, I_A, readback_A, reference_nT})."""
     profile_id: int
     state: str
     total_records: int

@@ -168,14 +168,15 @@ class CoilctlTest(unittest.TestCase):
         self.assertIn("-32008", r.stderr)
         self.ok("field", "set", "31000", "-7000", "2000", "--wait", "--wait-timeout", "60")
 
-    def wait_for_state(self, command, state, deadline_s=30.0):
+    def wait_for_state(self, command, state, points=0, deadline_s=60.0):
         deadline = time.monotonic() + deadline_s
         while time.monotonic() < deadline:
             r = self.ctl("--json", *command)
-            if r.returncode == 0 and json.loads(r.stdout).get("state") == state:
+            s = json.loads(r.stdout) if r.returncode == 0 else {}
+            if s.get("state") == state and s.get("point", 0) >= points:
                 return
             time.sleep(0.1)
-        self.fail(f"{' '.join(command)} never reached {state}")
+        self.fail(f"{' '.join(command)} never reached {state} with {points} points")
 
     def follow(self, *args):
         return subprocess.Popen([COILCTL, "--port", str(self.port), *args], cwd=self.tmp.name,
@@ -186,7 +187,7 @@ class CoilctlTest(unittest.TestCase):
         sweep = self.follow("sweep", "--shells", "50000", "--fibonacci", "200", "--samples", "20",
                             "--magnetometer", "dut", "--out", "cancelled.json")
         try:
-            self.wait_for_state(("sweep", "status"), "running")
+            self.wait_for_state(("sweep", "status"), "running", points=2)
             self.ok("sweep", "cancel")
             _, err = sweep.communicate(timeout=60)
         finally:
@@ -194,7 +195,23 @@ class CoilctlTest(unittest.TestCase):
         self.assertEqual(sweep.returncode, 5, err)
         self.assertIn("was cancelled at point", err)
         with open(os.path.join(self.tmp.name, "cancelled.json")) as f:
-            self.assertEqual(json.load(f)["state"], "cancelled")
+            cancelled = json.load(f)
+        self.assertEqual(cancelled["state"], "cancelled")
+        # Its residual plot: applied (eq. 8) − target per point, the y ticks spanning those.
+        self.ok("sweep", "result", str(cancelled["sweep_id"]), "--out", "again.json",
+                "--plot", "cancelled.svg")
+        residuals = [p["field_nT"][a] - p["target_nT"][a] for p in cancelled["points"]
+                     for a in range(3)]
+        self.assertTrue(residuals, "cancelled before its first point")
+        doc = xml.dom.minidom.parse(os.path.join(self.tmp.name, "cancelled.svg"))
+        self.assertEqual(len(doc.getElementsByTagName("polyline")), 3)
+        texts = [t for t in doc.getElementsByTagName("text") if t.firstChild]
+        self.assertIn("B − target (nT)", [t.firstChild.data for t in texts])
+        y_ticks = [float(t.firstChild.data) for t in texts
+                   if t.getAttribute("text-anchor") == "end"]
+        lo, hi = min(residuals + [0.0]), max(residuals + [0.0])  # the range includes 0
+        self.assertGreaterEqual(min(y_ticks), lo - 0.1 * (hi - lo) - 1e-9)
+        self.assertLessEqual(max(y_ticks), hi + 0.1 * (hi - lo) + 1e-9)
 
         csv = os.path.join(self.tmp.name, "slow.csv")
         with open(csv, "w") as f:

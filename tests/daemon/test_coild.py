@@ -8,6 +8,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import signal
 import socket
 import struct
@@ -285,6 +286,13 @@ class BuiltinSimTest(BuiltinDaemon):
         self.assertIn("conventions", d)
 
 
+def eq8(describe, background_nT, currents_A):
+    """The field currents make, computed here: B = U (s ∘ I) + B_background."""
+    u, s = describe["U"], describe["scale_nT_per_A"]
+    return [background_nT[i] + sum(u[i][j] * s[j] * currents_A[j] for j in range(3))
+            for i in range(3)]
+
+
 def profile_sha256(points):
     """The canonical digest, computed here: t, Bx, By, Bz as little-endian doubles per point."""
     return hashlib.sha256(b"".join(struct.pack("<4d", t, *b) for t, b in points)).hexdigest()
@@ -415,7 +423,8 @@ class ProfileTest(BuiltinDaemon):
         loaded = run("profile", "load", csv_path)
         self.assertEqual(loaded.returncode, 0, loaded.stderr)
         pid = str(json.loads(loaded.stdout)["profile_id"])
-        played = run("profile", "play", pid)
+        # At half speed the playback lasts 2 s; the plot's x axis is profile time, 0 to 1 s.
+        played = run("profile", "play", pid, "--speed", "0.5")
         self.assertEqual(played.returncode, 0, played.stderr)
         self.assertEqual(json.loads(played.stdout)["state"], "done")
         plotted = run("profile", "plot", pid, "--out", svg)
@@ -423,7 +432,25 @@ class ProfileTest(BuiltinDaemon):
         with open(svg) as f:
             text = f.read()
         self.assertIn("B_z (nT)", text)
-        self.assertEqual(text.count("<polyline"), 9)  # target, applied, reference on each axis
+        self.assertIn("profile time (s)", text)
+        # target, applied, reference on each axis; reference − target, applied − target per axis
+        self.assertEqual(text.count("<polyline"), 9 + 6)
+        ticks = re.findall(r'<text x="[^"]*" y="[^"]*" text-anchor="(middle|end)">([-0-9.e+]+)</text>',
+                           text)
+        self.assertEqual(max(float(v) for a, v in ticks if a == "middle"), 1.0)
+        # The residual panel (the last y ticks) spans the residuals computed here, in nT.
+        records = self.c.profile_result(int(pid)).records
+        d, bg = self.c.coil_describe(), self.c.facility_status().raw["background_nT"]
+        residuals = [r["reference_nT"][a] - r["B_nT"][a] for r in records for a in range(3)]
+        residuals += [eq8(d, bg, r["readback_A"])[a] - r["B_nT"][a] for r in records
+                      for a in range(3)]
+        lo, hi = min(residuals), max(residuals)
+        panels = re.split(r"rotate\(-90\)", text)
+        last = [float(v) for v in re.findall(r'text-anchor="end">([-0-9.e+]+)</text>', panels[-2])]
+        self.assertGreaterEqual(len(last), 2)
+        self.assertGreaterEqual(min(last), lo - 0.1 * (hi - lo))
+        self.assertLessEqual(max(last), hi + 0.1 * (hi - lo))
+        self.assertLess(hi - lo, 100.0, "the residuals of a played profile are nT, not µT")
 
 
 class CommandLineTest(unittest.TestCase):

@@ -88,7 +88,10 @@ json to_json(const ProfileStatus& s) {
 }
 
 json to_json(const ProfileRecord& r) {
-  json j{{"index", r.index}, {"t_scheduled_s", r.t_scheduled_s}, {"B_nT", vec_json(r.B_nT)}};
+  json j{{"index", r.index},
+         {"t_scheduled_s", r.t_scheduled_s},
+         {"t_s", r.t_s},
+         {"B_nT", vec_json(r.B_nT)}};
   if (r.t_applied_s) {
     j["pass"] = r.pass;
     j["t_applied_s"] = *r.t_applied_s;

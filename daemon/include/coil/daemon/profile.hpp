@@ -58,6 +58,9 @@ struct ProfileRecord {
   std::size_t index = 0;
   std::uint64_t pass = 0;
   double t_scheduled_s = 0.0;
+  /// The set-point's time in the profile (within its pass), whatever the speed: what a plot
+  /// of the playback against the profile puts on its x axis.
+  double t_s = 0.0;
   std::optional<double> t_applied_s;  ///< absent for a point that has not been played
   Vec3 B_nT = Vec3::Zero();
   std::optional<Vec3> I_A;
