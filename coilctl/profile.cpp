@@ -339,9 +339,9 @@ std::string profile_svg(const json& result, const json& describe, const json& ba
     if (!applied_error.points.empty()) residuals.series.push_back(std::move(applied_error));
   }
   if (!residuals.series.empty()) panels.push_back(std::move(residuals));
-  return line_chart(Chart{"profile " + result["profile_id"].dump() + " (" +
-                              result.value("state", "") + ")",
-                          "profile time (s)", std::move(panels), false, false});
+  return line_chart(
+      Chart{"profile " + result["profile_id"].dump() + " (" + result.value("state", "") + ")",
+            "profile time (s)", std::move(panels), false, false});
 }
 
 void add_plot(CLI::App& profile, const Options& o) {

@@ -114,9 +114,11 @@ std::string sweep_residual_svg(const json& result) {
     }
     residuals.series.push_back(std::move(applied));
   }
+  std::vector<Panel> panels;
+  panels.push_back(std::move(residuals));
   return line_chart(Chart{"sweep " + result.value("sweep_id", json(nullptr)).dump() + " (" +
                               result.value("state", "") + "): applied − target",
-                          "point index", {std::move(residuals)}, true, true});
+                          "point index", std::move(panels), true, true});
 }
 
 void save_result(Client& client, const json& sweep_id, std::string out, const std::string& plot,
@@ -346,8 +348,7 @@ void print_calibration(const json& report) {
       std::printf("  %-36s %s%s%s\n", name.c_str(), join(v, 1, 0, "%.9g").c_str(),
                   unit.empty() || unit == "1" ? "" : (" " + unit).c_str(),
                   // Not a small angle, unlike its neighbours (README, "The config").
-                  name == "conventions.luehr1999b" ? "  (gamma: direction of the tilt delta)"
-                                                   : "");
+                  name == "conventions.luehr1999b" ? "  (gamma: direction of the tilt delta)" : "");
     }
     std::fflush(stdout);
   }

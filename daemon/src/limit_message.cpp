@@ -1,9 +1,10 @@
 #include "coil/daemon/limit_message.hpp"
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
-#include <fmt/format.h>
 
 namespace coil::daemon {
 
