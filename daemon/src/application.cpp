@@ -18,6 +18,7 @@
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
+#include "coil/daemon/history.hpp"
 #include "coil/daemon/json.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/notify.hpp"
@@ -123,6 +124,7 @@ struct Application::Impl {
   /// The latest valid output of every magnetometer, for /metrics.
   std::map<std::string, MagnetometerEu> eu;
   double started_s = 0.0;  ///< Unix time of start(), for /metrics
+  std::unique_ptr<History> history;  ///< with the HTTP listener: the dashboard's /history
   SystemdNotifier notifier;
   asio::signal_set signals{io, SIGINT, SIGTERM};
   drivers::Timer watchdog_timer{*clock, io.get_executor()};
@@ -135,6 +137,7 @@ struct Application::Impl {
   void build();
   void start();
   void on_sample(const std::string& name, const drivers::Sample& sample);
+  History::Sample history_sample() const;
   void arm_watchdog();
   void arm_status();
   void publish_status();
@@ -265,6 +268,15 @@ void Application::Impl::build_http() {
   http->add_static("/dashboard.js", "text/javascript; charset=utf-8", web::dashboard_js());
   http->add_static("/dashboard.css", "text/css; charset=utf-8", web::dashboard_css());
   http->add_file("/vendor/chart.min.js", "text/javascript; charset=utf-8", COIL_CHARTJS);
+  // 10 minutes at 10 Hz (6000 samples): what the dashboard plots before it was loaded.
+  std::vector<History::Magnetometer> mags;
+  for (const auto& m : config.magnetometers) mags.push_back({m.device.name, m.calibration.has_value()});
+  history = std::make_unique<History>(*clock, io.get_executor(), std::move(mags), 0.1, 600.0,
+                                      [this] { return history_sample(); });
+  http->add_dynamic(
+      "/history",
+      [this] { return protocol::HttpResponse{200, "application/json", history->to_json().dump()}; },
+      true);
   http->add_dynamic(
       "/metrics",
       [this] {
@@ -295,6 +307,22 @@ void Application::Impl::start() {
   started_s = std::chrono::duration<double>(clock->utc().time_since_epoch()).count();
   server->start();
   if (http) http->start();
+  if (history) history->start();
+}
+
+History::Sample Application::Impl::history_sample() const {
+  const Status s = controller->status();
+  History::Sample out{s.target_nT, s.field_nT, s.readback_A, {}};
+  for (const auto& m : config.magnetometers) {
+    const std::string& name = m.device.name;
+    std::optional<model::Vec3> v;
+    if (auto b = measured_nT.find(name); m.calibration && b != measured_nT.end()) v = b->second;
+    if (auto e = eu.find(name); !m.calibration && e != eu.end()) {
+      v = model::Vec3(e->second.eu[0], e->second.eu[1], e->second.eu[2]);
+    }
+    out.magnetometers.push_back(v);
+  }
+  return out;
 }
 
 void Application::Impl::on_sample(const std::string& name, const drivers::Sample& sample) {
@@ -379,6 +407,7 @@ void Application::Impl::shutdown() {
   if (http) http->stop();
   watchdog_timer.cancel();
   status_timer.cancel();
+  if (history) history->stop();
   sweeps->stop();
   profiles->shutdown();
   stop_timer.expires_after(std::chrono::seconds(120));

@@ -7,7 +7,7 @@
   const AXES = ["x", "y", "z"];
   const POLL_MS = 500;            // facility.status and magnetometer.read, ~2 Hz
   const SWEEP_POLL_MS = 2000;     // sweep.status (sweep.progress notifications come in between)
-  const HISTORY_S = 300;          // the plots show the last 5 minutes
+  const HISTORY_S = 600;          // the plots hold the last 10 minutes (coild's /history too)
   const STALE_MS = 3000;          // no status for this long: the numbers are greyed out
   const CALL_TIMEOUT_MS = 20000;
   const WRITE_TIMEOUT_MS = 30000;
@@ -125,6 +125,7 @@
     profileListInflight: false,
     prefilled: false,
     history: [],
+    windowS: 60,               // the plots' window: 1 or 10 minutes (the selector above them)
     charts: null,
     pollTimer: null,
     tick: 0,
@@ -336,6 +337,7 @@
     } catch (e) {
       console.warn("coil.describe", e);
     }
+    await loadHistory();
     await pollStatus();
     await rejoinControl();
     refreshFaults();
@@ -863,6 +865,30 @@
     while (S.history.length && now - S.history[0].t > HISTORY_S + 5) S.history.shift();
   }
 
+  // coild keeps the last 10 minutes at 10 Hz (GET /history): on connect, and so on every
+  // reload, the plots start from those, not empty. Its times are shifted so that its last
+  // sample is now: the browser's clock need not agree with coild's.
+  async function loadHistory() {
+    const token = $("token").value;
+    let h;
+    try {
+      const r = await fetch("/history", { headers: token ? { Authorization: `Bearer ${token}` } : {} });
+      if (!r.ok) throw new Error(`HTTP ${r.status}`);
+      h = await r.json();
+    } catch (e) {
+      console.warn("/history", e);
+      return;
+    }
+    if (!Array.isArray(h.t) || !h.t.length) return;
+    const shift = Date.now() / 1000 - h.t[h.t.length - 1];
+    const loaded = h.t.map((t, k) => ({
+      t: t + shift, f: h.field_nT[k], tg: h.target_nT[k], i: h.current_A[k],
+    }));
+    const since = loaded[loaded.length - 1].t;
+    S.history = loaded.concat(S.history.filter((e) => e.t > since));
+    updateCharts();
+  }
+
   function makeChart(canvas, unit, withTarget) {
     const datasets = [];
     AXES.forEach((a) => datasets.push({
@@ -948,10 +974,11 @@
       fd[i + 3].data = series("tg", i);
       cd[i].data = series("i", i);
     });
-    // The window grows with the history the page has seen, from 30 s up to HISTORY_S.
     const span = S.history.length ? now - S.history[0].t : 0;
-    const steps = [30, 60, 120, 180, 240, HISTORY_S];
-    const min = -(steps.find((w) => w >= span) || HISTORY_S);
+    // For a reader (and the browser test): how far back the plots' data reach, s.
+    $("plot-field").dataset.historyS = span.toFixed(1);
+    $("plot-field").dataset.points = String(S.history.length);
+    const min = -S.windowS;
     for (const c of [S.charts.field, S.charts.current]) {
       c.options.scales.x.min = min;
       c.options.scales.x.ticks.stepSize = -min / 6;
@@ -1080,6 +1107,10 @@
     $("take-control").addEventListener("click", onTakeControl);
     $("release-control").addEventListener("click", onReleaseControl);
     $("copy-target").addEventListener("click", copyTarget);
+    $("plot-window").addEventListener("change", (ev) => {
+      S.windowS = Number(ev.target.value);
+      updateCharts();
+    });
     for (const a of AXES) {
       $(`field-${a}`).addEventListener("keydown", (ev) => { if (ev.key === "Enter") onSetField(); });
     }

@@ -312,6 +312,41 @@ class DashboardTest(BrowserCase):
         for line in samples:
             self.assertRegex(line, r"^[A-Za-z_:][A-Za-z0-9_:]*(\{.*\})? ([-+]?[0-9.eE+-]+|[-+]?Inf|NaN)( -?\d+)?$")
 
+    def test_history_from_before_the_page_survives_a_reload(self):
+        # A field set before any page is open; coild's ring buffer has it at 10 Hz.
+        earlier = [15000.0, 2500.0, 35000.0]
+        self.api.call("control.acquire", {"owner": "history-test"})
+        self.api.call("field.set", {"B_nT": earlier, "wait": True, "timeout_s": 60}, timeout=90)
+        self.api.call("control.release")
+        history = lambda: json.loads(http_get(self.url + "history")[2])
+        h = wait_until(lambda: (lambda h: h if h["t"][-1] - h["t"][0] >= 5.0 else None)(history()),
+                       20, "5 s of history in coild")
+        self.assertAlmostEqual((len(h["t"]) - 1) / (h["t"][-1] - h["t"][0]), 10.0, delta=0.5)
+        self.assertIn(earlier, h["target_nT"])
+        self.assertEqual([m["unit"] for m in h["magnetometers"]], ["EU", "nT"])  # dut, reference
+
+        b = self.open_browser()
+        x_target = ("const c = Chart.getChart(document.getElementById('plot-field'));"
+                    "return c.data.datasets[3].data.filter(p => p.y !== null && p.x < -arguments[0])"
+                    ".map(p => p.y);")
+        for load in ("open", "reload"):
+            with self.subTest(load=load):
+                # The page plots more than it has been open for: what coild held before it.
+                held = history()
+                span = held["t"][-1] - held["t"][0]
+                wait_until(lambda: float(b.data("plot-field", "historyS") or 0) >= span - 1.0, 10,
+                           f"the page to plot coild's {span:.1f} s of history")
+                self.assertIn(earlier[0], b.js(x_target, 3.0))
+                b.js("location.reload();")
+                time.sleep(0.5)  # the old page goes; wait_connected then sees the new one
+                self.wait_connected(b)
+        # The window: 1 minute, or 10.
+        window = "return Chart.getChart(document.getElementById('plot-field')).options.scales.x.min;"
+        self.assertEqual(b.js(window), -60)
+        b.js("const s = document.getElementById('plot-window'); s.value = '600';"
+             "s.dispatchEvent(new Event('change'));")
+        self.assertEqual(b.js(window), -600)
+
     def test_operator_takes_control_and_sets_field(self):
         b = self.open_browser()
         self.assertEqual(b.text("holder").strip(), "nobody")
