@@ -8,6 +8,7 @@
   const POLL_MS = 500;            // facility.status and magnetometer.read, ~2 Hz
   const SWEEP_POLL_MS = 2000;     // sweep.status (sweep.progress notifications come in between)
   const HISTORY_S = 600;          // the plots hold the last 10 minutes (coild's /history too)
+  const EVENTS_KEPT = 10;          // refusals and results listed under the controls
   const STALE_MS = 3000;          // no status for this long: the numbers are greyed out
   const CALL_TIMEOUT_MS = 20000;
   const WRITE_TIMEOUT_MS = 30000;
@@ -1000,23 +1001,25 @@
     box.dataset.code = e.code === null || e.code === undefined ? "" : String(e.code);
     box.dataset.reason = reason || "";
     box.dataset.holder = h ? h.owner : "";
+    logEvent("refused", box.textContent);
   }
 
   function showResult(text) {
     $("result").textContent = `${clock(new Date())} ${text}`;
+    logEvent("result", $("result").textContent);
   }
 
-  function clearRefusal() {
-    const box = $("error");
-    box.textContent = "";
-    box.dataset.code = box.dataset.reason = box.dataset.holder = "";
+  // The last refusals and results, newest first: a success no longer hides the refusal before.
+  function logEvent(kind, text) {
+    const list = $("events");
+    list.prepend(el("li", { class: `event-${kind}`, "data-kind": kind }, text));
+    while (list.children.length > EVENTS_KEPT) list.lastChild.remove();
   }
 
   async function write(button, label, method, params, describe) {
     button.disabled = true;
     try {
       const r = await call(method, params, WRITE_TIMEOUT_MS);
-      clearRefusal();
       showResult(describe(r));
       return r;
     } catch (e) {

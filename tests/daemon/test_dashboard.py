@@ -457,6 +457,20 @@ class DashboardTest(BrowserCase):
         self.set_field_in_page(b, TARGET)
         wait_until(lambda: self.status()["target_nT"] == TARGET, 10, "the page's field.set to be applied")
 
+        # The successes did not hide the refusal before them, and the list has every one.
+        wait_until(lambda: "field.set accepted" in b.text("result"), 10, "the page's result")
+        self.assertIn("control.release refused", b.text("error"))
+        events = b.js("return [...document.querySelectorAll('#events li')]"
+                      ".map(e => [e.dataset.kind, e.textContent]);")
+        expected = [("result", "field.set accepted"), ("result", "control taken as dash-operator"),
+                    ("refused", "control.release refused"), ("refused", "fault.clear refused"),
+                    ("refused", "field.zero refused"), ("refused", "field.set refused"),
+                    ("refused", "control.acquire refused")]
+        self.assertEqual(len(events), len(expected), events)
+        for (kind, text), (want_kind, want_text) in zip(events, expected):
+            self.assertEqual(kind, want_kind, text)
+            self.assertIn(want_text, text)
+
     def test_second_page_is_refused_while_first_holds(self):
         first = self.open_browser()
         self.take_control_in_page(first, "alice@lab")
