@@ -114,6 +114,7 @@
     statusAt: 0,
     describe: null,
     magNames: [],
+    magUnits: {},              // name -> "nT" (calibrated) or "EU", from /history or a reading
     mags: {},                  // name -> {result|error, at}
     magInflight: new Set(),
     statusInflight: false,
@@ -546,9 +547,14 @@
 
   const magId = (name) => "mag-" + String(name).replace(/[^A-Za-z0-9_-]/g, "_");
 
+  // Calibrated magnetometers under the nT columns; the others in a section of their own, in
+  // their engineering units (EU), so that no EU number stands under an nT heading.
   function buildMagRows(devices) {
-    const body = $("mag-rows");
-    body.replaceChildren(el("tr", { class: "mag-head" }, el("th", { colspan: "5" }, "Measured by magnetometers")));
+    const body = $("mag-rows"), euBody = $("mag-eu-rows");
+    body.replaceChildren(el("tr", { class: "mag-head" }, el("th", { colspan: "5" }, "Calibrated magnetometers, nT")));
+    euBody.replaceChildren(el("tr", { class: "mag-head" },
+      el("th", { colspan: "5" }, "Uncalibrated, in EU (not nT)")));
+    euBody.hidden = true;
     if (!S.magNames.length) {
       body.append(el("tr", {}, el("td", { colspan: "5", class: "na" }, "no magnetometers configured")));
       return;
@@ -560,8 +566,15 @@
         el("th", { title: dev.identity || "" }, name, el("span", { class: "sub", id: `${id}-sub` }, "…")),
         ...AXES.map((a) => el("td", { id: `${id}-${a}` }, "—")),
         el("td", { id: `${id}-mag` }, "—"));
-      body.append(row);
+      placeMagRow(row, S.magUnits[name] || "nT");
     }
+  }
+
+  function placeMagRow(row, unit) {
+    const into = unit === "EU" ? $("mag-eu-rows") : $("mag-rows");
+    if (row.parentNode !== into) into.append(row);
+    $("mag-eu-rows").hidden = $("mag-eu-rows").rows.length < 2;
+    $("mag-rows").hidden = $("mag-rows").rows.length < 2 && !$("mag-eu-rows").hidden;
   }
 
   function renderMagnetometer(name) {
@@ -579,12 +592,10 @@
     const r = entry.result;
     const calibrated = Array.isArray(r.field_nT);
     const v = calibrated ? r.field_nT : r.eu_mean;
-    AXES.forEach((a, i) => {
-      setNum(`${id}-${a}`, v ? v[i] : null, 1);
-      $(`${id}-${a}`).style.fontStyle = calibrated ? "" : "italic";
-    });
+    S.magUnits[name] = calibrated ? "nT" : "EU";
+    placeMagRow($(`${id}-row`), S.magUnits[name]);
+    AXES.forEach((a, i) => setNum(`${id}-${a}`, v ? v[i] : null, 1));
     setNum(`${id}-mag`, magnitude(v), 1);
-    $(`${id}-mag`).style.fontStyle = calibrated ? "" : "italic";
     const parts = [r.role && r.role !== name ? r.role : ""];
     parts.push(calibrated ? "calibrated" : "uncalibrated, EU");
     if (isNum(r.temperature_C)) parts.push(`${fmt(r.temperature_C, 1)} °C`);
@@ -862,7 +873,13 @@
       const r = st.readback_A && st.readback_A[i];
       return isNum(m) ? m : isNum(r) ? r : null;
     });
-    S.history.push({ t: now, f: st.field_nT || null, tg: st.target_nT || null, i: current });
+    // The latest reading of each calibrated magnetometer, if it is fresh (polled at 2 Hz).
+    const m = {};
+    for (const [name, entry] of Object.entries(S.mags)) {
+      const b = entry.result && entry.result.field_nT;
+      if (Array.isArray(b) && Date.now() - entry.at < STALE_MS) m[name] = b;
+    }
+    S.history.push({ t: now, f: st.field_nT || null, tg: st.target_nT || null, i: current, m });
     while (S.history.length && now - S.history[0].t > HISTORY_S + 5) S.history.shift();
   }
 
@@ -880,11 +897,15 @@
       console.warn("/history", e);
       return;
     }
+    for (const m of h.magnetometers || []) S.magUnits[m.name] = m.unit;
     if (!Array.isArray(h.t) || !h.t.length) return;
     const shift = Date.now() / 1000 - h.t[h.t.length - 1];
+    const calibrated = (h.magnetometers || []).filter((m) => m.unit === "nT");
     const loaded = h.t.map((t, k) => ({
       t: t + shift, f: h.field_nT[k], tg: h.target_nT[k], i: h.current_A[k],
+      m: Object.fromEntries(calibrated.map((m) => [m.name, m.values[k]])),
     }));
+    ensureResidualCharts();
     const since = loaded[loaded.length - 1].t;
     S.history = loaded.concat(S.history.filter((e) => e.t > since));
     updateCharts();
@@ -962,11 +983,27 @@
     S.charts = {
       field: makeChart($("plot-field"), "nT", true),
       current: makeChart($("plot-current"), "A", false),
+      residual: {},            // magnetometer name -> its target − measured chart
     };
+  }
+
+  // One plot of target − measured (x, y, z) per calibrated magnetometer, made once its unit is
+  // known (from /history or its first reading).
+  function ensureResidualCharts() {
+    if (!S.charts) return;
+    const box = $("residual-plots");
+    for (const [name, unit] of Object.entries(S.magUnits)) {
+      if (unit !== "nT" || S.charts.residual[name]) continue;
+      if (!Object.keys(S.charts.residual).length) box.replaceChildren();
+      const canvas = el("canvas", { id: `plot-res-${magId(name)}` });
+      box.append(el("div", {}, el("div", { class: "caption" }, name), el("div", { class: "plot" }, canvas)));
+      S.charts.residual[name] = makeChart(canvas, "nT", false);
+    }
   }
 
   function updateCharts() {
     if (!S.charts) return;
+    ensureResidualCharts();
     const now = Date.now() / 1000;
     const series = (key, i) => S.history.map((h) => ({ x: h.t - now, y: h[key] && isNum(h[key][i]) ? h[key][i] : null }));
     const fd = S.charts.field.data.datasets, cd = S.charts.current.data.datasets;
@@ -979,13 +1016,22 @@
     // For a reader (and the browser test): how far back the plots' data reach, s.
     $("plot-field").dataset.historyS = span.toFixed(1);
     $("plot-field").dataset.points = String(S.history.length);
+    for (const [name, chart] of Object.entries(S.charts.residual)) {
+      AXES.forEach((_, i) => {
+        chart.data.datasets[i].data = S.history.map((h) => {
+          const b = h.m && h.m[name];
+          const ok = h.tg && b && isNum(h.tg[i]) && isNum(b[i]);
+          return { x: h.t - now, y: ok ? h.tg[i] - b[i] : null };
+        });
+      });
+    }
     const min = -S.windowS;
-    for (const c of [S.charts.field, S.charts.current]) {
+    const charts = [S.charts.field, S.charts.current, ...Object.values(S.charts.residual)];
+    for (const c of charts) {
       c.options.scales.x.min = min;
       c.options.scales.x.ticks.stepSize = -min / 6;
+      c.update("none");
     }
-    S.charts.field.update("none");
-    S.charts.current.update("none");
   }
 
   // ---------------------------------------------------------------- writes

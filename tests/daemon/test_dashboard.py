@@ -326,6 +326,25 @@ class DashboardTest(BrowserCase):
         self.assertEqual([m["unit"] for m in h["magnetometers"]], ["EU", "nT"])  # dut, reference
 
         b = self.open_browser()
+        # The uncalibrated dut in a section of its own, in EU; the reference under nT.
+        parent = "return document.getElementById(arguments[0]).parentNode.id;"
+        wait_until(lambda: b.js(parent, "mag-dut-row") == "mag-eu-rows", 10, "dut's EU section")
+        self.assertEqual(b.js(parent, "mag-reference-row"), "mag-rows")
+        dut_eu = self.api.call("magnetometer.read", {"name": "dut", "samples": 10})["eu_mean"]
+        wait_until(lambda: abs(b.value("mag-dut-x") - dut_eu[0]) < 5.0, 10, "dut's EU reading")
+        # Target − measured for the calibrated reference only, from coild's history on: the
+        # median over the samples held at `earlier` agrees with the history's own.
+        self.assertIsNone(b.js("return document.getElementById('plot-res-mag-dut');"))
+        ref = next(m["values"] for m in h["magnetometers"] if m["name"] == "reference")
+        want = sorted(tg[0] - r[0] for tg, r in zip(h["target_nT"], ref) if tg == earlier and r)
+        got = sorted(b.js(
+            "const f = Chart.getChart(document.getElementById('plot-field')).data.datasets[3].data;"
+            "const r = Chart.getChart(document.getElementById('plot-res-mag-reference'))"
+            ".data.datasets[0].data;"
+            "return r.filter((p, k) => p.x < -3 && p.y !== null && f[k].y === arguments[0])"
+            ".map(p => p.y);", earlier[0]))
+        self.assertGreater(len(got), 20)
+        self.assertAlmostEqual(got[len(got) // 2], want[len(want) // 2], delta=3.0)
         x_target = ("const c = Chart.getChart(document.getElementById('plot-field'));"
                     "return c.data.datasets[3].data.filter(p => p.y !== null && p.x < -arguments[0])"
                     ".map(p => p.y);")
