@@ -40,7 +40,9 @@ add_library(coil_daemon
   src/error.cpp
   src/fault_book.cpp
   src/field_loop.cpp
+  src/history.cpp
   src/instance_lock.cpp
+  src/limit_message.cpp
   src/limits.cpp
   src/magnetometer_worker.cpp
   src/metrics.cpp

@@ -7,6 +7,8 @@
 
 #include <fmt/format.h>
 
+#include "coil/daemon/limit_message.hpp"
+
 namespace coil::daemon {
 
 namespace {
@@ -37,8 +39,8 @@ Outcome<> Limits::check(const Vec3& from_A, const Vec3& to_A, const Vec3& field_
   for (int a = 0; a < 3 && !all_down; ++a) {
     const double limit = field_nT_[a];
     if (limit > 0 && std::abs(field_nT[a]) > limit) {
-      return limit_error(fmt::format("|B_{}| = {:.6g} nT exceeds the field limit {:.6g} nT",
-                                     kAxisNames[a], std::abs(field_nT[a]), limit),
+      return limit_error(limit_message(fmt::format("|B_{}|", kAxisNames[a]), std::abs(field_nT[a]),
+                                       "the field limit", limit, "nT"),
                          "field_nT", a, std::abs(field_nT[a]), limit);
     }
   }
@@ -47,13 +49,13 @@ Outcome<> Limits::check(const Vec3& from_A, const Vec3& to_A, const Vec3& field_
     const AxisLimits& l = axis(a);
     const double i = std::abs(to_A[a]);
     if (l.current_A > 0 && i > l.current_A) {
-      return limit_error(fmt::format("|I_{}| = {:.6g} A exceeds the current limit {:.6g} A",
-                                     kAxisNames[a], i, l.current_A),
+      return limit_error(limit_message(fmt::format("|I_{}|", kAxisNames[a]), i, "the current limit",
+                                       l.current_A, "A"),
                          "current_A", a, i, l.current_A);
     }
     if (l.compliance_V > 0 && l.resistance_ohm * i > l.compliance_V) {
-      return limit_error(fmt::format("R·I_{} = {:.6g} V exceeds the compliance {:.6g} V",
-                                     kAxisNames[a], l.resistance_ohm * i, l.compliance_V),
+      return limit_error(limit_message(fmt::format("R·I_{}", kAxisNames[a]), l.resistance_ohm * i,
+                                       "the compliance", l.compliance_V, "V"),
                          "compliance_V", a, l.resistance_ohm * i, l.compliance_V);
     }
   }

@@ -7,7 +7,8 @@
   const AXES = ["x", "y", "z"];
   const POLL_MS = 500;            // facility.status and magnetometer.read, ~2 Hz
   const SWEEP_POLL_MS = 2000;     // sweep.status (sweep.progress notifications come in between)
-  const HISTORY_S = 300;          // the plots show the last 5 minutes
+  const HISTORY_S = 600;          // the plots hold the last 10 minutes (coild's /history too)
+  const EVENTS_KEPT = 10;          // refusals and results listed under the controls
   const STALE_MS = 3000;          // no status for this long: the numbers are greyed out
   const CALL_TIMEOUT_MS = 20000;
   const WRITE_TIMEOUT_MS = 30000;
@@ -113,6 +114,7 @@
     statusAt: 0,
     describe: null,
     magNames: [],
+    magUnits: {},              // name -> "nT" (calibrated) or "EU", from /history or a reading
     mags: {},                  // name -> {result|error, at}
     magInflight: new Set(),
     statusInflight: false,
@@ -125,6 +127,7 @@
     profileListInflight: false,
     prefilled: false,
     history: [],
+    windowS: 60,               // the plots' window: 1 or 10 minutes (the selector above them)
     charts: null,
     pollTimer: null,
     tick: 0,
@@ -336,6 +339,7 @@
     } catch (e) {
       console.warn("coil.describe", e);
     }
+    await loadHistory();
     await pollStatus();
     await rejoinControl();
     refreshFaults();
@@ -543,9 +547,14 @@
 
   const magId = (name) => "mag-" + String(name).replace(/[^A-Za-z0-9_-]/g, "_");
 
+  // Calibrated magnetometers under the nT columns; the others in a section of their own, in
+  // their engineering units (EU), so that no EU number stands under an nT heading.
   function buildMagRows(devices) {
-    const body = $("mag-rows");
-    body.replaceChildren(el("tr", { class: "mag-head" }, el("th", { colspan: "5" }, "Measured by magnetometers")));
+    const body = $("mag-rows"), euBody = $("mag-eu-rows");
+    body.replaceChildren(el("tr", { class: "mag-head" }, el("th", { colspan: "5" }, "Calibrated magnetometers, nT")));
+    euBody.replaceChildren(el("tr", { class: "mag-head" },
+      el("th", { colspan: "5" }, "Uncalibrated, in EU (not nT)")));
+    euBody.hidden = true;
     if (!S.magNames.length) {
       body.append(el("tr", {}, el("td", { colspan: "5", class: "na" }, "no magnetometers configured")));
       return;
@@ -557,8 +566,15 @@
         el("th", { title: dev.identity || "" }, name, el("span", { class: "sub", id: `${id}-sub` }, "…")),
         ...AXES.map((a) => el("td", { id: `${id}-${a}` }, "—")),
         el("td", { id: `${id}-mag` }, "—"));
-      body.append(row);
+      placeMagRow(row, S.magUnits[name] || "nT");
     }
+  }
+
+  function placeMagRow(row, unit) {
+    const into = unit === "EU" ? $("mag-eu-rows") : $("mag-rows");
+    if (row.parentNode !== into) into.append(row);
+    $("mag-eu-rows").hidden = $("mag-eu-rows").rows.length < 2;
+    $("mag-rows").hidden = $("mag-rows").rows.length < 2 && !$("mag-eu-rows").hidden;
   }
 
   function renderMagnetometer(name) {
@@ -576,12 +592,10 @@
     const r = entry.result;
     const calibrated = Array.isArray(r.field_nT);
     const v = calibrated ? r.field_nT : r.eu_mean;
-    AXES.forEach((a, i) => {
-      setNum(`${id}-${a}`, v ? v[i] : null, 1);
-      $(`${id}-${a}`).style.fontStyle = calibrated ? "" : "italic";
-    });
+    S.magUnits[name] = calibrated ? "nT" : "EU";
+    placeMagRow($(`${id}-row`), S.magUnits[name]);
+    AXES.forEach((a, i) => setNum(`${id}-${a}`, v ? v[i] : null, 1));
     setNum(`${id}-mag`, magnitude(v), 1);
-    $(`${id}-mag`).style.fontStyle = calibrated ? "" : "italic";
     const parts = [r.role && r.role !== name ? r.role : ""];
     parts.push(calibrated ? "calibrated" : "uncalibrated, EU");
     if (isNum(r.temperature_C)) parts.push(`${fmt(r.temperature_C, 1)} °C`);
@@ -859,8 +873,42 @@
       const r = st.readback_A && st.readback_A[i];
       return isNum(m) ? m : isNum(r) ? r : null;
     });
-    S.history.push({ t: now, f: st.field_nT || null, tg: st.target_nT || null, i: current });
+    // The latest reading of each calibrated magnetometer, if it is fresh (polled at 2 Hz).
+    const m = {};
+    for (const [name, entry] of Object.entries(S.mags)) {
+      const b = entry.result && entry.result.field_nT;
+      if (Array.isArray(b) && Date.now() - entry.at < STALE_MS) m[name] = b;
+    }
+    S.history.push({ t: now, f: st.field_nT || null, tg: st.target_nT || null, i: current, m });
     while (S.history.length && now - S.history[0].t > HISTORY_S + 5) S.history.shift();
+  }
+
+  // coild keeps the last 10 minutes at 10 Hz (GET /history): on connect, and so on every
+  // reload, the plots start from those, not empty. Its times are shifted so that its last
+  // sample is now: the browser's clock need not agree with coild's.
+  async function loadHistory() {
+    const token = $("token").value;
+    let h;
+    try {
+      const r = await fetch("/history", { headers: token ? { Authorization: `Bearer ${token}` } : {} });
+      if (!r.ok) throw new Error(`HTTP ${r.status}`);
+      h = await r.json();
+    } catch (e) {
+      console.warn("/history", e);
+      return;
+    }
+    for (const m of h.magnetometers || []) S.magUnits[m.name] = m.unit;
+    if (!Array.isArray(h.t) || !h.t.length) return;
+    const shift = Date.now() / 1000 - h.t[h.t.length - 1];
+    const calibrated = (h.magnetometers || []).filter((m) => m.unit === "nT");
+    const loaded = h.t.map((t, k) => ({
+      t: t + shift, f: h.field_nT[k], tg: h.target_nT[k], i: h.current_A[k],
+      m: Object.fromEntries(calibrated.map((m) => [m.name, m.values[k]])),
+    }));
+    ensureResidualCharts();
+    const since = loaded[loaded.length - 1].t;
+    S.history = loaded.concat(S.history.filter((e) => e.t > since));
+    updateCharts();
   }
 
   function makeChart(canvas, unit, withTarget) {
@@ -935,11 +983,27 @@
     S.charts = {
       field: makeChart($("plot-field"), "nT", true),
       current: makeChart($("plot-current"), "A", false),
+      residual: {},            // magnetometer name -> its target − measured chart
     };
+  }
+
+  // One plot of target − measured (x, y, z) per calibrated magnetometer, made once its unit is
+  // known (from /history or its first reading).
+  function ensureResidualCharts() {
+    if (!S.charts) return;
+    const box = $("residual-plots");
+    for (const [name, unit] of Object.entries(S.magUnits)) {
+      if (unit !== "nT" || S.charts.residual[name]) continue;
+      if (!Object.keys(S.charts.residual).length) box.replaceChildren();
+      const canvas = el("canvas", { id: `plot-res-${magId(name)}` });
+      box.append(el("div", {}, el("div", { class: "caption" }, name), el("div", { class: "plot" }, canvas)));
+      S.charts.residual[name] = makeChart(canvas, "nT", false);
+    }
   }
 
   function updateCharts() {
     if (!S.charts) return;
+    ensureResidualCharts();
     const now = Date.now() / 1000;
     const series = (key, i) => S.history.map((h) => ({ x: h.t - now, y: h[key] && isNum(h[key][i]) ? h[key][i] : null }));
     const fd = S.charts.field.data.datasets, cd = S.charts.current.data.datasets;
@@ -948,16 +1012,26 @@
       fd[i + 3].data = series("tg", i);
       cd[i].data = series("i", i);
     });
-    // The window grows with the history the page has seen, from 30 s up to HISTORY_S.
     const span = S.history.length ? now - S.history[0].t : 0;
-    const steps = [30, 60, 120, 180, 240, HISTORY_S];
-    const min = -(steps.find((w) => w >= span) || HISTORY_S);
-    for (const c of [S.charts.field, S.charts.current]) {
+    // For a reader (and the browser test): how far back the plots' data reach, s.
+    $("plot-field").dataset.historyS = span.toFixed(1);
+    $("plot-field").dataset.points = String(S.history.length);
+    for (const [name, chart] of Object.entries(S.charts.residual)) {
+      AXES.forEach((_, i) => {
+        chart.data.datasets[i].data = S.history.map((h) => {
+          const b = h.m && h.m[name];
+          const ok = h.tg && b && isNum(h.tg[i]) && isNum(b[i]);
+          return { x: h.t - now, y: ok ? h.tg[i] - b[i] : null };
+        });
+      });
+    }
+    const min = -S.windowS;
+    const charts = [S.charts.field, S.charts.current, ...Object.values(S.charts.residual)];
+    for (const c of charts) {
       c.options.scales.x.min = min;
       c.options.scales.x.ticks.stepSize = -min / 6;
+      c.update("none");
     }
-    S.charts.field.update("none");
-    S.charts.current.update("none");
   }
 
   // ---------------------------------------------------------------- writes
@@ -973,23 +1047,25 @@
     box.dataset.code = e.code === null || e.code === undefined ? "" : String(e.code);
     box.dataset.reason = reason || "";
     box.dataset.holder = h ? h.owner : "";
+    logEvent("refused", box.textContent);
   }
 
   function showResult(text) {
     $("result").textContent = `${clock(new Date())} ${text}`;
+    logEvent("result", $("result").textContent);
   }
 
-  function clearRefusal() {
-    const box = $("error");
-    box.textContent = "";
-    box.dataset.code = box.dataset.reason = box.dataset.holder = "";
+  // The last refusals and results, newest first: a success no longer hides the refusal before.
+  function logEvent(kind, text) {
+    const list = $("events");
+    list.prepend(el("li", { class: `event-${kind}`, "data-kind": kind }, text));
+    while (list.children.length > EVENTS_KEPT) list.lastChild.remove();
   }
 
   async function write(button, label, method, params, describe) {
     button.disabled = true;
     try {
       const r = await call(method, params, WRITE_TIMEOUT_MS);
-      clearRefusal();
       showResult(describe(r));
       return r;
     } catch (e) {
@@ -1080,6 +1156,10 @@
     $("take-control").addEventListener("click", onTakeControl);
     $("release-control").addEventListener("click", onReleaseControl);
     $("copy-target").addEventListener("click", copyTarget);
+    $("plot-window").addEventListener("change", (ev) => {
+      S.windowS = Number(ev.target.value);
+      updateCharts();
+    });
     for (const a of AXES) {
       $(`field-${a}`).addEventListener("keydown", (ev) => { if (ev.key === "Enter") onSetField(); });
     }

@@ -74,7 +74,7 @@ class CoilctlTest(unittest.TestCase):
 
     def test_field_set_wait_then_get(self):
         target = [12000.0, -3000.0, 5000.0]
-        r = self.ok("field", "set", *map(str, target), "--wait", "--timeout", "60")
+        r = self.ok("field", "set", *map(str, target), "--wait", "--wait-timeout", "60")
         self.assertIn("settled:", r.stdout)
         self.assertIn("yes", r.stdout)
         got = json.loads(self.ok("--json", "field", "get").stdout)
@@ -139,6 +139,117 @@ class CoilctlTest(unittest.TestCase):
         self.assertEqual(r.returncode, 0, r.stderr)
         self.assertIn("Exit codes", r.stdout)
         self.assertEqual(self.ctl("field", "set", "--help").returncode, 0)
+
+    def test_unknown_command_names_the_nearest(self):
+        suggestions = [
+            (("stauts",), "unknown command 'stauts'; did you mean 'status'?"),
+            (("--json", "feild", "get"), "unknown command 'feild'; did you mean 'field'?"),
+            (("sweep", "cancle"), "unknown command 'sweep cancle'; did you mean 'sweep cancel'?"),
+        ]
+        for args, message in suggestions:
+            with self.subTest(args=args):
+                r = self.ctl(*args)
+                self.assertEqual(r.returncode, 1, r.stderr)
+                self.assertEqual(r.stderr.splitlines()[0], "coilctl: " + message)
+        # Nothing near: the commands there are, listed.
+        r = self.ctl("frobnicate")
+        self.assertEqual(r.returncode, 1, r.stderr)
+        self.assertIn("unknown command 'frobnicate'; commands: convert, status, ", r.stderr)
+
+    def test_wait_timeout_is_the_settle_wait_and_timeout_the_reply_wait(self):
+        help_text = self.ok("field", "set", "--help").stdout
+        self.assertIn("--wait-timeout", help_text)
+        self.assertNotRegex(help_text, r"(?m)^\s+--timeout\b")
+        # 1 ms is too short to settle a ramp of kA-scale steps: coild's own -32008, exit 4, while
+        # the global --timeout (the reply wait, 30 s) is not what ran out.
+        r = self.ctl("--timeout", "30", "field", "set", "31000", "-7000", "2000", "--wait",
+                     "--wait-timeout", "0.001")
+        self.assertEqual(r.returncode, 4, f"{r.stdout}\n{r.stderr}")
+        self.assertIn("-32008", r.stderr)
+        self.ok("field", "set", "31000", "-7000", "2000", "--wait", "--wait-timeout", "60")
+
+    def wait_for_state(self, command, state, points=0, deadline_s=60.0):
+        deadline = time.monotonic() + deadline_s
+        while time.monotonic() < deadline:
+            r = self.ctl("--json", *command)
+            s = json.loads(r.stdout) if r.returncode == 0 else {}
+            if s.get("state") == state and s.get("point", 0) >= points:
+                return
+            time.sleep(0.1)
+        self.fail(f"{' '.join(command)} never reached {state} with {points} points")
+
+    def follow(self, *args):
+        return subprocess.Popen([COILCTL, "--port", str(self.port), *args], cwd=self.tmp.name,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+
+    def test_a_sweep_cancelled_and_a_profile_stopped_by_another_client_exit_5(self):
+        sweep = self.follow("sweep", "--shells", "50000", "--fibonacci", "200", "--samples", "20",
+                            "--magnetometer", "dut", "--out", "cancelled.json")
+        try:
+            self.wait_for_state(("sweep", "status"), "running", points=2)
+            self.ok("sweep", "cancel")
+            _, err = sweep.communicate(timeout=60)
+        finally:
+            sweep.kill()
+        self.assertEqual(sweep.returncode, 5, err)
+        self.assertIn("was cancelled at point", err)
+        with open(os.path.join(self.tmp.name, "cancelled.json")) as f:
+            cancelled = json.load(f)
+        self.assertEqual(cancelled["state"], "cancelled")
+        # Its residual plot: applied (eq. 8) − target per point, the y ticks spanning those.
+        self.ok("sweep", "result", str(cancelled["sweep_id"]), "--out", "again.json",
+                "--plot", "cancelled.svg")
+        residuals = [p["field_nT"][a] - p["target_nT"][a] for p in cancelled["points"]
+                     for a in range(3)]
+        self.assertTrue(residuals, "cancelled before its first point")
+        doc = xml.dom.minidom.parse(os.path.join(self.tmp.name, "cancelled.svg"))
+        self.assertEqual(len(doc.getElementsByTagName("polyline")), 3)
+        texts = [t for t in doc.getElementsByTagName("text") if t.firstChild]
+        self.assertIn("B − target (nT)", [t.firstChild.data for t in texts])
+        y_ticks = [float(t.firstChild.data) for t in texts
+                   if t.getAttribute("text-anchor") == "end"]
+        lo, hi = min(residuals + [0.0]), max(residuals + [0.0])  # the range includes 0
+        self.assertGreaterEqual(min(y_ticks), lo - 0.1 * (hi - lo) - 1e-9)
+        self.assertLessEqual(max(y_ticks), hi + 0.1 * (hi - lo) + 1e-9)
+
+        csv = os.path.join(self.tmp.name, "slow.csv")
+        with open(csv, "w") as f:
+            f.write("t_s,Bx_nT,By_nT,Bz_nT\n0,1000,0,0\n120,2000,0,0\n")
+        loaded = json.loads(self.ok("--json", "profile", "load", csv, "--name", "slow").stdout)
+        play = self.follow("profile", "play", str(loaded["profile_id"]))
+        try:
+            self.wait_for_state(("profile", "status"), "playing")
+            self.ok("profile", "stop")
+            _, err = play.communicate(timeout=60)
+        finally:
+            play.kill()
+        self.assertEqual(play.returncode, 5, err)
+        self.assertIn(f"profile {loaded['profile_id']} was stopped at point", err)
+
+    def test_readme_quick_start_writes_the_files_it_names(self):
+        with open(os.path.join(REPO, "README.md"), encoding="utf-8") as f:
+            readme = f.read()
+        block = readme[readme.index("With coild running, from another shell:"):]
+        lines = [line.split("#")[0].split()
+                 for line in block.split("\n\n")[1].splitlines() if line.strip()]
+        self.assertTrue(all(line[0] == "build/coilctl/coilctl" for line in lines), lines)
+        written = []
+        for line in lines:
+            args = line[1:]
+            if args[0] == "sweep":  # the one change: 16 points of 2 samples, not 100 of 20
+                args[args.index("--fibonacci") + 1] = "16"
+                args[args.index("--samples") + 1] = "2"
+            for option in ("--out", "--report", "--plot"):
+                if option in args:
+                    written.append(args[args.index(option) + 1])
+            self.ok(*args)
+        self.assertEqual(written, ["shell.json", "cal.html", "residuals.svg", "cal.json"])
+        with open(os.path.join(self.tmp.name, "cal.json")) as f:
+            self.assertEqual(json.load(f)["method"], "vector")
+        with open(os.path.join(self.tmp.name, "cal.html")) as f:
+            self.assertIn("<html", f.read(200))
+        xml.dom.minidom.parse(os.path.join(self.tmp.name, "residuals.svg"))
 
     def test_nothing_listening_exit_2(self):
         r = self.ctl("status", port=free_port(), timeout=30)
@@ -279,6 +390,14 @@ class FakeFitServer(threading.Thread):
                       "gamma": [1e-5, -2e-5], "xi": [3e-6, 4e-6, -5e-6], "psi_arcsec": 4.2,
                       "rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "conventions": {},
                       "residuals": residuals}
+            # As coild sends them: the covariance and other keys both as they are and flattened
+            # in `values`.
+            covariance = [[0.0123456 if i == j else 0.0 for j in range(4)] for i in range(4)]
+            report.update({"covariance": covariance, "iterations": 23, "values": {
+                "covariance": {"values": sum(covariance, []), "unit": "EU"},
+                "iterations": {"values": [23], "unit": "1"},
+                "conventions.luehr1999b": {"values": [299.589245, 132.945272, -501363.181],
+                                           "unit": "arcsec"}}})
             reply = {"jsonrpc": "2.0", "id": self.request["id"], "result": report}
             f.write((json.dumps(reply) + "\n").encode())
             f.flush()
@@ -301,6 +420,10 @@ class CalibrateTest(unittest.TestCase):
             self.assertEqual(server.request["method"], "calibration.fit")
             self.assertEqual(server.request["params"]["points"], [{"index": 0}])
             self.assertIn("+12.300", r.stdout)
+            # Each value once: the covariance as its matrix, not also as one line of 16 numbers.
+            self.assertEqual(r.stdout.count("0.0123456"), 4, r.stdout)
+            self.assertEqual(r.stdout.count("iterations"), 1, r.stdout)
+            self.assertIn("-501363.181 arcsec  (gamma: direction of the tilt delta)", r.stdout)
             self.assertIn("ppm", r.stdout)
             self.assertIn("arcsec", r.stdout)
             self.assertEqual(json.load(open(report))["method"], "vector")
@@ -317,6 +440,24 @@ class CalibrateTest(unittest.TestCase):
             subprocess.run([rsvg, "-o", png, plot], check=True, timeout=30)
             with open(png, "rb") as f:
                 self.assertEqual(f.read(8), b"\x89PNG\r\n\x1a\n")
+
+
+class ReadmeConvertTest(unittest.TestCase):
+    def test_the_readmes_convert_examples_work_and_agree(self):
+        with open(os.path.join(REPO, "README.md"), encoding="utf-8") as f:
+            examples = [line.split("#")[0].split()[1:] for line in f
+                        if line.strip().startswith("build/coilctl/coilctl convert")]
+        self.assertEqual(len(examples), 2, examples)
+        outputs = []
+        for args in examples:
+            r = subprocess.run([COILCTL, *args, "--json"], capture_output=True, text=True,
+                               timeout=30)
+            self.assertEqual(r.returncode, 0, f"{args}: {r.stderr}")
+            outputs.append(json.loads(r.stdout))
+        # The second is the first's olsen1999 row, to the mas it is printed with: the same axes.
+        for name, merayo, olsen in zip(("d12", "d13", "d23"),
+                                       *(o["deviations"].values() for o in outputs)):
+            self.assertAlmostEqual(merayo, olsen, delta=0.01, msg=name)
 
 
 class CertificateParser(html.parser.HTMLParser):

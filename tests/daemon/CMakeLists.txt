@@ -1,6 +1,6 @@
 add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_field_loop.cpp test_magnetometer_worker.cpp
-                           test_profile.cpp
-                           test_limits.cpp test_supervision.cpp test_sweep.cpp)
+                           test_limit_message.cpp test_limits.cpp test_profile.cpp
+                           test_supervision.cpp test_sweep.cpp)
 target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gmock GTest::gtest_main)
 coil_test_executable(test_daemon)
 gtest_discover_tests(test_daemon DISCOVERY_TIMEOUT 30)
@@ -30,6 +30,15 @@ add_test(NAME dashboard_browser
 set_tests_properties(dashboard_browser PROPERTIES
   ENVIRONMENT "COILD=$<TARGET_FILE:coild>;TEST_OUTPUT_DIR=${CMAKE_CURRENT_BINARY_DIR}/dashboard;PYTHONDONTWRITEBYTECODE=1"
   TIMEOUT 600)
+
+# A real Prometheus (Debian's prometheus, .ci/install-deps) scrapes /metrics on loopback for a
+# bounded time; its query API holds every metric coild names.
+add_test(NAME prometheus_scrape
+  COMMAND /usr/bin/python3 -m unittest -v test_prometheus
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(prometheus_scrape PROPERTIES
+  ENVIRONMENT "COILD=$<TARGET_FILE:coild>;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 240)
 
 # The unit file as installed, but naming this build's coild so that verify finds it.
 set(CMAKE_INSTALL_FULL_BINDIR_SAVED ${CMAKE_INSTALL_FULL_BINDIR})

@@ -312,6 +312,60 @@ class DashboardTest(BrowserCase):
         for line in samples:
             self.assertRegex(line, r"^[A-Za-z_:][A-Za-z0-9_:]*(\{.*\})? ([-+]?[0-9.eE+-]+|[-+]?Inf|NaN)( -?\d+)?$")
 
+    def test_history_from_before_the_page_survives_a_reload(self):
+        # A field set before any page is open; coild's ring buffer has it at 10 Hz.
+        earlier = [15000.0, 2500.0, 35000.0]
+        self.api.call("control.acquire", {"owner": "history-test"})
+        self.api.call("field.set", {"B_nT": earlier, "wait": True, "timeout_s": 60}, timeout=90)
+        self.api.call("control.release")
+        history = lambda: json.loads(http_get(self.url + "history")[2])
+        h = wait_until(lambda: (lambda h: h if h["t"][-1] - h["t"][0] >= 5.0 else None)(history()),
+                       20, "5 s of history in coild")
+        self.assertAlmostEqual((len(h["t"]) - 1) / (h["t"][-1] - h["t"][0]), 10.0, delta=0.5)
+        self.assertIn(earlier, h["target_nT"])
+        self.assertEqual([m["unit"] for m in h["magnetometers"]], ["EU", "nT"])  # dut, reference
+
+        b = self.open_browser()
+        # The uncalibrated dut in a section of its own, in EU; the reference under nT.
+        parent = "return document.getElementById(arguments[0]).parentNode.id;"
+        wait_until(lambda: b.js(parent, "mag-dut-row") == "mag-eu-rows", 10, "dut's EU section")
+        self.assertEqual(b.js(parent, "mag-reference-row"), "mag-rows")
+        dut_eu = self.api.call("magnetometer.read", {"name": "dut", "samples": 10})["eu_mean"]
+        wait_until(lambda: abs(b.value("mag-dut-x") - dut_eu[0]) < 5.0, 10, "dut's EU reading")
+        # Target − measured for the calibrated reference only, from coild's history on: the
+        # median over the samples held at `earlier` agrees with the history's own.
+        self.assertIsNone(b.js("return document.getElementById('plot-res-mag-dut');"))
+        ref = next(m["values"] for m in h["magnetometers"] if m["name"] == "reference")
+        want = sorted(tg[0] - r[0] for tg, r in zip(h["target_nT"], ref) if tg == earlier and r)
+        got = sorted(b.js(
+            "const f = Chart.getChart(document.getElementById('plot-field')).data.datasets[3].data;"
+            "const r = Chart.getChart(document.getElementById('plot-res-mag-reference'))"
+            ".data.datasets[0].data;"
+            "return r.filter((p, k) => p.x < -3 && p.y !== null && f[k].y === arguments[0])"
+            ".map(p => p.y);", earlier[0]))
+        self.assertGreater(len(got), 20)
+        self.assertAlmostEqual(got[len(got) // 2], want[len(want) // 2], delta=3.0)
+        x_target = ("const c = Chart.getChart(document.getElementById('plot-field'));"
+                    "return c.data.datasets[3].data.filter(p => p.y !== null && p.x < -arguments[0])"
+                    ".map(p => p.y);")
+        for load in ("open", "reload"):
+            with self.subTest(load=load):
+                # The page plots more than it has been open for: what coild held before it.
+                held = history()
+                span = held["t"][-1] - held["t"][0]
+                wait_until(lambda: float(b.data("plot-field", "historyS") or 0) >= span - 1.0, 10,
+                           f"the page to plot coild's {span:.1f} s of history")
+                self.assertIn(earlier[0], b.js(x_target, 3.0))
+                b.js("location.reload();")
+                time.sleep(0.5)  # the old page goes; wait_connected then sees the new one
+                self.wait_connected(b)
+        # The window: 1 minute, or 10.
+        window = "return Chart.getChart(document.getElementById('plot-field')).options.scales.x.min;"
+        self.assertEqual(b.js(window), -60)
+        b.js("const s = document.getElementById('plot-window'); s.value = '600';"
+             "s.dispatchEvent(new Event('change'));")
+        self.assertEqual(b.js(window), -600)
+
     def test_operator_takes_control_and_sets_field(self):
         b = self.open_browser()
         self.assertEqual(b.text("holder").strip(), "nobody")
@@ -421,6 +475,20 @@ class DashboardTest(BrowserCase):
         self.assertEqual(cm.exception.code, -32003)
         self.set_field_in_page(b, TARGET)
         wait_until(lambda: self.status()["target_nT"] == TARGET, 10, "the page's field.set to be applied")
+
+        # The successes did not hide the refusal before them, and the list has every one.
+        wait_until(lambda: "field.set accepted" in b.text("result"), 10, "the page's result")
+        self.assertIn("control.release refused", b.text("error"))
+        events = b.js("return [...document.querySelectorAll('#events li')]"
+                      ".map(e => [e.dataset.kind, e.textContent]);")
+        expected = [("result", "field.set accepted"), ("result", "control taken as dash-operator"),
+                    ("refused", "control.release refused"), ("refused", "fault.clear refused"),
+                    ("refused", "field.zero refused"), ("refused", "field.set refused"),
+                    ("refused", "control.acquire refused")]
+        self.assertEqual(len(events), len(expected), events)
+        for (kind, text), (want_kind, want_text) in zip(events, expected):
+            self.assertEqual(kind, want_kind, text)
+            self.assertIn(want_text, text)
 
     def test_second_page_is_refused_while_first_holds(self):
         first = self.open_browser()

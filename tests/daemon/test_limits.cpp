@@ -35,6 +35,7 @@ TEST(LimitsCheck, NamesTheFirstLimitTheAxisTheValueAndTheLimit) {
   EXPECT_EQ(current.error().axis, 1);
   EXPECT_EQ(current.error().value, 10.5);
   EXPECT_EQ(current.error().max, 10.0);
+  EXPECT_EQ(current.error().message, "|I_y| = 10.5 A exceeds the current limit 10 A by 0.5 A");
   const auto field = l.check(Vec3::Zero(), Vec3(1, 0, 0), Vec3(0, 0, -200001));
   ASSERT_FALSE(field);
   EXPECT_EQ(field.error().limit, "field_nT");
