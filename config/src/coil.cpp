@@ -1,6 +1,7 @@
 // The api, coil, control and policy sections, and the axes conventions.
 #include <algorithm>
 #include <array>
+#include <cctype>
 #include <string>
 
 #include "coil/config/load.hpp"
@@ -213,6 +214,23 @@ void read_api(const Node& node, ApiConfig& api) {
   std::string http_text;
   const std::optional<HostPort> http_endpoint = read_endpoint(http_listen, http_text);
   if (http_endpoint) api.http_listen = http_text;
+  if (auto hosts = obj.get("http_hosts")) {
+    constexpr std::string_view kHostRule = "host names of 1..253 letters, digits, '.', '-', ':'";
+    for (const auto& element : hosts->elements(std::nullopt, "an array of host names").value_or(
+             std::vector<Node>{})) {
+      const auto name = element.string();
+      if (!name) continue;
+      const bool valid = name->size() <= 253 &&
+                         std::all_of(name->begin(), name->end(), [](unsigned char c) {
+                           return std::isalnum(c) || c == '.' || c == '-' || c == ':';
+                         });
+      if (valid) {
+        api.http_hosts.push_back(*name);
+      } else {
+        element.fail("is not a host name", kHostRule);
+      }
+    }
+  }
   if (auto token = obj.get("token")) {
     if (auto text = token->string()) api.token = *text;
   }

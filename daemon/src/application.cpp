@@ -256,6 +256,7 @@ void Application::Impl::build_http() {
   hc.host = hp->host;
   hc.port = hp->port;
   hc.token = config.api.token.value_or("");
+  hc.allowed_hosts = config.api.http_hosts;
   http = std::make_unique<protocol::HttpServer>(io, hc, *server);
   http->add_static("/", "text/html; charset=utf-8", web::index_html());
   http->add_static("/index.html", "text/html; charset=utf-8", web::index_html());
@@ -371,7 +372,7 @@ void Application::Impl::shutdown() {
   if (http) http->stop();
   watchdog_timer.cancel();
   status_timer.cancel();
-  sweeps->stop();
+  sweeps->stop("coild is stopping");
   profiles->shutdown();
   stop_timer.expires_after(std::chrono::seconds(120));
   stop_timer.async_wait([this](boost::system::error_code ec) {
@@ -402,7 +403,7 @@ Application::Application(config::FacilityConfig config, ApplicationOptions optio
 Application::~Application() {
   if (impl_->server) impl_->server->stop();
   if (impl_->http) impl_->http->stop();
-  impl_->sweeps->stop();
+  impl_->sweeps->stop("coild is stopping");
   impl_->profiles->shutdown();
   for (auto& m : impl_->magnetometers) m->stop();
   for (auto& s : impl_->sources) s->stop();

@@ -25,6 +25,7 @@
 #include <boost/beast/websocket.hpp>
 #include <spdlog/spdlog.h>
 
+#include "coil/protocol/errors.hpp"
 #include "transport.hpp"
 
 namespace coil::protocol {
@@ -72,6 +73,11 @@ class WebSocketTransport final : public detail::Transport {
       if (ec == websocket::error::message_too_big) co_return detail::Inbound{Kind::too_large, {}, false, ec};
       if (ec) co_return detail::Inbound{Kind::failed, {}, false, ec};
       if (discarding) continue;
+      if (ws_.got_binary()) {
+        close_code_ = websocket::close_code::unknown_data;
+        co_return detail::Inbound{Kind::unsupported, "binary frame: JSON-RPC travels in text frames",
+                                  false, {}};
+      }
       std::string text = beast::buffers_to_string(buffer_.data());
       if (text.find_first_not_of(" \t\r\n") == std::string::npos) continue;
       co_return detail::Inbound{Kind::message, std::move(text), false, {}};
@@ -89,7 +95,7 @@ class WebSocketTransport final : public detail::Transport {
   }
 
   asio::awaitable<void> shutdown_send() override {
-    co_await ws_.async_close(websocket::close_code::normal, kUseTuple);
+    co_await ws_.async_close(close_code_, kUseTuple);
   }
 
   void close() override {
@@ -103,6 +109,7 @@ class WebSocketTransport final : public detail::Transport {
   const std::string peer_;
   asio::steady_timer deadline_;
   beast::flat_buffer buffer_;
+  websocket::close_code close_code_ = websocket::close_code::normal;
 };
 
 std::string lower(std::string_view text) {
@@ -121,6 +128,34 @@ bool same_origin(const http::request<http::empty_body>& request) {
   if (scheme_end == std::string::npos) return false;  // "null" (file:, sandboxed frames)
   const std::string authority = value.substr(scheme_end + 3);
   return authority == lower(request[http::field::host]);
+}
+
+/// The host part of a Host header value ("name:port", "[v6]:port", "name"), lower case.
+std::string host_name(std::string_view value) {
+  if (value.starts_with('[')) {
+    const auto end = value.find(']');
+    return end == std::string_view::npos ? std::string() : lower(value.substr(1, end - 1));
+  }
+  const auto colon = value.rfind(':');
+  if (colon != std::string_view::npos && value.find(':') == colon) value = value.substr(0, colon);
+  return lower(value);
+}
+
+/// True when `name` is a host this server answers to: a loopback literal, the address it
+/// listens on, or a name the configuration lists. A browser sends the name of the page's
+/// origin, so a rebound name ("attacker.example") is none of these.
+bool allowed_host(const std::string& name, const HttpConfig& config) {
+  if (name.empty()) return false;
+  if (is_loopback(name) || name == lower(config.host)) return true;
+  return std::any_of(config.allowed_hosts.begin(), config.allowed_hosts.end(),
+                     [&](const std::string& allowed) { return lower(allowed) == name; });
+}
+
+/// The address part of a peer, the key of the per-peer connection count.
+std::string peer_address(const tcp::socket& socket) {
+  error_code ec;
+  const auto endpoint = socket.remote_endpoint(ec);
+  return ec ? std::string("unknown") : endpoint.address().to_string();
 }
 
 }  // namespace
@@ -162,8 +197,11 @@ struct HttpState : std::enable_shared_from_this<HttpState> {
   std::mutex mutex;
   bool stopped = false;  // guarded by mutex
   std::uint64_t next_connection = 1;  // guarded by mutex
-  // Weak: each connection is kept alive by its own coroutine.
-  std::map<std::uint64_t, std::weak_ptr<beast::tcp_stream>> connections;  // guarded by mutex
+  struct Connection {
+    std::weak_ptr<beast::tcp_stream> stream;  // weak: kept alive by its own coroutine
+    std::string peer_address;
+  };
+  std::map<std::uint64_t, Connection> connections;  // guarded by mutex
 };
 
 namespace {
@@ -218,8 +256,15 @@ http::response<http::string_body> HttpState::respond(const http::request<http::e
     if (dynamic->second.needs_token && !config.token.empty()) {
       const std::string_view authorization = request[http::field::authorization];
       constexpr std::string_view kBearer = "Bearer ";
-      if (!authorization.starts_with(kBearer) ||
-          !constant_time_equal(authorization.substr(kBearer.size()), config.token)) {
+      const auto verdict = authorization.starts_with(kBearer)
+                               ? rpc.check_token(authorization.substr(kBearer.size()), config.token)
+                               : TokenVerdict::wrong;
+      if (verdict == TokenVerdict::limited) {
+        auto refused = plain(429, "too many wrong tokens on this server; try again later", version);
+        refused.set(http::field::retry_after, "60");
+        return refused;
+      }
+      if (verdict != TokenVerdict::ok) {
         auto refused = plain(401, "unauthorized: send 'Authorization: Bearer <api.token>'", version);
         refused.set(http::field::www_authenticate, "Bearer");
         return refused;
@@ -285,6 +330,24 @@ asio::awaitable<void> HttpState::serve(std::shared_ptr<beast::tcp_stream> stream
       break;
     }
     auto request = parser.release();
+    // Checked before any route or session: a page whose name was rebound to this address
+    // reaches here with its own name as Host and must not get a dashboard or a /ws session.
+    if (request.count(http::field::host) != 1) {
+      co_await send_final(*stream, plain(400, "bad request: exactly one Host header required",
+                                         request.version()));
+      break;
+    }
+    const std::string host = host_name(request[http::field::host]);
+    if (!allowed_host(host, config)) {
+      spdlog::warn("http {}: refused Host {} (not loopback, {} or in api.http_hosts)",
+                   peer_string(stream->socket()), quote_bounded(request[http::field::host]),
+                   config.host);
+      co_await send_final(*stream, plain(421, "misdirected request: Host " +
+                                                  quote_bounded(request[http::field::host]) +
+                                                  " is not a name of this server (api.http_hosts)",
+                                              request.version()));
+      break;
+    }
     if (websocket::is_upgrade(request)) {
       if (request.target() != "/ws" || !same_origin(request)) {
         const bool wrong_path = request.target() != "/ws";
@@ -294,7 +357,7 @@ asio::awaitable<void> HttpState::serve(std::shared_ptr<beast::tcp_stream> stream
                               request.version());
         if (!wrong_path) {
           spdlog::warn("http {}: refused WebSocket from Origin {}", peer_string(stream->socket()),
-                       std::string(request[http::field::origin]));
+                       quote_bounded(request[http::field::origin]));
         }
         co_await send_final(*stream, std::move(response));
         break;
@@ -346,26 +409,32 @@ asio::awaitable<void> HttpState::accept_loop() {
     }
     error_code ignored;
     socket.set_option(tcp::no_delay(true), ignored);
+    std::string address = peer_address(socket);
     auto stream = std::make_shared<beast::tcp_stream>(std::move(socket));
     std::uint64_t id = 0;
-    bool busy = false;
+    std::string busy;
     {
       std::lock_guard lock(mutex);
       if (stopped) co_return;
-      busy = connections.size() >= config.max_connections;
-      if (!busy) {
+      const auto from_peer = static_cast<std::size_t>(
+          std::count_if(connections.begin(), connections.end(),
+                        [&](const auto& c) { return c.second.peer_address == address; }));
+      if (connections.size() >= config.max_connections) {
+        busy = "too many connections (limit " + std::to_string(config.max_connections) + ")";
+      } else if (from_peer >= config.max_connections_per_peer) {
+        busy = "too many connections from " + address + " (limit " +
+               std::to_string(config.max_connections_per_peer) + " a peer)";
+      } else {
         id = next_connection++;
-        connections.emplace(id, stream);
+        connections.emplace(id, Connection{stream, address});
       }
     }
-    if (busy) {
-      spdlog::warn("http: refusing {}: {} connections open", peer_string(stream->socket()),
-                   config.max_connections);
+    if (!busy.empty()) {
+      spdlog::warn("http: refusing {}: {}", peer_string(stream->socket()), busy);
       asio::co_spawn(stream->get_executor(),
-                     [stream, limit = config.max_connections]() -> asio::awaitable<void> {
+                     [stream, busy]() -> asio::awaitable<void> {
                        stream->expires_after(std::chrono::seconds(1));
-                       co_await send_final(*stream, plain(503, "too many connections (limit " +
-                                                                   std::to_string(limit) + ")", 11));
+                       co_await send_final(*stream, plain(503, busy, 11));
                        stream->close();
                      },
                      boost::asio::detached);
@@ -410,8 +479,8 @@ void HttpServer::stop() {
     std::lock_guard lock(state_->mutex);
     if (state_->stopped) return;
     state_->stopped = true;
-    for (const auto& [id, weak] : state_->connections) {
-      if (auto stream = weak.lock()) open.push_back(std::move(stream));
+    for (const auto& [id, connection] : state_->connections) {
+      if (auto stream = connection.stream.lock()) open.push_back(std::move(stream));
     }
   }
   asio::post(state_->acceptor.get_executor(), [state = state_] {

@@ -128,6 +128,23 @@ struct ServerState : std::enable_shared_from_this<ServerState> {
 
   void admit(std::unique_ptr<Transport> transport);
 
+  /// The token check of every session and the HTTP side: a wrong token is counted in a window
+  /// of one minute, and once the window holds max_auth_failures_per_minute no token is
+  /// compared at all, so opening more connections does not buy more guesses.
+  TokenVerdict check_token(std::string_view guess, std::string_view token) {
+    if (token.empty()) return TokenVerdict::ok;
+    const auto now = std::chrono::steady_clock::now();
+    std::lock_guard lock(mutex);
+    while (!auth_failures.empty() && now - auth_failures.front() >= std::chrono::minutes(1)) {
+      auth_failures.pop_front();
+    }
+    const auto limit = static_cast<std::size_t>(std::max(0, config.max_auth_failures_per_minute));
+    if (limit > 0 && auth_failures.size() >= limit) return TokenVerdict::limited;
+    if (constant_time_equal(guess, token)) return TokenVerdict::ok;
+    auth_failures.push_back(now);
+    return TokenVerdict::wrong;
+  }
+
   asio::io_context& io;
   const ServerConfig config;
   const Dispatcher& dispatcher;
@@ -147,6 +164,7 @@ struct ServerState : std::enable_shared_from_this<ServerState> {
   std::uint64_t next_id = 1;  // guarded by mutex
   // Weak: sessions are kept alive by their own coroutines, never by the registry.
   std::map<std::uint64_t, std::weak_ptr<Session>> sessions;  // guarded by mutex
+  std::deque<std::chrono::steady_clock::time_point> auth_failures;  // guarded by mutex
 };
 
 /// One connection. All members except the topic set and the atomics are touched only on the io
@@ -273,6 +291,11 @@ class Session final : public SessionContext, public std::enable_shared_from_this
           spdlog::info("session {} ({}): message over {} bytes", info_.id, info_.peer,
                        config_.max_line_bytes);
           finish(too_large_line(config_.max_line_bytes));
+          continue;
+        case Kind::unsupported:
+          spdlog::info("session {} ({}): {}", info_.id, info_.peer, in.text);
+          finish(fatal_line(ErrorCode::invalid_request, "Invalid Request: " + in.text,
+                            "unsupported frame"));
           continue;
         case Kind::closed:
         case Kind::failed:
@@ -414,13 +437,23 @@ class Session final : public SessionContext, public std::enable_shared_from_this
     Params p(params);
     const std::string token = p.require_string("token", 1024, true);
     p.finish();
-    if (config_.token.empty() || constant_time_equal(token, config_.token)) {
+    const auto verdict = server_->check_token(token, config_.token);
+    if (verdict == TokenVerdict::ok) {
       authenticated_ = true;
       auth_failures_ = 0;
       auth_timer_.cancel();
       return json{{"authenticated", true}};
     }
     failed = true;
+    if (verdict == TokenVerdict::limited) {
+      spdlog::warn("session {} ({}): token not checked: {} wrong tokens within a minute", info_.id,
+                   info_.peer, config_.max_auth_failures_per_minute);
+      throw RpcError(ErrorCode::unauthorized,
+                     "too many wrong tokens on this server (limit " +
+                         std::to_string(config_.max_auth_failures_per_minute) +
+                         " a minute); try again later",
+                     json{{"rate_limited", true}, {"retry_after_s", 60}});
+    }
     ++auth_failures_;
     const int left = std::max(0, config_.max_auth_failures - auth_failures_);
     spdlog::warn("session {} ({}): wrong token ({} attempts left)", info_.id, info_.peer, left);
@@ -761,6 +794,10 @@ std::uint16_t Server::port() const noexcept { return state_->port; }
 void Server::admit(std::unique_ptr<detail::Transport> transport) { state_->admit(std::move(transport)); }
 
 const ServerConfig& Server::config() const noexcept { return state_->config; }
+
+TokenVerdict Server::check_token(std::string_view guess, std::string_view token) {
+  return state_->check_token(guess, token);
+}
 
 bool Server::notify(std::uint64_t session_id, std::string_view method, const json& params) {
   std::shared_ptr<detail::Session> session;

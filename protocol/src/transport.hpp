@@ -35,6 +35,7 @@ struct Inbound {
     failed,     ///< a transport error (`error`); the session closes without flushing
     too_large,  ///< a message over `max_line_bytes`; the rest of the input is garbage
     timeout,    ///< `partial`: a message begun but not finished in time; else idle too long
+    unsupported,  ///< a message of a kind this transport refuses; `text` says which
   };
   Kind kind = Kind::message;
   std::string text;

@@ -84,7 +84,7 @@ const BadCase kBadCases[] = {
      "simulation"},
     {"bad_data_dir_empty", "/data_dir", "\"\" is empty"},
     {"bad_api_unknown_key", "/api/lisen",
-     "unknown key; allowed: listen, http_listen, token, max_clients, max_line_bytes"},
+     "unknown key; allowed: listen, http_listen, http_hosts, token, max_clients, max_line_bytes"},
     {"bad_api_listen_no_port", "/api/listen", "\"localhost\" is not HOST:PORT"},
     {"bad_api_public_without_token", "/api/listen", "is not a loopback address"},
     {"bad_api_token_type", "/api/token", "1234 is not a string"},

@@ -46,10 +46,14 @@ void run_until(asio::io_context& io, const bool& done, std::chrono::milliseconds
 }
 
 /// One HTTP/1.1 request on a fresh connection.
+/// `from` is the local address to connect from (any of 127/8 reaches a 127.0.0.1 listener).
 http::response<http::string_body> fetch(std::uint16_t port, http::verb verb, std::string target,
-                                        std::vector<std::pair<std::string, std::string>> headers = {}) {
+                                        std::vector<std::pair<std::string, std::string>> headers = {},
+                                        const char* from = "127.0.0.1") {
   asio::io_context io;
   beast::tcp_stream stream(io);
+  stream.socket().open(asio::ip::tcp::v4());
+  stream.socket().bind(asio::ip::tcp::endpoint(asio::ip::make_address(from), 0));
   stream.connect(asio::ip::tcp::endpoint(asio::ip::make_address("127.0.0.1"), port));
   http::request<http::empty_body> request{verb, target, 11};
   request.set(http::field::host, "127.0.0.1:" + std::to_string(port));
@@ -73,7 +77,7 @@ http::response<http::string_body> fetch(std::uint16_t port, http::verb verb, std
 class WsClient {
  public:
   explicit WsClient(std::uint16_t port, std::optional<std::string> origin = std::nullopt,
-                    const std::string& target = "/ws")
+                    const std::string& target = "/ws", std::optional<std::string> host = std::nullopt)
       : ws_(io_) {
     beast::get_lowest_layer(ws_).connect(
         asio::ip::tcp::endpoint(asio::ip::make_address("127.0.0.1"), port));
@@ -81,7 +85,8 @@ class WsClient {
       if (origin) request.set(http::field::origin, *origin);
     }));
     bool done = false;
-    ws_.async_handshake(response_, "127.0.0.1:" + std::to_string(port), target, [&](beast::error_code e) {
+    ws_.async_handshake(response_, host.value_or("127.0.0.1:" + std::to_string(port)), target,
+                        [&](beast::error_code e) {
       error_ = e;
       done = true;
     });
@@ -94,6 +99,11 @@ class WsClient {
   unsigned handshake_status() const { return response_.result_int(); }
 
   void send(const std::string& text) { ws_.write(asio::buffer(text)); }
+  void send_binary(const std::string& bytes) {
+    ws_.binary(true);
+    ws_.write(asio::buffer(bytes));
+    ws_.binary(false);
+  }
 
   /// The next frame, parsed; throws on a read error (e.g. the server closed).
   json read(std::chrono::milliseconds timeout = 2s) {
@@ -254,7 +264,7 @@ TEST_F(HttpServerTest, ConnectionsBeyondTheLimitGet503) {
   start({}, config);
   // A keep-alive connection that holds the only slot.
   test::LineClient holder(port());
-  holder.send("GET / HTTP/1.1\r\nHost: x\r\n\r\n");
+  holder.send("GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n");
   ASSERT_TRUE(holder.read_line(2s));  // the status line: the connection is being served
   EXPECT_EQ(fetch(port(), http::verb::get, "/").result_int(), 503u);
 }
@@ -345,6 +355,98 @@ TEST_F(HttpServerTest, MaxClientsCountsBothTransports) {
   EXPECT_EQ(busy["error"]["code"], -32011);
   EXPECT_EQ(busy["error"]["data"]["reason"], "busy");
   EXPECT_EQ(ws.read_until_closed(), websocket::close_code::normal);
+}
+
+TEST_F(HttpServerTest, RebindingHostIsMisdirected) {
+  HttpConfig config;
+  config.allowed_hosts = {"lab.example"};
+  start({}, config);
+  const std::string p = ":" + std::to_string(port());
+  // A page of attacker.example whose name now resolves to 127.0.0.1: Host and Origin agree,
+  // so only the Host check stands between it and a session.
+  WsClient rebound(port(), "http://attacker.example" + p, "/ws", "attacker.example" + p);
+  EXPECT_EQ(rebound.handshake_error(), websocket::error::upgrade_declined);
+  EXPECT_EQ(rebound.handshake_status(), 421u);
+  EXPECT_EQ(rpc_->session_count(), 0u);
+  EXPECT_EQ(fetch(port(), http::verb::get, "/", {{"Host", "attacker.example" + p}}).result_int(),
+            421u);
+  EXPECT_EQ(fetch(port(), http::verb::get, "/metrics", {{"Host", "attacker.example"}}).result_int(),
+            421u);
+  EXPECT_EQ(scrapes_, 0);
+  for (const std::string& host : {"127.0.0.1" + p, "localhost" + p, "[::1]" + p, "LAB.example" + p,
+                                 std::string("lab.example")}) {
+    EXPECT_EQ(fetch(port(), http::verb::get, "/", {{"Host", host}}).result_int(), 200u) << host;
+  }
+  WsClient listed(port(), "http://lab.example" + p, "/ws", "lab.example" + p);
+  ASSERT_FALSE(listed.handshake_error());
+  EXPECT_EQ(listed.read()["method"], "hello");
+}
+
+TEST_F(HttpServerTest, OneHostHeaderOnly) {
+  start();
+  test::LineClient twice(port());
+  twice.send("GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nHost: attacker.example\r\n\r\n");
+  EXPECT_EQ(twice.read_line(2s).value_or(""), "HTTP/1.1 400 Bad Request\r");
+  test::LineClient none(port());
+  none.send("GET / HTTP/1.0\r\n\r\n");
+  EXPECT_EQ(none.read_line(2s).value_or(""), "HTTP/1.0 400 Bad Request\r");
+}
+
+TEST_F(HttpServerTest, BinaryFramesAreRefusedWith1003) {
+  start();
+  WsClient ws(port());
+  (void)ws.read();  // hello
+  ws.send_binary(R"({"jsonrpc":"2.0","id":1,"method":"echo","params":[1]})");
+  const json refused = ws.read();
+  EXPECT_EQ(refused["error"]["code"], -32600);
+  EXPECT_EQ(refused["error"]["data"]["reason"], "unsupported frame");
+  EXPECT_EQ(ws.read_until_closed(), websocket::close_code::unknown_data);
+}
+
+TEST_F(HttpServerTest, OnePeerCannotTakeEveryConnection) {
+  HttpConfig config;
+  config.max_connections = 8;
+  config.max_connections_per_peer = 2;
+  start({}, config);
+  std::vector<std::unique_ptr<test::LineClient>> holders;
+  for (int i = 0; i < 2; ++i) {
+    holders.push_back(std::make_unique<test::LineClient>(port()));
+    holders.back()->send("GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n");
+    ASSERT_TRUE(holders.back()->read_line(2s));  // served: the connection is counted
+  }
+  const auto third = fetch(port(), http::verb::get, "/");
+  EXPECT_EQ(third.result_int(), 503u);
+  EXPECT_NE(third.body().find("from 127.0.0.1 (limit 2 a peer)"), std::string::npos) << third.body();
+  // Another peer is still served, although fewer than max_connections are open.
+  EXPECT_EQ(fetch(port(), http::verb::get, "/", {}, "127.0.0.2").result_int(), 200u);
+}
+
+TEST_F(HttpServerTest, WrongTokensAreLimitedAcrossConnections) {
+  ServerConfig rpc_config;
+  rpc_config.token = "s3cret";
+  rpc_config.max_auth_failures_per_minute = 3;
+  HttpConfig http_config;
+  http_config.token = "s3cret";
+  start(rpc_config, http_config);
+  // One guess per connection, on three connections: each under its own limit of 3.
+  for (int i = 0; i < 2; ++i) {
+    WsClient guesser(port());
+    (void)guesser.read();
+    EXPECT_EQ(guesser.call(1, "auth", json{{"token", "guess" + std::to_string(i)}})["error"]["data"]
+                  ["attempts_left"], 2);
+  }
+  EXPECT_EQ(fetch(port(), http::verb::get, "/metrics", {{"Authorization", "Bearer guess"}})
+                .result_int(), 401u);
+  // The server-wide budget is spent: not even the right token is compared now.
+  WsClient next(port());
+  (void)next.read();
+  const json limited = next.call(1, "auth", json{{"token", "s3cret"}});
+  EXPECT_EQ(limited["error"]["code"], -32001);
+  EXPECT_EQ(limited["error"]["data"]["rate_limited"], true);
+  const auto scrape = fetch(port(), http::verb::get, "/metrics", {{"Authorization", "Bearer s3cret"}});
+  EXPECT_EQ(scrape.result_int(), 429u);
+  EXPECT_EQ(scrape[http::field::retry_after], "60");
+  EXPECT_EQ(scrapes_, 0);
 }
 
 }  // namespace

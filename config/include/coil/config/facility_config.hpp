@@ -30,6 +30,10 @@ struct ApiConfig {
   /// "HOST:PORT" of the dashboard, `/ws` and `/metrics`; absent (the default) = no HTTP. A
   /// non-loopback host needs the token, as `listen` does.
   std::optional<std::string> http_listen;
+  /// Names (no port) a request's Host may carry besides a loopback literal and http_listen's
+  /// host; any other Host gets 421, which defeats DNS rebinding. Each 1..253 characters of
+  /// letters, digits, '.', '-' and ':' (an IPv6 literal).
+  std::vector<std::string> http_hosts;
 };
 
 /// `coil.limits`: per coil axis (a single number in the file applies to all three).

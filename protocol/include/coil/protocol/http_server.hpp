@@ -8,6 +8,7 @@
 #include <memory>
 #include <string>
 #include <string_view>
+#include <vector>
 
 #include <boost/asio/io_context.hpp>
 
@@ -27,6 +28,14 @@ struct HttpConfig {
   /// Plain HTTP connections open at once; more are answered 503 and closed. WebSocket sessions
   /// count against the JSON-RPC server's `max_clients` instead, once upgraded.
   std::size_t max_connections = 32;
+  /// Plain HTTP connections open at once from one peer address, below `max_connections`, so
+  /// one client (a slowloris) cannot lock the others out; more get 503 and a close.
+  std::size_t max_connections_per_peer = 8;
+  /// Host names (without port, matched case-insensitively) a request's `Host` may carry besides
+  /// a loopback literal and `host` itself. Any other Host is answered 421 before a route or a
+  /// WebSocket session exists: a page whose name was rebound to 127.0.0.1 reaches the daemon
+  /// with its own name as Host.
+  std::vector<std::string> allowed_hosts;
   /// Request line and headers together; a larger request gets 431 and a close.
   std::size_t max_header_bytes = 8 * 1024;
   /// A connection that sends no complete request for this long is closed (slow clients too).
@@ -49,7 +58,10 @@ struct HttpResponse {
 /// control lock, limits and notifications as a TCP client, one JSON-RPC message (or batch)
 /// per text frame, `max_line_bytes` as the frame size limit. An upgrade whose `Origin` names
 /// another host than `Host` is refused (403), so a web page from elsewhere that the operator
-/// happens to open cannot drive the facility through the operator's browser.
+/// happens to open cannot drive the facility through the operator's browser. Every request
+/// must carry exactly one `Host` (else 400) naming this server (else 421, see
+/// `allowed_hosts`). A wrong bearer token counts against the JSON-RPC server's global limit on
+/// failed tokens (`ServerConfig::max_auth_failures_per_minute`), as a wrong `auth` does.
 ///
 /// Runs on the given io_context, like `Server`; never throws or crashes because of client input.
 class HttpServer {

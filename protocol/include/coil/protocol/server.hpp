@@ -76,11 +76,20 @@ struct ServerConfig {
   /// error (id null) and is closed, so silent connections cannot hold `max_clients` slots.
   /// 0 disables it.
   std::chrono::milliseconds auth_timeout{10'000};
+  /// Wrong tokens accepted per minute over all sessions and the HTTP endpoints together, so
+  /// that many connections cannot multiply the guessing rate. Beyond it, a token is not even
+  /// compared: `auth` fails -32001 with `data.rate_limited` true until the minute has passed.
+  /// 0 disables the limit.
+  int max_auth_failures_per_minute = 30;
 
   /// Params of the `hello` notification sent on connect (api version, server version, ...);
   /// the server adds `auth_required` and `session` (the session id) unless present.
   nlohmann::json hello = nlohmann::json::object();
 };
+
+/// A token compared under the server's limit on wrong tokens (`max_auth_failures_per_minute`):
+/// `limited` when the limit is reached and the token was not even compared.
+enum class TokenVerdict { ok, wrong, limited };
 
 /// Counters of a server, as one snapshot (each value read atomically, not all at one instant).
 struct ServerStats {
@@ -174,6 +183,9 @@ class Server {
   /// it like a TCP client when `max_clients` are open. Thread-safe.
   void admit(std::unique_ptr<detail::Transport> transport);
   const ServerConfig& config() const noexcept;
+  /// Compares `guess` (a bearer token of the HTTP side) with `token`, under the same global
+  /// limit on wrong tokens as `auth`; an empty `token` accepts anything. Thread-safe.
+  TokenVerdict check_token(std::string_view guess, std::string_view token);
 
   // Shared with the sessions and the accept loop, which may outlive this object briefly.
   std::shared_ptr<detail::ServerState> state_;
