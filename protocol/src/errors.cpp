@@ -1,6 +1,8 @@
 // Error-code vocabulary and RpcError.
 #include "coil/protocol/errors.hpp"
 
+#include <cstdio>
+
 #include <array>
 #include <utility>
 
@@ -65,11 +67,51 @@ RpcError RpcError::method_not_found(std::string_view method) {
 }
 
 std::string quote_bounded(std::string_view text, std::size_t max_bytes) {
-  if (text.size() <= max_bytes) return "'" + std::string(text) + "'";
-  std::size_t cut = max_bytes;
-  // Back off continuation bytes so the cut never splits a UTF-8 sequence.
-  while (cut > 0 && (static_cast<unsigned char>(text[cut]) & 0xC0) == 0x80) --cut;
-  return "'" + std::string(text.substr(0, cut)) + "...'";
+  std::string out = "'";
+  std::size_t i = 0;
+  while (i < text.size() && i < max_bytes) {
+    const auto c = static_cast<unsigned char>(text[i]);
+    const std::size_t length = c < 0x80 ? 1 : (c >> 5) == 0x6 ? 2 : (c >> 4) == 0xE ? 3
+                               : (c >> 3) == 0x1E ? 4 : 0;
+    bool valid = length > 0 && i + length <= text.size();
+    for (std::size_t k = 1; valid && k < length; ++k) {
+      valid = (static_cast<unsigned char>(text[i + k]) & 0xC0) == 0x80;
+    }
+    // C1 controls (U+0080..U+009F) are valid UTF-8 but terminal commands all the same.
+    const bool c1 = valid && length == 2 && c == 0xC2 && static_cast<unsigned char>(text[i + 1]) < 0xA0;
+    if (c1) {
+      char escaped[8];
+      std::snprintf(escaped, sizeof escaped, "\\u%04X", static_cast<unsigned char>(text[i + 1]));
+      out += escaped;
+      i += 2;
+      continue;
+    }
+    if (valid && length > 1) {
+      // A sequence that would run past the cut is left out whole, never split.
+      if (i + length > max_bytes) break;
+      out.append(text.substr(i, length));
+      i += length;
+      continue;
+    }
+    // A control byte or a broken sequence is written as an escape, so that a client's string
+    // can neither start a line of its own in a log nor move a terminal's cursor.
+    if (c == '\n') {
+      out += "\\n";
+    } else if (c == '\r') {
+      out += "\\r";
+    } else if (c == '\t') {
+      out += "\\t";
+    } else if (!valid || c < 0x20 || c == 0x7F) {
+      char escaped[5];
+      std::snprintf(escaped, sizeof escaped, "\\x%02X", c);
+      out += escaped;
+    } else {
+      out += static_cast<char>(c);
+    }
+    ++i;
+  }
+  if (i < text.size()) out += "...";
+  return out + "'";
 }
 
 }  // namespace coil::protocol

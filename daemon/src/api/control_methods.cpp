@@ -1,6 +1,8 @@
 // fault.list, fault.clear, control.acquire, control.renew, control.release, subscribe,
 // unsubscribe.
 #include <algorithm>
+#include <cstdint>
+#include <string_view>
 
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
@@ -36,6 +38,35 @@ std::vector<std::string> topics_of(const json& params) {
   return topics;
 }
 
+/// The code point of the UTF-8 sequence at `i` (JSON strings are valid UTF-8), advancing `i`.
+char32_t next_code_point(std::string_view text, std::size_t& i) {
+  const auto c = static_cast<unsigned char>(text[i++]);
+  const int extra = c < 0x80 ? 0 : c < 0xE0 ? 1 : c < 0xF0 ? 2 : 3;
+  char32_t cp = extra == 0 ? c : c & (0x3F >> extra);
+  for (int k = 0; k < extra && i < text.size(); ++k) cp = (cp << 6) | (static_cast<unsigned char>(text[i++]) & 0x3F);
+  return cp;
+}
+
+/// An owner name appears in log lines, audits and every client's status: it must be one line
+/// of visible text, so no control character (C0, DEL, C1), no line or paragraph separator and
+/// no bidirectional override that would make it read as something else.
+void require_printable_name(const std::string& name, const std::string& path) {
+  for (std::size_t i = 0; i < name.size();) {
+    const std::size_t at = i;
+    const char32_t cp = next_code_point(name, i);
+    const bool control = cp < 0x20 || (cp >= 0x7F && cp < 0xA0) || cp == 0x2028 || cp == 0x2029 ||
+                         (cp >= 0x202A && cp <= 0x202E) || (cp >= 0x2066 && cp <= 0x2069) ||
+                         cp == 0xFEFF;
+    if (control) {
+      throw RpcError::invalid_params(
+          fmt::format("owner {} holds a control character (U+{:04X}) at byte {}; allowed: "
+                      "printable UTF-8 text",
+                      protocol::quote_bounded(name), static_cast<std::uint32_t>(cp), at),
+          path);
+    }
+  }
+}
+
 }  // namespace
 
 void Api::add_control_methods(protocol::Dispatcher& d) {
@@ -50,13 +81,16 @@ void Api::add_control_methods(protocol::Dispatcher& d) {
 
   d.add("fault.clear", [this, &controller](SessionContext& session, const json& params) {
     Params(params).finish();
-    require_control(session);
-    return json{{"cleared", unwrap(controller.clear_faults())}};
+    auto claim = require_control(session);
+    const auto cleared = unwrap(controller.clear_faults());
+    claim.commit();
+    return json{{"cleared", cleared}};
   });
 
   d.add("control.acquire", [this](SessionContext& session, const json& params) {
     Params p(params);
     auto owner = p.optional_string("owner", 64);
+    if (owner) require_printable_name(*owner, p.path("owner"));
     auto lease_s = p.optional_number("lease_s", 0.0, ControlLease::kMaxLease_s);
     const bool force = p.optional_bool("force").value_or(false);
     p.finish();
