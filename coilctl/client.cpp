@@ -5,6 +5,7 @@
 #include <boost/asio/connect.hpp>
 #include <boost/asio/read_until.hpp>
 #include <boost/asio/write.hpp>
+#include <iostream>
 #include <istream>
 
 #include <pwd.h>
@@ -107,7 +108,20 @@ json Client::take_control(bool force) {
   json params{{"owner", owner_}};
   if (lease_s_) params["lease_s"] = *lease_s_;
   if (force) params["force"] = true;
-  return call("control.acquire", params);
+  json result = call("control.acquire", params);
+  const json holder = result.value("holder", json::object());
+  held_lease_s_ = holder.is_object() ? holder.value("lease_s", 0.0) : 0.0;
+  return result;
+}
+
+void Client::keep_control() {
+  if (held_lease_s_ <= 0.0 || Clock::now() - last_request_ < seconds(held_lease_s_ / 3.0)) return;
+  try {
+    call("control.renew");
+  } catch (const RpcFailure& e) {
+    held_lease_s_ = 0.0;
+    std::cerr << "coilctl: control is no longer held by " << owner_ << ": " << e.message << '\n';
+  }
 }
 
 std::optional<std::string> Client::read_line(Clock::duration wait) {
@@ -191,6 +205,7 @@ json Client::call_raw(json request, std::optional<double> timeout_s) {
     id = request["id"];
   }
   double t = timeout_s.value_or(timeout_s_);
+  last_request_ = Clock::now();  // every request renews the owner's lease
   write_line(request.dump(), seconds(t));
   return await_reply(id, t);
 }

@@ -84,6 +84,12 @@ class Client {
   /// renews its lease). Throws RpcFailure `locked` when another owner holds control.
   nlohmann::json take_control(bool force = false);
 
+  /// For a client following a run it started (sweep, profile play): renews control
+  /// (control.renew) once a third of the lease taken by take_control() has passed without a
+  /// request, so that the lease lasts as long as the follower does. Once a renewal is refused
+  /// (control was taken or ran out meanwhile), says so on stderr and renews no more.
+  void keep_control();
+
   /// The `hello` params the server sent on connect.
   const nlohmann::json& hello() const { return hello_; }
 
@@ -102,6 +108,8 @@ class Client {
   double timeout_s_;
   std::string owner_;
   std::optional<double> lease_s_;
+  double held_lease_s_ = 0.0;  ///< the lease take_control() got; 0: none to renew
+  std::chrono::steady_clock::time_point last_request_{};
   std::int64_t next_id_ = 1;
 };
 

@@ -234,13 +234,16 @@ void add_play(CLI::App& profile, const Options& o) {
     InterruptCatcher ctrl_c;
     progress.update(status);
     auto last_news = std::chrono::steady_clock::now();
+    bool stopped_here = false;
     while (!ended(status.value("state", ""))) {
       if (ctrl_c.take()) {
         progress.finish();
         std::cerr << "stopping profile " << *id << '\n';
         status = client.call("profile.stop");
+        stopped_here = true;
         break;
       }
+      client.keep_control();
       auto n = client.next_notification(std::chrono::milliseconds(200));
       if (n && n->value("method", "") == "profile.progress") {
         status = (*n)["params"];
@@ -256,6 +259,12 @@ void add_play(CLI::App& profile, const Options& o) {
     progress.finish();
     if (o->json) std::cout << status.dump(2) << '\n';
     if (status.contains("error")) throw std::runtime_error("profile stopped: " + status["error"].get<std::string>());
+    // Stopped by another owner (or by coild, its lease having run out): the run did not do
+    // what this command was asked to do.
+    if (!stopped_here && status.value("state", "") == "stopped") {
+      throw std::runtime_error("profile " + *id + " was stopped by " +
+                               status.value("stopped_by", std::string("someone else")));
+    }
   });
 }
 

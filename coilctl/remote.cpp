@@ -48,10 +48,15 @@ void print_status(const json& s) {
   print_field(std::cout, "state", s.value("state", "?"));
   print_field(std::cout, "settled", s.value("settled", false) ? "yes" : "no");
   const json& holder = s["control"];
-  print_field(std::cout, "control",
-              holder.is_object()
-                  ? "session " + holder["session"].dump() + " (" + holder.value("peer", "") + ")"
-                  : "nobody");
+  std::string control = "nobody";
+  if (holder.is_object()) {
+    control = holder.value("owner", std::string("?")) + " (session " + holder["session"].dump() +
+              ", " + holder.value("peer", "") + "), ";
+    const json expires = holder.value("expires", json(nullptr));
+    control += expires.is_string() ? "lease ends " + expires.get<std::string>()
+                                   : std::string("while connected");
+  }
+  print_field(std::cout, "control", control);
   std::cout << '\n';
   print_vec3_header(std::cout);
   print_vec3(std::cout, "target", s["target_nT"], "nT");

@@ -399,6 +399,7 @@ std::optional<json> follow_sweep(Client& client, const json& sweep_id, bool deta
       if (what == Interrupt::detach) return std::nullopt;
       if (what == Interrupt::cancel) client.call("sweep.cancel", {{"sweep_id", sweep_id}});
     }
+    client.keep_control();
     auto n = client.next_notification(std::chrono::milliseconds(200));
     if (n && n->value("method", "") == "sweep.progress" && n->contains("params") &&
         (*n)["params"].value("sweep_id", json(nullptr)) == sweep_id) {
@@ -429,7 +430,9 @@ void require_done(Client& client, const json& final_status) {
     throw RpcFailure(0, "sweep failed: " + (e.is_string() ? e.get<std::string>() : e.dump()),
                      nullptr);
   }
-  throw std::runtime_error("sweep " + sweep_id.dump() + " was cancelled");
+  const std::string by = final_status.value("stopped_by", "");
+  throw std::runtime_error("sweep " + sweep_id.dump() + " was cancelled" +
+                           (by.empty() ? std::string() : " by " + by));
 }
 
 void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options) {

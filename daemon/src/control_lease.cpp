@@ -8,7 +8,7 @@ namespace coil::daemon {
 
 namespace {
 
-std::string describe(const ControlLease::Holder& h) {
+std::string describe_holder(const ControlLease::Holder& h) {
   if (!h.named) return fmt::format("{} ({})", h.owner, h.peer);  // the owner is "session N"
   return fmt::format("{} (session {}, {})", h.owner, h.session, h.peer);
 }
@@ -17,6 +17,10 @@ std::string describe(const ControlLease::Holder& h) {
 
 ControlLease::ControlLease(drivers::Clock& clock, boost::asio::any_io_executor executor, Lost on_lost)
     : clock_(clock), timer_(clock, std::move(executor)), on_lost_(std::move(on_lost)) {}
+
+/// Owners remembered with the lease they asked for; beyond this the oldest names are dropped,
+/// so that clients inventing names cannot grow the map without bound.
+constexpr std::size_t kMaxRemembered = 256;
 
 std::string ControlLease::owner_of(const Session& session) const {
   if (auto it = owners_.find(session.id); it != owners_.end()) return it->second;
@@ -47,28 +51,42 @@ Outcome<ControlLease::Holder> ControlLease::acquire(const Session& session, std:
   }
   if (holder_ && !holds(session)) {
     if (!force) {
-      Error e = make_error(Reason::locked, fmt::format("control is held by {}; use force to take it", describe(*holder_)));
+      Error e = make_error(Reason::locked, fmt::format("control is held by {}; use force to take it", describe_holder(*holder_)));
       if (owner) {
         if (previous) owners_[session.id] = *previous;
         else owners_.erase(session.id);
       }
       return e;
     }
-    spdlog::warn("audit: control taken by force from {} by {} ({})", describe(*holder_), owner_of(session),
+    spdlog::warn("audit: control taken by force from {} by {} ({})", describe_holder(*holder_), owner_of(session),
                  session.peer);
   }
+  if (lease_s) {
+    if (asked_.size() >= kMaxRemembered && !asked_.contains(owner_of(session))) {
+      asked_.erase(asked_.begin());
+    }
+    asked_[owner_of(session)] = *lease_s;
+  }
   // The holder's owner acquiring again keeps its lease unless it asks for another one.
-  const double default_lease = holds(session) ? holder_->lease_s
-                               : owners_.contains(session.id) ? kDefaultLease_s
-                                                              : 0.0;
-  take(session, lease_s.value_or(default_lease));
+  take(session, lease_s.value_or(holds(session) ? holder_->lease_s : default_lease(session)));
   return *holder_;
+}
+
+double ControlLease::default_lease(const Session& session) const {
+  if (auto it = asked_.find(owner_of(session)); it != asked_.end()) return it->second;
+  return owners_.contains(session.id) ? kDefaultLease_s : 0.0;
+}
+
+std::string ControlLease::describe(const Session& session) const {
+  if (!owners_.contains(session.id)) return fmt::format("{} ({})", owner_of(session), session.peer);
+  return fmt::format("{} (session {}, {})", owner_of(session), session.id, session.peer);
 }
 
 Outcome<> ControlLease::release(const Session& session) {
   if (!holds(session)) return make_error(Reason::invalid_state, "this connection's owner does not hold control");
-  spdlog::info("control released by {}", describe(*holder_));
+  spdlog::info("control released by {}", describe_holder(*holder_));
   holder_.reset();
+  provisional_ = false;
   ++generation_;
   timer_.cancel();
   if (on_change_) on_change_();
@@ -81,15 +99,29 @@ Outcome<ControlLease::Holder> ControlLease::renew(const Session& session) {
   return *holder_;
 }
 
-Outcome<> ControlLease::require(const Session& session) {
+Outcome<bool> ControlLease::require(const Session& session) {
   if (!holder_) {
-    // Nobody holds control: the first writer takes it.
-    take(session, owners_.contains(session.id) ? kDefaultLease_s : 0.0);
-    return {};
+    // Nobody holds control: the first writer takes it, once its write is accepted.
+    take(session, default_lease(session), false);
+    return true;
   }
-  if (!holds(session)) return make_error(Reason::locked, fmt::format("control is held by {}", describe(*holder_)));
-  extend(session);
-  return {};
+  if (!holds(session)) return make_error(Reason::locked, fmt::format("control is held by {}", describe_holder(*holder_)));
+  return false;
+}
+
+void ControlLease::confirm(const Session& session) {
+  if (!provisional_ || !holds(session)) return;
+  provisional_ = false;
+  announce_take();
+}
+
+void ControlLease::withdraw(const Session& session) {
+  if (!provisional_ || !holds(session)) return;
+  spdlog::debug("control not taken by {}: its write was refused", describe_holder(*holder_));
+  provisional_ = false;
+  holder_.reset();
+  ++generation_;
+  timer_.cancel();
 }
 
 void ControlLease::touch(const Session& session) {
@@ -109,14 +141,20 @@ void ControlLease::closed(std::uint64_t session) {
   end("its last connection closed");
 }
 
-void ControlLease::take(const Session& session, double lease_s) {
+void ControlLease::take(const Session& session, double lease_s, bool announce) {
   holder_ = Holder{owner_of(session), session.id, session.peer, owners_.contains(session.id), lease_s, {}, {}};
   ++generation_;
   timer_.cancel();
   extend(session);
-  spdlog::info("control taken by {}{}", describe(*holder_),
-               lease_s > 0.0 ? fmt::format(", lease {} s", lease_s) : std::string(", while connected"));
   if (lease_s > 0.0) arm();
+  provisional_ = !announce;
+  if (announce) announce_take();
+}
+
+void ControlLease::announce_take() const {
+  spdlog::info("control taken by {}{}", describe_holder(*holder_),
+               holder_->lease_s > 0.0 ? fmt::format(", lease {} s", holder_->lease_s)
+                                      : std::string(", while connected"));
   if (on_change_) on_change_();
 }
 
@@ -142,9 +180,10 @@ void ControlLease::arm() {
 void ControlLease::end(std::string_view why) {
   const Holder former = *holder_;
   holder_.reset();
+  provisional_ = false;
   ++generation_;
   timer_.cancel();
-  spdlog::warn("control of {} ended: {}", describe(former), why);
+  spdlog::warn("control of {} ended: {}", describe_holder(former), why);
   if (on_lost_) on_lost_(former, why);
   if (on_change_) on_change_();
 }

@@ -143,6 +143,7 @@ struct ProfileManager::Playback {
   std::optional<ProfileRecord> last;  ///< applied, waiting for its read-back and reference
   drivers::Clock::time_point last_applied{};  ///< when `last` was applied
   std::string error;
+  std::string stopped_by;
   std::ofstream file;
 };
 
@@ -518,10 +519,11 @@ Outcome<ProfileStatus> ProfileManager::resume() {
   return status_of(pb);
 }
 
-Outcome<ProfileStatus> ProfileManager::stop() {
+Outcome<ProfileStatus> ProfileManager::stop(std::string by) {
   if (!playback_ || (playback_->state != ProfileState::playing && playback_->state != ProfileState::paused)) {
     return make_error(Reason::invalid_state, "no profile is playing or paused");
   }
+  playback_->stopped_by = std::move(by);
   finish(ProfileState::stopped);
   return status_of(*playback_);
 }
@@ -541,6 +543,7 @@ ProfileStatus ProfileManager::status_of(const Playback& pb) const {
   s.lead_in = pb.state == ProfileState::playing && !pb.started;
   s.loops_done = pb.loops_done;
   s.error = pb.error;
+  s.stopped_by = pb.stopped_by;
   const auto& records = pb.profile->records;
   if (!records.empty()) {
     const ProfileRecord& r = records.back();

@@ -58,6 +58,7 @@ struct SweepManager::Run {
   Pending<void> resumed;  ///< completed by resume() or cancel() while paused
   asio::cancellation_signal cancel_signal;
   std::string error;
+  std::string stopped_by;
   drivers::Clock::time_point started;
   std::chrono::system_clock::time_point started_utc;
   std::string file;
@@ -83,10 +84,11 @@ MagnetometerWorker* SweepManager::magnetometer(const std::string& name) const {
   return nullptr;
 }
 
-void SweepManager::stop() {
+void SweepManager::stop(const std::string& by) {
   for (auto& [id, run] : runs_) {
     if (run->state != SweepState::running && run->state != SweepState::paused) continue;
     run->cancel_requested = true;
+    run->stopped_by = by;
     run->resumed.complete({});
     run->cancel_signal.emit(asio::cancellation_type::terminal);
   }
@@ -170,7 +172,7 @@ Outcome<SweepManager::Run*> SweepManager::find(std::optional<std::uint64_t> id) 
 }
 
 SweepProgress SweepManager::progress_of(const Run& r) const {
-  SweepProgress p{r.id, r.state, r.done, r.plan.size(), 0.0, r.error};
+  SweepProgress p{r.id, r.state, r.done, r.plan.size(), 0.0, r.error, r.stopped_by};
   if (r.done > 0 && r.state == SweepState::running) {
     double elapsed = std::chrono::duration<double>(clock_.now() - r.started).count();
     p.eta_s = elapsed / static_cast<double>(r.done) * static_cast<double>(r.plan.size() - r.done);
@@ -208,7 +210,7 @@ Outcome<> SweepManager::resume(std::optional<std::uint64_t> id) {
   return {};
 }
 
-Outcome<> SweepManager::cancel(std::optional<std::uint64_t> id) {
+Outcome<> SweepManager::cancel(std::optional<std::uint64_t> id, std::string by) {
   auto found = find(id);
   if (!found) return found.error();
   Run& r = *found.value();
@@ -216,6 +218,7 @@ Outcome<> SweepManager::cancel(std::optional<std::uint64_t> id) {
     return make_error(Reason::invalid_state, fmt::format("sweep {} is {}", r.id, to_string(r.state)));
   }
   r.cancel_requested = true;
+  r.stopped_by = std::move(by);
   r.resumed.complete({});
   r.cancel_signal.emit(asio::cancellation_type::terminal);
   return {};

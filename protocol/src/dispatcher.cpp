@@ -48,7 +48,9 @@ asio::awaitable<nlohmann::json> Dispatcher::call(SessionContext& session,
   if (it == handlers_.end()) throw RpcError::method_not_found(request.method);
   const detail::RequestTiming timing{observer_, it->first};
   if (before_) before_(session, request);
-  co_return co_await it->second(session, request.params);
+  nlohmann::json result = co_await it->second(session, request.params);
+  if (after_) after_(session, request);
+  co_return result;
 }
 
 }  // namespace coil::protocol

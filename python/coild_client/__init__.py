@@ -9,7 +9,7 @@ API call (daemon/API.md); error replies raise the `CoildError` subclass of their
         coild.field_set([10000.0, 0.0, 0.0], wait=True)
         print(coild.magnetometer_read("reference", samples=10).field_nT)
 """
-from .client import DEFAULT_PORT, Client, ControlLease, PendingReply, SweepRun
+from .client import DEFAULT_PORT, Client, ControlLease, PendingReply, PlayRun, SweepRun
 from .errors import (BusyError, CoildError, DeviceError, DeviceUnavailableError, FaultError,
                      InternalError, InvalidParamsError, InvalidRequestError, InvalidStateError,
                      LimitError, LockedError, MethodNotFoundError, ParseError,
@@ -23,7 +23,7 @@ from .results import (Average, AxisStatus, BackgroundMeasurement, CoilAxes, Coil
 __version__ = "0.1.0"
 
 __all__ = [
-    "DEFAULT_PORT", "Client", "ControlLease", "PendingReply", "SweepRun",
+    "DEFAULT_PORT", "Client", "ControlLease", "PendingReply", "PlayRun", "SweepRun",
     "BusyError", "CoildError", "DeviceError", "DeviceUnavailableError", "FaultError",
     "InternalError", "InvalidParamsError", "InvalidRequestError", "InvalidStateError",
     "LimitError", "LockedError", "MethodNotFoundError", "ParseError", "ReadbackMismatchError",

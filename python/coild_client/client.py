@@ -400,6 +400,12 @@ class Client:
                         samples=samples, settle_s=settle_s, zero_every=zero_every)
         return SweepRun(self, start, poll_s, timeout)
 
+    def play(self, profile_id, *, speed=None, on_end=None, poll_s=2.0, timeout=None):
+        """`with client.play(profile_id) as p: for status in p: ...` plays a stored profile
+        (arguments as `profile_play`) and follows it to its end. See `PlayRun`."""
+        return PlayRun(self, _params(profile_id=profile_id, speed=speed, on_end=on_end), poll_s,
+                       timeout)
+
     # --- the API: connection ------------------------------------------------------------------
 
     def auth(self, token):
@@ -735,32 +741,56 @@ class ControlLease:
         self._client = client
         self._lease_s = lease_s
         self._force = force
-        self._stop = threading.Event()
         self._renewer = None
         self.holder = None
 
     def __enter__(self):
         self.holder = self._client.control_acquire(lease_s=self._lease_s, force=self._force or None)
-        if self.holder.lease_s:
-            self._renewer = threading.Thread(target=self._renew, args=(self.holder.lease_s / 3.0,),
-                                             daemon=True, name="coild_client control renewer")
-            self._renewer.start()
+        self._renewer = _Renewer.start(self._client, self.holder, self._renewed)
         return self
 
     def __exit__(self, exc_type, exc, tb):
-        self._stop.set()
         if self._renewer is not None:
-            self._renewer.join()
+            self._renewer.stop()
         _cleanup(self._client.control_release, exc_type is not None, "control.release")
         return False
 
-    def _renew(self, period_s):
+    def _renewed(self, holder):
+        self.holder = holder
+
+
+class _Renewer:
+    """Renews control (control.renew) on a thread of its own whenever the client has been
+    silent for a third of the lease, until `stop()`: two renewals may be late before the lease
+    runs out. Stops by itself once control is lost (the lease ran out, another owner forced it)."""
+
+    def __init__(self, client, period_s, on_renewed):
+        self._client = client
+        self._period_s = period_s
+        self._on_renewed = on_renewed
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True,
+                                        name="coild_client control renewer")
+        self._thread.start()
+
+    @classmethod
+    def start(cls, client, holder, on_renewed=lambda holder: None):
+        """A renewer for `holder`'s lease, or None for a lease of 0 (it needs none)."""
+        if holder is None or not holder.lease_s:
+            return None
+        return cls(client, holder.lease_s / 3.0, on_renewed)
+
+    def stop(self):
+        self._stop.set()
+        self._thread.join()
+
+    def _run(self):
         client = self._client
-        while not self._stop.wait(max(0.0, client._last_request + period_s - monotonic())):
-            if monotonic() - client._last_request < period_s:
+        while not self._stop.wait(max(0.0, client._last_request + self._period_s - monotonic())):
+            if monotonic() - client._last_request < self._period_s:
                 continue  # another request renewed it meanwhile
             try:
-                self.holder = client.control_renew()
+                self._on_renewed(client.control_renew())
             except RequestTimeout as e:
                 _log.warning("control.renew: %s; trying again", e)
             except (CoildError, ConnectionError) as e:
@@ -768,10 +798,22 @@ class ControlLease:
                 return
 
 
+def _hold_while_following(client):
+    """The renewer of a client that follows a run it started: the run needs no request of its
+    own, so without one the lease would run out under it. None when this client's owner does
+    not hold control with a lease (a lease of 0, or control held by another)."""
+    try:
+        return _Renewer.start(client, client.control_renew())
+    except InvalidStateError:
+        return None
+
+
 class SweepRun:
     """A sweep for a `with` block (`Client.sweep`).
 
-    Entering subscribes to the `sweep` topic (if not yet) and calls sweep.start. Iterating
+    Entering subscribes to the `sweep` topic (if not yet) and calls sweep.start; while the
+    block runs, a thread renews the owner's lease as `Client.control` does, so control does not
+    run out under a sweep that takes longer than the lease. Iterating
     yields a `SweepStatus` for every change (from `sweep.progress` notifications; after `poll_s`
     s without one, from sweep.status, so a dropped notification cannot stall it) until the sweep
     is done, cancelled or failed: the last one says which. `timeout` (s, default None: as long as
@@ -786,6 +828,7 @@ class SweepRun:
         self._poll_s = poll_s
         self._timeout = timeout
         self._subscribed_here = False
+        self._renewer = None
         self.sweep_id = None
         self.total = None
         self.status = None  # the latest SweepStatus seen
@@ -800,12 +843,15 @@ class SweepRun:
             self._unsubscribe(exception_leaving=True)
             raise
         self.sweep_id, self.total = started.sweep_id, started.total
+        self._renewer = _hold_while_following(self._client)
         return self
 
     def __exit__(self, exc_type, exc, tb):
         leaving_on_exception = exc_type is not None
         if leaving_on_exception and not (self.status and self.status.finished):
             _cleanup(self._cancel, True, f"sweep.cancel of sweep {self.sweep_id}")
+        if self._renewer is not None:
+            self._renewer.stop()
         self._unsubscribe(leaving_on_exception)
         return False
 
@@ -845,3 +891,75 @@ class SweepRun:
         """sweep.result of this sweep, a `SweepResult`: every point once it is done, the points
         measured so far otherwise."""
         return self._client.sweep_result(self.sweep_id)
+
+
+class PlayRun:
+    """A profile playback for a `with` block (`Client.play`).
+
+    Entering subscribes to the `profile` topic (if not yet) and calls profile.play; while the
+    block runs, a thread renews the owner's lease, as for a sweep. Iterating yields a
+    `ProfileStatus` for every `profile.progress` notification (after `poll_s` s without one,
+    from profile.status) until the playback is done or stopped: the last one says which, and
+    `stopped_by` who stopped it. `timeout` (s, default None) bounds the iteration. Leaving on an
+    exception stops the playback; leaving normally lets it play on inside coild.
+    """
+
+    def __init__(self, client, play_params, poll_s, timeout):
+        self._client = client
+        self._play_params = play_params
+        self._poll_s = poll_s
+        self._timeout = timeout
+        self._subscribed_here = False
+        self._renewer = None
+        self.profile_id = play_params["profile_id"]
+        self.status = None  # the latest ProfileStatus seen
+
+    @property
+    def finished(self):
+        return self.status is not None and self.status.state in ("done", "stopped")
+
+    def __enter__(self):
+        if "profile" not in self._client.topics:
+            self._client.subscribe(["profile"])
+            self._subscribed_here = True
+        try:
+            self.status = self._client.profile_play(**self._play_params)
+        except BaseException:
+            if self._subscribed_here:
+                _cleanup(lambda: self._client.unsubscribe(["profile"]), True, "unsubscribe")
+            raise
+        self._renewer = _hold_while_following(self._client)
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        leaving_on_exception = exc_type is not None
+        if leaving_on_exception and not self.finished:
+            _cleanup(self._stop, True, f"profile.stop of profile {self.profile_id}")
+        if self._renewer is not None:
+            self._renewer.stop()
+        if self._subscribed_here:
+            _cleanup(lambda: self._client.unsubscribe(["profile"]), leaving_on_exception,
+                     "unsubscribe")
+        return False
+
+    def _stop(self):
+        try:
+            self._client.profile_stop()
+        except InvalidStateError:
+            pass  # it ended meanwhile
+
+    def __iter__(self):
+        deadline = None if self._timeout is None else monotonic() + self._timeout
+        yield self.status
+        while not self.finished:
+            wait_s = self._poll_s if deadline is None else min(self._poll_s, deadline - monotonic())
+            if wait_s <= 0:
+                raise RequestTimeout(None, f"profile {self.profile_id} not finished within "
+                                           f"{self._timeout:g} s")
+            notification = self._client._take_notification(
+                lambda n: n.method == "profile.progress", wait_s)
+            if notification is not None:
+                self.status = ProfileStatus.from_raw(notification.params)
+            else:
+                self.status = self._client.profile_status()
+            yield self.status

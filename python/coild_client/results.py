@@ -173,6 +173,7 @@ class ProfileStatus(Result):
     speed: float | None
     lead_in: bool | None
     error: str | None
+    stopped_by: str | None = None  # who stopped it: an owner, or coild and why
 
 
 @dataclass(frozen=True)
@@ -212,6 +213,7 @@ class SweepStatus(Result):
     total: int
     eta_s: float
     error: str | None
+    stopped_by: str | None = None  # who cancelled it: an owner, or coild and why
 
     @property
     def finished(self):

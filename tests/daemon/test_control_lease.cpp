@@ -112,6 +112,46 @@ TEST_F(ControlLeaseTest, ForceTakesControlAndTheFormerOwnersLeaseNoLongerCounts)
   EXPECT_TRUE(lost_.empty());  // a release is not a loss
 }
 
+TEST_F(ControlLeaseTest, AWriteTakesControlOnlyOnceAccepted) {
+  int changes = 0;
+  lease_.on_change([&] { ++changes; });
+  auto took = lease_.require(bob_);
+  ASSERT_TRUE(took.ok());
+  EXPECT_TRUE(took.value());
+  EXPECT_EQ(changes, 0);  // provisional: nobody is told yet
+  lease_.withdraw(bob_);  // the write was refused (a limit, busy, ...)
+  EXPECT_FALSE(lease_.holder());
+  EXPECT_EQ(changes, 0);
+  ASSERT_TRUE(lease_.acquire(alice1_, "alice@lab", std::nullopt, false).ok());  // not locked
+  ASSERT_TRUE(lease_.release(alice1_).ok());
+  changes = 0;
+  ASSERT_TRUE(lease_.require(bob_).ok());
+  lease_.confirm(bob_);
+  EXPECT_EQ(changes, 1);
+  EXPECT_EQ(lease_.holder()->session, bob_.id);
+  lease_.withdraw(bob_);  // too late: a confirmed take stays
+  EXPECT_TRUE(lease_.holder());
+  // The holder's own write neither takes nor, until it succeeded, renews.
+  EXPECT_FALSE(lease_.require(bob_).value());
+}
+
+TEST_F(ControlLeaseTest, AWriteAfterReleaseTakesTheLeaseTheOwnerAskedFor) {
+  ASSERT_TRUE(lease_.acquire(alice1_, "alice@lab", 600.0, false).ok());
+  ASSERT_TRUE(lease_.release(alice1_).ok());
+  const auto t0 = clock_->now();
+  ASSERT_TRUE(lease_.require(alice1_).value());
+  lease_.confirm(alice1_);
+  EXPECT_DOUBLE_EQ(lease_.holder()->lease_s, 600.0);
+  EXPECT_EQ(lease_.holder()->expires, t0 + 600s);
+  ASSERT_TRUE(lease_.release(alice1_).ok());
+  // Another connection of the same owner (the next coilctl call) gets it too.
+  lease_.closed(alice1_.id);
+  ASSERT_TRUE(lease_.acquire(alice2_, "alice@lab", std::nullopt, false).ok());
+  EXPECT_DOUBLE_EQ(lease_.holder()->lease_s, 600.0);
+  EXPECT_EQ(lease_.describe(alice2_), "alice@lab (session 2, 127.0.0.1:1002)");
+  EXPECT_EQ(lease_.describe(bob_), "session 3 (127.0.0.1:1003)");
+}
+
 TEST_F(ControlLeaseTest, LeaseOutOfRangeIsRefusedWithItsPath) {
   auto r = lease_.acquire(alice1_, "alice@lab", ControlLease::kMaxLease_s + 1, false);
   ASSERT_FALSE(r.ok());

@@ -195,7 +195,7 @@ TEST_F(ProfileTest, ALoopJoinsItsPassesAtTheSharedInstant) {
     EXPECT_DOUBLE_EQ(r.records[i].t_scheduled_s, static_cast<double>(i));
   }
   EXPECT_EQ(profiles_->status().loops_done, 2u);
-  EXPECT_EQ(profiles_->stop().value().state, ProfileState::stopped);
+  EXPECT_EQ(profiles_->stop("alice").value().state, ProfileState::stopped);
 }
 
 TEST_F(ProfileTest, LinearInterpolationMovesEveryTickInsideASegment) {
@@ -230,7 +230,7 @@ TEST_F(ProfileTest, APauseShiftsTheScheduleAndStopHoldsTheField) {
   ASSERT_EQ(r.records.size(), 31u);
   for (const auto& rec : r.records) EXPECT_NEAR(*rec.t_applied_s, rec.t_scheduled_s, 1e-3);  // the 1 ms steps
   const Vec3 held = *controller_->target_nT();
-  EXPECT_EQ(profiles_->stop().value().state, ProfileState::stopped);
+  EXPECT_EQ(profiles_->stop("alice").value().state, ProfileState::stopped);
   advance(2s);
   EXPECT_EQ(*controller_->target_nT(), held);
   EXPECT_TRUE(controller_->set_field(Vec3::Zero()).ok());

@@ -133,9 +133,10 @@ TEST_F(SweepTest, CancelAbortsTheWaitAtOnce) {
   advance(1s);
   ASSERT_EQ(state(id), SweepState::running);
   const auto before = clock_->now();
-  ASSERT_TRUE(sweeps_->cancel(id).ok());
+  ASSERT_TRUE(sweeps_->cancel(id, "alice").ok());
   run();
   EXPECT_EQ(state(id), SweepState::cancelled);
+  EXPECT_EQ(sweeps_->progress(id).value().stopped_by, "alice");
   EXPECT_EQ(clock_->now(), before);  // no virtual time needed: the settle timer was cancelled
   EXPECT_EQ(sweeps_->points(id).value().size(), 0u);
 }

@@ -18,14 +18,20 @@ using protocol::RpcError;
 
 Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_executor control)
     : facility_(facility),
-      lease_(facility.clock, std::move(control), [this](const ControlLease::Holder&, std::string_view why) {
+      lease_(facility.clock, std::move(control), [this](const ControlLease::Holder& former, std::string_view why) {
+        // A run nobody controls any more ends before the policy acts: else a sweep or a profile
+        // would go on setting fields that the policy's ramp to zero never catches up with.
+        const std::string by = fmt::format("coild: control of {} ended ({})", former.owner, why);
+        facility_.sweeps.stop(by);
+        (void)facility_.controller.set_program(Origin::sweep, false);
+        (void)facility_.profiles.stop(by);
         const auto policy = facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero
                                 ? Policy::ramp_to_zero
                                 : Policy::hold;
         facility_.controller.apply(policy, fmt::format("controlling client lost ({})", why));
       }) {
-  // Any request of the holder's owner renews its lease.
-  dispatcher.before_each(
+  // Any request of the holder's owner renews its lease, once it succeeded: a refused one not.
+  dispatcher.after_each(
       [this](protocol::SessionContext& session, const protocol::Request&) { lease_.touch(session_of(session)); });
   add_field_methods(dispatcher);
   add_device_methods(dispatcher);
@@ -56,8 +62,14 @@ void Api::refuse(const Error& error) const {
   throw e;
 }
 
-void Api::require_control(const protocol::SessionContext& session) {
-  if (auto r = lease_.require(session_of(session)); !r) refuse(r.error());
+ControlClaim Api::require_control(const protocol::SessionContext& session) {
+  auto r = lease_.require(session_of(session));
+  if (!r) refuse(r.error());
+  return ControlClaim(lease_, session_of(session), r.value());
+}
+
+std::string Api::who(const protocol::SessionContext& session) const {
+  return lease_.describe(session_of(session));
 }
 
 void Api::session_closed(const protocol::SessionInfo& session) { lease_.closed(session.id); }
@@ -157,7 +169,8 @@ json Api::status_json() const {
               {"log", {{"active", log.active},
                        {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},
                        {"rows", log.rows},
-                       {"dropped", log.dropped}}}};
+                       {"dropped", log.dropped},
+                       {"error", log.error.empty() ? json(nullptr) : json(log.error)}}}};
 }
 
 }  // namespace coil::daemon

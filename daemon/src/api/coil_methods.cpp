@@ -155,16 +155,20 @@ void Api::add_coil_methods(protocol::Dispatcher& d) {
     Params p(params);
     const std::string id = p.require_string("calibration_id", 64);
     p.finish();
-    require_control(session);
+    auto claim = require_control(session);
     const CoilCalibration* cal = unwrap(facility_.coil_calibrations.find(id));
-    return switch_coil("apply", id, cal->system);
+    json switched = switch_coil("apply", id, cal->system);
+    claim.commit();
+    return switched;
   });
   d.add("coil.revert", [this](SessionContext& session, const json& params) {
     Params p(params);
     const std::string id = p.require_string("calibration_id", 64);
     p.finish();
-    require_control(session);
-    return switch_coil("revert", id, unwrap(facility_.coil_calibrations.before(id)));
+    auto claim = require_control(session);
+    json switched = switch_coil("revert", id, unwrap(facility_.coil_calibrations.before(id)));
+    claim.commit();
+    return switched;
   });
   d.add("coil.history", [this](SessionContext&, const json& params) {
     Params p(params);

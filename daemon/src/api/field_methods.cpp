@@ -48,8 +48,9 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     Vec3 target = vec(p.require_vec3("B_nT"));
     WaitParams w = read_wait(p);
     p.finish();
-    require_control(session);
+    auto claim = require_control(session);
     SetResult r = unwrap(controller.set_field(target));
+    claim.commit();
     co_return co_await respond(r, w.wait, w.timeout_s);
   });
 
@@ -64,8 +65,9 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     if (!facility_.loop) {
       throw RpcError(protocol::ErrorCode::invalid_state, "no closed loop is configured (control.loop)");
     }
-    require_control(session);
+    auto claim = require_control(session);
     const LoopMode m = unwrap(facility_.loop->set_mode(mode == "open" ? LoopMode::open : LoopMode::closed));
+    claim.commit();
     return json{{"mode", to_string(m)}};
   });
 
@@ -81,8 +83,9 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     Params p(params);
     WaitParams w = read_wait(p);
     p.finish();
-    require_control(session);
+    auto claim = require_control(session);
     SetResult r = unwrap(controller.set_field(Vec3::Zero()));
+    claim.commit();
     co_return co_await respond(r, w.wait, w.timeout_s);
   });
 
@@ -91,8 +94,9 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     Vec3 currents = vec(p.require_vec3("I_A", 1e6));
     WaitParams w = read_wait(p);
     p.finish();
-    require_control(session);
+    auto claim = require_control(session);
     SetResult r = unwrap(controller.set_currents(currents));
+    claim.commit();
     co_return co_await respond(r, w.wait, w.timeout_s);
   });
 
@@ -109,8 +113,9 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     Params p(params);
     Vec3 b = vec(p.require_vec3("B_nT"));
     p.finish();
-    require_control(session);
+    auto claim = require_control(session);
     unwrap(controller.set_background(b));
+    claim.commit();
     return json{{"background_nT", vec_json(b)}};
   });
 
@@ -126,7 +131,7 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
       throw RpcError::invalid_params(fmt::format("{} has no calibration, so its field is not known", name),
                                      "/params/magnetometer");
     }
-    require_control(session);
+    auto claim = require_control(session);
     Status before = controller.status();
     if (!before.field_nT) throw RpcError(ErrorCode::device_unavailable, "the coil currents are not known now");
     auto got = co_await collect(name, static_cast<std::size_t>(samples), timeout_s);
@@ -137,6 +142,7 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     Vec3 coil_field = *before.field_nT - before.background_nT;
     Vec3 background = *a.field_mean_nT - coil_field;
     unwrap(controller.set_background(background));
+    claim.commit();
     co_return json{{"background_nT", vec_json(background)},
                    {"measured_nT", vec_json(*a.field_mean_nT)},
                    {"coil_field_nT", vec_json(coil_field)},

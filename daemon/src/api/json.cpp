@@ -84,6 +84,7 @@ json to_json(const ProfileStatus& s) {
          {"t_s", s.t_s},               {"lag_s", s.lag_s},              {"loops_done", s.loops_done},
          {"speed", s.speed},           {"lead_in", s.lead_in}};
   if (!s.error.empty()) j["error"] = s.error;
+  if (!s.stopped_by.empty()) j["stopped_by"] = s.stopped_by;
   return j;
 }
 
@@ -177,6 +178,7 @@ json to_json(const SweepProgress& s) {
   json j{{"sweep_id", s.id}, {"state", to_string(s.state)}, {"point", s.point},
          {"total", s.total}, {"eta_s", s.eta_s}};
   if (!s.error.empty()) j["error"] = s.error;
+  if (!s.stopped_by.empty()) j["stopped_by"] = s.stopped_by;
   return j;
 }
 

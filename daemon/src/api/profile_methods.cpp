@@ -228,8 +228,9 @@ void Api::add_profile_methods(protocol::Dispatcher& d) {
     Params p(params);
     const std::uint64_t id = require_profile_id(p);
     p.finish();
-    require_control(session);
+    auto claim = require_control(session);
     unwrap(profiles.remove(id));
+    claim.commit();
     return json{{"profile_id", id}, {"deleted", true}};
   });
   d.add("profile.play", [this, &profiles](SessionContext& session, const json& params) {
@@ -240,19 +241,24 @@ void Api::add_profile_methods(protocol::Dispatcher& d) {
     auto on_end = parse_on_end(end);
     if (!on_end) throw RpcError::invalid_params("unknown on_end; allowed: hold, zero", p.path("on_end"));
     p.finish();
-    require_control(session);
-    return to_json(unwrap(profiles.play(id, speed, *on_end)));
+    auto claim = require_control(session);
+    json played = to_json(unwrap(profiles.play(id, speed, *on_end)));
+    claim.commit();
+    return played;
   });
-  auto control_method = [this, &profiles](Outcome<ProfileStatus> (ProfileManager::*action)()) {
-    return [this, &profiles, action](SessionContext& session, const json& params) {
+  using Action = std::function<Outcome<ProfileStatus>(std::string by)>;
+  auto control_method = [this](Action action) {
+    return [this, action](SessionContext& session, const json& params) {
       Params(params).finish();
-      require_control(session);
-      return to_json(unwrap((profiles.*action)()));
+      auto claim = require_control(session);
+      json status = to_json(unwrap(action(who(session))));
+      claim.commit();
+      return status;
     };
   };
-  d.add("profile.pause", control_method(&ProfileManager::pause));
-  d.add("profile.resume", control_method(&ProfileManager::resume));
-  d.add("profile.stop", control_method(&ProfileManager::stop));
+  d.add("profile.pause", control_method([&profiles](std::string) { return profiles.pause(); }));
+  d.add("profile.resume", control_method([&profiles](std::string) { return profiles.resume(); }));
+  d.add("profile.stop", control_method([&profiles](std::string by) { return profiles.stop(std::move(by)); }));
   d.add("profile.status", [&profiles](SessionContext&, const json& params) {
     Params(params).finish();
     return to_json(profiles.status());

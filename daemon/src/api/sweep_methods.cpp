@@ -210,8 +210,9 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     if (r.shells_nT.size() * r.directions.size() > kMaxSweepPoints) {
       throw RpcError::invalid_params(fmt::format("more than {} points", kMaxSweepPoints), "/params/directions");
     }
-    require_control(session);
+    auto claim = require_control(session);
     std::uint64_t id = unwrap(sweeps.start(std::move(r)));
+    claim.commit();
     return json{{"sweep_id", id}, {"total", unwrap(sweeps.progress(id)).total}};
   });
   d.add("sweep.status", [&sweeps](SessionContext&, const json& params) {
@@ -220,19 +221,23 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     p.finish();
     return to_json(unwrap(sweeps.progress(id)));
   });
-  auto control_method = [this, &sweeps](Outcome<> (SweepManager::*action)(std::optional<std::uint64_t>)) {
+  using Action = std::function<Outcome<>(std::optional<std::uint64_t>, std::string by)>;
+  auto control_method = [this, &sweeps](Action action) {
     return [this, &sweeps, action](SessionContext& session, const json& params) {
       Params p(params);
       auto id = optional_sweep_id(p);
       p.finish();
-      require_control(session);
-      unwrap((sweeps.*action)(id));
+      auto claim = require_control(session);
+      unwrap(action(id, who(session)));
+      claim.commit();
       return to_json(unwrap(sweeps.progress(id)));
     };
   };
-  d.add("sweep.pause", control_method(&SweepManager::pause));
-  d.add("sweep.resume", control_method(&SweepManager::resume));
-  d.add("sweep.cancel", control_method(&SweepManager::cancel));
+  d.add("sweep.pause", control_method([&sweeps](auto id, std::string) { return sweeps.pause(id); }));
+  d.add("sweep.resume", control_method([&sweeps](auto id, std::string) { return sweeps.resume(id); }));
+  d.add("sweep.cancel", control_method([&sweeps](auto id, std::string by) {
+          return sweeps.cancel(id, std::move(by));
+        }));
   d.add("sweep.result", [&sweeps](SessionContext&, const json& params) {
     Params p(params);
     auto id = optional_sweep_id(p);

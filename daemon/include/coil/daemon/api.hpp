@@ -5,6 +5,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <boost/asio/awaitable.hpp>
@@ -39,6 +40,28 @@ struct Facility {
   FieldLoop* loop = nullptr;  ///< when control.loop is configured
 };
 
+/// A write's hold on control (ControlLease::require): commit() once the facility accepted the
+/// write; destroyed uncommitted (the write was refused, an exception is leaving), a take it
+/// made is withdrawn, so a refused write never takes control.
+class ControlClaim {
+ public:
+  ControlClaim(ControlLease& lease, ControlLease::Session session, bool took)
+      : lease_(&lease), session_(std::move(session)), took_(took) {}
+  ControlClaim(const ControlClaim&) = delete;
+  ControlClaim& operator=(const ControlClaim&) = delete;
+  ~ControlClaim() {
+    if (took_) lease_->withdraw(session_);
+  }
+  void commit() {
+    if (std::exchange(took_, false)) lease_->confirm(session_);
+  }
+
+ private:
+  ControlLease* lease_;
+  ControlLease::Session session_;
+  bool took_;
+};
+
 /// Registers every method in a Dispatcher and holds the control lease. Handlers run on the
 /// control thread (`control`), like the controller they call.
 class Api {
@@ -64,8 +87,11 @@ class Api {
   /// Switches the running coil model (no current step), records and audits it.
   nlohmann::json switch_coil(const std::string& action, const std::string& id, const model::CoilSystem& next);
 
-  /// Refuse a write unless `session`'s owner holds control (taking it if nobody does).
-  void require_control(const protocol::SessionContext& session);
+  /// Refuse a write unless `session`'s owner holds control (taking it, provisionally, if
+  /// nobody does: commit the claim once the write is accepted).
+  [[nodiscard]] ControlClaim require_control(const protocol::SessionContext& session);
+  /// "alice@lab (session 3, 127.0.0.1:4711)", for who stopped a run.
+  std::string who(const protocol::SessionContext& session) const;
   /// The lease's refusal as an RpcError; a `locked` one carries `data.holder`.
   [[noreturn]] void refuse(const Error& error) const;
   nlohmann::json holder_json() const;

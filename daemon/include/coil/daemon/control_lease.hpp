@@ -24,8 +24,14 @@ namespace coil::daemon {
 /// a connection of the owner renews it): when it runs out, control ends and `on_lost` runs (the
 /// daemon applies policy.on_client_loss), a dead-man that does not depend on connections. A
 /// lease of 0 lasts while a connection of the owner is open, and ends when the last one closes.
-/// An owner that names itself gets `kDefaultLease_s` unless it asks otherwise; a connection
-/// without a name takes control (by acquiring, or by its first write) with a lease of 0.
+/// An owner that names itself gets the lease it last asked for (by control.acquire, even one
+/// released since), else `kDefaultLease_s`; a connection without a name takes control (by
+/// acquiring, or by its first write) with a lease of 0.
+///
+/// A write takes control only provisionally (`require`): the take is confirmed once the
+/// facility accepted the write (`confirm`), and withdrawn (`withdraw`) when it was refused, so
+/// a refused write never takes control. Requests renew the lease only once they succeeded
+/// (`touch`, after the request), so a refused one does not extend it either.
 ///
 /// \note Not thread-safe: the control executor only, like the API handlers that call it.
 class ControlLease {
@@ -65,11 +71,18 @@ class ControlLease {
   Outcome<> release(const Session& session);
   /// control.renew: Reason::invalid_state unless the connection's owner holds control.
   Outcome<Holder> renew(const Session& session);
-  /// Before a write: fine when the connection's owner holds control (renewing it) or nobody
-  /// does (then it takes control); Reason::locked otherwise.
-  Outcome<> require(const Session& session);
-  /// Any request: renews the lease when the connection's owner holds control.
+  /// Before a write: fine when the connection's owner holds control or nobody does (then it
+  /// takes control provisionally and says so with `true`: confirm or withdraw it once the
+  /// write's fate is known); Reason::locked otherwise.
+  Outcome<bool> require(const Session& session);
+  /// The write that took control provisionally was accepted: the take is announced.
+  void confirm(const Session& session);
+  /// The write that took control provisionally was refused: as if it had never been taken.
+  void withdraw(const Session& session);
+  /// A request succeeded: renews the lease when the connection's owner holds control.
   void touch(const Session& session);
+  /// "alice@lab (session 3, 127.0.0.1:4711)": who a connection is, for messages and audits.
+  std::string describe(const Session& session) const;
   /// The connection closed: forget its name; ends a lease of 0 with the owner's last one.
   void closed(std::uint64_t session);
 
@@ -78,7 +91,10 @@ class ControlLease {
  private:
   std::string owner_of(const Session& session) const;
   bool holds(const Session& session) const;
-  void take(const Session& session, double lease_s);
+  void take(const Session& session, double lease_s, bool announce = true);
+  void announce_take() const;
+  /// The lease a take by `session` gets when it asks for none.
+  double default_lease(const Session& session) const;
   void extend(const Session& session);
   void arm();
   void end(std::string_view why);
@@ -89,6 +105,8 @@ class ControlLease {
   std::function<void()> on_change_;
   std::optional<Holder> holder_;
   std::map<std::uint64_t, std::string> owners_;  ///< the names connections gave
+  std::map<std::string, double> asked_;          ///< the lease each owner asked for last
+  bool provisional_ = false;                     ///< the holder's take awaits confirm/withdraw
   std::uint64_t generation_ = 0;                 ///< which take the armed timer belongs to
 };
 

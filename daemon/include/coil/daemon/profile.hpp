@@ -75,6 +75,7 @@ struct ProfileStatus {
   double speed = 1.0;
   bool lead_in = false;  ///< playing, still ramping to the first point (the clock not started)
   std::string error;  ///< why a playback stopped on its own
+  std::string stopped_by;  ///< who stopped it (an owner, or coild and why); empty otherwise
 };
 
 struct ProfileResult {
@@ -135,7 +136,8 @@ class ProfileManager {
   Outcome<ProfileStatus> play(std::uint64_t id, double speed, OnEnd on_end);
   Outcome<ProfileStatus> pause();
   Outcome<ProfileStatus> resume();
-  Outcome<ProfileStatus> stop();
+  /// `by` names who stops it (ProfileStatus::stopped_by).
+  Outcome<ProfileStatus> stop(std::string by);
   /// The profile playing, or the last one played; state idle (and profile_id 0) before any.
   ProfileStatus status() const;
   /// The records of the playback of `id` (or its points, if it has not played).

@@ -61,6 +61,7 @@ struct SweepProgress {
   std::size_t total = 0;
   double eta_s = 0.0;
   std::string error;
+  std::string stopped_by;  ///< who cancelled it (an owner, or coild and why); empty otherwise
 };
 
 /// A sweep's request, state and the points measured so far (sweep.result, the result file).
@@ -95,14 +96,16 @@ class SweepManager {
   Outcome<SweepProgress> progress(std::optional<std::uint64_t> id) const;
   Outcome<> pause(std::optional<std::uint64_t> id);
   Outcome<> resume(std::optional<std::uint64_t> id);
-  Outcome<> cancel(std::optional<std::uint64_t> id);
+  /// `by` names who cancels (SweepProgress::stopped_by).
+  Outcome<> cancel(std::optional<std::uint64_t> id, std::string by);
   Outcome<SweepResult> result(std::optional<std::uint64_t> id) const;
   /// The measured points of a sweep (for calibration.fit).
   Outcome<std::vector<SweepPoint>> points(std::uint64_t id) const;
   /// The point being measured now, for the data log.
   std::optional<std::uint64_t> current_point() const { return current_point_; }
-  /// Cancel a running sweep (shutdown); it ends at its next event.
-  void stop();
+  /// Cancel a running sweep (shutdown, a lease that ran out; `by` says which); it ends at its
+  /// next event.
+  void stop(const std::string& by);
 
  private:
   struct Run;

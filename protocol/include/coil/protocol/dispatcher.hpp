@@ -46,6 +46,9 @@ class Dispatcher {
   /// Runs `hook` before the handler of every request for a registered method (e.g. to note
   /// that the session is alive); it may throw RpcError to refuse the request.
   void before_each(std::function<void(SessionContext&, const Request&)> hook) { before_ = std::move(hook); }
+  /// Runs `hook` after the handler of every request that returned a result (not after an
+  /// error or a cancellation): e.g. to renew what only an accepted request may renew.
+  void after_each(std::function<void(SessionContext&, const Request&)> hook) { after_ = std::move(hook); }
   /// Runs `observer` as the handler of each request for a registered method ends (a result, an
   /// error or a cancellation), with the method and its wall-clock duration: request metrics.
   /// It must not throw.
@@ -62,6 +65,7 @@ class Dispatcher {
  private:
   std::map<std::string, AsyncHandler, std::less<>> handlers_;
   std::function<void(SessionContext&, const Request&)> before_;
+  std::function<void(SessionContext&, const Request&)> after_;
   Observer observer_;
 };
 
