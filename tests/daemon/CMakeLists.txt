@@ -1,4 +1,5 @@
-add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_field_loop.cpp test_magnetometer_worker.cpp
+add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_datalog.cpp test_field_loop.cpp
+                           test_magnetometer_worker.cpp
                            test_profile.cpp
                            test_sweep.cpp)
 target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gtest_main)
@@ -11,6 +12,15 @@ add_test(NAME coild_api
   WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
 set_tests_properties(coild_api PROPERTIES
   ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COILCTL=$<TARGET_FILE:coilctl>;COIL_SIM=$<TARGET_FILE:coil-sim>;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 300)
+
+# Operations and security (issue 29): Host allow-list, leases, names, a full disk (a tmpfs in a
+# mount namespace of its own, via unshare from util-linux).
+add_test(NAME coild_operations
+  COMMAND /usr/bin/python3 -m unittest -v test_operations
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(coild_operations PROPERTIES
+  ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COILCTL=$<TARGET_FILE:coilctl>;PYTHONDONTWRITEBYTECODE=1"
   TIMEOUT 300)
 
 # The dashboard (daemon/web, served by --http-listen) in headless Chromium, driven through
