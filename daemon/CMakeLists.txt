@@ -39,6 +39,7 @@ add_library(coil_daemon
   src/datalog.cpp
   src/error.cpp
   src/field_loop.cpp
+  src/log_format.cpp
   src/magnetometer_worker.cpp
   src/metrics.cpp
   src/notify.cpp

@@ -10,6 +10,7 @@
 
 #include "coil/config/load.hpp"
 #include "coil/daemon/application.hpp"
+#include "coil/daemon/log_format.hpp"
 #include "coil/daemon/version.hpp"
 
 namespace {
@@ -45,6 +46,7 @@ int main(int argc, char** argv) {
 
   auto sink = std::make_shared<spdlog::sinks::stderr_color_sink_mt>();
   spdlog::set_default_logger(std::make_shared<spdlog::logger>("coild", sink));
+  coil::daemon::use_escaped_messages(*spdlog::default_logger());
   spdlog::set_level(spdlog::level::from_str(log_level));
 
   if (!check_path.empty()) {

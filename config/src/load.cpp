@@ -1,12 +1,15 @@
 // Parsing a facility config: syntax, the top-level object, the cross-section checks, the hash.
 #include "coil/config/load.hpp"
 
+#include <algorithm>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <fstream>
 #include <set>
 #include <sstream>
+#include <utility>
+#include <variant>
 
 #include "node.hpp"
 #include "sections.hpp"
@@ -154,6 +157,49 @@ std::string_view to_string(SafePolicy policy) {
 
 namespace {
 
+/// [lowest, highest] current a Modbus set-point register can carry (raw range · scale + offset).
+std::pair<double, double> register_range_A(const drivers::RegisterSpec& spec) {
+  double lo = 0.0, hi = 0.0;
+  switch (spec.type) {
+    case drivers::RegisterType::int16: lo = -32768.0, hi = 32767.0; break;
+    case drivers::RegisterType::uint16: lo = 0.0, hi = 65535.0; break;
+    case drivers::RegisterType::int32: lo = -2147483648.0, hi = 2147483647.0; break;
+    case drivers::RegisterType::uint32: lo = 0.0, hi = 4294967295.0; break;
+    case drivers::RegisterType::float32: lo = -3.4e38, hi = 3.4e38; break;
+  }
+  if (spec.table == drivers::RegisterTable::coil) lo = 0.0, hi = 1.0;
+  const double a = lo * spec.scale + spec.offset, b = hi * spec.scale + spec.offset;
+  return {std::min(a, b), std::max(a, b)};
+}
+
+/// A current limit a source cannot deliver (or its set-point register cannot even carry) is a
+/// limit that protects nothing: the device would refuse the write, or it would wrap.
+void check_limits_against_sources(const FacilityConfig& config, Issues& issues) {
+  for (int a = 0; a < 3; ++a) {
+    const AxisChannel& ch = config.axis_channels[a];
+    if (ch.source >= config.current_sources.size()) continue;
+    const auto& source = config.current_sources[ch.source];
+    const double limit = config.coil.limits.current_A[a];
+    std::optional<std::pair<double, double>> range;
+    std::string what;
+    if (std::holds_alternative<drivers::SimulatedSourceSettings>(source.settings) && config.simulation) {
+      const double r = config.simulation->sources.range_A;
+      range = {-r, r};
+      what = "/simulation/sources/range_A";
+    } else if (const auto* modbus = std::get_if<drivers::ModbusSettings>(&source.settings);
+               modbus && ch.channel < modbus->channels.size()) {
+      range = register_range_A(modbus->channels[ch.channel].setpoint);
+      what = "its set-point register";
+    }
+    if (!range || (-limit >= range->first && limit <= range->second)) continue;
+    issues.add("/coil/limits/current_A",
+               detail::show(limit) + " A on axis " + "xyz"[a] + " is beyond the range of current source " +
+                   detail::show(json(source.name)) + " (" + detail::show(range->first) + " .. " +
+                   detail::show(range->second) + " A, " + what + "); allowed: <= " +
+                   detail::show(std::min(-range->first, range->second)) + " A");
+  }
+}
+
 FacilityConfig parse_checked(std::string_view text, const std::string& source) {
   Issues issues;
   const json document = parse_document(text, source, issues);
@@ -197,6 +243,7 @@ FacilityConfig parse_checked(std::string_view text, const std::string& source) {
                            "\"reference\" and a calibration into the coil frame");
     }
   }
+  check_limits_against_sources(config, issues);
   if (refs.first_simulated && !obj.has("simulation")) {
     issues.add("/simulation", "missing; required by " + *refs.first_simulated +
                                   " (driver simulated): an object { seed, coil, "

@@ -49,6 +49,14 @@ std::string show(double value) {
 }
 
 std::string pointer_token(std::string_view key) {
+  // A path is for reading: a key of 100 kB (a typo? an attack?) shows as its first 64 bytes.
+  constexpr std::size_t kKeyMax = 64;
+  const bool cut = key.size() > kKeyMax;
+  if (cut) {
+    std::size_t end = kKeyMax;
+    while (end > 0 && (static_cast<unsigned char>(key[end]) & 0xC0) == 0x80) --end;
+    key = key.substr(0, end);
+  }
   std::string token;
   for (char c : key) {
     if (c == '~') {
@@ -59,6 +67,7 @@ std::string pointer_token(std::string_view key) {
       token += c;
     }
   }
+  if (cut) token += "…";
   return token;
 }
 

@@ -292,6 +292,59 @@ TEST(Errors, LongValuesAreTruncated) {
   EXPECT_THAT(issues[0].message, HasSubstr("…"));
 }
 
+TEST(Errors, AHugeUnknownKeyIsNotEchoedWhole) {
+  json doc = minimal();
+  doc["api"] = {{std::string(100'000, 'k'), 1}};
+  const auto issues = problems(doc);
+  ASSERT_EQ(issues.size(), 1u);
+  EXPECT_EQ(issues[0].path, "/api/" + std::string(64, 'k') + "…");
+  EXPECT_LT(issues[0].message.size(), 200u);
+}
+
+TEST(Limits, ACurrentLimitBeyondTheSourcesRangeIsRefused) {
+  json doc = minimal();
+  doc["coil"]["limits"]["current_A"] = 1000;
+  doc["coil"]["limits"].erase("compliance_V");
+  doc["simulation"]["sources"] = {{"range_A", 10.5}};
+  const auto issues = problems(doc);
+  ASSERT_EQ(issues.size(), 3u);  // one per axis
+  EXPECT_EQ(issues[0].path, "/coil/limits/current_A");
+  EXPECT_EQ(issues[0].message,
+            "1000 A on axis x is beyond the range of current source \"psu-x\" (-10.5 .. 10.5 A, "
+            "/simulation/sources/range_A); allowed: <= 10.5 A");
+  doc["coil"]["limits"]["current_A"] = 10.5;
+  EXPECT_TRUE(problems(doc).empty());
+}
+
+TEST(Limits, ACurrentLimitItsSetPointRegisterCannotCarryIsRefused) {
+  json doc = json::parse(read_text(kConfigDir / "examples" / "modbus-tcp.json"), nullptr, true,
+                         /*ignore_comments=*/true);
+  ASSERT_TRUE(problems(doc).empty());
+  for (auto& channel : doc["current_sources"][0]["channels"]) {
+    channel["setpoint"] = {{"table", "holding"}, {"address", 100}, {"type", "int16"},
+                           {"scale", 0.25}};
+  }
+  const auto issues = problems(doc);  // 5 A fits 32767 · 0.25 = 8191.75 A
+  EXPECT_TRUE(issues.empty()) << issues[0].message;
+  doc["coil"]["limits"]["current_A"] = {5.0, 10000.0, 5.0};
+  doc["coil"]["limits"].erase("compliance_V");
+  const auto refused = problems(doc);
+  ASSERT_EQ(refused.size(), 1u);
+  EXPECT_THAT(refused[0].message, HasSubstr("10000 A on axis y is beyond the range of current "
+                                            "source \"bop-3ch\" (-8192 .. 8191.75 A, its set-point "
+                                            "register); allowed: <= 8191.75 A"));
+}
+
+TEST(Api, HttpHostsAreHostNames) {
+  json doc = minimal();
+  doc["api"] = {{"http_hosts", {"lab.example", "10.0.0.7", "fe80::1"}}};
+  EXPECT_EQ(parse_json(doc).api.http_hosts,
+            (std::vector<std::string>{"lab.example", "10.0.0.7", "fe80::1"}));
+  doc["api"] = {{"http_hosts", {"lab.example", "evil.example/x", ""}}};
+  const auto issues = problems(doc);
+  EXPECT_THAT(paths(issues), ::testing::UnorderedElementsAre("/api/http_hosts/1", "/api/http_hosts/2"));
+}
+
 TEST(Errors, SyntaxErrorsGiveLineAndColumn) {
   const auto issues = problems(std::string("{\n  \"data_dir\": \"x\",\n  \"coil\": {,}\n}"));
   ASSERT_EQ(issues.size(), 1u);
