@@ -4,6 +4,7 @@ add_executable(coilctl
   certificate.cpp
   coil.cpp
   convert.cpp
+  events.cpp
   interrupt.cpp
   client.cpp
   output.cpp

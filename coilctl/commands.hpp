@@ -39,4 +39,7 @@ void add_coil_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> optio
 /// status, result, plot, delete).
 void add_profile_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
 
+/// Registers `coilctl events` (event.list; --follow prints each new one) and `events ack ID`.
+void add_event_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options);
+
 }  // namespace coil::coilctl

@@ -44,6 +44,7 @@ int main(int argc, char** argv) {
   add_sweep_commands(app, options);
   add_coil_commands(app, options);
   add_profile_commands(app, options);
+  add_event_commands(app, options);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -27,6 +27,7 @@ add_library(coil_daemon
   src/api/control_methods.cpp
   src/api/device_methods.cpp
   src/api/errors.cpp
+  src/api/event_methods.cpp
   src/api/field_methods.cpp
   src/api/json.cpp
   src/api/log_methods.cpp
@@ -38,6 +39,7 @@ add_library(coil_daemon
   src/controller.cpp
   src/datalog.cpp
   src/error.cpp
+  src/events.cpp
   src/field_loop.cpp
   src/log_format.cpp
   src/magnetometer_worker.cpp

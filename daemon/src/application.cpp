@@ -18,6 +18,7 @@
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
+#include "coil/daemon/events.hpp"
 #include "coil/daemon/json.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/notify.hpp"
@@ -101,6 +102,8 @@ struct Application::Impl {
   std::vector<std::unique_ptr<DeviceThread>> device_threads;
   std::vector<std::unique_ptr<SourceWorker>> sources;
   std::unique_ptr<Controller> controller;
+  // Before the data log, which posts to it from its writer thread until it is destroyed.
+  std::unique_ptr<EventLog> events;
   std::unique_ptr<DataLog> log;
   std::vector<std::unique_ptr<MagnetometerWorker>> magnetometers;
   std::unique_ptr<SweepManager> sweeps;
@@ -172,6 +175,10 @@ void Application::Impl::build() {
   }
   controller = std::make_unique<Controller>(io, *clock, settings, workers);
   log = std::make_unique<DataLog>(config.data_dir, log_metadata(config), *clock);
+  events = std::make_unique<EventLog>(std::filesystem::path(config.data_dir) / "events.jsonl", *clock);
+  log->on_error([this](const std::string& message) {
+    events->post(Severity::major, "datalog", "write_failed", message);
+  });
   for (const auto& m : config.magnetometers) {
     if (m.kind == config::MagnetometerKind::scalar) scalar_names.insert(m.device.name);
     magnetometers.push_back(std::make_unique<MagnetometerWorker>(
@@ -214,7 +221,7 @@ void Application::Impl::build() {
     row.profile_record = LogRow::ProfileTimes{r.t_scheduled_s, r.t_applied_s.value_or(NAN)};
     log->push(std::move(row));
   });
-  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, *coil_calibrations, loop.get()},
+  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, *coil_calibrations, *events, loop.get()},
                               dispatcher, io.get_executor());
 
   protocol::ServerConfig sc;
@@ -236,13 +243,18 @@ void Application::Impl::build() {
   server = std::make_unique<protocol::Server>(io, sc, dispatcher);
   build_http();
   server->on_session_close([this](const protocol::SessionInfo& s) { api->session_closed(s); });
+  events->on_event([this](const Event& e) {
+    if (server) server->publish("events", "event", to_json(e));
+  });
   controller->on_state_change([this](State s) {
+    events->post(Severity::info, "controller", "state", fmt::format("state: {}", to_string(s)));
     notifier.status(fmt::format("state: {}", to_string(s)));
     publish_status();
   });
   api->on_control_change([this] { publish_status(); });
   if (loop) loop->on_change([this] { publish_status(); });
   controller->on_fault([this](const Fault& f) {
+    events->post(Severity::major, f.device.empty() ? "controller" : f.device, "fault_latched", f.message);
     if (server) server->publish("faults", "fault", to_json(f));
   });
 }

@@ -216,6 +216,12 @@ std::string render_metrics(const MetricsInputs& in) {
   e.family("coild_datalog_dropped_total", "counter", "Rows the data log could not keep.");
   e.sample("coild_datalog_dropped_total", {}, count(log, "dropped"));
 
+  const json& events = s.value("events", json::object());
+  e.family("coild_events_total", "counter", "Events of the event list (event.list) per severity.");
+  for (const char* severity : {"info", "minor", "major"}) {
+    e.sample("coild_events_total", {{"severity", severity}}, count(events, severity));
+  }
+
   const json& loop = s.value("loop", json());
   if (loop.is_object()) {
     e.family("coild_loop_error_tesla", "gauge",

@@ -537,6 +537,17 @@ class Client:
         `LoopStatus`; InvalidStateError without control.loop configured."""
         return LoopStatus.from_raw(self.call("loop.status"))
 
+    def event_list(self, since=None, limit=None):
+        """event.list: the events after id `since` (default: all kept), oldest first, at most
+        `limit` (1..500, default 100). Returns a list of dicts {id, time, severity ("info",
+        "minor", "major"), source, code?, message, acknowledged_by?, acknowledged_at?}."""
+        return self.call("event.list", _params(since=since, limit=limit))["events"]
+
+    def event_ack(self, event_id):
+        """event.ack (a write): records that this owner acknowledged event `event_id`. Returns
+        the event."""
+        return self.call("event.ack", {"id": event_id})["event"]
+
     def fault_list(self):
         """fault.list: the latched faults, as a list of `Fault`."""
         return [Fault.from_raw(f) for f in self.call("fault.list")["faults"]]

@@ -1,5 +1,5 @@
 add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_datalog.cpp test_field_loop.cpp
-                           test_log_format.cpp test_magnetometer_worker.cpp
+                           test_events.cpp test_log_format.cpp test_magnetometer_worker.cpp
                            test_profile.cpp
                            test_sweep.cpp)
 target_link_libraries(test_daemon PRIVATE coil::daemon spdlog::spdlog GTest::gtest_main)

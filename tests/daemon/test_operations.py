@@ -2,13 +2,14 @@
 they say (refused writes, release, followers of a long run, a lease running out under a sweep),
 owner names that cannot forge log lines, and a data log on a disk that fills up (a real 256 KiB
 tmpfs, mounted in a private mount namespace of its own)."""
-import json
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import time
 import unittest
+import urllib.request
 
 from coild_test_support import (SIM_JSON, Daemon, free_port, load_config, scratch_dir,
                                 start_coild, write_config)
@@ -176,6 +177,77 @@ class LeaseTest(unittest.TestCase):
         _, stderr = follower.communicate(timeout=60)
         self.assertNotEqual(follower.returncode, 0)
         self.assertIn("cancelled by bob@lab", stderr)
+
+
+class EventTest(unittest.TestCase):
+    def test_events_are_listed_notified_acknowledged_counted_and_kept(self):
+        cfg = fast_config()
+        http_port = free_port()
+        cfg["api"] = {"http_listen": f"127.0.0.1:{http_port}"}
+        daemon = start_coild(COILD, cfg)
+        try:
+            with Client(port=daemon.port, owner="alice@lab") as a, \
+                    Client(port=daemon.port, owner="bob@lab") as b:
+                b.subscribe(["events"])
+                before = [e["id"] for e in b.event_list()]  # start-up's, before the subscription
+                a.control_acquire(lease_s=0.5)
+                a.field_set([1000.0, 0, 0], wait=True, timeout_s=20)  # state changes
+                wait_for(lambda: b.facility_status().control is None, 10, "alice's lease ran out")
+                b.control_acquire()
+                a.control_acquire(force=True)
+                events = a.event_list()
+                codes = [e.get("code") for e in events]
+                self.assertIn("state", codes)
+                expired = next(e for e in events if e.get("code") == "lease_expired")
+                self.assertEqual((expired["severity"], expired["source"]), ("major", "control"))
+                self.assertIn("alice@lab", expired["message"])
+                forced = next(e for e in events if e.get("code") == "forced_takeover")
+                self.assertIn("from bob@lab by alice@lab", forced["message"])
+                self.assertEqual([e["id"] for e in events], sorted(e["id"] for e in events))
+                # One notification per event, in order.
+                expected = [e["id"] for e in events if e["id"] not in before]
+                notified = []
+                while len(notified) < len(expected):
+                    n = b._take_notification(lambda n: n.method == "event", 5.0)
+                    self.assertIsNotNone(n, f"a notification per event; got {notified}")
+                    if n.params["id"] not in before:
+                        notified.append(n.params["id"])
+                self.assertEqual(notified, expected)
+
+                acked = a.event_ack(expired["id"])
+                self.assertTrue(acked["acknowledged_by"].startswith("alice@lab (session "))
+                self.assertEqual(a.event_list(since=expired["id"] - 1, limit=1)[0]["acknowledged_by"],
+                                 acked["acknowledged_by"])
+                with self.assertRaises(InvalidParamsError):
+                    a.event_ack(10**9)
+                with urllib.request.urlopen(f"http://127.0.0.1:{http_port}/metrics") as r:
+                    metrics = r.read().decode()
+                majors = sum(1 for e in a.event_list(limit=500) if e["severity"] == "major")
+                self.assertIn(f'coild_events_total{{severity="major"}} {majors}', metrics)
+
+                follow = subprocess.Popen([COILCTL, "--port", str(daemon.port), "events", "--follow"],
+                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                time.sleep(1.0)
+                a.field_set([0, 0, 0], wait=True, timeout_s=20)
+                time.sleep(1.0)
+                follow.send_signal(signal.SIGINT)
+                out, _ = follow.communicate(timeout=10)
+                self.assertIn(f"#{expired['id']} ", out)
+                self.assertIn("[acknowledged by alice@lab", out)
+                self.assertGreater(out.count("state: "), codes.count("state"))  # the new ones too
+                listed = len(a.event_list(limit=500))
+        finally:
+            daemon.stop()
+        # The list and its acknowledgements come back after a restart; ids go on.
+        again = start_coild(COILD, cfg, workdir=daemon.workdir)
+        try:
+            with Client(port=again.port) as c:
+                kept = c.event_list(limit=500)
+                self.assertGreaterEqual(len(kept), listed)
+                self.assertEqual(next(e for e in kept if e["id"] == expired["id"])["acknowledged_by"],
+                                 acked["acknowledged_by"])
+        finally:
+            again.stop()
 
 
 class NameTest(unittest.TestCase):

@@ -28,6 +28,11 @@ Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_execu
         const auto policy = facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero
                                 ? Policy::ramp_to_zero
                                 : Policy::hold;
+        const bool ran_out = why.find("ran out") != std::string_view::npos;
+        facility_.events.post(ran_out ? Severity::major : Severity::minor, "control",
+                              ran_out ? "lease_expired" : "client_lost",
+                              fmt::format("control of {} ended ({}); policy.on_client_loss {}", former.owner,
+                                          why, policy == Policy::ramp_to_zero ? "ramp_to_zero" : "hold"));
         facility_.controller.apply(policy, fmt::format("controlling client lost ({})", why));
       }) {
   // Any request of the holder's owner renews its lease, once it succeeded: a refused one not.
@@ -40,6 +45,7 @@ Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_execu
   add_sweep_methods(dispatcher);
   add_profile_methods(dispatcher);
   add_coil_methods(dispatcher);
+  add_event_methods(dispatcher);
 }
 
 ControlLease::Session Api::session_of(const protocol::SessionContext& session) {
@@ -152,6 +158,7 @@ json Api::status_json() const {
                        {"stats", to_json(ms.stats)}});
   }
   LogStatus log = facility_.log.status();
+  const auto events = facility_.events.totals();
   return json{{"state", to_string(s.state)},
               {"target_nT", optional_vec(s.target_nT)},
               {"commanded_A", commanded},
@@ -170,7 +177,8 @@ json Api::status_json() const {
                        {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},
                        {"rows", log.rows},
                        {"dropped", log.dropped},
-                       {"error", log.error.empty() ? json(nullptr) : json(log.error)}}}};
+                       {"error", log.error.empty() ? json(nullptr) : json(log.error)}}},
+              {"events", {{"info", events[0]}, {"minor", events[1]}, {"major", events[2]}}}};
 }
 
 }  // namespace coil::daemon

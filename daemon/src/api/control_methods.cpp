@@ -22,7 +22,7 @@ using protocol::SessionContext;
 
 namespace {
 
-const char* const kTopics[] = {"status", "readings", "faults", "sweep", "profile"};
+const char* const kTopics[] = {"status", "readings", "faults", "sweep", "profile", "events"};
 
 std::vector<std::string> topics_of(const json& params) {
   Params p(params);
@@ -30,7 +30,7 @@ std::vector<std::string> topics_of(const json& params) {
   p.finish();
   for (std::size_t i = 0; i < topics.size(); ++i) {
     if (std::find(std::begin(kTopics), std::end(kTopics), topics[i]) == std::end(kTopics)) {
-      throw RpcError::invalid_params(fmt::format("unknown topic {}; allowed: status, readings, faults, sweep",
+      throw RpcError::invalid_params(fmt::format("unknown topic {}; allowed: status, readings, faults, sweep, profile, events",
                                                  protocol::quote_bounded(topics[i])),
                                      fmt::format("/params/topics/{}", i));
     }
@@ -94,7 +94,12 @@ void Api::add_control_methods(protocol::Dispatcher& d) {
     auto lease_s = p.optional_number("lease_s", 0.0, ControlLease::kMaxLease_s);
     const bool force = p.optional_bool("force").value_or(false);
     p.finish();
+    const auto before = lease_.holder();
     if (auto r = lease_.acquire(session_of(session), std::move(owner), lease_s, force); !r) refuse(r.error());
+    if (force && before && before->owner != lease_.holder()->owner) {
+      facility_.events.post(Severity::minor, "control", "forced_takeover",
+                            fmt::format("control taken by force from {} by {}", before->owner, who(session)));
+    }
     return json{{"holder", holder_json()}};
   });
 

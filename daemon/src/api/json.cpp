@@ -77,6 +77,18 @@ json to_json(const ProfileInfo& p) {
               {"sealed", p.sealed},          {"sha256", p.sealed ? json(p.sha256) : json(nullptr)}};
 }
 
+json to_json(const Event& e) {
+  json j{{"id", e.id},
+         {"time", iso_time(e.time)},
+         {"severity", to_string(e.severity)},
+         {"source", e.source},
+         {"message", e.message}};
+  if (e.code) j["code"] = *e.code;
+  if (e.acknowledged_by) j["acknowledged_by"] = *e.acknowledged_by;
+  if (e.acknowledged_at) j["acknowledged_at"] = iso_time(*e.acknowledged_at);
+  return j;
+}
+
 json to_json(const ProfileStatus& s) {
   json j{{"profile_id", s.profile_id ? json(s.profile_id) : json(nullptr)},
          {"state", to_string(s.state)},

@@ -17,6 +17,7 @@
 #include "coil/daemon/control_lease.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
+#include "coil/daemon/events.hpp"
 #include "coil/daemon/field_loop.hpp"
 #include "coil/daemon/magnetometer_worker.hpp"
 #include "coil/daemon/profile.hpp"
@@ -37,6 +38,7 @@ struct Facility {
   SweepManager& sweeps;
   ProfileManager& profiles;
   CoilCalibrations& coil_calibrations;
+  EventLog& events;
   FieldLoop* loop = nullptr;  ///< when control.loop is configured
 };
 
@@ -82,6 +84,7 @@ class Api {
   void add_sweep_methods(protocol::Dispatcher& d);
   void add_profile_methods(protocol::Dispatcher& d);
   void add_coil_methods(protocol::Dispatcher& d);
+  void add_event_methods(protocol::Dispatcher& d);
   /// calibration.fit of the coils themselves from sweep `sweep_id`; kept with a calibration_id.
   nlohmann::json fit_coil(model::CoilFitMethod method, std::uint64_t sweep_id);
   /// Switches the running coil model (no current step), records and audits it.

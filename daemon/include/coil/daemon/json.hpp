@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 
 #include "coil/daemon/controller.hpp"
+#include "coil/daemon/events.hpp"
 #include "coil/daemon/field_loop.hpp"
 #include "coil/daemon/profile.hpp"
 #include "coil/daemon/readings.hpp"
@@ -25,6 +26,8 @@ std::string iso_time(std::chrono::system_clock::time_point t);
 std::optional<std::chrono::system_clock::time_point> parse_iso_time(const std::string& text);
 
 nlohmann::json to_json(const Average& a);
+/// {id, time, severity, source, code?, message, acknowledged_by?, acknowledged_at?}
+nlohmann::json to_json(const Event& e);
 nlohmann::json to_json(const Fault& f);
 nlohmann::json to_json(const LoopStatus& s, const LoopLatency& latency);
 nlohmann::json to_json(const ProfileInfo& p);
