@@ -1,10 +1,12 @@
 // The coilctl subcommands that talk to coild. Each invocation opens its own connection, so the
 // control lock (per connection, taken implicitly by the first write) lasts only for that command.
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <array>
 #include <ctime>
 #include <iostream>
 #include <memory>
+#include <set>
 #include <string>
 
 #include "client.hpp"
@@ -327,6 +329,20 @@ void add_faults(CLI::App& app, const Options& o) {
       Access::write);
 }
 
+/// The methods that need control (daemon/API.md, "The control lock"): raw makes them as this
+/// coilctl's owner, as every other coilctl write is made.
+bool is_write(const json& request) {
+  static const std::set<std::string> kWrites{
+      "field.set",     "field.zero",     "currents.set",  "background.set", "background.measure",
+      "log.start",     "log.stop",       "fault.clear",   "sweep.start",    "sweep.pause",
+      "sweep.resume",  "sweep.cancel",   "loop.set",      "profile.play",   "profile.pause",
+      "profile.resume", "profile.stop",  "profile.delete", "coil.apply",    "coil.revert",
+      "event.ack"};
+  if (request.is_array()) return std::any_of(request.begin(), request.end(), is_write);
+  return request.is_object() && request.contains("method") && request["method"].is_string() &&
+         kWrites.contains(request["method"].get<std::string>());
+}
+
 void add_raw(CLI::App& app, const Options& o) {
   auto text = std::make_shared<std::string>();
   auto* cmd = app.add_subcommand(
@@ -339,6 +355,13 @@ void add_raw(CLI::App& app, const Options& o) {
       throw std::invalid_argument("raw: give a request object (or a batch array)");
     }
     Client client(o->connect);
+    if (is_write(request)) {
+      try {
+        client.take_control();
+      } catch (const RpcFailure& e) {
+        if (e.reason() != "locked") throw;  // the request itself then says who holds control
+      }
+    }
     json reply = client.call_raw(std::move(request));
     std::cout << (o->json ? reply.dump() : reply.dump(2)) << '\n';
     if (reply.is_object() && reply.contains("error")) {

@@ -118,6 +118,7 @@ struct SweepArgs {
   int samples = 10;
   std::string magnetometer;
   int zero_every = 0;
+  std::string on_end = "hold";
   std::string out;
   bool detach = false;
 };
@@ -203,6 +204,9 @@ void add_sweep(CLI::App& app, const Options& o) {
   cmd->add_option("--zero-every", a->zero_every, "a zero-field point every K points")
       ->check(CLI::NonNegativeNumber);
   cmd->add_option("--out", a->out, "result file (default sweep-<id>.json)");
+  cmd->add_option("--on-end", a->on_end, "once done: hold the last point, or zero current / field")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"hold", "zero_current", "zero_field"}));
   cmd->add_flag("--detach", a->detach, "on Ctrl-C leave the sweep running instead of asking");
   cmd->callback([o, a, cmd] {
     if (!cmd->get_subcommands().empty()) return;
@@ -217,6 +221,7 @@ void add_sweep(CLI::App& app, const Options& o) {
                 {"samples", a->samples},
                 {"magnetometer", magnetometer}};
     if (a->zero_every > 0) params["zero_every"] = a->zero_every;
+    params["on_end"] = a->on_end;
     // Subscribe first, so that no progress notification can be missed.
     client.call("subscribe", {{"topics", {"sweep"}}});
     client.take_control();

@@ -341,6 +341,13 @@ asio::awaitable<void> SweepManager::execute(Run& run) {
     publish(run);
   }
   current_point_.reset();
+  // Still as the sweep's own write, before its program ends, so no other write slips in first.
+  if (run.state == SweepState::done && run.request.on_end != SweepEnd::hold) {
+    auto ended = run.request.on_end == SweepEnd::zero_current
+                     ? controller_.set_currents(Vec3::Zero(), Origin::sweep)
+                     : controller_.set_field(Vec3::Zero(), Origin::sweep);
+    if (!ended) spdlog::error("sweep {}: on_end refused: {}", run.id, ended.error().message);
+  }
   if (run.state != SweepState::paused) (void)controller_.set_program(Origin::sweep, false);
   write_result(run);
   publish(run);

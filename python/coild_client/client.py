@@ -393,11 +393,11 @@ class Client:
         return ControlLease(self, lease_s, force)
 
     def sweep(self, shells_nT, directions, magnetometer, *, samples=None, settle_s=None,
-              zero_every=None, poll_s=5.0, timeout=None):
+              zero_every=None, on_end=None, poll_s=5.0, timeout=None):
         """`with client.sweep(...) as s: for progress in s: ...` starts a sweep (arguments as
         `sweep_start`) and follows it to its end. See `SweepRun`."""
         start = _params(shells_nT=shells_nT, directions=directions, magnetometer=magnetometer,
-                        samples=samples, settle_s=settle_s, zero_every=zero_every)
+                        samples=samples, settle_s=settle_s, zero_every=zero_every, on_end=on_end)
         return SweepRun(self, start, poll_s, timeout)
 
     def play(self, profile_id, *, speed=None, on_end=None, poll_s=2.0, timeout=None):
@@ -559,19 +559,21 @@ class Client:
     # --- the API: sweeps and fits ----------------------------------------------------------------------
 
     def sweep_start(self, shells_nT, directions, magnetometer, *, samples=None, settle_s=None,
-                    zero_every=None):
+                    zero_every=None, on_end=None):
         """sweep.start (a write): a calibration sweep run inside coild.
 
         `shells_nT`: the field magnitude of each shell (nT); `directions`: {"kind": "fibonacci",
         "count": N}, {"kind": "gauss-legendre", "degree": N} or {"kind": "list", "points":
         [[x, y, z], ...]}; `magnetometer`: the sensor recorded, `samples` averaged per point
         (default 10), `settle_s` extra wait per point (s, default 0), `zero_every` a zero-field
-        point every K points. Returns a `SweepStarted` {sweep_id, total}; LimitError when a point
-        is over a limit (nothing starts), BusyError while another sweep runs.
+        point every K points, `on_end` what a sweep that is done leaves: "hold" (default, its last
+        point), "zero_current" (0 A) or "zero_field". Returns a `SweepStarted` {sweep_id, total};
+        LimitError when a point is over a limit (nothing starts), BusyError while another sweep
+        runs.
         """
         return SweepStarted.from_raw(self.call("sweep.start", _params(
             shells_nT=list(shells_nT), directions=directions, magnetometer=magnetometer,
-            samples=samples, settle_s=settle_s, zero_every=zero_every)))
+            samples=samples, settle_s=settle_s, zero_every=zero_every, on_end=on_end)))
 
     def sweep_status(self, sweep_id=None):
         """sweep.status of `sweep_id` (default the latest sweep). Returns a `SweepStatus`."""

@@ -236,6 +236,20 @@ class LeaseTest(unittest.TestCase):
         r = self.ctl("field", "set", "1000", "0", "0", owner="bob@lab")
         self.assertEqual(r.returncode, 0, r.stderr)
 
+    def test_raw_writes_as_the_owner_and_status_shows_owner_and_lease_end(self):
+        r = self.ctl("raw", '{"method": "field.set", "params": {"B_nT": [1000, 0, 0]}}',
+                     owner="carol@lab")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        control = self.status()["control"]
+        self.assertEqual(control["owner"], "carol@lab")  # not the raw call's own connection
+        self.assertEqual(control["lease_s"], 60)
+        r = self.ctl("status")
+        self.assertEqual(r.returncode, 0, r.stderr)
+        line = next(l for l in r.stdout.splitlines() if l.startswith("control"))
+        self.assertIn("carol@lab (session ", line)
+        self.assertIn(f"lease ends {control['expires']}", line)
+        self.assertEqual(self.ctl("control", "release", owner="carol@lab").returncode, 0)
+
     def test_force_is_logged_as_an_audit_line(self):
         self.assertEqual(self.ctl("control", "acquire", owner="alice@lab").returncode, 0)
         r = self.ctl("control", "acquire", owner="bob@lab")

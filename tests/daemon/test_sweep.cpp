@@ -108,6 +108,33 @@ TEST_F(SweepTest, EveryPointIsMeasuredAtItsFieldAndTheResultFileWritten) {
   EXPECT_EQ(controller_->status().state, State::holding);
 }
 
+TEST_F(SweepTest, OnEndLeavesTheLastPointZeroCurrentOrZeroField) {
+  SweepRequest r = request(4, 0.0, 3);
+  const std::uint64_t held = sweeps_->start(r).value();
+  run_until([&] { return state(held) != SweepState::running && controller_->status().settled; });
+  ASSERT_EQ(state(held), SweepState::done);
+  EXPECT_GT(controller_->status().axes[0].commanded_A * controller_->status().axes[0].commanded_A +
+                controller_->status().axes[2].commanded_A * controller_->status().axes[2].commanded_A,
+            0.01);  // hold: the last point's currents stay
+
+  r.on_end = SweepEnd::zero_current;
+  const std::uint64_t zeroed = sweeps_->start(r).value();
+  run_until([&] { return state(zeroed) != SweepState::running && controller_->status().settled; });
+  ASSERT_EQ(state(zeroed), SweepState::done);
+  for (const auto& axis : controller_->status().axes) EXPECT_EQ(axis.commanded_A, 0.0);
+
+  r.on_end = SweepEnd::zero_field;
+  const std::uint64_t nulled = sweeps_->start(r).value();
+  run_until([&] { return state(nulled) != SweepState::running && controller_->status().settled; });
+  ASSERT_EQ(state(nulled), SweepState::done);
+  const Status s = controller_->status();
+  ASSERT_TRUE(s.target_nT);
+  EXPECT_EQ(*s.target_nT, Vec3::Zero());
+  ASSERT_TRUE(s.field_nT);
+  EXPECT_LT(s.field_nT->norm(), 1.0);
+  EXPECT_EQ(s.state, State::holding);
+}
+
 TEST_F(SweepTest, PauseTakesEffectBetweenPointsAndResumeContinues) {
   const std::uint64_t id = sweeps_->start(request(6, 0.05, 3)).value();
   run_until([&] { return sweeps_->progress(id).value().point >= 2; });

@@ -208,7 +208,10 @@ json to_json(const SweepResult& r) {
                            {"settle_s", q.settle_s},
                            {"samples", q.samples},
                            {"magnetometer", q.magnetometer},
-                           {"zero_every", q.zero_every ? json(*q.zero_every) : json(nullptr)}}},
+                           {"zero_every", q.zero_every ? json(*q.zero_every) : json(nullptr)},
+                           {"on_end", q.on_end == SweepEnd::hold           ? "hold"
+                                      : q.on_end == SweepEnd::zero_current ? "zero_current"
+                                                                           : "zero_field"}}},
               {"total", r.progress.total},
               {"points", points}};
 }

@@ -205,6 +205,16 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     r.samples = static_cast<std::size_t>(p.optional_int("samples", 1, 100000).value_or(10));
     r.magnetometer = p.require_string("magnetometer", 64);
     if (auto z = p.optional_int("zero_every", 1, kMaxSweepPoints)) r.zero_every = static_cast<std::size_t>(*z);
+    const std::string on_end = p.optional_string("on_end", 16).value_or("hold");
+    if (on_end == "zero_current") {
+      r.on_end = SweepEnd::zero_current;
+    } else if (on_end == "zero_field") {
+      r.on_end = SweepEnd::zero_field;
+    } else if (on_end != "hold") {
+      throw RpcError::invalid_params(fmt::format("on_end {} unknown; allowed: hold, zero_current, zero_field",
+                                                 protocol::quote_bounded(on_end)),
+                                     p.path("on_end"));
+    }
     p.finish();
     magnetometer_entry(r.magnetometer, "/params/magnetometer");
     if (r.shells_nT.size() * r.directions.size() > kMaxSweepPoints) {

@@ -22,6 +22,9 @@
 
 namespace coil::daemon {
 
+/// What a sweep leaves behind once done: its last point, 0 A on every channel, or zero field.
+enum class SweepEnd { hold, zero_current, zero_field };
+
 /// What sweep.start asked for, validated.
 struct SweepRequest {
   std::vector<double> shells_nT;
@@ -31,6 +34,7 @@ struct SweepRequest {
   std::size_t samples = 10;
   std::string magnetometer;
   std::optional<std::size_t> zero_every;  ///< a zero-field point after every N points
+  SweepEnd on_end = SweepEnd::hold;  ///< applied once the sweep is done (not when cancelled or failed)
 };
 
 /// One measured point of a sweep.
