@@ -22,7 +22,8 @@ void print_event(const json& e, bool as_json) {
             << e.value("severity", "") << "  " << e.value("source", "");
   if (e.contains("code")) std::cout << " (" << e.value("code", "") << ")";
   std::cout << "  " << e.value("message", "");
-  if (e.contains("acknowledged_by")) std::cout << "  [acknowledged by " << e.value("acknowledged_by", "") << "]";
+  if (e.contains("acknowledged_by"))
+    std::cout << "  [acknowledged by " << e.value("acknowledged_by", "") << "]";
   std::cout << std::endl;
 }
 
@@ -32,14 +33,18 @@ void add_event_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> o) {
   auto since = std::make_shared<long long>(0);
   auto limit = std::make_shared<int>(100);
   auto follow = std::make_shared<bool>(false);
-  auto* events = app.add_subcommand("events", "the event list: faults, leases, a full disk, state changes");
+  auto* events =
+      app.add_subcommand("events", "the event list: faults, leases, a full disk, state changes");
   events->add_option("--since", *since, "only events after this id")->check(CLI::NonNegativeNumber);
-  events->add_option("--limit", *limit, "at most this many (1..500)")->capture_default_str()->check(CLI::Range(1, 500));
+  events->add_option("--limit", *limit, "at most this many (1..500)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 500));
   events->add_flag("--follow", *follow, "then print each new event as it happens (Ctrl-C ends)");
   events->callback([o, events, since, limit, follow] {
     if (!events->get_subcommands().empty()) return;
     Client client(o->connect);
-    // Subscribed before listing, so that nothing between the list and the first notification is missed.
+    // Subscribed before listing, so that nothing between the list and the first notification is
+    // missed.
     if (*follow) client.call("subscribe", {{"topics", {"events"}}});
     json params{{"limit", *limit}};
     if (*since > 0) params["since"] = *since;
@@ -62,7 +67,8 @@ void add_event_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> o) {
     }
   });
   auto id = std::make_shared<long long>(0);
-  auto* ack = events->add_subcommand("ack", "acknowledge an event (a write: takes control as --owner)");
+  auto* ack =
+      events->add_subcommand("ack", "acknowledge an event (a write: takes control as --owner)");
   ack->add_option("ID", *id, "event id")->required()->check(CLI::PositiveNumber);
   ack->callback([o, id] {
     Client client(o->connect);

@@ -333,10 +333,10 @@ void add_faults(CLI::App& app, const Options& o) {
 /// coilctl's owner, as every other coilctl write is made.
 bool is_write(const json& request) {
   static const std::set<std::string> kWrites{
-      "field.set",     "field.zero",     "currents.set",  "background.set", "background.measure",
-      "log.start",     "log.stop",       "fault.clear",   "sweep.start",    "sweep.pause",
-      "sweep.resume",  "sweep.cancel",   "loop.set",      "profile.play",   "profile.pause",
-      "profile.resume", "profile.stop",  "profile.delete", "coil.apply",    "coil.revert",
+      "field.set",      "field.zero",   "currents.set",   "background.set", "background.measure",
+      "log.start",      "log.stop",     "fault.clear",    "sweep.start",    "sweep.pause",
+      "sweep.resume",   "sweep.cancel", "loop.set",       "profile.play",   "profile.pause",
+      "profile.resume", "profile.stop", "profile.delete", "coil.apply",     "coil.revert",
       "event.ack"};
   if (request.is_array()) return std::any_of(request.begin(), request.end(), is_write);
   return request.is_object() && request.contains("method") && request["method"].is_string() &&

@@ -216,14 +216,14 @@ void read_api(const Node& node, ApiConfig& api) {
   if (http_endpoint) api.http_listen = http_text;
   if (auto hosts = obj.get("http_hosts")) {
     constexpr std::string_view kHostRule = "host names of 1..253 letters, digits, '.', '-', ':'";
-    for (const auto& element : hosts->elements(std::nullopt, "an array of host names").value_or(
-             std::vector<Node>{})) {
+    for (const auto& element :
+         hosts->elements(std::nullopt, "an array of host names").value_or(std::vector<Node>{})) {
       const auto name = element.string();
       if (!name) continue;
-      const bool valid = name->size() <= 253 &&
-                         std::all_of(name->begin(), name->end(), [](unsigned char c) {
-                           return std::isalnum(c) || c == '.' || c == '-' || c == ':';
-                         });
+      const bool valid =
+          name->size() <= 253 && std::all_of(name->begin(), name->end(), [](unsigned char c) {
+            return std::isalnum(c) || c == '.' || c == '-' || c == ':';
+          });
       if (valid) {
         api.http_hosts.push_back(*name);
       } else {

@@ -150,12 +150,13 @@ json describe(const FacilityConfig& config) {
   json out;
   out["source"] = config.source_name;
   out["hash"] = config.hash;
-  out["api"] = {{"listen", config.api.listen},
-                {"http_listen", config.api.http_listen ? json(*config.api.http_listen) : json(nullptr)},
-                {"http_hosts", config.api.http_hosts},
-                {"token", config.api.token.has_value()},
-                {"max_clients", config.api.max_clients},
-                {"max_line_bytes", config.api.max_line_bytes}};
+  out["api"] = {
+      {"listen", config.api.listen},
+      {"http_listen", config.api.http_listen ? json(*config.api.http_listen) : json(nullptr)},
+      {"http_hosts", config.api.http_hosts},
+      {"token", config.api.token.has_value()},
+      {"max_clients", config.api.max_clients},
+      {"max_line_bytes", config.api.max_line_bytes}};
   out["data_dir"] = config.data_dir;
 
   out["coil"] = describe_coil(config.coil.system(), config.coil);

@@ -161,11 +161,21 @@ namespace {
 std::pair<double, double> register_range_A(const drivers::RegisterSpec& spec) {
   double lo = 0.0, hi = 0.0;
   switch (spec.type) {
-    case drivers::RegisterType::int16: lo = -32768.0, hi = 32767.0; break;
-    case drivers::RegisterType::uint16: lo = 0.0, hi = 65535.0; break;
-    case drivers::RegisterType::int32: lo = -2147483648.0, hi = 2147483647.0; break;
-    case drivers::RegisterType::uint32: lo = 0.0, hi = 4294967295.0; break;
-    case drivers::RegisterType::float32: lo = -3.4e38, hi = 3.4e38; break;
+    case drivers::RegisterType::int16:
+      lo = -32768.0, hi = 32767.0;
+      break;
+    case drivers::RegisterType::uint16:
+      lo = 0.0, hi = 65535.0;
+      break;
+    case drivers::RegisterType::int32:
+      lo = -2147483648.0, hi = 2147483647.0;
+      break;
+    case drivers::RegisterType::uint32:
+      lo = 0.0, hi = 4294967295.0;
+      break;
+    case drivers::RegisterType::float32:
+      lo = -3.4e38, hi = 3.4e38;
+      break;
   }
   if (spec.table == drivers::RegisterTable::coil) lo = 0.0, hi = 1.0;
   const double a = lo * spec.scale + spec.offset, b = hi * spec.scale + spec.offset;
@@ -182,7 +192,8 @@ void check_limits_against_sources(const FacilityConfig& config, Issues& issues) 
     const double limit = config.coil.limits.current_A[a];
     std::optional<std::pair<double, double>> range;
     std::string what;
-    if (std::holds_alternative<drivers::SimulatedSourceSettings>(source.settings) && config.simulation) {
+    if (std::holds_alternative<drivers::SimulatedSourceSettings>(source.settings) &&
+        config.simulation) {
       const double r = config.simulation->sources.range_A;
       range = {-r, r};
       what = "/simulation/sources/range_A";
@@ -193,10 +204,11 @@ void check_limits_against_sources(const FacilityConfig& config, Issues& issues) 
     }
     if (!range || (-limit >= range->first && limit <= range->second)) continue;
     issues.add("/coil/limits/current_A",
-               detail::show(limit) + " A on axis " + "xyz"[a] + " is beyond the range of current source " +
-                   detail::show(json(source.name)) + " (" + detail::show(range->first) + " .. " +
-                   detail::show(range->second) + " A, " + what + "); allowed: <= " +
-                   detail::show(std::min(-range->first, range->second)) + " A");
+               detail::show(limit) + " A on axis " + "xyz"[a] +
+                   " is beyond the range of current source " + detail::show(json(source.name)) +
+                   " (" + detail::show(range->first) + " .. " + detail::show(range->second) +
+                   " A, " + what +
+                   "); allowed: <= " + detail::show(std::min(-range->first, range->second)) + " A");
   }
 }
 

@@ -175,7 +175,8 @@ void Application::Impl::build() {
   }
   controller = std::make_unique<Controller>(io, *clock, settings, workers);
   log = std::make_unique<DataLog>(config.data_dir, log_metadata(config), *clock);
-  events = std::make_unique<EventLog>(std::filesystem::path(config.data_dir) / "events.jsonl", *clock);
+  events =
+      std::make_unique<EventLog>(std::filesystem::path(config.data_dir) / "events.jsonl", *clock);
   log->on_error([this](const std::string& message) {
     events->post(Severity::major, "datalog", "write_failed", message);
   });
@@ -221,7 +222,8 @@ void Application::Impl::build() {
     row.profile_record = LogRow::ProfileTimes{r.t_scheduled_s, r.t_applied_s.value_or(NAN)};
     log->push(std::move(row));
   });
-  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, *coil_calibrations, *events, loop.get()},
+  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps,
+                                       *profiles, *coil_calibrations, *events, loop.get()},
                               dispatcher, io.get_executor());
 
   protocol::ServerConfig sc;
@@ -254,7 +256,8 @@ void Application::Impl::build() {
   api->on_control_change([this] { publish_status(); });
   if (loop) loop->on_change([this] { publish_status(); });
   controller->on_fault([this](const Fault& f) {
-    events->post(Severity::major, f.device.empty() ? "controller" : f.device, "fault_latched", f.message);
+    events->post(Severity::major, f.device.empty() ? "controller" : f.device, "fault_latched",
+                 f.message);
     if (server) server->publish("faults", "fault", to_json(f));
   });
 }

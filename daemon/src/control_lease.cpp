@@ -51,15 +51,17 @@ Outcome<ControlLease::Holder> ControlLease::acquire(const Session& session, std:
   }
   if (holder_ && !holds(session)) {
     if (!force) {
-      Error e = make_error(Reason::locked, fmt::format("control is held by {}; use force to take it", describe_holder(*holder_)));
+      Error e = make_error(
+          Reason::locked,
+          fmt::format("control is held by {}; use force to take it", describe_holder(*holder_)));
       if (owner) {
         if (previous) owners_[session.id] = *previous;
         else owners_.erase(session.id);
       }
       return e;
     }
-    spdlog::warn("audit: control taken by force from {} by {} ({})", describe_holder(*holder_), owner_of(session),
-                 session.peer);
+    spdlog::warn("audit: control taken by force from {} by {} ({})", describe_holder(*holder_),
+                 owner_of(session), session.peer);
   }
   if (lease_s) {
     if (asked_.size() >= kMaxRemembered && !asked_.contains(owner_of(session))) {
@@ -105,7 +107,9 @@ Outcome<bool> ControlLease::require(const Session& session) {
     take(session, default_lease(session), false);
     return true;
   }
-  if (!holds(session)) return make_error(Reason::locked, fmt::format("control is held by {}", describe_holder(*holder_)));
+  if (!holds(session))
+    return make_error(Reason::locked,
+                      fmt::format("control is held by {}", describe_holder(*holder_)));
   return false;
 }
 

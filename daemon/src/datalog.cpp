@@ -128,7 +128,8 @@ void DataLog::repair_open_files() const {
     char tail[4096];
     while (whole > 0) {
       const std::uint64_t from = whole > sizeof tail ? whole - sizeof tail : 0;
-      const ssize_t n = ::pread(fd, tail, static_cast<std::size_t>(whole - from), static_cast<off_t>(from));
+      const ssize_t n =
+          ::pread(fd, tail, static_cast<std::size_t>(whole - from), static_cast<off_t>(from));
       if (n <= 0) break;
       const std::string_view chunk(tail, static_cast<std::size_t>(n));
       if (const auto nl = chunk.rfind('\n'); nl != std::string_view::npos) {
@@ -144,16 +145,18 @@ void DataLog::repair_open_files() const {
       ::close(fd);
       continue;
     }
-    const std::string note = end_line(fmt::format(
-        "not closed (coild stopped without closing it); {} at the next start, {:%Y-%m-%dT%H:%M:%SZ}",
-        torn > 0 ? fmt::format("a torn last row of {} bytes cut", torn) : std::string("no torn row"),
-        fmt::gmtime(std::chrono::system_clock::to_time_t(clock_.utc()))));
+    const std::string note =
+        end_line(fmt::format("not closed (coild stopped without closing it); {} at the next start, "
+                             "{:%Y-%m-%dT%H:%M:%SZ}",
+                             torn > 0 ? fmt::format("a torn last row of {} bytes cut", torn)
+                                      : std::string("no torn row"),
+                             fmt::gmtime(std::chrono::system_clock::to_time_t(clock_.utc()))));
     (void)::pwrite(fd, note.data(), note.size(), static_cast<off_t>(at + 1));
     ::fsync(fd);
     ::close(fd);
-    spdlog::warn("data log {} was not closed (coild stopped without closing it){}",
-                 entry.path().string(),
-                 torn > 0 ? fmt::format("; cut its torn last row of {} bytes", torn) : std::string());
+    spdlog::warn(
+        "data log {} was not closed (coild stopped without closing it){}", entry.path().string(),
+        torn > 0 ? fmt::format("; cut its torn last row of {} bytes", torn) : std::string());
   }
 }
 
@@ -180,20 +183,21 @@ Outcome<std::filesystem::path> DataLog::start(const std::optional<std::string>& 
   std::error_code ec;
   std::filesystem::create_directories(data_dir_, ec);
   std::string header = metadata_ + notes_;
-  fmt::format_to(std::back_inserter(header), "# started: {:%Y-%m-%dT%H:%M:%SZ}\n", fmt::gmtime(now));
+  fmt::format_to(std::back_inserter(header), "# started: {:%Y-%m-%dT%H:%M:%SZ}\n",
+                 fmt::gmtime(now));
   const std::uint64_t end_offset = header.size();
   header += end_line("open");
   header += kColumns;
   header += '\n';
   // A log that cannot take its header and one row would only ever drop rows: refused up front.
   constexpr std::uint64_t kRowRoom = 4096;
-  if (struct statvfs fs {}; ::statvfs(data_dir_.c_str(), &fs) == 0) {
+  if (struct statvfs fs{}; ::statvfs(data_dir_.c_str(), &fs) == 0) {
     const std::uint64_t free_bytes = static_cast<std::uint64_t>(fs.f_bavail) * fs.f_frsize;
     if (free_bytes < header.size() + kRowRoom) {
-      return make_error(Reason::invalid_state,
-                        fmt::format("{} has {} free; a log needs {} for its header and a row",
-                                    data_dir_.string(), bytes_text(free_bytes),
-                                    bytes_text(header.size() + kRowRoom)));
+      return make_error(
+          Reason::invalid_state,
+          fmt::format("{} has {} free; a log needs {} for its header and a row", data_dir_.string(),
+                      bytes_text(free_bytes), bytes_text(header.size() + kRowRoom)));
     }
   }
   auto path = data_dir_ / file_name;
@@ -227,17 +231,18 @@ Outcome<LogStatus> DataLog::stop() {
   if (fd_ < 0) return make_error(Reason::invalid_state, "no log is open");
   wake_.notify_all();
   drained_.wait(lock, [&] { return queue_.empty() && !writing_; });
-  const std::string end = end_line(fmt::format(
-      "stopped {:%Y-%m-%dT%H:%M:%SZ}, {} rows, {} dropped{}",
-      fmt::gmtime(std::chrono::system_clock::to_time_t(clock_.utc())), status_.rows, status_.dropped,
-      status_.error.empty() ? std::string() : "; last write error: " + status_.error));
+  const std::string end = end_line(
+      fmt::format("stopped {:%Y-%m-%dT%H:%M:%SZ}, {} rows, {} dropped{}",
+                  fmt::gmtime(std::chrono::system_clock::to_time_t(clock_.utc())), status_.rows,
+                  status_.dropped,
+                  status_.error.empty() ? std::string() : "; last write error: " + status_.error));
   (void)::pwrite(fd_, end.data(), end.size(), static_cast<off_t>(end_offset_));
   close_file();
   LogStatus s = status_;
   status_.active = false;
   if (s.dropped > 0) {
-    spdlog::error("data log stopped: {} ({} rows, {} dropped{})", s.path.string(), s.rows, s.dropped,
-                  s.error.empty() ? std::string() : ": " + s.error);
+    spdlog::error("data log stopped: {} ({} rows, {} dropped{})", s.path.string(), s.rows,
+                  s.dropped, s.error.empty() ? std::string() : ": " + s.error);
   } else {
     spdlog::info("data log stopped: {} ({} rows)", s.path.string(), s.rows);
   }
@@ -336,8 +341,8 @@ void DataLog::write_batch(int fd, const std::vector<LogRow>& batch) {
   }
   const auto [written, err] = write_all(writer_, fd, text.data(), text.size());
   // Whole lines only: a write cut short is truncated back to the last line it completed.
-  const auto whole = static_cast<std::size_t>(
-      std::upper_bound(ends.begin(), ends.end(), written) - ends.begin());
+  const auto whole =
+      static_cast<std::size_t>(std::upper_bound(ends.begin(), ends.end(), written) - ends.begin());
   const std::size_t kept = whole == 0 ? 0 : ends[whole - 1];
   std::string cut_error;
   if (kept < written && ::ftruncate(fd, static_cast<off_t>(size_ + kept)) != 0) {
@@ -357,9 +362,10 @@ void DataLog::write_batch(int fd, const std::vector<LogRow>& batch) {
     if (err != 0) {
       status_.error = std::strerror(err) + cut_error;
       if (!failing_) {
-        message = fmt::format("data log {}: write failed: {}; {} rows dropped (rows are dropped "
-                              "until writes succeed again)",
-                              status_.path.string(), status_.error, status_.dropped);
+        message = fmt::format(
+            "data log {}: write failed: {}; {} rows dropped (rows are dropped "
+            "until writes succeed again)",
+            status_.path.string(), status_.error, status_.dropped);
       }
     } else if (failing_) {
       spdlog::warn("data log {}: writing again, {} rows were dropped", status_.path.string(),

@@ -89,7 +89,9 @@ void EventLog::append(const std::string& line) {
   std::ofstream out(file_, std::ios::app);
   out << line << '\n';
   // The list in memory is complete either way; only the copy that outlives a restart is not.
-  if (!out.flush()) spdlog::error("events {}: cannot append: the event list will not survive a restart", file_.string());
+  if (!out.flush())
+    spdlog::error("events {}: cannot append: the event list will not survive a restart",
+                  file_.string());
 }
 
 std::uint64_t EventLog::post(Severity severity, std::string source, std::optional<std::string> code,
@@ -131,18 +133,20 @@ Outcome<Event> EventLog::ack(std::uint64_t id, std::string by) {
   Listener listener;
   {
     std::lock_guard lock(mutex_);
-    auto it = std::find_if(events_.begin(), events_.end(), [id](const Event& e) { return e.id == id; });
+    auto it =
+        std::find_if(events_.begin(), events_.end(), [id](const Event& e) { return e.id == id; });
     if (it == events_.end()) {
-      Error err = make_error(Reason::invalid_argument,
-                             fmt::format("no event {} (event.list lists the {} latest)", id, kKept));
+      Error err =
+          make_error(Reason::invalid_argument,
+                     fmt::format("no event {} (event.list lists the {} latest)", id, kKept));
       err.path = "/params/id";
       return err;
     }
     if (it->acknowledged_by) return *it;
     it->acknowledged_by = std::move(by);
     it->acknowledged_at = clock_.utc();
-    append(json{{"ack", id}, {"by", *it->acknowledged_by}, {"time", iso_time(*it->acknowledged_at)}}.dump(
-        -1, ' ', false, json::error_handler_t::replace));
+    append(json{{"ack", id}, {"by", *it->acknowledged_by}, {"time", iso_time(*it->acknowledged_at)}}
+               .dump(-1, ' ', false, json::error_handler_t::replace));
     acknowledged = *it;
     listener = listener_;
   }

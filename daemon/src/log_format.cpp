@@ -13,13 +13,15 @@ namespace {
 
 class EscapedMessage final : public spdlog::custom_flag_formatter {
  public:
-  void format(const spdlog::details::log_msg& msg, const std::tm&, spdlog::memory_buf_t& dest) override {
+  void format(const spdlog::details::log_msg& msg, const std::tm&,
+              spdlog::memory_buf_t& dest) override {
     const std::string_view text(msg.payload.data(), msg.payload.size());
     for (std::size_t i = 0; i < text.size(); ++i) {
       const auto c = static_cast<unsigned char>(text[i]);
       if (c == 0xC2 && i + 1 < text.size() && static_cast<unsigned char>(text[i + 1]) < 0xA0 &&
           static_cast<unsigned char>(text[i + 1]) >= 0x80) {
-        fmt::format_to(std::back_inserter(dest), "\\u{:04X}", static_cast<unsigned char>(text[++i]));
+        fmt::format_to(std::back_inserter(dest), "\\u{:04X}",
+                       static_cast<unsigned char>(text[++i]));
       } else if (c == '\n') {
         dest.append(std::string_view("\\n"));
       } else if (c == '\r') {

@@ -75,8 +75,8 @@ class WebSocketTransport final : public detail::Transport {
       if (discarding) continue;
       if (ws_.got_binary()) {
         close_code_ = websocket::close_code::unknown_data;
-        co_return detail::Inbound{Kind::unsupported, "binary frame: JSON-RPC travels in text frames",
-                                  false, {}};
+        co_return detail::Inbound{
+            Kind::unsupported, "binary frame: JSON-RPC travels in text frames", false, {}};
       }
       std::string text = beast::buffers_to_string(buffer_.data());
       if (text.find_first_not_of(" \t\r\n") == std::string::npos) continue;
@@ -333,8 +333,8 @@ asio::awaitable<void> HttpState::serve(std::shared_ptr<beast::tcp_stream> stream
     // Checked before any route or session: a page whose name was rebound to this address
     // reaches here with its own name as Host and must not get a dashboard or a /ws session.
     if (request.count(http::field::host) != 1) {
-      co_await send_final(*stream, plain(400, "bad request: exactly one Host header required",
-                                         request.version()));
+      co_await send_final(
+          *stream, plain(400, "bad request: exactly one Host header required", request.version()));
       break;
     }
     const std::string host = host_name(request[http::field::host]);
@@ -342,10 +342,11 @@ asio::awaitable<void> HttpState::serve(std::shared_ptr<beast::tcp_stream> stream
       spdlog::warn("http {}: refused Host {} (not loopback, {} or in api.http_hosts)",
                    peer_string(stream->socket()), quote_bounded(request[http::field::host]),
                    config.host);
-      co_await send_final(*stream, plain(421, "misdirected request: Host " +
-                                                  quote_bounded(request[http::field::host]) +
-                                                  " is not a name of this server (api.http_hosts)",
-                                              request.version()));
+      co_await send_final(
+          *stream, plain(421,
+                         "misdirected request: Host " + quote_bounded(request[http::field::host]) +
+                             " is not a name of this server (api.http_hosts)",
+                         request.version()));
       break;
     }
     if (websocket::is_upgrade(request)) {
@@ -431,13 +432,14 @@ asio::awaitable<void> HttpState::accept_loop() {
     }
     if (!busy.empty()) {
       spdlog::warn("http: refusing {}: {}", peer_string(stream->socket()), busy);
-      asio::co_spawn(stream->get_executor(),
-                     [stream, busy]() -> asio::awaitable<void> {
-                       stream->expires_after(std::chrono::seconds(1));
-                       co_await send_final(*stream, plain(503, busy, 11));
-                       stream->close();
-                     },
-                     boost::asio::detached);
+      asio::co_spawn(
+          stream->get_executor(),
+          [stream, busy]() -> asio::awaitable<void> {
+            stream->expires_after(std::chrono::seconds(1));
+            co_await send_final(*stream, plain(503, busy, 11));
+            stream->close();
+          },
+          boost::asio::detached);
       continue;
     }
     asio::co_spawn(stream->get_executor(), serve(stream),

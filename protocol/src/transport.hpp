@@ -30,11 +30,11 @@ constexpr std::chrono::milliseconds kAcceptBackoff{100};
 /// What one read produced.
 struct Inbound {
   enum class Kind {
-    message,    ///< `text` holds one whole message (a line without its '\n', or a frame)
-    closed,     ///< the peer closed its side in order (EOF, WebSocket close frame)
-    failed,     ///< a transport error (`error`); the session closes without flushing
-    too_large,  ///< a message over `max_line_bytes`; the rest of the input is garbage
-    timeout,    ///< `partial`: a message begun but not finished in time; else idle too long
+    message,      ///< `text` holds one whole message (a line without its '\n', or a frame)
+    closed,       ///< the peer closed its side in order (EOF, WebSocket close frame)
+    failed,       ///< a transport error (`error`); the session closes without flushing
+    too_large,    ///< a message over `max_line_bytes`; the rest of the input is garbage
+    timeout,      ///< `partial`: a message begun but not finished in time; else idle too long
     unsupported,  ///< a message of a kind this transport refuses; `text` says which
   };
   Kind kind = Kind::message;

@@ -321,8 +321,8 @@ TEST(Limits, ACurrentLimitItsSetPointRegisterCannotCarryIsRefused) {
                          /*ignore_comments=*/true);
   ASSERT_TRUE(problems(doc).empty());
   for (auto& channel : doc["current_sources"][0]["channels"]) {
-    channel["setpoint"] = {{"table", "holding"}, {"address", 100}, {"type", "int16"},
-                           {"scale", 0.25}};
+    channel["setpoint"] = {
+        {"table", "holding"}, {"address", 100}, {"type", "int16"}, {"scale", 0.25}};
   }
   const auto issues = problems(doc);  // 5 A fits 32767 · 0.25 = 8191.75 A
   EXPECT_TRUE(issues.empty()) << issues[0].message;
@@ -342,7 +342,8 @@ TEST(Api, HttpHostsAreHostNames) {
             (std::vector<std::string>{"lab.example", "10.0.0.7", "fe80::1"}));
   doc["api"] = {{"http_hosts", {"lab.example", "evil.example/x", ""}}};
   const auto issues = problems(doc);
-  EXPECT_THAT(paths(issues), ::testing::UnorderedElementsAre("/api/http_hosts/1", "/api/http_hosts/2"));
+  EXPECT_THAT(paths(issues),
+              ::testing::UnorderedElementsAre("/api/http_hosts/1", "/api/http_hosts/2"));
 }
 
 TEST(Errors, SyntaxErrorsGiveLineAndColumn) {

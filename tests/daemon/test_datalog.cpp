@@ -57,7 +57,8 @@ LogRow row(std::uint64_t sequence) {
 
 class DataLogTest : public ::testing::Test {
  protected:
-  DataLogTest() : dir_(fs::temp_directory_path() / ("coild-datalog-" + std::to_string(::getpid()))) {
+  DataLogTest()
+      : dir_(fs::temp_directory_path() / ("coild-datalog-" + std::to_string(::getpid()))) {
     fs::remove_all(dir_);
     fs::create_directories(dir_);
   }

@@ -19,7 +19,8 @@ namespace fs = std::filesystem;
 
 class EventLogTest : public ::testing::Test {
  protected:
-  EventLogTest() : dir_(fs::temp_directory_path() / ("coild-events-" + std::to_string(::getpid()))) {
+  EventLogTest()
+      : dir_(fs::temp_directory_path() / ("coild-events-" + std::to_string(::getpid()))) {
     fs::remove_all(dir_);
   }
   ~EventLogTest() override { fs::remove_all(dir_); }

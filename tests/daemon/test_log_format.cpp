@@ -17,7 +17,8 @@ TEST(LogFormat, AClientsStringCannotForgeALineOrDriveTheTerminal) {
   use_escaped_messages(logger);
   const std::string owner = "mallory\n[2026-12-22 12:00:00.000] [coild] [warning] audit: forged";
   logger.info("control taken by {}", owner);
-  logger.warn("identity {}", std::string("BOP\x1b[2J\r\t\x7f\xc2\x9b" "31m J\xc3\xbcrgen"));
+  logger.warn("identity {}", std::string("BOP\x1b[2J\r\t\x7f\xc2\x9b"
+                                         "31m J\xc3\xbcrgen"));
   const std::string text = out.str();
   std::istringstream lines(text);
   std::string first, second, third;
@@ -25,8 +26,9 @@ TEST(LogFormat, AClientsStringCannotForgeALineOrDriveTheTerminal) {
   std::getline(lines, second);
   EXPECT_FALSE(std::getline(lines, third));  // two entries, two lines
   EXPECT_TRUE(first.starts_with("[")) << first;
-  EXPECT_TRUE(first.ends_with("] [coild] [info] control taken by mallory\\n[2026-12-22 "
-                              "12:00:00.000] [coild] [warning] audit: forged"))
+  EXPECT_TRUE(
+      first.ends_with("] [coild] [info] control taken by mallory\\n[2026-12-22 "
+                      "12:00:00.000] [coild] [warning] audit: forged"))
       << first;
   EXPECT_TRUE(second.ends_with("[warning] identity BOP\\x1B[2J\\r\\t\\x7F\\u009B31m J\xc3\xbcrgen"))
       << second;

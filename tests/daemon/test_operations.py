@@ -302,6 +302,9 @@ class FullDiskTest(unittest.TestCase):
                     c.facility_status().log), 60, "rows dropped on the full disk")
                 self.assertEqual(status["error"], "No space left on device")
                 self.assertIn("write failed: No space left on device", daemon.log(None))
+                failed = [e for e in c.event_list(limit=500) if e.get("code") == "write_failed"]
+                self.assertEqual(len(failed), 1)  # once, not once per row
+                self.assertEqual((failed[0]["severity"], failed[0]["source"]), ("major", "datalog"))
                 stop = c.log_stop()
                 self.assertFalse(stop["complete"])
                 self.assertGreater(stop["dropped"], 0)

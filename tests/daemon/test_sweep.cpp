@@ -113,9 +113,10 @@ TEST_F(SweepTest, OnEndLeavesTheLastPointZeroCurrentOrZeroField) {
   const std::uint64_t held = sweeps_->start(r).value();
   run_until([&] { return state(held) != SweepState::running && controller_->status().settled; });
   ASSERT_EQ(state(held), SweepState::done);
-  EXPECT_GT(controller_->status().axes[0].commanded_A * controller_->status().axes[0].commanded_A +
-                controller_->status().axes[2].commanded_A * controller_->status().axes[2].commanded_A,
-            0.01);  // hold: the last point's currents stay
+  EXPECT_GT(
+      controller_->status().axes[0].commanded_A * controller_->status().axes[0].commanded_A +
+          controller_->status().axes[2].commanded_A * controller_->status().axes[2].commanded_A,
+      0.01);  // hold: the last point's currents stay
 
   r.on_end = SweepEnd::zero_current;
   const std::uint64_t zeroed = sweeps_->start(r).value();

@@ -47,9 +47,9 @@ void run_until(asio::io_context& io, const bool& done, std::chrono::milliseconds
 
 /// One HTTP/1.1 request on a fresh connection.
 /// `from` is the local address to connect from (any of 127/8 reaches a 127.0.0.1 listener).
-http::response<http::string_body> fetch(std::uint16_t port, http::verb verb, std::string target,
-                                        std::vector<std::pair<std::string, std::string>> headers = {},
-                                        const char* from = "127.0.0.1") {
+http::response<http::string_body> fetch(
+    std::uint16_t port, http::verb verb, std::string target,
+    std::vector<std::pair<std::string, std::string>> headers = {}, const char* from = "127.0.0.1") {
   asio::io_context io;
   beast::tcp_stream stream(io);
   stream.socket().open(asio::ip::tcp::v4());
@@ -77,7 +77,8 @@ http::response<http::string_body> fetch(std::uint16_t port, http::verb verb, std
 class WsClient {
  public:
   explicit WsClient(std::uint16_t port, std::optional<std::string> origin = std::nullopt,
-                    const std::string& target = "/ws", std::optional<std::string> host = std::nullopt)
+                    const std::string& target = "/ws",
+                    std::optional<std::string> host = std::nullopt)
       : ws_(io_) {
     beast::get_lowest_layer(ws_).connect(
         asio::ip::tcp::endpoint(asio::ip::make_address("127.0.0.1"), port));
@@ -87,9 +88,9 @@ class WsClient {
     bool done = false;
     ws_.async_handshake(response_, host.value_or("127.0.0.1:" + std::to_string(port)), target,
                         [&](beast::error_code e) {
-      error_ = e;
-      done = true;
-    });
+                          error_ = e;
+                          done = true;
+                        });
     run_until(io_, done, 2s);
     ws_.text(true);
   }
@@ -374,7 +375,7 @@ TEST_F(HttpServerTest, RebindingHostIsMisdirected) {
             421u);
   EXPECT_EQ(scrapes_, 0);
   for (const std::string& host : {"127.0.0.1" + p, "localhost" + p, "[::1]" + p, "LAB.example" + p,
-                                 std::string("lab.example")}) {
+                                  std::string("lab.example")}) {
     EXPECT_EQ(fetch(port(), http::verb::get, "/", {{"Host", host}}).result_int(), 200u) << host;
   }
   WsClient listed(port(), "http://lab.example" + p, "/ws", "lab.example" + p);
@@ -416,7 +417,8 @@ TEST_F(HttpServerTest, OnePeerCannotTakeEveryConnection) {
   }
   const auto third = fetch(port(), http::verb::get, "/");
   EXPECT_EQ(third.result_int(), 503u);
-  EXPECT_NE(third.body().find("from 127.0.0.1 (limit 2 a peer)"), std::string::npos) << third.body();
+  EXPECT_NE(third.body().find("from 127.0.0.1 (limit 2 a peer)"), std::string::npos)
+      << third.body();
   // Another peer is still served, although fewer than max_connections are open.
   EXPECT_EQ(fetch(port(), http::verb::get, "/", {}, "127.0.0.2").result_int(), 200u);
 }
@@ -432,18 +434,22 @@ TEST_F(HttpServerTest, WrongTokensAreLimitedAcrossConnections) {
   for (int i = 0; i < 2; ++i) {
     WsClient guesser(port());
     (void)guesser.read();
-    EXPECT_EQ(guesser.call(1, "auth", json{{"token", "guess" + std::to_string(i)}})["error"]["data"]
-                  ["attempts_left"], 2);
+    EXPECT_EQ(guesser.call(
+                  1, "auth",
+                  json{{"token", "guess" + std::to_string(i)}})["error"]["data"]["attempts_left"],
+              2);
   }
-  EXPECT_EQ(fetch(port(), http::verb::get, "/metrics", {{"Authorization", "Bearer guess"}})
-                .result_int(), 401u);
+  EXPECT_EQ(
+      fetch(port(), http::verb::get, "/metrics", {{"Authorization", "Bearer guess"}}).result_int(),
+      401u);
   // The server-wide budget is spent: not even the right token is compared now.
   WsClient next(port());
   (void)next.read();
   const json limited = next.call(1, "auth", json{{"token", "s3cret"}});
   EXPECT_EQ(limited["error"]["code"], -32001);
   EXPECT_EQ(limited["error"]["data"]["rate_limited"], true);
-  const auto scrape = fetch(port(), http::verb::get, "/metrics", {{"Authorization", "Bearer s3cret"}});
+  const auto scrape =
+      fetch(port(), http::verb::get, "/metrics", {{"Authorization", "Bearer s3cret"}});
   EXPECT_EQ(scrape.result_int(), 429u);
   EXPECT_EQ(scrape[http::field::retry_after], "60");
   EXPECT_EQ(scrapes_, 0);

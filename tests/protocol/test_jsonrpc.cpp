@@ -254,7 +254,9 @@ TEST(ErrorCodes, QuoteBoundedEscapesWhatCouldForgeALogLine) {
   // A newline would start a log line of the client's own; ESC and C1 CSI drive a terminal.
   EXPECT_EQ(quote_bounded("x\n[warning] audit: forged"), "'x\\n[warning] audit: forged'");
   EXPECT_EQ(quote_bounded(std::string("a\0b\r\t\x1b[2J\x7f", 10)), "'a\\x00b\\r\\t\\x1B[2J\\x7F'");
-  EXPECT_EQ(quote_bounded("\xc2\x9b" "31m"), "'\\u009B31m'");
+  EXPECT_EQ(quote_bounded("\xc2\x9b"
+                          "31m"),
+            "'\\u009B31m'");
   EXPECT_EQ(quote_bounded("\xff\xc3"), "'\\xFF\\xC3'");  // not UTF-8: each byte escaped
   EXPECT_EQ(quote_bounded("J\xc3\xbcrgen"), "'J\xc3\xbcrgen'");
   const std::string huge(100'000, 'k');

@@ -18,26 +18,32 @@ using protocol::RpcError;
 
 Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_executor control)
     : facility_(facility),
-      lease_(facility.clock, std::move(control), [this](const ControlLease::Holder& former, std::string_view why) {
-        // A run nobody controls any more ends before the policy acts: else a sweep or a profile
-        // would go on setting fields that the policy's ramp to zero never catches up with.
-        const std::string by = fmt::format("coild: control of {} ended ({})", former.owner, why);
-        facility_.sweeps.stop(by);
-        (void)facility_.controller.set_program(Origin::sweep, false);
-        (void)facility_.profiles.stop(by);
-        const auto policy = facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero
-                                ? Policy::ramp_to_zero
-                                : Policy::hold;
-        const bool ran_out = why.find("ran out") != std::string_view::npos;
-        facility_.events.post(ran_out ? Severity::major : Severity::minor, "control",
-                              ran_out ? "lease_expired" : "client_lost",
-                              fmt::format("control of {} ended ({}); policy.on_client_loss {}", former.owner,
-                                          why, policy == Policy::ramp_to_zero ? "ramp_to_zero" : "hold"));
-        facility_.controller.apply(policy, fmt::format("controlling client lost ({})", why));
-      }) {
+      lease_(facility.clock, std::move(control),
+             [this](const ControlLease::Holder& former, std::string_view why) {
+               // A run nobody controls any more ends before the policy acts: else a sweep or a
+               // profile would go on setting fields that the policy's ramp to zero never catches up
+               // with.
+               const std::string by =
+                   fmt::format("coild: control of {} ended ({})", former.owner, why);
+               facility_.sweeps.stop(by);
+               (void)facility_.controller.set_program(Origin::sweep, false);
+               (void)facility_.profiles.stop(by);
+               const auto policy =
+                   facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero
+                       ? Policy::ramp_to_zero
+                       : Policy::hold;
+               const bool ran_out = why.find("ran out") != std::string_view::npos;
+               facility_.events.post(
+                   ran_out ? Severity::major : Severity::minor, "control",
+                   ran_out ? "lease_expired" : "client_lost",
+                   fmt::format("control of {} ended ({}); policy.on_client_loss {}", former.owner,
+                               why, policy == Policy::ramp_to_zero ? "ramp_to_zero" : "hold"));
+               facility_.controller.apply(policy, fmt::format("controlling client lost ({})", why));
+             }) {
   // Any request of the holder's owner renews its lease, once it succeeded: a refused one not.
-  dispatcher.after_each(
-      [this](protocol::SessionContext& session, const protocol::Request&) { lease_.touch(session_of(session)); });
+  dispatcher.after_each([this](protocol::SessionContext& session, const protocol::Request&) {
+    lease_.touch(session_of(session));
+  });
   add_field_methods(dispatcher);
   add_device_methods(dispatcher);
   add_log_methods(dispatcher);
@@ -170,14 +176,16 @@ json Api::status_json() const {
               {"axes", axes},
               {"faults", faults},
               {"control", holder_json()},
-              {"loop", facility_.loop ? to_json(facility_.loop->status(), facility_.loop->latency()) : json(nullptr)},
+              {"loop", facility_.loop ? to_json(facility_.loop->status(), facility_.loop->latency())
+                                      : json(nullptr)},
               {"profile", to_json(facility_.profiles.status())},
               {"devices", devices},
-              {"log", {{"active", log.active},
-                       {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},
-                       {"rows", log.rows},
-                       {"dropped", log.dropped},
-                       {"error", log.error.empty() ? json(nullptr) : json(log.error)}}},
+              {"log",
+               {{"active", log.active},
+                {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},
+                {"rows", log.rows},
+                {"dropped", log.dropped},
+                {"error", log.error.empty() ? json(nullptr) : json(log.error)}}},
               {"events", {{"info", events[0]}, {"minor", events[1]}, {"major", events[2]}}}};
 }
 

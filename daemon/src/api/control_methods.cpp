@@ -30,9 +30,10 @@ std::vector<std::string> topics_of(const json& params) {
   p.finish();
   for (std::size_t i = 0; i < topics.size(); ++i) {
     if (std::find(std::begin(kTopics), std::end(kTopics), topics[i]) == std::end(kTopics)) {
-      throw RpcError::invalid_params(fmt::format("unknown topic {}; allowed: status, readings, faults, sweep, profile, events",
-                                                 protocol::quote_bounded(topics[i])),
-                                     fmt::format("/params/topics/{}", i));
+      throw RpcError::invalid_params(
+          fmt::format("unknown topic {}; allowed: status, readings, faults, sweep, profile, events",
+                      protocol::quote_bounded(topics[i])),
+          fmt::format("/params/topics/{}", i));
     }
   }
   return topics;
@@ -43,7 +44,8 @@ char32_t next_code_point(std::string_view text, std::size_t& i) {
   const auto c = static_cast<unsigned char>(text[i++]);
   const int extra = c < 0x80 ? 0 : c < 0xE0 ? 1 : c < 0xF0 ? 2 : 3;
   char32_t cp = extra == 0 ? c : c & (0x3F >> extra);
-  for (int k = 0; k < extra && i < text.size(); ++k) cp = (cp << 6) | (static_cast<unsigned char>(text[i++]) & 0x3F);
+  for (int k = 0; k < extra && i < text.size(); ++k)
+    cp = (cp << 6) | (static_cast<unsigned char>(text[i++]) & 0x3F);
   return cp;
 }
 
@@ -97,8 +99,9 @@ void Api::add_control_methods(protocol::Dispatcher& d) {
     const auto before = lease_.holder();
     if (auto r = lease_.acquire(session_of(session), std::move(owner), lease_s, force); !r) refuse(r.error());
     if (force && before && before->owner != lease_.holder()->owner) {
-      facility_.events.post(Severity::minor, "control", "forced_takeover",
-                            fmt::format("control taken by force from {} by {}", before->owner, who(session)));
+      facility_.events.post(
+          Severity::minor, "control", "forced_takeover",
+          fmt::format("control taken by force from {} by {}", before->owner, who(session)));
     }
     return json{{"holder", holder_json()}};
   });

@@ -21,8 +21,9 @@ void Api::add_event_methods(protocol::Dispatcher& d) {
     const auto limit = p.optional_int("limit", 1, EventLog::kMaxListed).value_or(100);
     p.finish();
     json events = json::array();
-    for (const auto& e : facility_.events.list(since ? std::optional<std::uint64_t>(*since) : std::nullopt,
-                                               static_cast<std::size_t>(limit))) {
+    for (const auto& e :
+         facility_.events.list(since ? std::optional<std::uint64_t>(*since) : std::nullopt,
+                               static_cast<std::size_t>(limit))) {
       events.push_back(to_json(e));
     }
     return json{{"events", std::move(events)}};
@@ -33,7 +34,8 @@ void Api::add_event_methods(protocol::Dispatcher& d) {
     const auto id = p.require_int("id", 1, std::numeric_limits<std::int64_t>::max());
     p.finish();
     auto claim = require_control(session);
-    const Event acknowledged = unwrap(facility_.events.ack(static_cast<std::uint64_t>(id), who(session)));
+    const Event acknowledged =
+        unwrap(facility_.events.ack(static_cast<std::uint64_t>(id), who(session)));
     claim.commit();
     return json{{"event", to_json(acknowledged)}};
   });

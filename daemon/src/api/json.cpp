@@ -203,15 +203,16 @@ json to_json(const SweepResult& r) {
               {"error", r.progress.error},
               {"started", iso_time(r.started)},
               {"file", r.file},
-              {"request", {{"shells_nT", q.shells_nT},
-                           {"directions", q.directions_spec},
-                           {"settle_s", q.settle_s},
-                           {"samples", q.samples},
-                           {"magnetometer", q.magnetometer},
-                           {"zero_every", q.zero_every ? json(*q.zero_every) : json(nullptr)},
-                           {"on_end", q.on_end == SweepEnd::hold           ? "hold"
-                                      : q.on_end == SweepEnd::zero_current ? "zero_current"
-                                                                           : "zero_field"}}},
+              {"request",
+               {{"shells_nT", q.shells_nT},
+                {"directions", q.directions_spec},
+                {"settle_s", q.settle_s},
+                {"samples", q.samples},
+                {"magnetometer", q.magnetometer},
+                {"zero_every", q.zero_every ? json(*q.zero_every) : json(nullptr)},
+                {"on_end", q.on_end == SweepEnd::hold           ? "hold"
+                           : q.on_end == SweepEnd::zero_current ? "zero_current"
+                                                                : "zero_field"}}},
               {"total", r.progress.total},
               {"points", points}};
 }

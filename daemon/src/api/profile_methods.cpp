@@ -258,7 +258,8 @@ void Api::add_profile_methods(protocol::Dispatcher& d) {
   };
   d.add("profile.pause", control_method([&profiles](std::string) { return profiles.pause(); }));
   d.add("profile.resume", control_method([&profiles](std::string) { return profiles.resume(); }));
-  d.add("profile.stop", control_method([&profiles](std::string by) { return profiles.stop(std::move(by)); }));
+  d.add("profile.stop",
+        control_method([&profiles](std::string by) { return profiles.stop(std::move(by)); }));
   d.add("profile.status", [&profiles](SessionContext&, const json& params) {
     Params(params).finish();
     return to_json(profiles.status());

@@ -211,9 +211,10 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     } else if (on_end == "zero_field") {
       r.on_end = SweepEnd::zero_field;
     } else if (on_end != "hold") {
-      throw RpcError::invalid_params(fmt::format("on_end {} unknown; allowed: hold, zero_current, zero_field",
-                                                 protocol::quote_bounded(on_end)),
-                                     p.path("on_end"));
+      throw RpcError::invalid_params(
+          fmt::format("on_end {} unknown; allowed: hold, zero_current, zero_field",
+                      protocol::quote_bounded(on_end)),
+          p.path("on_end"));
     }
     p.finish();
     magnetometer_entry(r.magnetometer, "/params/magnetometer");
@@ -243,8 +244,10 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
       return to_json(unwrap(sweeps.progress(id)));
     };
   };
-  d.add("sweep.pause", control_method([&sweeps](auto id, std::string) { return sweeps.pause(id); }));
-  d.add("sweep.resume", control_method([&sweeps](auto id, std::string) { return sweeps.resume(id); }));
+  d.add("sweep.pause",
+        control_method([&sweeps](auto id, std::string) { return sweeps.pause(id); }));
+  d.add("sweep.resume",
+        control_method([&sweeps](auto id, std::string) { return sweeps.resume(id); }));
   d.add("sweep.cancel", control_method([&sweeps](auto id, std::string by) {
           return sweeps.cancel(id, std::move(by));
         }));

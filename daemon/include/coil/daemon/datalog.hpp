@@ -56,7 +56,7 @@ struct LogRow {
 struct LogStatus {
   bool active = false;
   std::filesystem::path path;
-  std::uint64_t rows = 0;     ///< rows in the file (written whole), not rows queued
+  std::uint64_t rows = 0;  ///< rows in the file (written whole), not rows queued
   /// Rows lost, never silently: refused because the queue was full, or not written because a
   /// write failed or was short (a full disk).
   std::uint64_t dropped = 0;
@@ -120,8 +120,8 @@ class DataLog {
   std::deque<LogRow> queue_;
   bool writing_ = false;  ///< the writer holds rows taken off the queue
   LogStatus status_;
-  int fd_ = -1;  ///< used by the writer thread and by start/stop under mutex_
-  std::uint64_t size_ = 0;       ///< bytes of whole rows in the file: the writer's, or under mutex_
+  int fd_ = -1;             ///< used by the writer thread and by start/stop under mutex_
+  std::uint64_t size_ = 0;  ///< bytes of whole rows in the file: the writer's, or under mutex_
   std::uint64_t end_offset_ = 0;  ///< where the header's "# end:" line starts
   bool failing_ = false;          ///< writer thread: the last write failed
   Writer writer_;

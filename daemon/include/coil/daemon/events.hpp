@@ -25,8 +25,8 @@ struct Event {
   std::uint64_t id = 0;  ///< 1, 2, ... in order, across restarts
   std::chrono::system_clock::time_point time;
   Severity severity = Severity::info;
-  std::string source;                 ///< who raised it: "controller", "control", "datalog", ...
-  std::optional<std::string> code;    ///< a short machine-readable name ("lease_expired", ...)
+  std::string source;               ///< who raised it: "controller", "control", "datalog", ...
+  std::optional<std::string> code;  ///< a short machine-readable name ("lease_expired", ...)
   std::string message;
   std::optional<std::string> acknowledged_by;  ///< who acknowledged it (event.ack), if anyone
   std::optional<std::chrono::system_clock::time_point> acknowledged_at;
@@ -69,10 +69,10 @@ class EventLog {
   const std::filesystem::path file_;
   drivers::Clock& clock_;
   mutable std::mutex mutex_;
-  std::deque<Event> events_;  // guarded by mutex_
-  std::uint64_t next_id_ = 1;  // guarded by mutex_
+  std::deque<Event> events_;               // guarded by mutex_
+  std::uint64_t next_id_ = 1;              // guarded by mutex_
   std::array<std::uint64_t, 3> totals_{};  // guarded by mutex_
-  Listener listener_;  // set before anything posts
+  Listener listener_;                      // set before anything posts
 };
 
 }  // namespace coil::daemon

@@ -34,7 +34,8 @@ struct SweepRequest {
   std::size_t samples = 10;
   std::string magnetometer;
   std::optional<std::size_t> zero_every;  ///< a zero-field point after every N points
-  SweepEnd on_end = SweepEnd::hold;  ///< applied once the sweep is done (not when cancelled or failed)
+  SweepEnd on_end =
+      SweepEnd::hold;  ///< applied once the sweep is done (not when cancelled or failed)
 };
 
 /// One measured point of a sweep.

@@ -48,7 +48,9 @@ class Dispatcher {
   void before_each(std::function<void(SessionContext&, const Request&)> hook) { before_ = std::move(hook); }
   /// Runs `hook` after the handler of every request that returned a result (not after an
   /// error or a cancellation): e.g. to renew what only an accepted request may renew.
-  void after_each(std::function<void(SessionContext&, const Request&)> hook) { after_ = std::move(hook); }
+  void after_each(std::function<void(SessionContext&, const Request&)> hook) {
+    after_ = std::move(hook);
+  }
   /// Runs `observer` as the handler of each request for a registered method ends (a result, an
   /// error or a cancellation), with the method and its wall-clock duration: request metrics.
   /// It must not throw.
