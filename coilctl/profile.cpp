@@ -235,13 +235,16 @@ void add_play(CLI::App& profile, const Options& o) {
     InterruptCatcher ctrl_c;
     progress.update(status);
     auto last_news = std::chrono::steady_clock::now();
+    bool stopped_here = false;
     while (!ended(status.value("state", ""))) {
       if (ctrl_c.take()) {
         progress.finish();
         std::cerr << "stopping profile " << *id << '\n';
         status = client.call("profile.stop");
+        stopped_here = true;
         break;
       }
+      client.keep_control();
       auto n = client.next_notification(std::chrono::milliseconds(200));
       if (n && n->value("method", "") == "profile.progress") {
         status = (*n)["params"];
@@ -257,11 +260,14 @@ void add_play(CLI::App& profile, const Options& o) {
     progress.finish();
     if (o->json) std::cout << status.dump(2) << '\n';
     if (status.contains("error")) throw std::runtime_error("profile stopped: " + status["error"].get<std::string>());
-    // Stopped by Ctrl-C here or by anyone's profile.stop: not the end the profile was played to.
+    // Stopped by Ctrl-C here, by anyone's profile.stop or by coild (a lease that ran out): not
+    // the end the profile was played to; who stopped it is named.
     if (status.value("state", "") == "stopped") {
+      const std::string by = stopped_here ? std::string("Ctrl-C")
+                                          : status.value("stopped_by", std::string("someone else"));
       throw StoppedError("profile " + *id + " was stopped at point " +
                          status.value("index", json(nullptr)).dump() + " (t_s " +
-                         status.value("t_s", json(nullptr)).dump() + ")");
+                         status.value("t_s", json(nullptr)).dump() + "), by " + by);
     }
   });
 }

@@ -147,6 +147,7 @@ struct SweepArgs {
   int samples = 10;
   std::string magnetometer;
   int zero_every = 0;
+  std::string on_end = "hold";
   std::string out;
   std::string plot;
   bool detach = false;
@@ -234,6 +235,9 @@ void add_sweep(CLI::App& app, const Options& o) {
       ->check(CLI::NonNegativeNumber);
   cmd->add_option("--out", a->out, "result file (default sweep-<id>.json)");
   cmd->add_option("--plot", a->plot, "also an SVG of applied − target per point (nT)");
+  cmd->add_option("--on-end", a->on_end, "once done: hold the last point, or zero current / field")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"hold", "zero_current", "zero_field"}));
   cmd->add_flag("--detach", a->detach, "on Ctrl-C leave the sweep running instead of asking");
   cmd->callback([o, a, cmd] {
     if (!cmd->get_subcommands().empty()) return;
@@ -248,6 +252,7 @@ void add_sweep(CLI::App& app, const Options& o) {
                 {"samples", a->samples},
                 {"magnetometer", magnetometer}};
     if (a->zero_every > 0) params["zero_every"] = a->zero_every;
+    params["on_end"] = a->on_end;
     // Subscribe first, so that no progress notification can be missed.
     client.call("subscribe", {{"topics", {"sweep"}}});
     client.take_control();
@@ -440,6 +445,7 @@ std::optional<json> follow_sweep(Client& client, const json& sweep_id, bool deta
       if (what == Interrupt::detach) return std::nullopt;
       if (what == Interrupt::cancel) client.call("sweep.cancel", {{"sweep_id", sweep_id}});
     }
+    client.keep_control();
     auto n = client.next_notification(std::chrono::milliseconds(200));
     if (n && n->value("method", "") == "sweep.progress" && n->contains("params") &&
         (*n)["params"].value("sweep_id", json(nullptr)) == sweep_id) {
@@ -470,9 +476,11 @@ void require_done(Client& client, const json& final_status) {
     throw RpcFailure(0, "sweep failed: " + (e.is_string() ? e.get<std::string>() : e.dump()),
                      nullptr);
   }
+  const std::string by = final_status.value("stopped_by", "");
   throw StoppedError("sweep " + sweep_id.dump() + " was cancelled at point " +
                      final_status.value("point", json(nullptr)).dump() + " of " +
-                     final_status.value("total", json(nullptr)).dump());
+                     final_status.value("total", json(nullptr)).dump() +
+                     (by.empty() ? std::string() : ", by " + by));
 }
 
 void add_sweep_commands(CLI::App& app, std::shared_ptr<const GlobalOptions> options) {

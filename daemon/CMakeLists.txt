@@ -27,6 +27,7 @@ add_library(coil_daemon
   src/api/control_methods.cpp
   src/api/device_methods.cpp
   src/api/errors.cpp
+  src/api/event_methods.cpp
   src/api/field_methods.cpp
   src/api/json.cpp
   src/api/log_methods.cpp
@@ -38,12 +39,14 @@ add_library(coil_daemon
   src/controller.cpp
   src/datalog.cpp
   src/error.cpp
+  src/events.cpp
   src/fault_book.cpp
   src/field_loop.cpp
   src/history.cpp
   src/instance_lock.cpp
   src/limit_message.cpp
   src/limits.cpp
+  src/log_format.cpp
   src/magnetometer_worker.cpp
   src/metrics.cpp
   src/notify.cpp

@@ -18,6 +18,7 @@
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/controller.hpp"
 #include "coil/daemon/datalog.hpp"
+#include "coil/daemon/events.hpp"
 #include "coil/daemon/history.hpp"
 #include "coil/daemon/instance_lock.hpp"
 #include "coil/daemon/json.hpp"
@@ -110,6 +111,8 @@ struct Application::Impl {
   std::vector<std::unique_ptr<DeviceThread>> device_threads;
   std::vector<std::unique_ptr<SourceWorker>> sources;
   std::unique_ptr<Controller> controller;
+  // Before the data log, which posts to it from its writer thread until it is destroyed.
+  std::unique_ptr<EventLog> events;
   std::unique_ptr<DataLog> log;
   std::vector<std::unique_ptr<MagnetometerWorker>> magnetometers;
   std::unique_ptr<SweepManager> sweeps;
@@ -190,6 +193,11 @@ void Application::Impl::build() {
   }
   controller = std::make_unique<Controller>(io, *clock, settings, workers);
   log = std::make_unique<DataLog>(config.data_dir, log_metadata(config), *clock);
+  events =
+      std::make_unique<EventLog>(std::filesystem::path(config.data_dir) / "events.jsonl", *clock);
+  log->on_error([this](const std::string& message) {
+    events->post(Severity::major, "datalog", "write_failed", message);
+  });
   for (const auto& m : config.magnetometers) {
     if (m.kind == config::MagnetometerKind::scalar) scalar_names.insert(m.device.name);
     magnetometers.push_back(std::make_unique<MagnetometerWorker>(
@@ -232,7 +240,8 @@ void Application::Impl::build() {
     row.profile_record = LogRow::ProfileTimes{r.t_scheduled_s, r.t_applied_s.value_or(NAN)};
     log->push(std::move(row));
   });
-  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps, *profiles, *coil_calibrations, loop.get()},
+  api = std::make_unique<Api>(Facility{config, *clock, *controller, magnetometers, *log, *sweeps,
+                                       *profiles, *coil_calibrations, *events, loop.get()},
                               dispatcher, io.get_executor());
 
   protocol::ServerConfig sc;
@@ -254,13 +263,19 @@ void Application::Impl::build() {
   server = std::make_unique<protocol::Server>(io, sc, dispatcher);
   build_http();
   server->on_session_close([this](const protocol::SessionInfo& s) { api->session_closed(s); });
+  events->on_event([this](const Event& e) {
+    if (server) server->publish("events", "event", to_json(e));
+  });
   controller->on_state_change([this](State s) {
+    events->post(Severity::info, "controller", "state", fmt::format("state: {}", to_string(s)));
     notifier.status(fmt::format("state: {}", to_string(s)));
     publish_status();
   });
   api->on_control_change([this] { publish_status(); });
   if (loop) loop->on_change([this] { publish_status(); });
   controller->on_fault([this](const Fault& f) {
+    events->post(Severity::major, f.device.empty() ? "controller" : f.device, "fault_latched",
+                 f.message);
     if (server) server->publish("faults", "fault", to_json(f));
   });
 }
@@ -274,6 +289,7 @@ void Application::Impl::build_http() {
   hc.host = hp->host;
   hc.port = hp->port;
   hc.token = config.api.token.value_or("");
+  hc.allowed_hosts = config.api.http_hosts;
   http = std::make_unique<protocol::HttpServer>(io, hc, *server);
   http->add_static("/", "text/html; charset=utf-8", web::index_html());
   http->add_static("/index.html", "text/html; charset=utf-8", web::index_html());
@@ -423,7 +439,7 @@ void Application::Impl::shutdown() {
   watchdog_timer.cancel();
   status_timer.cancel();
   if (history) history->stop();
-  sweeps->stop();
+  sweeps->stop("coild is stopping");
   profiles->shutdown();
   stop_timer.expires_after(std::chrono::seconds(120));
   stop_timer.async_wait([this](boost::system::error_code ec) {
@@ -456,7 +472,7 @@ Application::Application(config::FacilityConfig config, ApplicationOptions optio
 Application::Impl::~Impl() {
   if (server) server->stop();
   if (http) http->stop();
-  if (sweeps) sweeps->stop();
+  if (sweeps) sweeps->stop("coild is stopping");
   if (profiles) profiles->shutdown();
   for (auto& m : magnetometers) m->stop();
   for (auto& s : sources) s->stop();

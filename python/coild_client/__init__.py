@@ -11,7 +11,7 @@ API call (daemon/API.md); error replies raise the `CoildError` subclass of their
 """
 from importlib import resources
 
-from .client import DEFAULT_PORT, Client, ControlLease, PendingReply, SweepRun
+from .client import DEFAULT_PORT, Client, ControlLease, PendingReply, PlayRun, SweepRun
 from .errors import (BusyError, CoildError, DeviceError, DeviceUnavailableError, FaultError,
                      InternalError, InvalidParamsError, InvalidRequestError, InvalidStateError,
                      LimitError, LockedError, MethodNotFoundError, ParseError,
@@ -26,7 +26,7 @@ from .results import (Average, AxisStatus, BackgroundMeasurement, CoilAxes, Coil
 __version__ = (resources.files(__name__) / "VERSION").read_text(encoding="utf-8").strip()
 
 __all__ = [
-    "DEFAULT_PORT", "Client", "ControlLease", "PendingReply", "SweepRun",
+    "DEFAULT_PORT", "Client", "ControlLease", "PendingReply", "PlayRun", "SweepRun",
     "BusyError", "CoildError", "DeviceError", "DeviceUnavailableError", "FaultError",
     "InternalError", "InvalidParamsError", "InvalidRequestError", "InvalidStateError",
     "LimitError", "LockedError", "MethodNotFoundError", "ParseError", "ReadbackMismatchError",

@@ -1,7 +1,8 @@
-add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_field_loop.cpp test_magnetometer_worker.cpp
-                           test_limit_message.cpp test_limits.cpp test_profile.cpp
-                           test_supervision.cpp test_sweep.cpp)
-target_link_libraries(test_daemon PRIVATE coil::daemon GTest::gmock GTest::gtest_main)
+add_executable(test_daemon test_control_lease.cpp test_controller.cpp test_datalog.cpp test_field_loop.cpp
+                           test_events.cpp test_limit_message.cpp test_limits.cpp test_log_format.cpp
+                           test_magnetometer_worker.cpp test_profile.cpp test_supervision.cpp
+                           test_sweep.cpp)
+target_link_libraries(test_daemon PRIVATE coil::daemon spdlog::spdlog GTest::gmock GTest::gtest_main)
 coil_test_executable(test_daemon)
 gtest_discover_tests(test_daemon DISCOVERY_TIMEOUT 30)
 
@@ -19,6 +20,15 @@ add_test(NAME coild_supervision
   WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
 set_tests_properties(coild_supervision PROPERTIES
   ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COIL_SIM=$<TARGET_FILE:coil-sim>;PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 300)
+
+# Operations and security (issue 29): Host allow-list, leases, names, a full disk (a tmpfs in a
+# mount namespace of its own, via unshare from util-linux).
+add_test(NAME coild_operations
+  COMMAND /usr/bin/python3 -m unittest -v test_operations
+  WORKING_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR})
+set_tests_properties(coild_operations PROPERTIES
+  ENVIRONMENT "COILD=$<TARGET_FILE:coild>;COILCTL=$<TARGET_FILE:coilctl>;PYTHONDONTWRITEBYTECODE=1"
   TIMEOUT 300)
 
 # The dashboard (daemon/web, served by --http-listen) in headless Chromium, driven through

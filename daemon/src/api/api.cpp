@@ -18,15 +18,32 @@ using protocol::RpcError;
 
 Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_executor control)
     : facility_(facility),
-      lease_(facility.clock, std::move(control), [this](const ControlLease::Holder&, std::string_view why) {
-        const auto policy = facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero
-                                ? Policy::ramp_to_zero
-                                : Policy::hold;
-        facility_.controller.apply(policy, fmt::format("controlling client lost ({})", why));
-      }) {
-  // Any request of the holder's owner renews its lease.
-  dispatcher.before_each(
-      [this](protocol::SessionContext& session, const protocol::Request&) { lease_.touch(session_of(session)); });
+      lease_(facility.clock, std::move(control),
+             [this](const ControlLease::Holder& former, std::string_view why) {
+               // A run nobody controls any more ends before the policy acts: else a sweep or a
+               // profile would go on setting fields that the policy's ramp to zero never catches up
+               // with.
+               const std::string by =
+                   fmt::format("coild: control of {} ended ({})", former.owner, why);
+               facility_.sweeps.stop(by);
+               (void)facility_.controller.set_program(Origin::sweep, false);
+               (void)facility_.profiles.stop(by);
+               const auto policy =
+                   facility_.config.policy.on_client_loss == config::SafePolicy::ramp_to_zero
+                       ? Policy::ramp_to_zero
+                       : Policy::hold;
+               const bool ran_out = why.find("ran out") != std::string_view::npos;
+               facility_.events.post(
+                   ran_out ? Severity::major : Severity::minor, "control",
+                   ran_out ? "lease_expired" : "client_lost",
+                   fmt::format("control of {} ended ({}); policy.on_client_loss {}", former.owner,
+                               why, policy == Policy::ramp_to_zero ? "ramp_to_zero" : "hold"));
+               facility_.controller.apply(policy, fmt::format("controlling client lost ({})", why));
+             }) {
+  // Any request of the holder's owner renews its lease, once it succeeded: a refused one not.
+  dispatcher.after_each([this](protocol::SessionContext& session, const protocol::Request&) {
+    lease_.touch(session_of(session));
+  });
   add_field_methods(dispatcher);
   add_device_methods(dispatcher);
   add_log_methods(dispatcher);
@@ -34,6 +51,7 @@ Api::Api(Facility facility, protocol::Dispatcher& dispatcher, asio::any_io_execu
   add_sweep_methods(dispatcher);
   add_profile_methods(dispatcher);
   add_coil_methods(dispatcher);
+  add_event_methods(dispatcher);
 }
 
 ControlLease::Session Api::session_of(const protocol::SessionContext& session) {
@@ -56,8 +74,14 @@ void Api::refuse(const Error& error) const {
   throw e;
 }
 
-void Api::require_control(const protocol::SessionContext& session) {
-  if (auto r = lease_.require(session_of(session)); !r) refuse(r.error());
+ControlClaim Api::require_control(const protocol::SessionContext& session) {
+  auto r = lease_.require(session_of(session));
+  if (!r) refuse(r.error());
+  return ControlClaim(lease_, session_of(session), r.value());
+}
+
+std::string Api::who(const protocol::SessionContext& session) const {
+  return lease_.describe(session_of(session));
 }
 
 void Api::session_closed(const protocol::SessionInfo& session) { lease_.closed(session.id); }
@@ -140,6 +164,7 @@ json Api::status_json() const {
                        {"stats", to_json(ms.stats)}});
   }
   LogStatus log = facility_.log.status();
+  const auto events = facility_.events.totals();
   return json{{"state", to_string(s.state)},
               {"target_nT", optional_vec(s.target_nT)},
               {"commanded_A", commanded},
@@ -151,13 +176,17 @@ json Api::status_json() const {
               {"axes", axes},
               {"faults", faults},
               {"control", holder_json()},
-              {"loop", facility_.loop ? to_json(facility_.loop->status(), facility_.loop->latency()) : json(nullptr)},
+              {"loop", facility_.loop ? to_json(facility_.loop->status(), facility_.loop->latency())
+                                      : json(nullptr)},
               {"profile", to_json(facility_.profiles.status())},
               {"devices", devices},
-              {"log", {{"active", log.active},
-                       {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},
-                       {"rows", log.rows},
-                       {"dropped", log.dropped}}}};
+              {"log",
+               {{"active", log.active},
+                {"file", log.active ? json(log.path.filename().string()) : json(nullptr)},
+                {"rows", log.rows},
+                {"dropped", log.dropped},
+                {"error", log.error.empty() ? json(nullptr) : json(log.error)}}},
+              {"events", {{"info", events[0]}, {"minor", events[1]}, {"major", events[2]}}}};
 }
 
 }  // namespace coil::daemon

@@ -77,6 +77,18 @@ json to_json(const ProfileInfo& p) {
               {"sealed", p.sealed},          {"sha256", p.sealed ? json(p.sha256) : json(nullptr)}};
 }
 
+json to_json(const Event& e) {
+  json j{{"id", e.id},
+         {"time", iso_time(e.time)},
+         {"severity", to_string(e.severity)},
+         {"source", e.source},
+         {"message", e.message}};
+  if (e.code) j["code"] = *e.code;
+  if (e.acknowledged_by) j["acknowledged_by"] = *e.acknowledged_by;
+  if (e.acknowledged_at) j["acknowledged_at"] = iso_time(*e.acknowledged_at);
+  return j;
+}
+
 json to_json(const ProfileStatus& s) {
   json j{{"profile_id", s.profile_id ? json(s.profile_id) : json(nullptr)},
          {"state", to_string(s.state)},
@@ -84,6 +96,7 @@ json to_json(const ProfileStatus& s) {
          {"t_s", s.t_s},               {"lag_s", s.lag_s},              {"loops_done", s.loops_done},
          {"speed", s.speed},           {"lead_in", s.lead_in}};
   if (!s.error.empty()) j["error"] = s.error;
+  if (!s.stopped_by.empty()) j["stopped_by"] = s.stopped_by;
   return j;
 }
 
@@ -180,6 +193,7 @@ json to_json(const SweepProgress& s) {
   json j{{"sweep_id", s.id}, {"state", to_string(s.state)}, {"point", s.point},
          {"total", s.total}, {"eta_s", s.eta_s}};
   if (!s.error.empty()) j["error"] = s.error;
+  if (!s.stopped_by.empty()) j["stopped_by"] = s.stopped_by;
   return j;
 }
 
@@ -192,12 +206,16 @@ json to_json(const SweepResult& r) {
               {"error", r.progress.error},
               {"started", iso_time(r.started)},
               {"file", r.file},
-              {"request", {{"shells_nT", q.shells_nT},
-                           {"directions", q.directions_spec},
-                           {"settle_s", q.settle_s},
-                           {"samples", q.samples},
-                           {"magnetometer", q.magnetometer},
-                           {"zero_every", q.zero_every ? json(*q.zero_every) : json(nullptr)}}},
+              {"request",
+               {{"shells_nT", q.shells_nT},
+                {"directions", q.directions_spec},
+                {"settle_s", q.settle_s},
+                {"samples", q.samples},
+                {"magnetometer", q.magnetometer},
+                {"zero_every", q.zero_every ? json(*q.zero_every) : json(nullptr)},
+                {"on_end", q.on_end == SweepEnd::hold           ? "hold"
+                           : q.on_end == SweepEnd::zero_current ? "zero_current"
+                                                                : "zero_field"}}},
               {"total", r.progress.total},
               {"points", points}};
 }

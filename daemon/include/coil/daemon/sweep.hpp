@@ -22,6 +22,9 @@
 
 namespace coil::daemon {
 
+/// What a sweep leaves behind once done: its last point, 0 A on every channel, or zero field.
+enum class SweepEnd { hold, zero_current, zero_field };
+
 /// What sweep.start asked for, validated.
 struct SweepRequest {
   std::vector<double> shells_nT;
@@ -31,6 +34,8 @@ struct SweepRequest {
   std::size_t samples = 10;
   std::string magnetometer;
   std::optional<std::size_t> zero_every;  ///< a zero-field point after every N points
+  SweepEnd on_end =
+      SweepEnd::hold;  ///< applied once the sweep is done (not when cancelled or failed)
 };
 
 /// One measured point of a sweep.
@@ -61,6 +66,7 @@ struct SweepProgress {
   std::size_t total = 0;
   double eta_s = 0.0;
   std::string error;
+  std::string stopped_by;  ///< who cancelled it (an owner, or coild and why); empty otherwise
 };
 
 /// A sweep's request, state and the points measured so far (sweep.result, the result file).
@@ -95,14 +101,16 @@ class SweepManager {
   Outcome<SweepProgress> progress(std::optional<std::uint64_t> id) const;
   Outcome<> pause(std::optional<std::uint64_t> id);
   Outcome<> resume(std::optional<std::uint64_t> id);
-  Outcome<> cancel(std::optional<std::uint64_t> id);
+  /// `by` names who cancels (SweepProgress::stopped_by).
+  Outcome<> cancel(std::optional<std::uint64_t> id, std::string by);
   Outcome<SweepResult> result(std::optional<std::uint64_t> id) const;
   /// The measured points of a sweep (for calibration.fit).
   Outcome<std::vector<SweepPoint>> points(std::uint64_t id) const;
   /// The point being measured now, for the data log.
   std::optional<std::uint64_t> current_point() const { return current_point_; }
-  /// Cancel a running sweep (shutdown); it ends at its next event.
-  void stop();
+  /// Cancel a running sweep (shutdown, a lease that ran out; `by` says which); it ends at its
+  /// next event.
+  void stop(const std::string& by);
 
  private:
   struct Run;
