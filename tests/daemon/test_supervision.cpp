@@ -258,58 +258,50 @@ TEST_F(QuantisedTest, AFieldOnAOneMilliampRegisterSettlesOnTheQuantisedCurrents)
 
 // The read-back timeout (0.5 s in the rig) falls due while z is still busy with the write: z's
 // report decides, not the timer.
-const Vec3 kSmallStep(0.05, 0.06, 0.07);
+class BusyDeviceTest : public SupervisionTest {
+ protected:
+  /// Writes a small step with psu-z's worker held busy (its executor runs only when the test
+  /// says), psu-z faulted as `z_faults` say, then lets 0.6 s pass; the write's outcome, once z
+  /// has run.
+  Outcome<> outcome_once_z_reports(drivers::sim::InjectedFaults z_faults = {}) {
+    held_axis_ = 2;
+    build();
+    SetResult r = controller_->set_currents(Vec3(0.05, 0.06, 0.07)).value();
+    std::optional<Outcome<>> done;
+    controller_->async_wait_settled(r.generation, 5s, [&](Outcome<> o) { done.emplace(std::move(o)); });
+    facility_->set_source_faults(2, z_faults);
+    advance(600ms);
+    EXPECT_FALSE(done) << "judged before z had its say";
+    EXPECT_TRUE(controller_->faults().empty());
+    run_held_device();
+    if (!done) return make_error(Reason::timeout, "z's report settled nothing");
+    return *done;
+  }
+};
 
-TEST_F(SupervisionTest, TheReadBackTimeoutWaitsForADeviceStillBusyAndItsGoodReadBackSettles) {
-  held_axis_ = 2;
-  build();
-  SetResult r = controller_->set_currents(kSmallStep).value();
-  std::optional<Outcome<>> done;
-  controller_->async_wait_settled(r.generation, 5s, [&](Outcome<> o) { done.emplace(std::move(o)); });
-  advance(600ms);
-  EXPECT_FALSE(done);
-  EXPECT_TRUE(controller_->faults().empty());
-  run_held_device();
-  ASSERT_TRUE(done);
-  EXPECT_TRUE(done->ok()) << done->error().message;
+TEST_F(BusyDeviceTest, TheReadBackTimeoutWaitsForADeviceStillBusyAndItsGoodReadBackSettles) {
+  const Outcome<> done = outcome_once_z_reports();
+  EXPECT_TRUE(done.ok()) << done.error().message;
 }
 
-TEST_F(SupervisionTest, ADeviceThatStopsAnsweringWhileAWriteSettlesIsItsOwnFaultNotAMismatch) {
-  held_axis_ = 2;
-  build();
-  SetResult r = controller_->set_currents(kSmallStep).value();
-  std::optional<Outcome<>> done;
-  controller_->async_wait_settled(r.generation, 5s, [&](Outcome<> o) { done.emplace(std::move(o)); });
+TEST_F(BusyDeviceTest, ADeviceThatStopsAnsweringWhileAWriteSettlesIsItsOwnFaultNotAMismatch) {
   drivers::sim::InjectedFaults lost;
   lost.disconnected = true;
-  facility_->set_source_faults(2, lost);
-  advance(600ms);
-  EXPECT_FALSE(done);
-  run_held_device();
-  ASSERT_TRUE(done);
-  ASSERT_FALSE(done->ok());
-  EXPECT_EQ(done->error().reason, Reason::device_unavailable);
-  EXPECT_EQ(done->error().device, "psu-z");
+  const Outcome<> done = outcome_once_z_reports(lost);
+  ASSERT_FALSE(done.ok());
+  EXPECT_EQ(done.error().reason, Reason::device_unavailable);
+  EXPECT_EQ(done.error().device, "psu-z");
   ASSERT_EQ(controller_->faults().size(), 1u);
   EXPECT_EQ(controller_->faults()[0].reason, Reason::device_unavailable);
 }
 
-TEST_F(SupervisionTest, ALateReadBackStillOffIsAMismatchAtOnce) {
-  held_axis_ = 2;
-  build();
-  SetResult r = controller_->set_currents(kSmallStep).value();
-  std::optional<Outcome<>> done;
-  controller_->async_wait_settled(r.generation, 5s, [&](Outcome<> o) { done.emplace(std::move(o)); });
+TEST_F(BusyDeviceTest, ALateReadBackStillOffIsAMismatchAtOnce) {
   drivers::sim::InjectedFaults frozen;
   frozen.readback_frozen = true;
-  facility_->set_source_faults(2, frozen);
-  advance(600ms);
-  EXPECT_FALSE(done);
-  run_held_device();
-  ASSERT_TRUE(done);
-  ASSERT_FALSE(done->ok());
-  EXPECT_EQ(done->error().reason, Reason::readback_mismatch);
-  EXPECT_EQ(done->error().device, "psu-z");
+  const Outcome<> done = outcome_once_z_reports(frozen);
+  ASSERT_FALSE(done.ok());
+  EXPECT_EQ(done.error().reason, Reason::readback_mismatch);
+  EXPECT_EQ(done.error().device, "psu-z");
 }
 
 }  // namespace
