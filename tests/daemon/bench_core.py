@@ -80,6 +80,19 @@ def coil_sim_sources(ports):
             for a, p in zip("xyz", ports)]
 
 
+def check_reply(port, request):
+    """One `request` after control.acquire must succeed: a bench of error replies measures nothing."""
+    with socket.create_connection(("127.0.0.1", port)) as s:
+        f = s.makefile("rwb")
+        f.readline()  # hello
+        for r in ({"jsonrpc": "2.0", "id": 0, "method": "control.acquire"}, request):
+            f.write((json.dumps(r) + "\n").encode())
+            f.flush()
+            reply = json.loads(f.readline())
+            if "error" in reply:
+                raise RuntimeError(f"{r['method']}: {reply['error']['message']}")
+
+
 def rpcbench(tool, port, request, rounds=ROUNDS):
     setup = json.dumps({"jsonrpc": "2.0", "id": 0, "method": "control.acquire"})
     out = subprocess.check_output([tool, str(port), str(rounds), setup, json.dumps(request)], text=True)
@@ -115,12 +128,14 @@ def main():
                 procs.append(servers[-1])
                 wait_port(p, servers[-1])
             modbus = json.loads(json.dumps(sim))
+            # Registers of coild's own: mbfloor's float32 at 100 (libmodbus's ABCD is another byte
+            # order) reads as -3e6 A, which coild rightly refuses to adopt (a device fault).
             modbus["current_sources"] = [
                 {"name": f"psu-{axis}", "driver": "modbus-tcp", "host": "127.0.0.1", "port": p, "unit": i + 1,
                  "response_timeout_s": 0.5,
                  "channels": [{"axis": axis,
-                               "setpoint": {"table": "holding", "address": 100, "type": "float32"},
-                               "readback": {"table": "input", "address": 100, "type": "float32"}}]}
+                               "setpoint": {"table": "holding", "address": 110, "type": "float32"},
+                               "readback": {"table": "input", "address": 110, "type": "float32"}}]}
                 for i, (axis, p) in enumerate(zip("xyz", ports))]
             # fastmodbus serves one client after another. The machine drifts over a run, so the
             # floor and coild (one transaction at a time, then pipelined) take turns in CHUNKS
@@ -144,6 +159,7 @@ def main():
                         source["pipeline"] = pipeline
                     coild_mb, port = start_coild(coild, modbus, tmp, f"modbus-{delay_us}-{pipeline}")
                     procs.append(coild_mb)
+                    check_reply(port, wait_req)
                     waits[pipeline].append(rpcbench(os.path.join(tmp, "rpcbench"), port, wait_req, chunk)[:2])
                     coild_mb.terminate()
                     coild_mb.wait()
@@ -159,6 +175,7 @@ def main():
         coild_sim, port = start_coild(coild, sim, tmp, "sim")
         procs.append(coild_sim)
         nowait_req = {"jsonrpc": "2.0", "id": 1, "method": "field.set", "params": {"B_nT": [1000.0, -2000.0, 3000.0]}}
+        check_reply(port, nowait_req)
         d50, d99, e50, e99, _ = rpcbench(os.path.join(tmp, "rpcbench"), port, nowait_req)
         time.sleep(1.0)  # the rpcbench client has gone; let the on_client_loss policy (hold) act
         c0, t0 = cpu_seconds(coild_sim.pid), time.monotonic()
