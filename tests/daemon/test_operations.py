@@ -192,7 +192,13 @@ class EventTest(unittest.TestCase):
                 b.subscribe(["events"])
                 before = [e["id"] for e in b.event_list()]  # start-up's, before the subscription
                 a.control_acquire(lease_s=0.5)
-                a.field_set([1000.0, 0, 0], wait=True, timeout_s=20)  # state changes
+                # A write's ramping → holding is routine: no event. A sweep's start and end are.
+                routine = len(a.event_list(limit=500))
+                a.field_set([1000.0, 0, 0], wait=True, timeout_s=20)
+                self.assertEqual(len(a.event_list(limit=500)), routine)
+                with a.sweep([1000.0], {"kind": "fibonacci", "count": 2}, "dut", samples=1) as run:
+                    for _ in run:
+                        pass
                 wait_for(lambda: b.facility_status().control is None, 10, "alice's lease ran out")
                 b.control_acquire()
                 a.control_acquire(force=True)
@@ -229,7 +235,9 @@ class EventTest(unittest.TestCase):
                 follow = subprocess.Popen([COILCTL, "--port", str(daemon.port), "events", "--follow"],
                                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
                 time.sleep(1.0)
-                a.field_set([0, 0, 0], wait=True, timeout_s=20)
+                with a.sweep([1000.0], {"kind": "fibonacci", "count": 2}, "dut", samples=1) as run:
+                    for _ in run:
+                        pass
                 time.sleep(1.0)
                 follow.send_signal(signal.SIGINT)
                 out, _ = follow.communicate(timeout=10)
