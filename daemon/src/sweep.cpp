@@ -111,7 +111,9 @@ Outcome<std::uint64_t> SweepManager::start(SweepRequest request) {
   for (double shell : request.shells_nT) {
     std::vector<Vec3> points;
     for (const auto& d : request.directions) points.push_back(shell * d);
-    for (std::size_t k : model::serpentine_order(points)) {
+    // Two passes per shell: a background drift linear in time then does not follow the
+    // direction, so the coil fits separate it from the coil (MATH.md §7.6, §7.10).
+    for (std::size_t k : model::interleaved_order(points, 2)) {
       const Vec3& b = points[k];
       SweepPoint p;
       p.shell_nT = shell;

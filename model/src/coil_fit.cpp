@@ -6,7 +6,9 @@
 #include <Eigen/LU>
 #include <Eigen/QR>
 #include <algorithm>
+#include <boost/math/distributions/chi_squared.hpp>
 #include <cmath>
+#include <cstdio>
 #include <string>
 
 #include "checks.hpp"
@@ -19,8 +21,6 @@ namespace {
 
 using Eigen::MatrixXd;
 using Eigen::VectorXd;
-using Mat9 = Eigen::Matrix<double, 9, 9>;
-using Vec9 = Eigen::Matrix<double, 9, 1>;
 
 // ∂U/∂(γ1, ξ1, ξ2) = −U·(∂U⁻¹/∂θ)·U, with U⁻¹ of MATH.md §1:
 //   ∂γ2/∂γ1 = γ1/γ2,  ∂ξ3/∂γ1 = −ξ1ξ2/(γ2³ξ3)  (n12 = −γ1/γ2, ∂n12/∂γ1 = −1/γ2³),
@@ -55,9 +55,64 @@ Triad fit_triad(const SkewAngles& skew, std::string_view fit) {
   }
 }
 
-// Residuals r_i = F_i − |B_i| and the Jacobian ∂|B_i|/∂θ, θ = (s, γ1, ξ1, ξ2, B_bg).
-void coil_scalar_model(std::span<const CoilScalarPoint> points, const Vec9& theta, VectorXd& r,
-                       MatrixXd& jac) {
+// The drift polynomial's time axis: τ = (t − t_ref)/half ∈ [−1, 1] over the points, so that
+// its columns are O(1) whatever the sweep's length (MATH.md §7.10).
+struct DriftTime {
+  int order = 0;
+  double ref_s = 0.0;
+  double half_s = 1.0;
+  double tau(double t_s) const { return (t_s - ref_s) / half_s; }
+};
+
+template <class Point>
+DriftTime drift_time(std::span<const Point> points, int order, std::string_view fit) {
+  if (order < 0 || order > kMaxCoilDriftOrder) {
+    throw ModelError(std::string(fit) + " fit: drift_order " + std::to_string(order) +
+                     " is outside 0.." + std::to_string(kMaxCoilDriftOrder));
+  }
+  DriftTime dt;
+  dt.order = order;
+  if (order == 0 || points.empty()) return dt;
+  double lo = points.front().t_s, hi = lo;
+  for (const Point& p : points) {
+    lo = std::min(lo, p.t_s);
+    hi = std::max(hi, p.t_s);
+  }
+  if (!(hi > lo)) {
+    throw FitRefused(std::string(fit) + " fit: a drift model of order " + std::to_string(order) +
+                     " needs points measured at different times (every t_s is " +
+                     detail::str(lo) + " s)");
+  }
+  dt.ref_s = (lo + hi) / 2.0;
+  dt.half_s = (hi - lo) / 2.0;
+  return dt;
+}
+
+// The fitted polynomial in physical units: a_k (nT at τ = 1) → c_k = a_k/half^k (nT/s^k).
+CoilDrift make_drift(const DriftTime& dt, const VectorXd& a, const VectorXd& a_sigma) {
+  CoilDrift d;
+  d.order = dt.order;
+  d.reference_t_s = dt.ref_s;
+  for (int k = 1; k <= dt.order; ++k) {
+    const double unit = std::pow(dt.half_s, k);
+    d.coefficients.push_back(Vec3(a.segment<3>(3 * (k - 1))) / unit);
+    d.coefficients_sigma.push_back(Vec3(a_sigma.segment<3>(3 * (k - 1))) / unit);
+  }
+  return d;
+}
+
+std::vector<std::string> drift_names(int order) {
+  std::vector<std::string> names;
+  for (int k = 1; k <= order; ++k) {
+    for (const char* c : {"x", "y", "z"}) names.push_back("drift" + std::to_string(k) + "_" + c);
+  }
+  return names;
+}
+
+// Residuals r_i = F_i − |B_i| and the Jacobian ∂|B_i|/∂θ, θ = (s, γ1, ξ1, ξ2, B_bg, a_1..K),
+// B_i = B_bg + Σ a_k τ_i^k + U diag(s) I_i.
+void coil_scalar_model(std::span<const CoilScalarPoint> points, const VectorXd& theta,
+                       const DriftTime& dt, VectorXd& r, MatrixXd& jac) {
   const Vec3 s = theta.segment<3>(0);
   const Triad t = fit_triad(skew_of(theta, 3), "coil-scalar");
   const Vec3 bg = theta.segment<3>(6);
@@ -67,7 +122,9 @@ void coil_scalar_model(std::span<const CoilScalarPoint> points, const Vec9& thet
     const auto row = static_cast<Eigen::Index>(i);
     const Vec3& current = points[i].currents_A;
     const Vec3 si = s.cwiseProduct(current);
-    const Vec3 b = bg + u * si;
+    const double tau = dt.tau(points[i].t_s);
+    Vec3 b = bg + u * si;
+    for (int k = 1; k <= dt.order; ++k) b += theta.segment<3>(6 + 3 * k) * std::pow(tau, k);
     const double f = b.norm();
     if (!(f > 0.0)) throw FitRefused("coil-scalar fit diverged: a modelled field is zero");
     const Vec3 g = b / f;  // ∂|B|/∂B
@@ -76,13 +133,68 @@ void coil_scalar_model(std::span<const CoilScalarPoint> points, const Vec9& thet
       jac(row, j) = g.dot(u.col(j)) * current[j];
       jac(row, 3 + j) = g.dot(du[static_cast<std::size_t>(j)] * si);
       jac(row, 6 + j) = g[j];
+      for (int k = 1; k <= dt.order; ++k) jac(row, 6 + 3 * k + j) = g[j] * std::pow(tau, k);
     }
   }
 }
 
+// χ² of residuals against their own 1σ (MATH.md §7.10); nullopt unless every σ is known.
+std::optional<ChiSquareTest> chi_square_test(const VectorXd& r, const VectorXd& sigma,
+                                             int parameters) {
+  if (r.size() == 0 || !(sigma.minCoeff() > 0.0)) return std::nullopt;
+  ChiSquareTest test;
+  test.chi_square = r.cwiseQuotient(sigma).squaredNorm();
+  test.dof = static_cast<int>(r.size()) - parameters;
+  if (test.dof < 1) return std::nullopt;
+  const boost::math::chi_squared dist(test.dof);
+  test.probability = boost::math::cdf(boost::math::complement(dist, test.chi_square));
+  return test;
+}
+
+std::optional<std::string> chi_square_warning(const std::optional<ChiSquareTest>& test,
+                                              double residual_rms, double sigma_rms) {
+  if (!test || test->probability >= kMinChiSquareProbability) return std::nullopt;
+  return "residual RMS " + detail::str(residual_rms) +
+         " nT is not the points' own noise (RMS 1σ " + detail::str(sigma_rms) + " nT): χ² " +
+         detail::str(test->chi_square) + " for " + std::to_string(test->dof) +
+         " degrees of freedom, probability " + detail::str(test->probability) + " < " +
+         detail::str(kMinChiSquareProbability) +
+         "; the model misses something (background drift or disturbances it does not fit, a "
+         "coil time constant longer than the settling, outliers), so the 1σ understate the "
+         "errors";
+}
+
+// One warning naming every parameter whose 1σ exceeds kMaxFloorRatio × its sphere floor.
+std::optional<std::string> floor_warning(std::string_view fit,
+                                         const std::vector<std::string>& names,
+                                         const VectorXd& sigma, const VectorXd& floor,
+                                         const std::vector<std::string>& units) {
+  std::string list;
+  for (Eigen::Index j = 0; j < sigma.size(); ++j) {
+    if (!(floor[j] > 0.0) || sigma[j] <= kMaxFloorRatio * floor[j]) continue;
+    if (!list.empty()) list += ", ";
+    const auto k = static_cast<std::size_t>(j);
+    char ratio[16];
+    std::snprintf(ratio, sizeof ratio, "%.1f", sigma[j] / floor[j]);
+    list += names[k] + " ±" + detail::str(sigma[j]) + " " + units[k] + " (" + ratio + "×)";
+  }
+  if (list.empty()) return std::nullopt;
+  return std::string(fit) + " fit: the points' design leaves parameters more than " +
+         detail::str(kMaxFloorRatio) +
+         " times their floor on a sphere of the same points and noise (MATH.md §7.10): " + list +
+         "; a cap or a plane of directions, or drift aliased into the coil by the visiting "
+         "order, does this";
+}
+
+double median(std::vector<double> v) {
+  std::nth_element(v.begin(), v.begin() + static_cast<long>(v.size() / 2), v.end());
+  return v[v.size() / 2];
+}
+
 // The normalised Jacobian's reciprocal condition number; refuses below the threshold, naming
 // the parameters of the worst-determined combination.
-double require_conditioning(const MatrixXd& jac_scaled, double f_mean, std::string_view fit) {
+double require_conditioning(const MatrixXd& jac_scaled, double f_mean, std::string_view fit,
+                            const std::vector<std::string>& parameter_names) {
   const auto n = static_cast<double>(jac_scaled.rows());
   const MatrixXd gram = jac_scaled.transpose() * jac_scaled / (f_mean * f_mean * n);
   const Eigen::SelfAdjointEigenSolver<MatrixXd> es(gram);
@@ -90,7 +202,7 @@ double require_conditioning(const MatrixXd& jac_scaled, double f_mean, std::stri
   const double rcond = ev.maxCoeff() > 0.0 ? std::sqrt(ev[0] / ev.maxCoeff()) : 0.0;
   if (rcond >= kMinCoilScalarConditioning) return rcond;
   // Every parameter with a large share in a combination below the threshold.
-  std::array<bool, 9> weak{};
+  std::vector<bool> weak(parameter_names.size(), false);
   for (Eigen::Index c = 0; c < ev.size(); ++c) {
     if (ev.maxCoeff() > 0.0 && std::sqrt(ev[c] / ev.maxCoeff()) >= kMinCoilScalarConditioning)
       break;
@@ -103,13 +215,13 @@ double require_conditioning(const MatrixXd& jac_scaled, double f_mean, std::stri
   for (std::size_t j = 0; j < weak.size(); ++j) {
     if (!weak[j]) continue;
     if (!names.empty()) names += ", ";
-    names += kCoilScalarParameters[j];
+    names += parameter_names[j];
   }
   throw FitRefused(std::string(fit) + " fit: the points cannot separate " + names +
                    " (normalised Jacobian conditioning " + detail::str(rcond) + " < " +
                    detail::str(kMinCoilScalarConditioning) +
                    "): currents in a plane or along one axis, or total fields in a plane or a "
-                   "small cap, do not determine all nine parameters");
+                   "small cap, do not determine every parameter");
 }
 
 // The axes report: every convention, with 1σ propagated from the skew covariance.
@@ -187,6 +299,22 @@ class Values {
       vec(name + "_sigma", a.convention_sigma[c], factor, unit);
     }
   }
+  void drift(const CoilDrift& d, const std::optional<ChiSquareTest>& chi, std::size_t warnings) {
+    scalar("drift.order", d.order, "1");
+    scalar("drift.reference_t", d.reference_t_s, "s");
+    for (std::size_t k = 0; k < d.coefficients.size(); ++k) {
+      const std::string name = "drift.c" + std::to_string(k + 1);
+      const std::string unit = k == 0 ? "nT/s" : "nT/s^" + std::to_string(k + 1);
+      vec(name, d.coefficients[k], 1.0, unit);
+      vec(name + "_sigma", d.coefficients_sigma[k], 1.0, unit);
+    }
+    if (chi) {
+      scalar("chi_square", chi->chi_square, "1");
+      scalar("chi_square_dof", chi->dof, "1");
+      scalar("chi_square_probability", chi->probability, "1");
+    }
+    scalar("warnings", static_cast<double>(warnings), "1");
+  }
   std::vector<ReportValue> take() { return std::move(out_); }
 
  private:
@@ -216,6 +344,13 @@ std::optional<CoilFitMethod> parse_coil_fit_method(std::string_view name) {
   return std::nullopt;
 }
 
+Vec3 CoilDrift::at(double t_s) const {
+  Vec3 d = Vec3::Zero();
+  for (std::size_t k = 0; k < coefficients.size(); ++k)
+    d += coefficients[k] * std::pow(t_s - reference_t_s, static_cast<double>(k + 1));
+  return d;
+}
+
 CoilSystem CoilScalarFit::system() const {
   return CoilSystem(axes.triad(), scale_nT_per_A, background_nT);
 }
@@ -225,33 +360,38 @@ CoilSystem CoilVectorDecomposition::system() const {
 }
 
 CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points, const CoilSystem& configured,
-                              const FitOptions& options) {
+                              const FitOptions& options, int drift_order) {
   for (const CoilScalarPoint& p : points) {
     detail::require_finite(p.currents_A, "coil-scalar point currents (A)");
     detail::require_finite(p.magnitude_nT, "coil-scalar point magnitude (nT)");
+    detail::require_finite(p.t_s, "coil-scalar point time (s)");
+    detail::require_finite(p.sigma_nT, "coil-scalar point sigma (nT)");
     if (!(p.magnitude_nT > 0.0))
       throw ModelError("coil-scalar fit: a field magnitude is not positive");
   }
-  detail::require_points(points.size(), 10, "coil-scalar");
+  const DriftTime dt = drift_time(points, drift_order, "coil-scalar");
+  const int np = 9 + 3 * dt.order;
+  detail::require_points(points.size(), static_cast<std::size_t>(np) + 1, "coil-scalar");
+  std::vector<std::string> names(kCoilScalarParameters.begin(), kCoilScalarParameters.end());
+  for (std::string& d : drift_names(dt.order)) names.push_back(std::move(d));
 
   const auto n = static_cast<Eigen::Index>(points.size());
-  double f_mean = 0.0;
-  for (const CoilScalarPoint& p : points) f_mean += p.magnitude_nT;
-  f_mean /= static_cast<double>(n);
+  // The shells' magnitude; the median, so that zero-field points do not pull it down.
+  std::vector<double> magnitudes;
+  for (const CoilScalarPoint& p : points) magnitudes.push_back(p.magnitude_nT);
+  const double f_mean = median(magnitudes);
 
-  Vec9 theta;
+  VectorXd theta = VectorXd::Zero(np);
   const SkewAngles skew0 = configured.triad().skew();
-  theta << configured.scale_nT_per_A(), skew0.gamma1, skew0.xi1, skew0.xi2,
+  theta.head<9>() << configured.scale_nT_per_A(), skew0.gamma1, skew0.xi1, skew0.xi2,
       configured.background_nT();
-  // Column scales: relative scale, rad, and background per F̄, so that J·D/F̄ is O(1).
-  Vec9 col_scale;
-  col_scale << configured.scale_nT_per_A().cwiseAbs(), Vec3::Ones(), Vec3::Constant(f_mean);
-  Vec9 tiny;
-  tiny << Vec3(1e-12 * configured.scale_nT_per_A().cwiseAbs()), Vec3::Constant(1e-12),
-      Vec3::Constant(1e-12 * f_mean);
+  // Column scales: relative scale, rad, and background and drift per F̄, so that J·D/F̄ is O(1).
+  VectorXd col_scale = VectorXd::Constant(np, f_mean);
+  col_scale.head<6>() << configured.scale_nT_per_A().cwiseAbs(), Vec3::Ones();
+  const VectorXd tiny = 1e-12 * col_scale;
   const double floor_scale = 1e-12 * f_mean;
 
-  MatrixXd jac(n, 9);
+  MatrixXd jac(n, np);
   VectorXd r(n);
   CoilScalarFit out;
   out.points = static_cast<int>(n);
@@ -260,21 +400,21 @@ CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points, const Coi
       throw FitRefused("coil-scalar fit did not converge in " +
                        std::to_string(options.max_iterations) + " Gauss-Newton iterations");
     }
-    coil_scalar_model(points, theta, r, jac);
+    coil_scalar_model(points, theta, dt, r, jac);
     const MatrixXd js = jac * col_scale.asDiagonal();
-    require_conditioning(js, f_mean, "coil-scalar");
-    const detail::HuberWeights w = detail::huber_weights(r, 9, options.robust, floor_scale);
+    require_conditioning(js, f_mean, "coil-scalar", names);
+    const detail::HuberWeights w = detail::huber_weights(r, np, options.robust, floor_scale);
     const MatrixXd h_w = js.transpose() * w.w.asDiagonal() * js;
     const VectorXd g_w = js.transpose() * w.w.cwiseProduct(r);
-    const Vec9 step = col_scale.cwiseProduct(VectorXd(h_w.ldlt().solve(g_w)));
-    const Mat9 cov_unit =
+    const VectorXd step = col_scale.cwiseProduct(VectorXd(h_w.ldlt().solve(g_w)));
+    const MatrixXd cov_unit =
         col_scale.asDiagonal() * MatrixXd((js.transpose() * js).inverse()) * col_scale.asDiagonal();
-    const Vec9 sigma = (w.variance_factor * cov_unit.diagonal()).cwiseMax(0.0).cwiseSqrt();
+    const VectorXd sigma = (w.variance_factor * cov_unit.diagonal()).cwiseMax(0.0).cwiseSqrt();
     theta += step;
     ++out.iterations;
     converged = true;
     out.last_step_sigma = 0.0;
-    for (int j = 0; j < 9; ++j) {
+    for (int j = 0; j < np; ++j) {
       if (std::abs(step[j]) > std::max(1e-4 * sigma[j], tiny[j])) converged = false;
       if (sigma[j] > 0.0)
         out.last_step_sigma = std::max(out.last_step_sigma, std::abs(step[j]) / sigma[j]);
@@ -282,34 +422,66 @@ CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points, const Coi
   }
 
   // Weights, residuals and covariance at the solution itself.
-  coil_scalar_model(points, theta, r, jac);
+  coil_scalar_model(points, theta, dt, r, jac);
   const MatrixXd js = jac * col_scale.asDiagonal();
-  out.conditioning = require_conditioning(js, f_mean, "coil-scalar");
-  const detail::HuberWeights w = detail::huber_weights(r, 9, options.robust, floor_scale);
-  out.covariance = w.variance_factor * col_scale.asDiagonal() *
-                   MatrixXd((js.transpose() * js).inverse()) * col_scale.asDiagonal();
-  const Vec9 sigma = out.covariance.diagonal().cwiseMax(0.0).cwiseSqrt();
+  out.conditioning = require_conditioning(js, f_mean, "coil-scalar", names);
+  const detail::HuberWeights w = detail::huber_weights(r, np, options.robust, floor_scale);
+  const MatrixXd cov = w.variance_factor * col_scale.asDiagonal() *
+                       MatrixXd((js.transpose() * js).inverse()) * col_scale.asDiagonal();
+  const VectorXd sigma = cov.diagonal().cwiseMax(0.0).cwiseSqrt();
+  out.covariance = cov.topLeftCorner<9, 9>();
   out.scale_nT_per_A = theta.segment<3>(0);
   out.scale_sigma_nT_per_A = sigma.segment<3>(0);
   out.axes = make_axes(skew_of(theta, 3), out.covariance.block<3, 3>(3, 3));
   out.background_nT = theta.segment<3>(6);
   out.background_sigma_nT = sigma.segment<3>(6);
+  out.drift = make_drift(dt, theta.tail(3 * dt.order), sigma.tail(3 * dt.order));
   out.residual_rms_nT = std::sqrt(r.squaredNorm() / static_cast<double>(n));
   out.sigma_nT = std::sqrt(w.variance_factor);
   out.residuals_nT = to_std(r);
   out.weights = to_std(w.w);
   out.downweighted = below_one(w.w);
+
+  VectorXd point_sigma(n);
+  for (Eigen::Index i = 0; i < n; ++i)
+    point_sigma[i] = points[static_cast<std::size_t>(i)].sigma_nT;
+  out.chi_square = chi_square_test(r, point_sigma, np);
+  if (auto warn = chi_square_warning(out.chi_square, out.residual_rms_nT,
+                                     std::sqrt(point_sigma.squaredNorm() / static_cast<double>(n))))
+    out.warnings.push_back(*warn);
+  // The sphere floors of MATH.md §7.8 for the shell points (|B| near the shells'), with the
+  // fit's own noise scale: what the same points would give in a sphere of directions.
+  double shell = 0.0;
+  for (const double m : magnitudes) shell += m >= f_mean / 2.0 ? 1.0 : 0.0;
+  const double noise_per_point = out.sigma_nT / std::sqrt(shell);
+  VectorXd floor = VectorXd::Zero(9);
+  const Vec3 b = out.background_nT / f_mean;
+  for (int j = 0; j < 3; ++j) {
+    floor[j] = std::sqrt(6.0) * noise_per_point / f_mean * std::abs(out.scale_nT_per_A[j]);
+    floor[3 + j] = std::sqrt(15.0) * noise_per_point / f_mean;
+    double v = 3.0 + 6.0 * b[j] * b[j];
+    for (int k = j + 1; k < 3; ++k) v += 15.0 * b[k] * b[k];
+    floor[6 + j] = std::sqrt(v) * noise_per_point;
+  }
+  const std::vector<std::string> units{"nT/A", "nT/A", "nT/A", "rad", "rad", "rad",
+                                       "nT",   "nT",   "nT"};
+  if (auto warn = floor_warning("coil-scalar", names, sigma.head<9>(), floor, units))
+    out.warnings.push_back(*warn);
   return out;
 }
 
 CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const FitOptions& options,
-                              const std::optional<Vec3>& polarity) {
+                              const std::optional<Vec3>& polarity, int drift_order) {
   for (const CoilVectorPoint& p : points) {
     detail::require_finite(p.currents_A, "coil-vector point currents (A)");
     detail::require_finite(p.field_nT, "coil-vector point field (nT)");
+    detail::require_finite(p.t_s, "coil-vector point time (s)");
+    detail::require_finite(p.sigma_nT, "coil-vector point sigma (nT)");
   }
   if (polarity) detail::require_finite(*polarity, "coil-vector polarity");
-  detail::require_points(points.size(), 13, "coil-vector");
+  const DriftTime dt = drift_time(points, drift_order, "coil-vector");
+  const int nc = 4 + dt.order;  // design columns per component
+  detail::require_points(points.size(), static_cast<std::size_t>(nc) + 9, "coil-vector");
 
   const auto n = static_cast<Eigen::Index>(points.size());
   Vec3 mean_current = Vec3::Zero();
@@ -321,18 +493,19 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
   spread_scale = std::sqrt(spread_scale / static_cast<double>(n));
   if (!(spread_scale > 0.0)) throw FitRefused("coil-vector fit: every point has the same currents");
 
-  // Design [1, (I − Ī)/c]: centring decouples the background from M, so the design's
+  // Design [1, (I − Ī)/c, τ … τ^K]: centring decouples the background from M, so the design's
   // conditioning is that of the currents' spread, whatever current the background needs.
-  MatrixXd x(n, 4);
+  MatrixXd x(n, nc);
   MatrixXd y(n, 3);
   for (Eigen::Index i = 0; i < n; ++i) {
     const CoilVectorPoint& p = points[static_cast<std::size_t>(i)];
     x(i, 0) = 1.0;
     x.block<1, 3>(i, 1) = ((p.currents_A - mean_current) / spread_scale).transpose();
+    for (int k = 1; k <= dt.order; ++k) x(i, 3 + k) = std::pow(dt.tau(p.t_s), k);
     y.row(i) = p.field_nT.transpose();
   }
   const Eigen::Matrix3d scatter =
-      x.rightCols<3>().transpose() * x.rightCols<3>() / static_cast<double>(n);
+      x.middleCols<3>(1).transpose() * x.middleCols<3>(1) / static_cast<double>(n);
   const VectorXd ev = detail::symmetric_eigenvalues(scatter).cwiseMax(0.0);
   CoilVectorFit out;
   out.points = static_cast<int>(n);
@@ -344,14 +517,21 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
                      "the coil matrix");
   }
   const Eigen::ColPivHouseholderQR<MatrixXd> qr(x);
-  if (qr.rank() < 4) throw FitRefused("coil-vector fit: the design matrix is rank deficient");
+  if (qr.rank() < nc) {
+    throw FitRefused(dt.order > 0 ? "coil-vector fit: the design matrix is rank deficient (the "
+                                    "drift polynomial is not separable from the currents)"
+                                  : "coil-vector fit: the design matrix is rank deficient");
+  }
   const MatrixXd coef = qr.solve(y);
-  const Eigen::Matrix4d xtx_inv = (x.transpose() * x).inverse();
-  // (a0, a1..3) of the centred design → (M_k, b_k): M_k = a/c, b_k = a0 − M_k·Ī.
-  Eigen::Matrix4d to_theta = Eigen::Matrix4d::Zero();
+  const MatrixXd xtx_inv = (x.transpose() * x).inverse();
+  // (a0, a1..3, d1..K) of the centred design → (M_k, b_k, d): M_k = a/c, b_k = a0 − M_k·Ī.
+  MatrixXd to_theta = MatrixXd::Identity(nc, nc);
+  to_theta.topLeftCorner<4, 4>().setZero();
   to_theta.block<3, 3>(0, 1) = Mat3::Identity() / spread_scale;
   to_theta(3, 0) = 1.0;
   to_theta.block<1, 3>(3, 1) = -mean_current.transpose() / spread_scale;
+  VectorXd drift_a = VectorXd::Zero(3 * dt.order), drift_sigma = VectorXd::Zero(3 * dt.order);
+  VectorXd chi_r(3 * n), chi_sigma(3 * n);
 
   Eigen::Matrix<double, 12, 1> theta;
   out.residuals_nT.assign(points.size(), Vec3::Zero());
@@ -361,11 +541,16 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
     const detail::RobustSolution sol =
         detail::robust_linear_solve(x, y.col(k), coef.col(k), options);
     out.iterations = std::max(out.iterations, sol.iterations);
-    const Eigen::Vector4d t = to_theta * sol.coef;
+    const VectorXd t = to_theta * sol.coef;
     theta.segment<3>(3 * k) = t.head<3>();
     theta[9 + k] = t[3];
-    const Eigen::Matrix4d cov =
+    const MatrixXd cov_all =
         sol.weights.variance_factor * to_theta * xtx_inv * to_theta.transpose();
+    const Eigen::Matrix4d cov = cov_all.topLeftCorner<4, 4>();
+    for (int d = 0; d < dt.order; ++d) {
+      drift_a[3 * d + k] = t[4 + d];
+      drift_sigma[3 * d + k] = std::sqrt(std::max(0.0, cov_all(4 + d, 4 + d)));
+    }
     out.covariance.block<3, 3>(3 * k, 3 * k) = cov.topLeftCorner<3, 3>();
     out.covariance.block<3, 1>(3 * k, 9 + k) = cov.topRightCorner<3, 1>();
     out.covariance.block<1, 3>(9 + k, 3 * k) = cov.bottomLeftCorner<1, 3>();
@@ -374,6 +559,8 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
     out.residual_rms_nT[k] = std::sqrt(r.squaredNorm() / static_cast<double>(n));
     for (Eigen::Index i = 0; i < n; ++i) {
       out.residuals_nT[static_cast<std::size_t>(i)][k] = r[i];
+      chi_r[3 * i + k] = r[i];
+      chi_sigma[3 * i + k] = points[static_cast<std::size_t>(i)].sigma_nT[k];
       out.weights[static_cast<std::size_t>(i)][k] = sol.weights.w[i];
       any_down[i] = std::min(any_down[i], sol.weights.w[i]);
     }
@@ -385,6 +572,25 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
   for (int k = 0; k < 3; ++k)
     out.field_per_current_sigma.row(k) = sigma.segment<3>(3 * k).transpose();
   out.background_sigma_nT = sigma.tail<3>();
+  out.drift = make_drift(dt, drift_a, drift_sigma);
+  out.chi_square = chi_square_test(chi_r, chi_sigma, 3 * nc);
+  if (auto warn = chi_square_warning(out.chi_square, std::sqrt(chi_r.squaredNorm() / (3.0 * n)),
+                                     std::sqrt(chi_sigma.squaredNorm() / (3.0 * n))))
+    out.warnings.push_back(*warn);
+  // Sphere floor of M (MATH.md §7.10): the same points with currents spread evenly in every
+  // direction, σ(M_kj) = σ_k/(√N·c/√3), c the RMS of |I − Ī|.
+  VectorXd m_sigma(9), m_floor(9);
+  std::vector<std::string> m_names, m_units(9, "nT/A");
+  for (int k = 0; k < 3; ++k) {
+    for (int j = 0; j < 3; ++j) {
+      m_sigma[3 * k + j] = out.field_per_current_sigma(k, j);
+      m_floor[3 * k + j] = std::sqrt(3.0) * out.residual_rms_nT[k] /
+                           (std::sqrt(static_cast<double>(n)) * spread_scale);
+      m_names.push_back("M" + std::to_string(k + 1) + std::to_string(j + 1));
+    }
+  }
+  if (auto warn = floor_warning("coil-vector", m_names, m_sigma, m_floor, m_units))
+    out.warnings.push_back(*warn);
 
   // M·diag(polarity) = R·U·diag(|s|).
   Vec3 sign;
@@ -451,6 +657,7 @@ std::vector<ReportValue> report_values(const CoilScalarFit& fit) {
   v.vec("background", fit.background_nT, 1.0, "nT");
   v.vec("background_sigma", fit.background_sigma_nT, 1.0, "nT");
   v.mat("covariance", fit.covariance, "s: nT/A, gamma1 xi1 xi2: 1, background: nT");
+  v.drift(fit.drift, fit.chi_square, fit.warnings.size());
   return v.take();
 }
 
@@ -467,6 +674,7 @@ std::vector<ReportValue> report_values(const CoilVectorFit& fit) {
   v.vec("background", fit.background_nT, 1.0, "nT");
   v.vec("background_sigma", fit.background_sigma_nT, 1.0, "nT");
   v.mat("covariance", fit.covariance, "M: nT/A, background: nT");
+  v.drift(fit.drift, fit.chi_square, fit.warnings.size());
   v.scalar("decomposed", fit.decomposition ? 1.0 : 0.0, "1");
   if (fit.decomposition) {
     const CoilVectorDecomposition& d = *fit.decomposition;

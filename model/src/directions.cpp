@@ -116,6 +116,31 @@ std::vector<std::size_t> serpentine_order(std::span<const Vec3> points_nT) {
   return order;
 }
 
+std::vector<std::size_t> interleaved_order(std::span<const Vec3> points_nT, int passes) {
+  if (passes < 1) throw ModelError("interleaved_order: passes " + std::to_string(passes) + " < 1");
+  const std::vector<std::size_t> serpentine = serpentine_order(points_nT);
+  std::vector<std::size_t> order;
+  order.reserve(serpentine.size());
+  auto begin = serpentine.begin();
+  while (begin != serpentine.end()) {
+    // The same shells as serpentine_order's, which visits them one after another.
+    const double f0 = points_nT[*begin].norm();
+    const auto end = std::find_if(begin, serpentine.end(), [&](std::size_t k) {
+      return points_nT[k].norm() > f0 * (1.0 + 1e-3) + 1e-9;
+    });
+    const auto n = end - begin;
+    for (int pass = 0; pass < passes; ++pass) {
+      std::vector<std::size_t> these;
+      for (auto i = static_cast<std::ptrdiff_t>(pass); i < n; i += passes)
+        these.push_back(begin[i]);
+      if (pass % 2 == 1) std::reverse(these.begin(), these.end());
+      order.insert(order.end(), these.begin(), these.end());
+    }
+    begin = end;
+  }
+  return order;
+}
+
 double path_length(std::span<const Vec3> points_nT, std::span<const std::size_t> order) {
   double total = 0.0;
   for (std::size_t i = 0; i < order.size(); ++i) {

@@ -1,5 +1,6 @@
 # Tests and benchmark of coil_model.
 add_executable(test_model
+  test_coil_drift.cpp
   test_coil_fit.cpp
   test_coil_system.cpp
   test_conventions.cpp

@@ -41,6 +41,12 @@ struct CoilScalarPoint {
   Vec3 currents_A = Vec3::Zero();
   /// The scalar magnetometer's |B| at the coil centre, nT; must be positive.
   double magnitude_nT = 0.0;
+  /// When it was measured, s on any common origin (the daemon: the midpoint of its averaging
+  /// window, since the sweep started): the time of the drift model.
+  double t_s = 0.0;
+  /// 1σ of magnitude_nT from the point's own scatter (the standard error of its mean), nT;
+  /// 0 when unknown. With every point's known, the fit tests its residual against them (χ²).
+  double sigma_nT = 0.0;
 };
 
 /// One point of the coil-vector fit.
@@ -50,6 +56,50 @@ struct CoilVectorPoint {
   /// The calibrated vector reference magnetometer's B, nT, in its own orthogonal frame (the
   /// facility frame).
   Vec3 field_nT = Vec3::Zero();
+  /// When it was measured, s, as CoilScalarPoint::t_s.
+  double t_s = 0.0;
+  /// 1σ of each component of field_nT from the point's own scatter, nT; zero when unknown
+  /// (then no χ² test), as CoilScalarPoint::sigma_nT.
+  Vec3 sigma_nT = Vec3::Zero();
+};
+
+/// The highest order of the background drift polynomial the coil fits take.
+inline constexpr int kMaxCoilDriftOrder = 3;
+
+/// The coil fits' χ² test (MATH.md §7.10): a residual whose χ² against the points' own noise
+/// has a probability below this of being reached by that noise alone gets a warning.
+inline constexpr double kMinChiSquareProbability = 1e-3;
+
+/// A fitted parameter whose 1σ is more than this many times its sphere floor (MATH.md §7.8,
+/// §7.10) gets a warning naming it and its expected error.
+inline constexpr double kMaxFloorRatio = 3.0;
+
+/// The background drift of a coil fit (MATH.md §7.10): the background at time t is
+/// B_bg + Σ_{k=1..order} c_k (t − t_ref)^k, t_ref the middle of the points' time span.
+struct CoilDrift {
+  /// Polynomial order; 0: a constant background (no drift model).
+  int order = 0;
+  /// t_ref, s, on the points' time origin: the fitted background is the one at this time.
+  double reference_t_s = 0.0;
+  /// c_1 … c_order, nT/s^k, in the fit's frame (coil-scalar: coil frame; coil-vector:
+  /// reference frame).
+  std::vector<Vec3> coefficients;
+  /// 1σ of each c_k, nT/s^k.
+  std::vector<Vec3> coefficients_sigma;
+
+  /// The drift at t_s: Σ c_k (t_s − t_ref)^k, nT (zero for order 0).
+  Vec3 at(double t_s) const;
+};
+
+/// The χ² test of a fit's residual against its points' own noise (MATH.md §7.10).
+struct ChiSquareTest {
+  /// Σ (r_i/σ_i)² over every point (and component).
+  double chi_square = 0.0;
+  /// Degrees of freedom: residuals minus parameters.
+  int dof = 0;
+  /// P(χ² ≥ chi_square) for dof degrees of freedom: below kMinChiSquareProbability the
+  /// residual is not the points' noise.
+  double probability = 1.0;
 };
 
 /// The smallest reciprocal condition number (smallest/largest singular value) of the
@@ -126,8 +176,18 @@ struct CoilScalarFit {
   double last_step_sigma = 0.0;
   /// Reciprocal condition number of the normalised Jacobian at the solution (MATH.md §7.8).
   double conditioning = 0.0;
+  /// The background drift fitted with the coil (coil frame); background_nT is the background
+  /// at drift.reference_t_s.
+  CoilDrift drift;
+  /// The χ² test, when every point has its sigma_nT.
+  std::optional<ChiSquareTest> chi_square;
+  /// What the numbers cannot be trusted for: a residual inconsistent with the noise, a
+  /// parameter more than kMaxFloorRatio times its sphere floor (MATH.md §7.10). Empty when
+  /// the fit is sound.
+  std::vector<std::string> warnings;
 
-  /// The fitted coil system (eqs. 7, 8), coil frame.
+  /// The fitted coil system (eqs. 7, 8), coil frame, with the background of
+  /// drift.reference_t_s.
   CoilSystem system() const;
 };
 
@@ -139,8 +199,12 @@ struct CoilScalarFit {
 /// points, a normalised Jacobian with conditioning below kMinCoilScalarConditioning (the
 /// message names the parameters it cannot separate), a diverging fit, or no convergence within
 /// options.max_iterations; ModelError for non-finite input or a magnitude ≤ 0.
+/// `drift_order` > 0 adds the background drift polynomial of MATH.md §7.10 (3·order more
+/// parameters, in the points' t_s); FitRefused when the points span no time, ModelError for an
+/// order outside 0..kMaxCoilDriftOrder. The zero-field points of a sweep belong in `points`:
+/// they follow the same model. Warnings as CoilScalarFit::warnings.
 CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points, const CoilSystem& configured,
-                              const FitOptions& options = {});
+                              const FitOptions& options = {}, int drift_order = 0);
 
 /// The coil matrix of a coil-vector fit factored as M = R·U·diag(s) (MATH.md §7.8).
 struct CoilVectorDecomposition {
@@ -196,6 +260,13 @@ struct CoilVectorFit {
   std::optional<CoilVectorDecomposition> decomposition;
   /// Why decomposition is empty ("" when it is set).
   std::string decomposition_note;
+  /// The background drift fitted with M (reference frame); background_nT is the background at
+  /// drift.reference_t_s.
+  CoilDrift drift;
+  /// The χ² test, when every point has its sigma_nT.
+  std::optional<ChiSquareTest> chi_square;
+  /// As CoilScalarFit::warnings (the floors: MATH.md §7.10).
+  std::vector<std::string> warnings;
 };
 
 /// Coil-vector fit (MATH.md §7.8): B_i = B_bg + M·I_i, 12 parameters by linear least squares
@@ -203,10 +274,12 @@ struct CoilVectorFit {
 /// options.robust, as fit_vector), with the covariance, then M = R·U·diag(s). `polarity`: the
 /// sign of each s (e.g. the configured coil's scales; only the signs are used); without it the
 /// signs of M's diagonal. Throws FitRefused for fewer than 13 points or a current spread below
-/// kMinCurrentSpread; ModelError for non-finite input.
+/// kMinCurrentSpread; ModelError for non-finite input. `drift_order` as fit_coil_scalar's
+/// (the drift columns join each component's design).
 CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points,
                               const FitOptions& options = {},
-                              const std::optional<Vec3>& polarity = std::nullopt);
+                              const std::optional<Vec3>& polarity = std::nullopt,
+                              int drift_order = 0);
 
 /// The coil-scalar result as named values for JSON (angles in arcsec, as report_values of a
 /// FitReport): scale, axes in every convention, background, their 1σ, the covariance

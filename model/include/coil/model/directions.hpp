@@ -24,6 +24,14 @@ std::vector<Vec3> gauss_legendre_directions(int degree);
 /// (serpentine). Zero fields come first. Throws ModelError for non-finite points.
 std::vector<std::size_t> serpentine_order(std::span<const Vec3> points_nT);
 
+/// serpentine_order visited in `passes` interleaved passes per shell (MATH.md §7.6): pass j
+/// takes the shell's serpentine positions j, j + passes, j + 2·passes, …, the odd passes in
+/// reverse, so that every pass covers the whole shell and a background drift polynomial of
+/// order < passes is not a function of the direction (it is then separable from the coil's
+/// scales, skew and background). `passes` 1 is serpentine_order. Throws ModelError for
+/// non-finite points or passes < 1.
+std::vector<std::size_t> interleaved_order(std::span<const Vec3> points_nT, int passes = 2);
+
 /// The sum of |p[order[i+1]] − p[order[i]]| (nT): the path length of a visiting order.
 /// Throws ModelError if `order` indexes outside `points_nT`.
 double path_length(std::span<const Vec3> points_nT, std::span<const std::size_t> order);
