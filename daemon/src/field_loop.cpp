@@ -136,6 +136,7 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
     if (r.value().limit.empty()) integral_nT_ = integral;
     status_.correction_nT = r.value().correction_nT;
     status_.limit = r.value().limit;
+    note_clamp(arrived);
     status_.last_latency_s = std::chrono::duration<double>(clock_.now() - arrived).count();
     latencies_[latency_count_++ % latencies_.size()] = *status_.last_latency_s;
   } else if (r.error().reason == Reason::device_fault) {
@@ -149,6 +150,25 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
     if (!within_since_) within_since_ = arrived;
     status_.settled = arrived - *within_since_ >= drivers::seconds(settings_.settle_time_s);
     if (status_.settled) finish_waiters({});
+  }
+}
+
+void FieldLoop::note_clamp(drivers::Clock::time_point now) {
+  if (status_.limit.empty()) {
+    clamped_since_.reset();
+    clamp_warned_ = false;
+    status_.clamped_s = 0.0;
+    return;
+  }
+  if (!clamped_since_) clamped_since_ = now;
+  status_.clamped_s = std::chrono::duration<double>(now - *clamped_since_).count();
+  if (!clamp_warned_ && status_.clamped_s > kClampWarning_s) {
+    clamp_warned_ = true;
+    spdlog::warn("loop: the correction has been clamped by the {} limit for {:.3g} s: the field "
+                 "is not the target (error [{:.4g}, {:.4g}, {:.4g}] nT)",
+                 status_.limit, status_.clamped_s, status_.error_nT[0], status_.error_nT[1],
+                 status_.error_nT[2]);
+    changed();
   }
 }
 
@@ -172,6 +192,9 @@ LoopLatency FieldLoop::latency() const {
 
 void FieldLoop::suspend(std::string reason) {
   status_.state = LoopState::suspended;
+  clamped_since_.reset();
+  clamp_warned_ = false;
+  status_.clamped_s = 0.0;
   status_.reason = std::move(reason);
   status_.settled = false;
   ++stale_generation_;

@@ -3,6 +3,7 @@
 
 #include <cmath>
 #include <fstream>
+#include <span>
 
 #include <boost/asio/as_tuple.hpp>
 #include <boost/asio/bind_cancellation_slot.hpp>
@@ -173,6 +174,7 @@ Outcome<SweepManager::Run*> SweepManager::find(std::optional<std::uint64_t> id) 
 
 SweepProgress SweepManager::progress_of(const Run& r) const {
   SweepProgress p{r.id, r.state, r.done, r.plan.size(), 0.0, r.error};
+  for (std::size_t i = 0; i < r.done; ++i) p.unstable += r.plan[i].unstable ? 1 : 0;
   if (r.done > 0 && r.state == SweepState::running) {
     double elapsed = std::chrono::duration<double>(clock_.now() - r.started).count();
     p.eta_s = elapsed / static_cast<double>(r.done) * static_cast<double>(r.plan.size() - r.done);
@@ -269,6 +271,7 @@ asio::awaitable<Outcome<>> SweepManager::measure(Run& run, SweepPoint& point) {
   // within their noise (a coil or sensor filter still settling shows up as a drift).
   const auto collect_limit = std::chrono::seconds(30) + std::chrono::milliseconds(20 * run.request.samples);
   Average a;
+  int tries = 0;
   for (int attempt = 0;; ++attempt) {
     auto got = co_await mag->async_collect(run.request.samples, collect_limit, asio::use_awaitable);
     if (!got) co_return at_point(point, got.error());
@@ -280,7 +283,27 @@ asio::awaitable<Outcome<>> SweepManager::measure(Run& run, SweepPoint& point) {
                                                        a.count, samples.size())));
     }
     const auto eu = valid_outputs(samples);
-    if (eu.size() < 4 || attempt + 1 >= kMaxStabilityTries || model::halves_agree(eu, 1e-3)) break;
+    tries = attempt + 1;
+    if (eu.size() < 4) break;  // too few to judge
+    const std::span<const Vec3> all(eu);
+    point.spread_EU = model::mean_std(all.subspan(eu.size() / 2)).mean -
+                      model::mean_std(all.first(eu.size() / 2)).mean;
+    if (model::halves_agree(eu, 1e-3)) break;
+    if (tries >= kMaxStabilityTries) {
+      point.unstable = true;
+      break;
+    }
+  }
+  if (point.unstable) {
+    const Vec3& s = point.spread_EU;
+    spdlog::warn("sweep {}: {}", run.id,
+                 at_point(point, make_error(Reason::device_fault,
+                                            fmt::format("{}: not stable after {} windows of {} "
+                                                        "samples, halves differ by [{:.4g}, {:.4g}, "
+                                                        "{:.4g}] EU; kept, flagged unstable",
+                                                        mag->name(), tries, run.request.samples,
+                                                        s[0], s[1], s[2])))
+                     .message);
   }
   const Status st = controller_.status();
   for (int i = 0; i < 3; ++i) point.commanded_A[i] = st.axes[i].commanded_A;

@@ -138,13 +138,20 @@ void coil_scalar_model(std::span<const CoilScalarPoint> points, const VectorXd& 
   }
 }
 
-// χ² of residuals against their own 1σ (MATH.md §7.10); nullopt unless every σ is known.
-std::optional<ChiSquareTest> chi_square_test(const VectorXd& r, const VectorXd& sigma,
-                                             int parameters) {
+// Σ r²/σ̄² with σ̄² the mean of the σ_i² (MATH.md §7.10): one sensor's noise, pooled, because
+// each point's own σ comes from a few samples (4 give a σ² with 3 degrees of freedom, whose
+// small values would swamp Σ (r_i/σ_i)²). nullopt unless every σ is known.
+std::optional<double> pooled_chi_square(const VectorXd& r, const VectorXd& sigma) {
   if (r.size() == 0 || !(sigma.minCoeff() > 0.0)) return std::nullopt;
+  return r.squaredNorm() / (sigma.squaredNorm() / static_cast<double>(sigma.size()));
+}
+
+std::optional<ChiSquareTest> chi_square_test(std::optional<double> chi_square, Eigen::Index n,
+                                             int parameters) {
+  if (!chi_square) return std::nullopt;
   ChiSquareTest test;
-  test.chi_square = r.cwiseQuotient(sigma).squaredNorm();
-  test.dof = static_cast<int>(r.size()) - parameters;
+  test.chi_square = *chi_square;
+  test.dof = static_cast<int>(n) - parameters;
   if (test.dof < 1) return std::nullopt;
   const boost::math::chi_squared dist(test.dof);
   test.probability = boost::math::cdf(boost::math::complement(dist, test.chi_square));
@@ -445,7 +452,7 @@ CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points, const Coi
   VectorXd point_sigma(n);
   for (Eigen::Index i = 0; i < n; ++i)
     point_sigma[i] = points[static_cast<std::size_t>(i)].sigma_nT;
-  out.chi_square = chi_square_test(r, point_sigma, np);
+  out.chi_square = chi_square_test(pooled_chi_square(r, point_sigma), n, np);
   if (auto warn = chi_square_warning(out.chi_square, out.residual_rms_nT,
                                      std::sqrt(point_sigma.squaredNorm() / static_cast<double>(n))))
     out.warnings.push_back(*warn);
@@ -559,8 +566,8 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
     out.residual_rms_nT[k] = std::sqrt(r.squaredNorm() / static_cast<double>(n));
     for (Eigen::Index i = 0; i < n; ++i) {
       out.residuals_nT[static_cast<std::size_t>(i)][k] = r[i];
-      chi_r[3 * i + k] = r[i];
-      chi_sigma[3 * i + k] = points[static_cast<std::size_t>(i)].sigma_nT[k];
+      chi_r[k * n + i] = r[i];
+      chi_sigma[k * n + i] = points[static_cast<std::size_t>(i)].sigma_nT[k];
       out.weights[static_cast<std::size_t>(i)][k] = sol.weights.w[i];
       any_down[i] = std::min(any_down[i], sol.weights.w[i]);
     }
@@ -573,7 +580,13 @@ CoilVectorFit fit_coil_vector(std::span<const CoilVectorPoint> points, const Fit
     out.field_per_current_sigma.row(k) = sigma.segment<3>(3 * k).transpose();
   out.background_sigma_nT = sigma.tail<3>();
   out.drift = make_drift(dt, drift_a, drift_sigma);
-  out.chi_square = chi_square_test(chi_r, chi_sigma, 3 * nc);
+  // Pooled per component: the reference's axes may differ in noise.
+  std::optional<double> chi_sum = 0.0;
+  for (int k = 0; k < 3 && chi_sum; ++k) {
+    const auto part = pooled_chi_square(chi_r.segment(k * n, n), chi_sigma.segment(k * n, n));
+    chi_sum = part ? std::optional<double>(*chi_sum + *part) : std::nullopt;
+  }
+  out.chi_square = chi_square_test(chi_sum, 3 * n, 3 * nc);
   if (auto warn = chi_square_warning(out.chi_square, std::sqrt(chi_r.squaredNorm() / (3.0 * n)),
                                      std::sqrt(chi_sigma.squaredNorm() / (3.0 * n))))
     out.warnings.push_back(*warn);

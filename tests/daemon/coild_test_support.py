@@ -153,6 +153,8 @@ def coil_calibration_config():
                             "xi2": 18.0 + 90.0, "unit": "arcsec"}}
     sim["background_noise_nT"] = 0.0
     sim["coil_time_constant_s"] = 0.001
+    # The configured L/R says the same 1 ms, so the default settle_s (8 tau) is 8 ms a point.
+    cfg["coil"]["limits"]["inductance_H"] = 0.002
     sim["sources"].update({"resolution_A": 1e-9, "noise_A": 0.0})
     sim["magnetometers"]["scalar"] = {"model": "scalar", "noise_nT": 0.05, "rate_hz": 200.0}
     sim["magnetometers"]["probe"] = {"model": "lower", "noise_nT": 0.0, "rate_hz": 100.0}

@@ -809,6 +809,56 @@ class CoilCalibrationTest(unittest.TestCase):
             self.assertEqual(d.stop(), 0, d.log())
 
 
+    def test_scalar_fit_under_background_drift_fits_it_and_says_when_it_does_not(self):
+        """Issue 28: the background drifts 0.05 nT/s during the sweep. The default fit (a linear
+        drift model, the sweep's two passes) keeps scales and angles within 3x their floors and
+        finds the rate; without the drift model the chi-square test warns."""
+        cfg = coil_calibration_config()
+        rate = [0.03, -0.02, 0.034]  # nT/s, |rate| 0.05
+        cfg["simulation"]["background_drift_nT_per_s"] = rate
+        d = start_coild(COILD, cfg)
+        try:
+            with Client(port=d.port, owner="coil-cal", timeout=300) as c, c.control():
+                started = c.sweep_start([50000.0], {"kind": "fibonacci", "count": 400}, "scalar",
+                                        samples=4, zero_every=20)
+                # 8 tau of the configured L/R (1 ms): the default settle.
+                self.assertAlmostEqual(started.raw["settle_s"], 0.008)
+                sid = started.sweep_id
+                deadline = time.monotonic() + 240
+                while c.sweep_status(sid).state == "running":
+                    self.assertLess(time.monotonic(), deadline, "the sweep did not finish")
+                    time.sleep(0.5)
+                self.assertEqual(c.sweep_status(sid).state, "done")
+                self.assertEqual(c.sweep_status(sid).raw["unstable"], 0)
+                fit = c.call("calibration.fit", {"sweep_id": sid, "method": "coil-scalar"})
+                n, sigma, f = 400, 0.05, 50000.0
+                truth = cfg["simulation"]["coil"]
+                arcsec = 180 / math.pi * 3600
+                for i in range(3):
+                    self.assertLess(abs(fit["scale_nT_per_A"][i] / truth["scale_nT_per_A"][i] - 1),
+                                    3 * math.sqrt(6 / n) * sigma / f, fit["scale_nT_per_A"])
+                    fitted_rate = fit["drift"]["coefficients"][0][i]
+                    self.assertLess(abs(fitted_rate - rate[i]),
+                                    3 * fit["drift"]["coefficients_sigma"][0][i], fit["drift"])
+                for name in ("gamma1", "xi1", "xi2"):
+                    self.assertAlmostEqual(fit["axes"][name], truth["axes"][name],
+                                           delta=3 * math.sqrt(15 / n) * sigma / f * arcsec)
+                self.assertEqual(fit["drift"]["order"], 1)
+                self.assertEqual(fit["warnings"], [])
+                self.assertGreater(fit["chi_square"]["probability"], 1e-3)
+
+                plain = c.call("calibration.fit",
+                               {"sweep_id": sid, "method": "coil-scalar", "drift_order": 0})
+                self.assertEqual(len(plain["warnings"]), 1, plain["warnings"])
+                self.assertIn("χ²", plain["warnings"][0])
+                with self.assertRaises(InvalidParamsError):
+                    c.call("calibration.fit", {"sweep_id": sid, "method": "vector",
+                                               "drift_order": 1})
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+        self.assertIn("is not the points' own noise", d.log())
+
+
 class CoilVectorCalibrationTest(unittest.TestCase):
     """calibration.fit coil-vector on a sweep of a calibrated vector magnetometer, and
     coil.load_applied bringing the applied model back after a restart."""
@@ -1038,6 +1088,14 @@ class ReferenceLossTest(CoilSimFacility):
         self.assertLess(max(abs(h - b) for h, b in zip(held, before)), 1e-4)
         time.sleep(1.0)
         self.assertEqual(c.facility_status().commanded_A, held)
+        # field.set {wait} while the loop is selected but suspended: the read-back settles, but
+        # nothing holds the field on the target, so it is not called settled (issue 28).
+        with self.assertRaises(InvalidStateError) as e:
+            c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
+        self.assertEqual(e.exception.code, -32012)
+        self.assertIn("suspended (reference_stale)", str(e.exception))
+        self.assertEqual(e.exception.data["loop_reason"], "reference_stale")
+        held = c.facility_status().commanded_A
         # The reference comes back: the loop stays suspended until it is closed again.
         backdoor(self.backdoor_port, {"clear": True})
         self.wait_for(lambda: next(d for d in c.facility_status().devices

@@ -191,10 +191,17 @@ TEST_F(LimitedFieldLoopTest, ALimitStopsTheIntegratorAndNothingOvershootsWhenItC
   // The loop sees 5000 nT too little on x and can give only the 500 nT the current limit leaves.
   // For 2 s it clamps there. A winding integrator (40/s × 4500 nT a second) would pass
   // max_correction_nT (10⁵ nT) and suspend the loop.
+  int changes = 0;
+  loop_->on_change([&changes] { ++changes; });
   for (int i = 0; i < 200; ++i) sample(Vec3(-5000.0, 0.0, 0.0));
   EXPECT_NEAR(commanded()[0], x_limit_A_, 1e-9);
   EXPECT_EQ(loop_->status().limit, "current_A");
   EXPECT_EQ(loop_->status().state, LoopState::running);
+  // Clamped for all but the first samples of those 2 s: past kClampWarning_s it is a warning
+  // (a log line and a status notification, through on_change).
+  EXPECT_GT(loop_->status().clamped_s, 1.9);
+  EXPECT_LT(loop_->status().clamped_s, 2.0);
+  EXPECT_EQ(changes, 1);
   const double pushed = -true_error()[0];
   EXPECT_GT(pushed, 300.0);  // the field did follow the loop up to the limit
   // The limit clears with the error: the field comes back within tolerance in 1 s, and from
@@ -216,6 +223,7 @@ TEST_F(LimitedFieldLoopTest, ALimitStopsTheIntegratorAndNothingOvershootsWhenItC
   EXPECT_LE(overshoot, 2 * tolerance);
   EXPECT_TRUE(loop_->status().settled);
   EXPECT_EQ(loop_->status().limit, "");
+  EXPECT_EQ(loop_->status().clamped_s, 0.0);
   RecordProperty("pushed_nT", std::to_string(pushed));
   RecordProperty("samples_to_tolerance", std::to_string(*within_at));
 }

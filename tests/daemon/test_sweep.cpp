@@ -104,6 +104,8 @@ TEST_F(SweepTest, EveryPointIsMeasuredAtItsFieldAndTheResultFileWritten) {
   EXPECT_LT(elapsed, 12 * (0.1 + 5 / kRate_hz) + 0.05);
   ASSERT_EQ(progress_.back().state, SweepState::done);
   EXPECT_EQ(progress_.back().point, 12u);
+  EXPECT_EQ(progress_.back().unstable, 0u);  // a still background: every window's halves agree
+  for (const auto& p : points) EXPECT_FALSE(p.unstable);
   EXPECT_TRUE(std::filesystem::exists(data_dir_ / "sweep-1.json"));
   EXPECT_EQ(controller_->status().state, State::holding);
 }
@@ -159,6 +161,37 @@ TEST_F(SweepTest, ADeviceFaultFailsTheSweepWithTheFault) {
   run_until([&] { return state(id) != SweepState::running; });
   EXPECT_EQ(state(id), SweepState::failed);
   EXPECT_NE(sweeps_->progress(id).value().error.find("psu-x"), std::string::npos);
+}
+
+// A background drifting at 20 nT/s: no window of 10 samples at 50 Hz is ever stable.
+class DriftingSweepTest : public SweepTest {
+ protected:
+  void configure(drivers::sim::SimulationSettings& sim) override {
+    SweepTest::configure(sim);
+    sim.background_drift_nT_per_s = Vec3(20.0, 0.0, -10.0);
+  }
+};
+
+TEST_F(DriftingSweepTest, APointWhoseStabilityCheckIsExhaustedIsKeptFlaggedAndCounted) {
+  const auto t0 = clock_->now();
+  const std::uint64_t id = sweeps_->start(request(3, 0.0, 10)).value();
+  run_until([&] { return state(id) != SweepState::running; });
+  ASSERT_EQ(state(id), SweepState::done);
+  const auto points = sweeps_->points(id).value();
+  ASSERT_EQ(points.size(), 3u);
+  for (const auto& p : points) {
+    EXPECT_TRUE(p.unstable);
+    EXPECT_EQ(p.count, 10u);
+    // The halves' means are 5 samples (0.1 s) apart: 2 nT and −1 nT of drift, through the
+    // simulated sensor's response (near identity), within the noise of two 5-sample means.
+    EXPECT_NEAR(p.spread_EU[0], 2.0, 0.2);
+    EXPECT_NEAR(p.spread_EU[2], -1.0, 0.2);
+  }
+  EXPECT_EQ(sweeps_->progress(id).value().unstable, 3u);
+  EXPECT_EQ(progress_.back().unstable, 3u);
+  // Each point took all five windows of 10 samples (0.2 s each).
+  const double elapsed = std::chrono::duration<double>(clock_->now() - t0).count();
+  EXPECT_GE(elapsed, 3 * 5 * 9 / kRate_hz - 1e-9);
 }
 
 }  // namespace

@@ -153,7 +153,11 @@ TEST(CoilScalarDriftTest, DriftModelAndZeroPointsKeepEveryParameterWithinThreeFl
     double worst_drift_sigmas = 0.0;
     for (std::uint64_t seed = 1; seed <= 5; ++seed) {
       const Truth truth = hidden_truth(seed, rate);
-      const auto points = scalar_sweep(truth, plan(sphere(kN), 2, true), seed);
+      auto points = scalar_sweep(truth, plan(sphere(kN), 2, true), seed);
+      // Each point's 1σ as the daemon has it, from 4 samples: σ·√(χ²₃/3), 3 degrees of freedom.
+      std::mt19937_64 rng(seed);
+      std::chi_squared_distribution<double> chi3(3.0);
+      for (auto& p : points) p.sigma_nT = kSigma * std::sqrt(chi3(rng) / 3.0);
       const CoilScalarFit f = fit_coil_scalar(points, configured_coil(), {}, 1);
       const auto r = floor_ratios(f, truth);
       for (int j = 0; j < 9; ++j) {

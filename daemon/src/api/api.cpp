@@ -95,6 +95,20 @@ asio::awaitable<json> Api::respond(const SetResult& r, bool wait, double timeout
     if (settled.error().reason == Reason::timeout) e.data["result"] = to_json(r, false);
     throw e;
   }
+  // The loop selected but suspended holds the last currents: the read-back settling says
+  // nothing about the field, so do not call it settled.
+  if (facility_.loop) {
+    const LoopStatus ls = facility_.loop->status();
+    if (ls.mode == LoopMode::closed && ls.state == LoopState::suspended) {
+      RpcError e(protocol::ErrorCode::invalid_state,
+                 fmt::format("the closed loop is selected but suspended ({}): the field is not "
+                             "held on the target; loop.set {{\"mode\": \"closed\"}} resumes it",
+                             ls.reason));
+      e.data["result"] = to_json(r, false);
+      e.data["loop_reason"] = ls.reason;
+      throw e;
+    }
+  }
   // With the loop closed, settled means the field the reference measures, not the read-back.
   if (facility_.loop && facility_.loop->governs()) {
     Outcome<> field = co_await facility_.loop->async_wait_settled(drivers::seconds(timeout_s), asio::use_awaitable);

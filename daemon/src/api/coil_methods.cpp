@@ -47,18 +47,47 @@ json axes_json(const model::CoilAxes& axes) {
               {"deviations_sigma_arcsec", vec_json(axes.deviations_sigma_rad * arcsec)}};
 }
 
-/// Points measured on a shell (zero-field points track the background, not the coils), with
-/// the currents the coils carried: read back where every axis was read, else as commanded.
+/// The measured points of a sweep with the currents the coils carried (read back where every
+/// axis was read, else as commanded) and the point's time, the midpoint of its averaging
+/// window in s since the sweep started (MATH.md §7.9, §7.10). Zero-field points only with
+/// `zeros`: they measure the background drift for a vector reference, but sit on the cone
+/// point of |B| for a scalar one (MATH.md §7.10).
 template <class Make>
-auto shell_points(const std::vector<SweepPoint>& sweep, Make make) {
-  std::vector<decltype(make(sweep.front(), Vec3()))> points;
+auto sweep_points(const SweepResult& sweep, bool zeros, bool unstable, Make make) {
+  using Point = decltype(make(sweep.points.front(), Vec3(), 0.0));
+  std::vector<Point> points;
   std::vector<std::size_t> index;
-  for (const auto& p : sweep) {
-    if (p.zero || p.count == 0) continue;
-    points.push_back(make(p, p.readback_A.value_or(p.commanded_A)));
+  for (const auto& p : sweep.points) {
+    if ((p.zero && !zeros) || (p.unstable && !unstable) || p.count == 0) continue;
+    const auto mid = p.t_start + (p.t_end - p.t_start) / 2;
+    const double t_s = std::chrono::duration<double>(mid - sweep.started).count();
+    points.push_back(make(p, p.readback_A.value_or(p.commanded_A), t_s));
     index.push_back(p.index);
   }
   return std::pair{std::move(points), std::move(index)};
+}
+
+json drift_json(const model::CoilDrift& d) {
+  json c = json::array(), s = json::array();
+  for (std::size_t k = 0; k < d.coefficients.size(); ++k) {
+    c.push_back(vec_json(d.coefficients[k]));
+    s.push_back(vec_json(d.coefficients_sigma[k]));
+  }
+  return json{{"order", d.order},
+              {"reference_t_s", d.reference_t_s},
+              {"coefficients", c},
+              {"coefficients_sigma", s},
+              {"unit", "nT/s^k, k = 1..order"}};
+}
+
+json chi_square_json(const std::optional<model::ChiSquareTest>& t) {
+  if (!t) return nullptr;
+  return json{{"chi_square", t->chi_square}, {"dof", t->dof}, {"probability", t->probability}};
+}
+
+/// The 1σ of a point's mean from its own scatter, EU: eu_std/√count.
+Vec3 mean_sigma(const SweepPoint& p) {
+  return p.eu_std / std::sqrt(static_cast<double>(std::max<std::size_t>(p.count, 1)));
 }
 
 [[noreturn]] void refuse_fit(const std::exception& e, std::size_t points) {
@@ -67,13 +96,17 @@ auto shell_points(const std::vector<SweepPoint>& sweep, Make make) {
 
 }  // namespace
 
-json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
+json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int drift_order,
+                   bool include_unstable) {
   const std::string method(model::to_string(method_id));
   const SweepResult sweep = unwrap(facility_.sweeps.result(sweep_id));
   const auto& entry = magnetometer_entry(sweep.request.magnetometer, "/params/sweep_id");
   const model::CoilSystem& configured = facility_.controller.coil();
-  json out{{"method", method}, {"sweep_id", sweep_id}, {"magnetometer", entry.device.name},
-           {"coil_before", to_json(configured)}};
+  std::size_t unstable = 0;
+  for (const auto& p : sweep.points) unstable += p.unstable && !include_unstable ? 1 : 0;
+  json out{{"method", method},         {"sweep_id", sweep_id},
+           {"magnetometer", entry.device.name}, {"coil_before", to_json(configured)},
+           {"drift_order", drift_order}, {"unstable_left_out", unstable}};
   std::optional<model::CoilSystem> fitted;
   if (method_id == model::CoilFitMethod::coil_scalar) {
     if (entry.kind != config::MagnetometerKind::scalar) {
@@ -82,11 +115,12 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
                       sweep_id, entry.device.name),
           "/params/method");
     }
-    auto [points, index] = shell_points(sweep.points, [](const SweepPoint& p, const Vec3& currents) {
-      return model::CoilScalarPoint{currents, p.eu_mean[0]};
-    });
+    auto [points, index] =
+        sweep_points(sweep, false, include_unstable, [](const SweepPoint& p, const Vec3& currents, double t_s) {
+          return model::CoilScalarPoint{currents, p.eu_mean[0], t_s, mean_sigma(p)[0]};
+        });
     try {
-      const auto fit = model::fit_coil_scalar(points, configured);
+      const auto fit = model::fit_coil_scalar(points, configured, {}, drift_order);
       fitted = fit.system();
       json residuals = json::array();
       for (std::size_t i = 0; i < fit.residuals_nT.size(); ++i) {
@@ -107,6 +141,9 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
                   {"downweighted_points", fit.downweighted.size()},
                   {"residuals", residuals},
                   {"weights", fit.weights},
+                  {"drift", drift_json(fit.drift)},
+                  {"chi_square", chi_square_json(fit.chi_square)},
+                  {"warnings", fit.warnings},
                   {"values", named_values(model::report_values(fit))}});
     } catch (const model::ModelError& e) {
       refuse_fit(e, points.size());
@@ -119,15 +156,27 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
           "/params/method");
     }
     const model::SensorResponse& cal = *entry.calibration;
-    auto [points, index] = shell_points(sweep.points, [&cal](const SweepPoint& p, const Vec3& currents) {
-      return model::CoilVectorPoint{currents, cal.field_from_output(p.eu_mean)};
-    });
+    auto [points, index] =
+        sweep_points(sweep, true, include_unstable, [&cal](const SweepPoint& p, const Vec3& currents, double t_s) {
+          // Each field component's 1σ: the outputs' through the calibration's response.
+          const Vec3 eu_sigma = mean_sigma(p);
+          Vec3 sigma;
+          for (int i = 0; i < 3; ++i) sigma[i] = cal.matrix.row(i).cwiseProduct(eu_sigma.transpose()).norm();
+          return model::CoilVectorPoint{currents, cal.field_from_output(p.eu_mean), t_s, sigma};
+        });
     try {
-      const auto fit = model::fit_coil_vector(points, {}, configured.scale_nT_per_A());
+      const auto fit = model::fit_coil_vector(points, {}, configured.scale_nT_per_A(), drift_order);
       if (!fit.decomposition) {
         throw model::FitRefused("the coil matrix does not factor into axes and scales: " + fit.decomposition_note);
       }
       fitted = fit.decomposition->system();
+      // Per point (by sweep index, zero-field points included): the residual and weight.
+      json residuals = json::array(), weights = json::array();
+      for (std::size_t i = 0; i < fit.residuals_nT.size(); ++i) {
+        residuals.push_back(json{{"index", index[i]}, {"zero", sweep.points[index[i]].zero},
+                                 {"residual_nT", vec_json(fit.residuals_nT[i])}});
+        weights.push_back(vec_json(fit.weights[i]));
+      }
       out.update({{"points", fit.points},
                   {"field_per_current_nT_per_A", matrix_json(fit.field_per_current)},
                   {"field_per_current_sigma_nT_per_A", matrix_json(fit.field_per_current_sigma)},
@@ -140,12 +189,20 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
                   {"covariance", matrix_json(fit.covariance)},
                   {"residual_rms_nT", vec_json(fit.residual_rms_nT)},
                   {"downweighted_points", fit.downweighted.size()},
+                  {"residuals", residuals},
+                  {"weights", weights},
+                  {"drift", drift_json(fit.drift)},
+                  {"chi_square", chi_square_json(fit.chi_square)},
+                  {"warnings", fit.warnings},
                   {"values", named_values(model::report_values(fit))}});
     } catch (const model::ModelError& e) {
       refuse_fit(e, points.size());
     }
   }
   out["coil"] = to_json(*fitted);
+  for (const json& w : out["warnings"]) {
+    spdlog::warn("calibration.fit {} of sweep {}: {}", method, sweep_id, w.get<std::string>());
+  }
   const CoilCalibration& stored = facility_.coil_calibrations.add(method, sweep_id, *fitted, out);
   return stored.result;
 }

@@ -134,6 +134,7 @@ json to_json(const LoopStatus& s, const LoopLatency& latency) {
               {"error_nT", vec(s.error_nT)},
               {"correction_nT", vec(s.correction_nT)},
               {"limit", s.limit.empty() ? json(nullptr) : json(s.limit)},
+              {"clamped_s", s.clamped_s},
               {"samples", s.samples},
               {"last_sample_age_s", s.last_sample_age_s ? json(*s.last_sample_age_s) : json(nullptr)},
               {"settled", s.settled},
@@ -170,12 +171,14 @@ json to_json(const SweepPoint& p) {
               {"count", p.count},
               {"temperature_C", p.temperature_C ? json(*p.temperature_C) : json(nullptr)},
               {"t_start", iso_time(p.t_start)},
-              {"t_end", iso_time(p.t_end)}};
+              {"t_end", iso_time(p.t_end)},
+              {"unstable", p.unstable},
+              {"spread_EU", vec_json(p.spread_EU)}};
 }
 
 json to_json(const SweepProgress& s) {
   json j{{"sweep_id", s.id}, {"state", to_string(s.state)}, {"point", s.point},
-         {"total", s.total}, {"eta_s", s.eta_s}};
+         {"total", s.total}, {"eta_s", s.eta_s}, {"unstable", s.unstable}};
   if (!s.error.empty()) j["error"] = s.error;
   return j;
 }

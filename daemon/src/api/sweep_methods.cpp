@@ -110,6 +110,19 @@ Vec3 vec_at(const json& j, const std::string& path) {
   return v;
 }
 
+/// sweep.start's settle_s when none is given: 8 coil time constants τ = L/R (the slowest axis
+/// with both configured), so that a step's exponential tail is below 4·10⁻⁴ of what is left
+/// when the ramp ends; 0 without them.
+double default_settle_s(const config::FacilityConfig& config) {
+  const auto& l = config.coil.limits;
+  double tau = 0.0;
+  for (int a = 0; a < 3; ++a) {
+    if (l.inductance_H[a] > 0.0 && l.resistance_ohm[a] > 0.0)
+      tau = std::max(tau, l.inductance_H[a] / l.resistance_ohm[a]);
+  }
+  return std::min(8.0 * tau, 3600.0);
+}
+
 /// A point as sweep.result or a result file gives it (calibration.fit {points}).
 SweepPoint sweep_point_from_json(const json& j, const std::string& path) {
   if (!j.is_object()) throw RpcError::invalid_params("a point must be an object", path);
@@ -129,6 +142,7 @@ SweepPoint sweep_point_from_json(const json& j, const std::string& path) {
   if (auto it = j.find("field_nT"); it != j.end() && !it->is_null()) p.field_nT = vec_at(*it, path + "/field_nT");
   if (auto it = j.find("temperature_C"); it != j.end() && it->is_number()) p.temperature_C = it->get<double>();
   if (auto it = j.find("count"); it != j.end() && it->is_number_unsigned()) p.count = it->get<std::size_t>();
+  if (auto it = j.find("unstable"); it != j.end() && it->is_boolean()) p.unstable = it->get<bool>();
   // The times let the drift correction work on a result file as on the sweep itself.
   auto time_at = [&](const char* key) -> std::optional<std::chrono::system_clock::time_point> {
     auto it = j.find(key);
@@ -201,18 +215,19 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     SweepRequest r;
     r.shells_nT = read_shells(p);
     r.directions = read_directions(p, r.directions_spec);
-    r.settle_s = p.optional_number("settle_s", 0.0, 3600.0).value_or(0.0);
+    r.settle_s = p.optional_number("settle_s", 0.0, 3600.0).value_or(default_settle_s(facility_.config));
     r.samples = static_cast<std::size_t>(p.optional_int("samples", 1, 100000).value_or(10));
     r.magnetometer = p.require_string("magnetometer", 64);
     if (auto z = p.optional_int("zero_every", 1, kMaxSweepPoints)) r.zero_every = static_cast<std::size_t>(*z);
     p.finish();
     magnetometer_entry(r.magnetometer, "/params/magnetometer");
+    const double settle_s = r.settle_s;
     if (r.shells_nT.size() * r.directions.size() > kMaxSweepPoints) {
       throw RpcError::invalid_params(fmt::format("more than {} points", kMaxSweepPoints), "/params/directions");
     }
     require_control(session);
     std::uint64_t id = unwrap(sweeps.start(std::move(r)));
-    return json{{"sweep_id", id}, {"total", unwrap(sweeps.progress(id)).total}};
+    return json{{"sweep_id", id}, {"total", unwrap(sweeps.progress(id)).total}, {"settle_s", settle_s}};
   });
   d.add("sweep.status", [&sweeps](SessionContext&, const json& params) {
     Params p(params);
@@ -247,6 +262,10 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     // Absent: the highest degree the directions support (the reply's degree_note says why).
     std::optional<int> degree;
     if (auto given = p.optional_int("degree", 1, model::kMaxThinShellDegree)) degree = static_cast<int>(*given);
+    // The coil fits' background drift polynomial (MATH.md §7.10); linear unless asked.
+    const auto drift_order = p.optional_int("drift_order", 0, model::kMaxCoilDriftOrder);
+    // Points whose stability check was exhausted are left out unless asked for.
+    const bool include_unstable = p.optional_bool("include_unstable").value_or(false);
     p.finish();
     if (id.has_value() == (raw_points != nullptr)) {
       throw RpcError::invalid_params("give exactly one of 'sweep_id' and 'points'", "/params");
@@ -254,7 +273,12 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     if (const auto coil_method = model::parse_coil_fit_method(method_name)) {
       // The coils' own fit needs the currents of every point: only a sweep of this run has them.
       if (!id) throw RpcError::invalid_params(fmt::format("{} fits a sweep: give 'sweep_id'", method_name), "/params");
-      return fit_coil(*coil_method, *id);
+      return fit_coil(*coil_method, *id, drift_order ? static_cast<int>(*drift_order) : 1,
+                      include_unstable);
+    }
+    if (drift_order) {
+      throw RpcError::invalid_params("'drift_order' is a parameter of coil-scalar and coil-vector",
+                                     "/params/drift_order");
     }
     model::FitMethod method = fit_method(method_name);
     std::vector<SweepPoint> points;
@@ -282,7 +306,12 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     auto mid_s = [&](const SweepPoint& p) {
       return std::chrono::duration<double>(p.t_start - t0 + (p.t_end - p.t_start) / 2).count();
     };
+    std::size_t unstable_left_out = 0;
     for (const auto& sp : points) {
+      if (sp.unstable && !include_unstable) {
+        ++unstable_left_out;
+        continue;
+      }
       if (sp.zero) {
         if (timed) zeros.push_back({mid_s(sp), sp.eu_mean});
         continue;
@@ -300,6 +329,7 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
                       {"max_abs_drift_per_channel_EU", vec_json(drift.max_abs_drift_per_channel_EU)},
                       {"drift_EU", json::array()}};
       for (const auto& d : drift.drift_EU) out["drift"]["drift_EU"].push_back(vec_json(d));
+      out["unstable_left_out"] = unstable_left_out;
       return out;
     } catch (const model::ModelError& e) {
       throw RpcError(ErrorCode::invalid_state, fmt::format("the fit was refused: {}", e.what()),

@@ -60,7 +60,8 @@ class Api {
   void add_profile_methods(protocol::Dispatcher& d);
   void add_coil_methods(protocol::Dispatcher& d);
   /// calibration.fit of the coils themselves from sweep `sweep_id`; kept with a calibration_id.
-  nlohmann::json fit_coil(model::CoilFitMethod method, std::uint64_t sweep_id);
+  nlohmann::json fit_coil(model::CoilFitMethod method, std::uint64_t sweep_id, int drift_order,
+                          bool include_unstable);
   /// Switches the running coil model (no current step), records and audits it.
   nlohmann::json switch_coil(const std::string& action, const std::string& id, const model::CoilSystem& next);
 

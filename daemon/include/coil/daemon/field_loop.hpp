@@ -21,6 +21,9 @@
 
 namespace coil::daemon {
 
+/// A correction clamped by a limit this long without a break is a warning (issue 28).
+inline constexpr double kClampWarning_s = 1.0;
+
 struct LoopSettings {
   double kp = 0.5;                 ///< proportional gain, 0..1
   double ki = 2.0;                 ///< integral gain, 1/s
@@ -43,6 +46,9 @@ struct LoopStatus {
   Vec3 error_nT = Vec3::Zero();       ///< target − measured at the last sample (coil frame)
   Vec3 correction_nT = Vec3::Zero();  ///< what the loop adds to the target now
   std::string limit;  ///< the limit that clamped the last correction (AppliedCorrection::limit)
+  /// How long the correction has been clamped without a break, s (0 when not clamped); past
+  /// kClampWarning_s the loop logs a warning and sends a status notification.
+  double clamped_s = 0.0;
   std::uint64_t samples = 0;          ///< reference samples used while running
   std::optional<double> last_sample_age_s;
   bool settled = false;  ///< |error| ≤ tolerance on every axis for settle_time_s
@@ -99,6 +105,8 @@ class FieldLoop {
   Pending<void> settled_waiter(drivers::Clock::duration timeout);
   void finish_waiters(Outcome<> outcome);
   void suspend(std::string reason);
+  /// Tracks how long the correction has been clamped; warns once past kClampWarning_s.
+  void note_clamp(drivers::Clock::time_point now);
   void arm_stale();
   void changed();
 
@@ -112,6 +120,8 @@ class FieldLoop {
   std::size_t latency_count_ = 0;
   std::optional<drivers::Clock::time_point> last_sample_;
   std::optional<drivers::Clock::time_point> within_since_;
+  std::optional<drivers::Clock::time_point> clamped_since_;
+  bool clamp_warned_ = false;
   std::optional<Vec3> settled_target_;  ///< the target the settled flag is about
   std::uint64_t stale_generation_ = 0;
   std::function<void()> on_change_;

@@ -48,6 +48,12 @@ struct SweepPoint {
   std::size_t count = 0;
   std::optional<double> temperature_C;
   std::chrono::system_clock::time_point t_start, t_end;
+  /// The stability check was exhausted (kMaxStabilityTries windows whose halves disagreed):
+  /// the point is kept, flagged, and left out of fits unless they ask for it.
+  bool unstable = false;
+  /// Mean of the last window's second half minus its first half, EU: the drift the stability
+  /// check saw.
+  Vec3 spread_EU = Vec3::Zero();
 };
 
 enum class SweepState { running, paused, done, cancelled, failed };
@@ -61,6 +67,7 @@ struct SweepProgress {
   std::size_t total = 0;
   double eta_s = 0.0;
   std::string error;
+  std::size_t unstable = 0;  ///< points measured so far whose stability check was exhausted
 };
 
 /// A sweep's request, state and the points measured so far (sweep.result, the result file).

@@ -45,7 +45,8 @@ struct CoilScalarPoint {
   /// window, since the sweep started): the time of the drift model.
   double t_s = 0.0;
   /// 1σ of magnitude_nT from the point's own scatter (the standard error of its mean), nT;
-  /// 0 when unknown. With every point's known, the fit tests its residual against them (χ²).
+  /// 0 when unknown. With every point's known, the fit tests its residual against their pooled
+  /// RMS (χ², MATH.md §7.10).
   double sigma_nT = 0.0;
 };
 
