@@ -19,6 +19,7 @@ add_library(coil_model STATIC
   src/conventions.cpp
   src/decompose.cpp
   src/directions.cpp
+  src/loop_tuning.cpp
   src/drift.cpp
   src/fit.cpp
   src/igrf.cpp

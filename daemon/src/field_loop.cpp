@@ -85,6 +85,7 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
   controller_.keep_correction(true);
   last_sample_.reset();
   within_since_.reset();
+  expected_nT_.reset();
   arm_stale();
   spdlog::info("loop: closed (kp {}, ki {} 1/s)", settings_.kp, settings_.ki);
   changed();
@@ -93,6 +94,18 @@ Outcome<LoopMode> FieldLoop::set_mode(LoopMode mode) {
 
 void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec3>& field_nT) {
   const auto arrived = clock_.now();
+  // The period: the mean interval since the first sample (a gap of more than a second, an
+  // outage, starts again), given once 50 samples have come.
+  if (!last_arrival_ || arrived - *last_arrival_ > std::chrono::seconds(1)) {
+    first_arrival_ = arrived;
+    arrivals_ = 0;
+  }
+  ++arrivals_;
+  if (arrivals_ >= 50) {
+    status_.sample_period_s = std::chrono::duration<double>(arrived - *first_arrival_).count() /
+                              static_cast<double>(arrivals_ - 1);
+  }
+  last_arrival_ = arrived;
   // Every sample at 100 Hz comes here: read the two facts, not a whole Status.
   const std::optional<Vec3>& target = controller_.target_nT();
   if (field_nT && target) status_.error_nT = *target - *field_nT;
@@ -110,6 +123,9 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
     last_sample_ = arrived;
     within_since_.reset();
     status_.settled = false;
+    // A ramp is slow beside the coil's lag: the field is expected where the ramp has it.
+    expected_nT_ = target;
+    expected_for_ = target;
     return;
   }
   const double dt = last_sample_ ? std::min(std::chrono::duration<double>(arrived - *last_sample_).count(),
@@ -123,7 +139,19 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
     within_since_.reset();
     status_.settled = false;
   }
-  const Vec3& e = status_.error_nT;
+  // The PI's error: from the field the feed-forward is expected to make by now, which follows a
+  // new target with the coil's lag (assumed to start half a sample before it was seen).
+  Vec3 e = status_.error_nT;
+  if (settings_.plant_tau_s > 0.0 && target && field_nT) {
+    if (!expected_nT_) expected_nT_ = *target;
+    const double lag = expected_for_ == target ? dt : dt / 2.0;
+    *expected_nT_ = *target + (*expected_nT_ - *target) * std::exp(-lag / settings_.plant_tau_s);
+    expected_for_ = target;
+    e = *expected_nT_ - *field_nT;
+  } else {
+    expected_nT_ = target;
+    expected_for_ = target;
+  }
   // Anti-windup: while a limit clamps the correction the integrator stands still. When the clamp
   // ends the loop takes up from the correction the currents carry, as when it closes: otherwise
   // the proportional part kicks on the error the clamp left behind, and overshoots.
@@ -142,7 +170,7 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
   } else if (r.error().reason == Reason::device_fault) {
     return suspend("device_fault");
   }
-  const bool within = (e.cwiseAbs().array() <= settings_.tolerance_nT).all();
+  const bool within = (status_.error_nT.cwiseAbs().array() <= settings_.tolerance_nT).all();
   if (!within) {
     within_since_.reset();
     status_.settled = false;
@@ -172,8 +200,19 @@ void FieldLoop::note_clamp(drivers::Clock::time_point now) {
   }
 }
 
+void FieldLoop::set_gains(double kp, double ki, double plant_tau_s) {
+  settings_.kp = kp;
+  settings_.ki = ki;
+  settings_.plant_tau_s = plant_tau_s;
+  spdlog::warn("loop: gains set to kp {:.4g}, ki {:.4g} 1/s, plant tau {:.4g} s", kp, ki,
+               plant_tau_s);
+  changed();
+}
+
 LoopStatus FieldLoop::status() const {
   LoopStatus s = status_;
+  s.kp = settings_.kp;
+  s.ki = settings_.ki;
   if (last_sample_) s.last_sample_age_s = std::chrono::duration<double>(clock_.now() - *last_sample_).count();
   return s;
 }

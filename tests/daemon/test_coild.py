@@ -859,6 +859,45 @@ class CoilCalibrationTest(unittest.TestCase):
         self.assertIn("is not the points' own noise", d.log())
 
 
+class LoopTuneTest(unittest.TestCase):
+    """loop.tune on the built-in simulated facility (coil tau 25 ms from L/R, reference at
+    100 Hz): the gains of MATH.md section 9, kept by the loop, which then holds the field."""
+
+    def test_tune_sets_gains_for_60_degrees_and_reports_the_rejection(self):
+        d = start_coild(COILD, load_config(SIM_JSON))
+        try:
+            with Client(port=d.port, owner="tuner", timeout=60) as c, c.control():
+                deadline = time.monotonic() + 10
+                while c.loop_status().raw["sample_period_s"] is None:
+                    self.assertLess(time.monotonic(), deadline, "no reference samples")
+                    time.sleep(0.05)
+                before = c.loop_status().raw
+                self.assertEqual((before["kp"], before["ki"]), (0.5, 20.0))
+                t = c.call("loop.tune")
+                self.assertAlmostEqual(t["plant"]["tau_s"], 0.025)
+                self.assertAlmostEqual(t["plant"]["sample_s"], 0.01, delta=0.001)
+                self.assertGreaterEqual(t["phase_margin_deg"], 60.0)
+                self.assertLess(t["phase_margin_deg"], 61.0)
+                self.assertLessEqual(t["rejection_dB"]["1Hz"], -20.0)
+                self.assertLessEqual(t["rejection_dB"]["0.1Hz"], -40.0)
+                self.assertLessEqual(t["step_overshoot"], 0.10)
+                self.assertEqual(t["previous"], {"kp": 0.5, "ki": 20.0})
+                after = c.loop_status().raw
+                self.assertEqual((after["kp"], after["ki"]), (t["kp"], t["ki"]))
+                # The tuned loop holds a field, and a 1000 nT step settles.
+                c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
+                c.loop_set("closed")
+                c.field_set([20000.0, -10000.0, 39000.0], wait=True, timeout_s=30)
+                st = c.loop_status()
+                self.assertEqual((st.state, st.reason), ("running", None))
+                self.assertTrue(st.settled, st)
+                with self.assertRaises(InvalidParamsError):
+                    c.call("loop.tune", {"phase_margin_deg": 95})
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+        self.assertIn("loop: gains set to kp 1.7", d.log())
+
+
 class CoilVectorCalibrationTest(unittest.TestCase):
     """calibration.fit coil-vector on a sweep of a calibrated vector magnetometer, and
     coil.load_applied bringing the applied model back after a restart."""

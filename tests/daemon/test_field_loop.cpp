@@ -11,7 +11,10 @@
 #include <cmath>
 #include <filesystem>
 #include <memory>
+#include <numbers>
+#include <cstdio>
 
+#include "coil/model/loop_tuning.hpp"
 #include "daemon_test_support.hpp"
 
 namespace coil::daemon {
@@ -383,6 +386,123 @@ TEST_F(FieldLoopTest, TheClosedLoopTracksAPlayingProfile) {
   EXPECT_EQ(loop_->status().state, LoopState::running);
   RecordProperty("open_rms_nT", std::to_string(open_rms));
   RecordProperty("closed_rms_nT", std::to_string(closed_rms));
+}
+
+// The facility of issue 28: coil τ 25 ms, the reference at 100 Hz with 0.02 nT noise, and a
+// 10 nT disturbance on x at disturbance_hz_ (none at 0). The loop runs with the gains
+// loop.tune computes for this plant (model::tune_loop, 60° of phase margin).
+class TunedLoopTest : public ::testing::Test, protected ControllerRig {
+ protected:
+  void configure(drivers::sim::SimulationSettings& sim) override {
+    drivers::sim::SimMagnetometerSettings ref;
+    ref.rate_hz = 100;
+    ref.range_nT = 200000;
+    ref.noise_nT = 0.02;
+    sim.magnetometers["ref"] = ref;
+    if (disturbance_hz_ > 0.0) {
+      drivers::sim::BackgroundDisturbance sine;
+      sine.amplitude_nT = Vec3(10.0, 0.0, 0.0);
+      sine.period_s = 1.0 / disturbance_hz_;
+      sim.background_disturbances = {sine};
+    }
+  }
+
+  void start(double disturbance_hz, double plant_tau_s = 0.025) {
+    disturbance_hz_ = disturbance_hz;
+    build(Policy::hold, 0.0, 0.025, 0.0);
+    tuning_ = model::tune_loop({0.025, 0.0, 0.01});
+    LoopSettings s;
+    s.kp = tuning_.kp;
+    s.ki = tuning_.ki;
+    s.plant_tau_s = plant_tau_s;  // loop.tune sets the τ it tuned for
+    loop_ = std::make_unique<FieldLoop>(*controller_, *clock_, io_.get_executor(), s);
+    ASSERT_TRUE(wait_settled(controller_->set_field(target_).value().generation).ok());
+    for (int i = 0; i < 20; ++i) sample();
+    ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+    for (int i = 0; i < 300; ++i) sample();  // 3 s: the closing transient is long gone
+  }
+
+  void sample() {
+    advance(kSample);
+    const auto m = facility_->sample_magnetometer("ref");
+    drivers::Sample s;
+    s.eu = m.eu;
+    s.quality = drivers::SampleQuality::valid;
+    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]));
+    run();
+  }
+
+  /// The amplitude of the true field's x error at disturbance_hz_ over `periods` periods
+  /// (least squares on sine and cosine).
+  double error_amplitude(int periods) {
+    const int n = static_cast<int>(std::lround(periods / disturbance_hz_ / 0.01));
+    Eigen::MatrixXd x(n, 3);
+    Eigen::VectorXd y(n);
+    for (int i = 0; i < n; ++i) {
+      sample();
+      const double t = std::chrono::duration<double>(clock_->now().time_since_epoch()).count();
+      const double w = 2.0 * std::numbers::pi * disturbance_hz_ * t;
+      x.row(i) << std::sin(w), std::cos(w), 1.0;
+      y[i] = (facility_->field_at_centre_noise_free() - target_)[0];
+    }
+    const Eigen::Vector3d c = (x.transpose() * x).ldlt().solve(x.transpose() * y);
+    return std::hypot(c[0], c[1]);
+  }
+
+  double disturbance_hz_ = 0.0;
+  model::LoopTuning tuning_;
+  const Vec3 target_{20000.0, -10000.0, 40000.0};
+  std::unique_ptr<FieldLoop> loop_;
+};
+
+TEST_F(TunedLoopTest, RejectsA1HzDisturbanceByMoreThan20dB) {
+  start(1.0);
+  const double rejection = 20.0 * std::log10(error_amplitude(5) / 10.0);
+  RecordProperty("rejection_1hz_dB", std::to_string(rejection));
+  std::printf("tuned loop (kp %.3f, ki %.1f/s): 1 Hz rejected by %.1f dB (predicted %.1f)\n",
+              tuning_.kp, tuning_.ki, rejection, tuning_.performance.rejection_1hz_dB);
+  EXPECT_LE(rejection, -20.0);
+  EXPECT_NEAR(rejection, tuning_.performance.rejection_1hz_dB, 1.0);
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+}
+
+TEST_F(TunedLoopTest, RejectsA0_1HzDisturbanceByMoreThan40dB) {
+  start(0.1);
+  const double rejection = 20.0 * std::log10(error_amplitude(2) / 10.0);
+  RecordProperty("rejection_0_1hz_dB", std::to_string(rejection));
+  std::printf("tuned loop: 0.1 Hz rejected by %.1f dB (predicted %.1f)\n", rejection,
+              tuning_.performance.rejection_0_1hz_dB);
+  EXPECT_LE(rejection, -40.0);
+  EXPECT_NEAR(rejection, tuning_.performance.rejection_0_1hz_dB, 1.5);
+}
+
+TEST_F(TunedLoopTest, A100nTStepOvershootsByLessThan10Percent) {
+  start(0.0);
+  const Vec3 next = target_ + Vec3(100.0, 0.0, 0.0);
+  ASSERT_TRUE(controller_->set_field(next).ok());
+  double peak = -1e9;
+  for (int i = 0; i < 200; ++i) {
+    sample();
+    peak = std::max(peak, facility_->field_at_centre_noise_free()[0] - target_[0]);
+  }
+  const double overshoot = (peak - 100.0) / 100.0;
+  RecordProperty("step_overshoot", std::to_string(overshoot));
+  std::printf("tuned loop: 100 nT step overshoots by %.1f %%\n", 100.0 * overshoot);
+  EXPECT_LE(overshoot, 0.10);
+  EXPECT_NEAR(facility_->field_at_centre_noise_free()[0] - target_[0], 100.0, 0.1);
+}
+
+TEST_F(TunedLoopTest, WithoutThePlantTauTheSameGainsWindUpOnTheFeedForwardsLag) {
+  // Why loop.tune gives the loop τ: acting on the target itself, the PI integrates the coil's
+  // lag behind the feed-forward's step and overshoots by about 29 %.
+  start(0.0, 0.0);
+  ASSERT_TRUE(controller_->set_field(target_ + Vec3(100.0, 0.0, 0.0)).ok());
+  double peak = -1e9;
+  for (int i = 0; i < 200; ++i) {
+    sample();
+    peak = std::max(peak, facility_->field_at_centre_noise_free()[0] - target_[0]);
+  }
+  EXPECT_GT((peak - 100.0) / 100.0, 0.2);
 }
 
 }  // namespace

@@ -8,6 +8,7 @@ add_executable(test_model
   test_drift.cpp
   test_fit.cpp
   test_igrf.cpp
+  test_loop_tuning.cpp
   test_orbit.cpp
   test_paper.cpp
   test_profile_generators.cpp

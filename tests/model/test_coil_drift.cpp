@@ -209,7 +209,9 @@ TEST(CoilScalarDriftTest, WithoutTheDriftModelTheFitIsRefusedOrFailsTheChiSquare
     }
     std::printf("coil-scalar without a drift model, %.2f nT/s: %d of 5 refused, the others' "
                 "worst |error|/floor %.0f\n", rate, refused, worst);
-    if (refused < 5) EXPECT_GT(worst, 10.0);
+    if (refused < 5) {
+      EXPECT_GT(worst, 10.0);
+    }
   }
 }
 

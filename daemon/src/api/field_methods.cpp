@@ -1,4 +1,6 @@
 // field.set, field.zero, currents.set, field.get, background.set, background.measure, coil.describe.
+#include <algorithm>
+
 #include <boost/asio/use_awaitable.hpp>
 #include <fmt/format.h>
 
@@ -7,6 +9,7 @@
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/json.hpp"
 #include "coil/daemon/readings.hpp"
+#include "coil/model/loop_tuning.hpp"
 #include "coil/protocol/params.hpp"
 
 namespace coil::daemon {
@@ -67,6 +70,50 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     require_control(session);
     const LoopMode m = unwrap(facility_.loop->set_mode(mode == "open" ? LoopMode::open : LoopMode::closed));
     return json{{"mode", to_string(m)}};
+  });
+
+  d.add("loop.tune", [this](SessionContext& session, const json& params) {
+    Params p(params);
+    const double margin = p.optional_number("phase_margin_deg", 10.0, 89.0).value_or(60.0);
+    p.finish();
+    if (!facility_.loop) {
+      throw RpcError(protocol::ErrorCode::invalid_state, "no closed loop is configured (control.loop)");
+    }
+    require_control(session);
+    const auto& limits = facility_.config.coil.limits;
+    double tau = 0.0;
+    for (int a = 0; a < 3; ++a) {
+      if (limits.inductance_H[a] > 0.0 && limits.resistance_ohm[a] > 0.0)
+        tau = std::max(tau, limits.inductance_H[a] / limits.resistance_ohm[a]);
+    }
+    if (!(tau > 0.0)) {
+      throw RpcError(protocol::ErrorCode::invalid_state,
+                     "no coil time constant: configure coil.limits.inductance_H and resistance_ohm");
+    }
+    const LoopStatus before = facility_.loop->status();
+    if (!before.sample_period_s) {
+      throw RpcError(protocol::ErrorCode::invalid_state,
+                     "the loop has not seen the reference's sample period yet (no samples)");
+    }
+    const model::LoopPlant plant{tau, 0.0, *before.sample_period_s};
+    model::LoopTuning t;
+    try {
+      t = model::tune_loop(plant, margin);
+    } catch (const model::ModelError& e) {
+      throw RpcError(protocol::ErrorCode::invalid_state, fmt::format("loop.tune: {}", e.what()));
+    }
+    facility_.loop->set_gains(t.kp, t.ki, plant.tau_s);
+    const auto& q = t.performance;
+    return json{{"kp", t.kp},
+                {"ki", t.ki},
+                {"previous", {{"kp", before.kp}, {"ki", before.ki}}},
+                {"plant", {{"tau_s", plant.tau_s}, {"delay_s", plant.delay_s},
+                           {"sample_s", plant.sample_s}, {"tau_from", "coil.limits (L/R)"}}},
+                {"phase_margin_deg", q.phase_margin_deg},
+                {"gain_margin_dB", q.gain_margin_dB},
+                {"crossover_hz", q.crossover_hz},
+                {"rejection_dB", {{"0.1Hz", q.rejection_0_1hz_dB}, {"1Hz", q.rejection_1hz_dB}}},
+                {"step_overshoot", q.step_overshoot}};
   });
 
   d.add("loop.status", [this](SessionContext&, const json& params) {

@@ -31,6 +31,10 @@ struct LoopSettings {
   double tolerance_nT = 0.5;       ///< per axis, for "settled"
   double settle_time_s = 0.5;      ///< within tolerance this long is settled
   double stale_after_s = 0.5;      ///< no reference sample this long suspends the loop
+  /// The coil time constant the feed-forward is expected to lag by (loop.tune sets it), s: the
+  /// PI acts on the field expected from a new target's feed-forward, not on the target, so a
+  /// step does not wind the integrator up with the lag it will outlive. 0: on the target.
+  double plant_tau_s = 0.0;
 };
 
 enum class LoopMode { open, closed };
@@ -54,6 +58,10 @@ struct LoopStatus {
   bool settled = false;  ///< |error| ≤ tolerance on every axis for settle_time_s
   /// Sample arrival → write handed to the devices, of the last corrected sample, s.
   std::optional<double> last_latency_s;
+  double kp = 0.0;  ///< the gains in use (the configured ones until loop.tune)
+  double ki = 0.0;
+  /// The reference's sample period as the loop sees it (the mean interval, after 50 samples), s.
+  std::optional<double> sample_period_s;
 };
 
 /// The sample → write latency over the last kWindow corrected samples (loop.status).
@@ -98,6 +106,9 @@ class FieldLoop {
   auto async_wait_settled(drivers::Clock::duration timeout, Token&& token) {
     return settled_waiter(timeout).async_wait(std::forward<Token>(token));
   }
+  /// New PI gains and plant τ (LoopSettings::plant_tau_s) from the next sample on (loop.tune);
+  /// the integrator keeps its value.
+  void set_gains(double kp, double ki, double plant_tau_s);
   /// Called after every change of mode or state.
   void on_change(std::function<void()> listener) { on_change_ = std::move(listener); }
 
@@ -119,6 +130,11 @@ class FieldLoop {
   std::array<double, LoopLatency::kWindow> latencies_{};  ///< a ring, the newest at latency_count_ − 1
   std::size_t latency_count_ = 0;
   std::optional<drivers::Clock::time_point> last_sample_;
+  std::optional<drivers::Clock::time_point> last_arrival_;  ///< of any sample, for the period
+  std::optional<drivers::Clock::time_point> first_arrival_;
+  std::uint64_t arrivals_ = 0;
+  std::optional<Vec3> expected_nT_;  ///< the field the feed-forward makes now (plant_tau_s)
+  std::optional<Vec3> expected_for_;  ///< the target expected_nT_ is heading to
   std::optional<drivers::Clock::time_point> within_since_;
   std::optional<drivers::Clock::time_point> clamped_since_;
   bool clamp_warned_ = false;
