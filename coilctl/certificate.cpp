@@ -578,6 +578,8 @@ table.points tr.down td { background: #fff3d6; }
 svg { display: block; width: 100%; height: auto; margin: 6px 0; }
 .statement { margin-top: 22px; padding: 10px 14px; background: #f6f8fa;
              border-left: 4px solid #1f3a5f; font-size: 12px; }
+.warnings { margin: 14px 0; padding: 6px 14px; background: #fff3d6; border-left: 4px solid #b35c00; }
+.warnings h2 { margin-top: 4px; color: #b35c00; border: 0; }
 .signatures { display: grid; grid-template-columns: repeat(3, 1fr); gap: 36px; margin-top: 48px; }
 .signatures div { border-top: 1px solid #1b1f24; padding-top: 4px; font-size: 12px; }
 @media print { body { background: #fff; } .page { margin: 0; max-width: none; box-shadow: none; } }
@@ -699,6 +701,14 @@ std::string certificate_html(const CertificateSources& s) {
         << esc(fit.value("calibration_id", "?")) << "</code></td></tr>\n";
   }
   out << "</table>\n";
+  // What the fit itself says its numbers cannot be trusted for (issue 28), before the numbers.
+  if (const json w = fit.value("warnings", json::array()); w.is_array() && !w.empty()) {
+    out << "<div class=\"warnings\"><h2>Warnings</h2><ul>\n";
+    for (const json& item : w) {
+      if (item.is_string()) out << "<li>" << esc(item.get<std::string>()) << "</li>\n";
+    }
+    out << "</ul></div>\n";
+  }
 
   if (coil)
     coil_result(out, fit);

@@ -170,12 +170,14 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int d
         throw model::FitRefused("the coil matrix does not factor into axes and scales: " + fit.decomposition_note);
       }
       fitted = fit.decomposition->system();
-      // Per point (by sweep index, zero-field points included): the residual and weight.
-      json residuals = json::array(), weights = json::array();
+      // Per point (by sweep index, zero-field points included): [index, r_x, r_y, r_z] (nT)
+      // and its smallest component weight, as the sensor fits give them; and every weight.
+      json residuals = json::array(), weights = json::array(), component_weights = json::array();
       for (std::size_t i = 0; i < fit.residuals_nT.size(); ++i) {
-        residuals.push_back(json{{"index", index[i]}, {"zero", sweep.points[index[i]].zero},
-                                 {"residual_nT", vec_json(fit.residuals_nT[i])}});
-        weights.push_back(vec_json(fit.weights[i]));
+        const Vec3& r = fit.residuals_nT[i];
+        residuals.push_back(json::array({index[i], r[0], r[1], r[2]}));
+        weights.push_back(fit.weights[i].minCoeff());
+        component_weights.push_back(vec_json(fit.weights[i]));
       }
       out.update({{"points", fit.points},
                   {"field_per_current_nT_per_A", matrix_json(fit.field_per_current)},
@@ -191,6 +193,7 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int d
                   {"downweighted_points", fit.downweighted.size()},
                   {"residuals", residuals},
                   {"weights", weights},
+                  {"component_weights", component_weights},
                   {"drift", drift_json(fit.drift)},
                   {"chi_square", chi_square_json(fit.chi_square)},
                   {"warnings", fit.warnings},
