@@ -139,7 +139,7 @@ void add_generate(CLI::App& profile, const Options& o) {
   auto numbers = std::make_shared<std::vector<std::pair<const char*, CLI::Option*>>>();
   for (const auto& n : kOrbit) numbers->emplace_back(n.key, cmd->add_option(n.flag, n.help));
   auto* epoch = cmd->add_option("--epoch", "ISO 8601 UTC, e.g. 2026-12-16T00:00:00Z");
-  auto* frame = cmd->add_option("--frame", "ned, lvlh or eci");
+  auto* frame = cmd->add_option("--frame", "ned (geocentric), ned-geodetic (WGS84), lvlh or eci");
   auto j2 = std::make_shared<bool>(false);
   cmd->add_flag("--j2", *j2, "J2 secular perturbation");
   add_store_options(cmd, *a);

@@ -7,6 +7,9 @@
 #include <limits>
 #include <numbers>
 
+#include <GeographicLib/Geocentric.hpp>
+#include <vector>
+
 #include "checks.hpp"
 
 namespace coil::model {
@@ -131,6 +134,24 @@ Mat3 eci_to_lvlh(const OrbitState& state) {
   m.row(1) = y;
   m.row(2) = z;
   return m;
+}
+
+Mat3 ecef_to_ned_geodetic(const Vec3& position_ecef_km) {
+  require_finite(position_ecef_km, "geodetic NED frame position (ECEF, km)");
+  if (!(position_ecef_km.norm() > 0.0))
+    throw ModelError("geodetic NED frame: the position is the Earth's centre");
+  const Vec3 m_pos = position_ecef_km * 1000.0;
+  double lat = 0.0, lon = 0.0, h = 0.0;
+  std::vector<double> m(9);  // the 3×3 rotation, row-major
+  GeographicLib::Geocentric::WGS84().Reverse(m_pos.x(), m_pos.y(), m_pos.z(), lat, lon, h, m);
+  // m (row-major) takes local east, north, up into ECEF: its columns are those unit vectors.
+  Mat3 out;
+  for (int j = 0; j < 3; ++j) {
+    out(0, j) = m[static_cast<std::size_t>(3 * j + 1)];   // north
+    out(1, j) = m[static_cast<std::size_t>(3 * j + 0)];   // east
+    out(2, j) = -m[static_cast<std::size_t>(3 * j + 2)];  // down
+  }
+  return out;
 }
 
 Mat3 ecef_to_ned(const Vec3& position_ecef_km) {

@@ -43,6 +43,8 @@ Vec3 in_frame(FieldFrame frame, const OrbitState& state, const Mat3& to_ecef, co
   switch (frame) {
     case FieldFrame::ned:
       return ecef_to_ned(to_ecef * state.position_km) * b_ecef;
+    case FieldFrame::ned_geodetic:
+      return ecef_to_ned_geodetic(to_ecef * state.position_km) * b_ecef;
     case FieldFrame::lvlh:
       return eci_to_lvlh(state) * (to_ecef.transpose() * b_ecef);
     case FieldFrame::eci:
@@ -55,6 +57,7 @@ Vec3 in_frame(FieldFrame frame, const OrbitState& state, const Mat3& to_ecef, co
 
 std::optional<FieldFrame> parse_field_frame(std::string_view name) {
   if (name == "ned") return FieldFrame::ned;
+  if (name == "ned-geodetic") return FieldFrame::ned_geodetic;
   if (name == "lvlh") return FieldFrame::lvlh;
   if (name == "eci") return FieldFrame::eci;
   return std::nullopt;
@@ -64,6 +67,8 @@ std::string_view to_string(FieldFrame frame) {
   switch (frame) {
     case FieldFrame::ned:
       return "ned";
+    case FieldFrame::ned_geodetic:
+      return "ned-geodetic";
     case FieldFrame::lvlh:
       return "lvlh";
     case FieldFrame::eci:

@@ -8,6 +8,7 @@
 
 #include "coil/model/igrf.hpp"
 #include "coil/model/orbit.hpp"
+#include "coil/model/profile.hpp"
 #include "model_test_util.hpp"
 
 namespace coil::model {
@@ -232,4 +233,28 @@ TEST(FrameTest, LvlhAxes) {
 }
 
 }  // namespace
+TEST(OrbitTest, GeodeticNedGivesWhatAGeodeticCalculatorGives) {
+  // 45° N, 10° E, 700 km above the WGS84 ellipsoid, in ECEF by the ellipsoid's own formulas.
+  const double a = 6378.137, f = 1.0 / 298.257223563, e2 = f * (2.0 - f);
+  const double lat = 45.0 * std::numbers::pi / 180.0, lon = 10.0 * std::numbers::pi / 180.0;
+  const double h = 700.0;
+  const double n = a / std::sqrt(1.0 - e2 * std::sin(lat) * std::sin(lat));
+  const Vec3 r((n + h) * std::cos(lat) * std::cos(lon), (n + h) * std::cos(lat) * std::sin(lon),
+               (n * (1.0 - e2) + h) * std::sin(lat));
+  const Igrf& igrf = Igrf::igrf14();
+  const Vec3 b_ecef = igrf.field_ecef(2026.5, r);
+  const Vec3 geodetic = ecef_to_ned_geodetic(r) * b_ecef;
+  const Vec3 expected = igrf.field_geodetic(2026.5, 45.0, 10.0, 700.0);
+  EXPECT_LT((geodetic - expected).cwiseAbs().maxCoeff(), 1e-6) << geodetic.transpose();
+  // The geocentric NED is turned about east by geodetic − geocentric latitude.
+  const Vec3 geocentric = ecef_to_ned(r) * b_ecef;
+  const double angle = std::acos(geodetic.normalized().dot(geocentric.normalized()));
+  const double lat_c = std::atan2(r.z(), std::hypot(r.x(), r.y()));
+  EXPECT_NEAR(angle, lat - lat_c, 1e-3 * (lat - lat_c));
+  EXPECT_NEAR(geodetic[1], geocentric[1], 1e-9);  // east is east in both
+  EXPECT_GT((geodetic - geocentric).norm(), 50.0);
+  EXPECT_EQ(parse_field_frame("ned-geodetic"), FieldFrame::ned_geodetic);
+  EXPECT_EQ(to_string(FieldFrame::ned_geodetic), "ned-geodetic");
+}
+
 }  // namespace coil::model

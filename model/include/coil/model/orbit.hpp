@@ -72,4 +72,11 @@ Mat3 eci_to_lvlh(const OrbitState& state);
 /// v_ned = ecef_to_ned(r) · v_ecef. Throws ModelError for a zero or non-finite position.
 Mat3 ecef_to_ned(const Vec3& position_ecef_km);
 
+/// The rotation from ECEF into geodetic (WGS84) north, east, down at an ECEF position (km):
+/// north and down along the ellipsoid's normal through the point, as geodetic calculators and
+/// published IGRF values give them (GeographicLib's Geocentric::WGS84 local frame). It differs
+/// from ecef_to_ned by the angle between the geodetic and geocentric latitudes (0.19° at 45°
+/// on the ground). Throws ModelError for a non-finite position or the Earth's centre.
+Mat3 ecef_to_ned_geodetic(const Vec3& position_ecef_km);
+
 }  // namespace coil::model

@@ -58,16 +58,19 @@ struct RotationProfile {
 enum class FieldFrame {
   /// Geocentric local north, east, down at the satellite (ecef_to_ned).
   ned,
+  /// Geodetic (WGS84) north, east, down at the satellite (ecef_to_ned_geodetic): what a
+  /// geodetic calculator gives.
+  ned_geodetic,
   /// The satellite's LVLH frame (eci_to_lvlh): x ≈ along-track, y = −orbit normal, z = nadir.
   lvlh,
   /// ECI, equatorial of date (OrbitState).
   eci,
 };
 
-/// Parses "ned", "lvlh" or "eci"; nullopt for anything else.
+/// Parses "ned", "ned-geodetic", "lvlh" or "eci"; nullopt for anything else.
 std::optional<FieldFrame> parse_field_frame(std::string_view name);
 
-/// The name parse_field_frame accepts: "ned", "lvlh" or "eci".
+/// The name parse_field_frame accepts: "ned", "ned-geodetic", "lvlh" or "eci".
 std::string_view to_string(FieldFrame frame);
 
 /// The IGRF field along a Kepler orbit, expressed in `frame`, multiplied by `scale` (a
