@@ -340,6 +340,9 @@ FitReport fit_vector(std::span<const FitPoint> points, const FitOptions& options
   return report;
 }
 
+// How many Gauss–Newton iterations of the scalar fit recompute the Huber weights.
+constexpr int kReweightIterations = 10;
+
 FitReport fit_scalar(std::span<const Vec3> outputs_EU, std::span<const double> magnitudes_nT,
                      const FitOptions& options) {
   if (outputs_EU.size() != magnitudes_nT.size()) {
@@ -404,7 +407,10 @@ FitReport fit_scalar(std::span<const Vec3> outputs_EU, std::span<const double> m
         jac(i, 6 + j) = g.dot(da[j] * d);
       }
     }
-    w = huber_weights(r, 9, options.robust, floor_scale);
+    // Reweighted for the first kReweightIterations; then the weights stay, so that a point on
+    // the Huber threshold cannot flip at every step and keep the fit from converging (0.35 %
+    // of the seeds at 26 points did). With fixed weights Gauss–Newton converges at once.
+    if (iterations < kReweightIterations) w = huber_weights(r, 9, options.robust, floor_scale);
     const MatrixXd js = jac * col_scale.asDiagonal();
     const Mat9 h_w = js.transpose() * w.w.asDiagonal() * js;
     const Vec9 g_w = js.transpose() * w.w.cwiseProduct(r);

@@ -249,6 +249,26 @@ TEST(FitVectorTest, CleanDataDownWeightThirteenPercentOfEachChannel) {
   }
 }
 
+TEST(FitScalarTest, RobustFitConvergesForEverySeedAt26Points) {
+  // Issue 28: 0.4 % of the seeds did not converge in 50 iterations at 26 points: the Huber
+  // weights of points near the threshold flipped from one iteration to the next (7 of these
+  // 2000 seeds of truth set T1, σ = 0.1 nT).
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  int refused = 0, most_iterations = 0;
+  for (std::uint64_t seed = 1; seed <= 2000; ++seed) {
+    try {
+      const FitReport r = fit_scalar(simulate(s, shell(26, kF), 0.1, 50000 + seed));
+      most_iterations = std::max(most_iterations, r.iterations);
+      EXPECT_LE(rel_err(r.linear.response, s.matrix), 2e-5) << "seed " << seed;
+    } catch (const FitRefused& e) {
+      ++refused;
+    }
+  }
+  std::printf("robust scalar fit, 26 points, 2000 seeds: %d refused, at most %d iterations\n",
+              refused, most_iterations);
+  EXPECT_EQ(refused, 0);
+}
+
 TEST(FitScalarTest, NoiselessConvergesFromIdentityTo1e9) {
   const SensorResponse s = lower_sensor(kLargeP, kLargeSkew, kLargeOffset);
   const FitReport r = fit_scalar(simulate(s, shell(26, kF), 0.0, 1));
