@@ -572,6 +572,8 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
   std::vector<std::array<Mat4, 3>> g_cov(ns);
   // a2[s].col(k): channel k's degree-2 coefficients (m = −2..2) on shell s (degree ≥ 2).
   std::vector<Eigen::Matrix<double, 5, 3>> a2(ns, Eigen::Matrix<double, 5, 3>::Zero());
+  // Per shell and channel: the covariance of (a_00, a_2,−2 … a_2,2), for Q's 1σ.
+  std::vector<std::array<Eigen::Matrix<double, 6, 6>, 3>> q_cov(ns);
   Vec3 sum_r2 = Vec3::Zero();
   VectorXd min_weight = VectorXd::Ones(static_cast<Eigen::Index>(points.size()));
   int downweighted_residuals = 0;
@@ -633,6 +635,14 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
       g[s][k] = pick * coef.col(k);
       g_cov[s][k] = var[k] * base_cov;
     }
+    if (ts.degree >= 2) {
+      std::array<Eigen::Index, 6> rows{0};
+      for (int m = 0; m < 5; ++m) rows[static_cast<std::size_t>(m + 1)] = harmonic_index(2, -2) + m;
+      Eigen::Matrix<double, 6, 6> sub;
+      for (int i = 0; i < 6; ++i)
+        for (int j = 0; j < 6; ++j) sub(i, j) = xtx_inv(rows[i], rows[j]);
+      for (int k = 0; k < 3; ++k) q_cov[s][k] = var[k] * sub;
+    }
     ts.shells.push_back(std::move(sf));
   }
 
@@ -684,6 +694,26 @@ FitReport fit_thin_shell(std::span<const FitPoint> points, std::optional<int> de
     for (int k = 0; k < 3; ++k) {
       ts.quadratic_nonlinearity[static_cast<std::size_t>(k)] =
           ts.even_nonlinearity[k] * Mat3::Identity() + traceless_quadratic(num.col(k) / den);
+      // Q_k is linear in v = (q_k, t_k) = Σ_s diag(α_q,s, F_s²/Σ F⁴ …)·(a_00, a_2m)_s.
+      Eigen::Matrix<double, 6, 6> v_cov = Eigen::Matrix<double, 6, 6>::Zero();
+      for (std::size_t s = 0; s < ns; ++s) {
+        Eigen::Matrix<double, 6, 1> d;
+        d << alpha_q[s], Eigen::Matrix<double, 5, 1>::Constant(f_shell[s] * f_shell[s] / den);
+        v_cov += d.asDiagonal() * q_cov[s][k] * d.asDiagonal();
+      }
+      std::array<Mat3, 6> basis;
+      basis[0] = Mat3::Identity();
+      for (int m = 0; m < 5; ++m)
+        basis[static_cast<std::size_t>(m + 1)] =
+            traceless_quadratic(Eigen::Matrix<double, 5, 1>::Unit(m));
+      Mat3& sigma = ts.quadratic_nonlinearity_sigma[static_cast<std::size_t>(k)];
+      for (int i = 0; i < 3; ++i) {
+        for (int j = 0; j < 3; ++j) {
+          Eigen::Matrix<double, 6, 1> l;
+          for (int c = 0; c < 6; ++c) l[c] = basis[static_cast<std::size_t>(c)](i, j);
+          sigma(i, j) = std::sqrt(std::max(0.0, l.dot(v_cov * l)));
+        }
+      }
     }
   }
   report.iterations = iterations;
@@ -781,6 +811,8 @@ std::vector<ReportValue> report_values(const FitReport& report) {
     vec("thin_shell.even_nonlinearity", ts.even_nonlinearity, 1.0, "EU/nT^2");
     mat("thin_shell.odd_nonlinearity", ts.odd_nonlinearity, "EU/nT^3");
     for (std::size_t k = 0; k < 3; ++k) {
+      mat("thin_shell.quadratic_nonlinearity" + std::to_string(k + 1) + "_sigma",
+          ts.quadratic_nonlinearity_sigma[k], "EU/nT^2");
       mat("thin_shell.quadratic_nonlinearity" + std::to_string(k + 1), ts.quadratic_nonlinearity[k],
           "EU/nT^2");
     }

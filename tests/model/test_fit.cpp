@@ -499,6 +499,40 @@ TEST(FitThinShellTest, RobustTwoShellsRecoverQuadraticWithinFivePercentDespiteOu
   for (std::uint64_t seed = 22; seed < 27; ++seed) EXPECT_LE(a12_quadratic_error(true, seed), 0.05);
 }
 
+TEST(FitThinShellTest, QuadraticNonLinearityCarriesA1SigmaThatMatchesItsScatter) {
+  // Issue 28: Q with its 1σ. Table 1 sensor with the injected Q, σ = 0.05 nT, two shells of 90
+  // directions at 20 000 and 50 000 nT, 200 seeds: per element of every Q_k, the RMS error
+  // against the mean reported 1σ.
+  const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);
+  const auto q = injected_q();
+  std::vector<Vec3> fields = shell(90, 20000.0);
+  for (const Vec3& b : shell(90, kF)) fields.push_back(b);
+  std::array<Mat3, 3> sum_e2{Mat3::Zero(), Mat3::Zero(), Mat3::Zero()};
+  std::array<Mat3, 3> sum_sigma{Mat3::Zero(), Mat3::Zero(), Mat3::Zero()};
+  constexpr int kRuns = 200;
+  for (int run = 0; run < kRuns; ++run) {
+    std::vector<FitPoint> pts = quadratic_points(s, q, fields);
+    std::mt19937_64 rng(90000 + static_cast<std::uint64_t>(run));
+    std::normal_distribution<double> n(0.0, 0.05);
+    for (FitPoint& p : pts) p.output_EU += Vec3(n(rng), n(rng), n(rng));
+    const FitReport r = fit_thin_shell(pts, 4);
+    for (std::size_t k = 0; k < 3; ++k) {
+      sum_e2[k] += (r.thin_shell->quadratic_nonlinearity[k] - q[k]).cwiseAbs2();
+      sum_sigma[k] += r.thin_shell->quadratic_nonlinearity_sigma[k];
+    }
+  }
+  double lo = 1e9, hi = 0.0;
+  for (std::size_t k = 0; k < 3; ++k) {
+    const Mat3 ratio = (sum_sigma[k] / kRuns).cwiseQuotient((sum_e2[k] / kRuns).cwiseSqrt());
+    lo = std::min(lo, ratio.minCoeff());
+    hi = std::max(hi, ratio.maxCoeff());
+  }
+  std::printf("thin-shell Q, %d runs: reported 1σ / scatter %.2f .. %.2f over the 27 elements\n",
+              kRuns, lo, hi);
+  EXPECT_GT(lo, 0.75);
+  EXPECT_LT(hi, 1.33);
+}
+
 TEST(FitThinShellTest, NoiseOnTwoShellsMeetsTwiceTheTolerance) {
   // Two shells cost precision (calibration.md §6.2); the linear part stays unbiased.
   const SensorResponse s = lower_sensor(kTable1P, kTable1Skew, kTable1Offset);

@@ -160,6 +160,9 @@ struct ThinShellResult {
   /// coefficients, a_k2m(F) = F²·(…) by least squares over the shells (MATH.md §7.5). Zero
   /// unless separated and degree ≥ 2.
   std::array<Mat3, 3> quadratic_nonlinearity{Mat3::Zero(), Mat3::Zero(), Mat3::Zero()};
+  /// 1σ of each element of quadratic_nonlinearity, EU/nT², from the shells' coefficient
+  /// covariance (σ̂²(XᵀX)⁻¹ with Huber's factor, MATH.md §7.5). Zero where Q is.
+  std::array<Mat3, 3> quadratic_nonlinearity_sigma{Mat3::Zero(), Mat3::Zero(), Mat3::Zero()};
 };
 
 /// The result of calibration.fit, whatever the method.
