@@ -28,6 +28,7 @@ add_library(coil_model STATIC
   src/robust.cpp
   src/sensor.cpp
   src/spherical_harmonics.cpp
+  src/step_response.cpp
   src/statistics.cpp
   src/triad.cpp
   src/types.cpp

@@ -531,6 +531,12 @@ class Client:
         `LoopStatus`; InvalidStateError without control.loop configured."""
         return LoopStatus.from_raw(self.call("loop.status"))
 
+    def loop_tune(self, phase_margin_deg=None):
+        """loop.tune (a write): PI gains from the identified plant for `phase_margin_deg`
+        (default 60). Returns {kp, ki, previous, plant, phase_margin_deg, gain_margin_dB,
+        crossover_hz, rejection_dB {"0.1Hz", "1Hz"}, step_overshoot}."""
+        return self.call("loop.tune", _params(phase_margin_deg=phase_margin_deg))
+
     def fault_list(self):
         """fault.list: the latched faults, as a list of `Fault`."""
         return [Fault.from_raw(f) for f in self.call("fault.list")["faults"]]
@@ -634,6 +640,13 @@ class Client:
         """coil.history: the coil model's switches in this run (`CoilChange`s with their time
         `at`), the model now and the history file. Returns a `CoilHistory`."""
         return CoilHistory.from_raw(self.call("coil.history"))
+
+    def coil_identify(self, step_nT=None, samples=None):
+        """coil.identify (a write): a `step_nT` step (default 100) on each coil, the reference's
+        response fitted for tau and the dead time with 1 sigma, kept in the coil history.
+        Returns {identify_id, version, axes [{axis, tau_s, tau_sigma_s, delay_s, ...}], tau_s,
+        delay_s, magnetometer}."""
+        return self.call("coil.identify", _params(step_nT=step_nT, samples=samples))
 
     # --- the API: field profiles ----------------------------------------------------------------------
 

@@ -873,7 +873,7 @@ class LoopTuneTest(unittest.TestCase):
                     time.sleep(0.05)
                 before = c.loop_status().raw
                 self.assertEqual((before["kp"], before["ki"]), (0.5, 20.0))
-                t = c.call("loop.tune")
+                t = c.loop_tune()
                 self.assertAlmostEqual(t["plant"]["tau_s"], 0.025)
                 self.assertAlmostEqual(t["plant"]["sample_s"], 0.01, delta=0.001)
                 self.assertGreaterEqual(t["phase_margin_deg"], 60.0)
@@ -896,6 +896,43 @@ class LoopTuneTest(unittest.TestCase):
         finally:
             self.assertEqual(d.stop(), 0, d.log())
         self.assertIn("loop: gains set to kp 1.7", d.log())
+
+    def test_identify_measures_the_coils_time_constant_and_tune_uses_it(self):
+        """coil.identify on a simulated coil whose tau (40 ms) is not the configured L/R
+        (25 ms): it measures 40 ms, keeps it in the coil history, and loop.tune takes it."""
+        cfg = load_config(SIM_JSON)
+        cfg["simulation"]["coil_time_constant_s"] = 0.04
+        d = start_coild(COILD, cfg)
+        try:
+            with Client(port=d.port, owner="tuner", timeout=60) as c, c.control():
+                c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
+                before = c.facility_status().commanded_A
+                r = c.coil_identify()
+                self.assertEqual([a["axis"] for a in r["axes"]], ["x", "y", "z"])
+                for a in r["axes"]:
+                    self.assertLess(abs(a["tau_s"] - 0.04), max(3 * a["tau_sigma_s"], 0.004), a)
+                    self.assertLess(a["tau_sigma_s"], 0.004, a)
+                    self.assertAlmostEqual(a["amplitude_nT"], 100.0, delta=5.0)
+                self.assertAlmostEqual(r["tau_s"], 0.04, delta=0.004)
+                print("\ncoil.identify on a 40 ms coil: " + ", ".join(
+                    f"{a['axis']} tau {a['tau_s'] * 1e3:.2f} +- {a['tau_sigma_s'] * 1e3:.2f} ms, "
+                    f"delay {a['delay_s'] * 1e3:.2f} +- {a['delay_sigma_s'] * 1e3:.2f} ms"
+                    for a in r["axes"]))
+                after = c.facility_status().commanded_A
+                self.assertLess(max(abs(x - y) for x, y in zip(after, before)), 1e-9)
+                history = c.call("coil.history")["changes"]
+                self.assertEqual(history[-1]["action"], "identify")
+                self.assertEqual(history[-1]["details"]["tau_s"], r["tau_s"])
+                deadline = time.monotonic() + 10
+                while c.loop_status().raw["sample_period_s"] is None:
+                    self.assertLess(time.monotonic(), deadline, "no reference samples")
+                    time.sleep(0.05)
+                t = c.loop_tune()
+                self.assertEqual(t["plant"]["tau_from"], "coil.identify")
+                self.assertAlmostEqual(t["plant"]["tau_s"], r["tau_s"])
+                self.assertGreaterEqual(t["phase_margin_deg"], 60.0)
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
 
 
 class CoilVectorCalibrationTest(unittest.TestCase):

@@ -13,6 +13,7 @@ add_executable(test_model
   test_paper.cpp
   test_profile_generators.cpp
   test_sensor.cpp
+  test_step_response.cpp
   test_triad.cpp
   test_types.cpp
 )

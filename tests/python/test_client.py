@@ -83,7 +83,7 @@ def api_methods():
 
 def test_every_api_method_has_a_client_method_and_a_readme_row():
     methods = api_methods()
-    assert len(methods) == 43 and {"profile.result", "coil.history"} <= set(methods), methods
+    assert len(methods) == 45 and {"profile.result", "coil.history"} <= set(methods), methods
     with open(os.path.join(PYTHON_DIR, "README.md")) as f:
         table = set(re.findall(r"^\| `([a-z.]+)` \|", f.read(), re.MULTILINE))
     for method in methods:

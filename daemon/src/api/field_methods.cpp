@@ -86,16 +86,21 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
       if (limits.inductance_H[a] > 0.0 && limits.resistance_ohm[a] > 0.0)
         tau = std::max(tau, limits.inductance_H[a] / limits.resistance_ohm[a]);
     }
-    if (!(tau > 0.0)) {
+    if (!(tau > 0.0) && !identified_tau_delay_s_) {
       throw RpcError(protocol::ErrorCode::invalid_state,
-                     "no coil time constant: configure coil.limits.inductance_H and resistance_ohm");
+                     "no coil time constant: run coil.identify, or configure coil.limits.inductance_H "
+                     "and resistance_ohm");
     }
     const LoopStatus before = facility_.loop->status();
     if (!before.sample_period_s) {
       throw RpcError(protocol::ErrorCode::invalid_state,
                      "the loop has not seen the reference's sample period yet (no samples)");
     }
-    const model::LoopPlant plant{tau, 0.0, *before.sample_period_s};
+    // The measured plant when coil.identify has run, else L/R from the config.
+    const bool identified = identified_tau_delay_s_.has_value();
+    const model::LoopPlant plant{identified ? identified_tau_delay_s_->first : tau,
+                                 identified ? identified_tau_delay_s_->second : 0.0,
+                                 *before.sample_period_s};
     model::LoopTuning t;
     try {
       t = model::tune_loop(plant, margin);
@@ -108,7 +113,8 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
                 {"ki", t.ki},
                 {"previous", {{"kp", before.kp}, {"ki", before.ki}}},
                 {"plant", {{"tau_s", plant.tau_s}, {"delay_s", plant.delay_s},
-                           {"sample_s", plant.sample_s}, {"tau_from", "coil.limits (L/R)"}}},
+                           {"sample_s", plant.sample_s},
+                           {"tau_from", identified ? "coil.identify" : "coil.limits (L/R)"}}},
                 {"phase_margin_deg", q.phase_margin_deg},
                 {"gain_margin_dB", q.gain_margin_dB},
                 {"crossover_hz", q.crossover_hz},

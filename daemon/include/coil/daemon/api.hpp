@@ -81,6 +81,8 @@ class Api {
   boost::asio::awaitable<nlohmann::json> respond(const SetResult& r, bool wait, double timeout_s);
 
   Facility facility_;
+  /// The slowest axis's τ and dead time coil.identify measured (loop.tune prefers them).
+  std::optional<std::pair<double, double>> identified_tau_delay_s_;
   ControlLease lease_;
 };
 

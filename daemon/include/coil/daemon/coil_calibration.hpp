@@ -30,11 +30,12 @@ struct CoilCalibration {
 /// A coil model switch by coil.apply or coil.revert.
 struct CoilChange {
   std::uint64_t version = 0;           ///< 1, 2, ... in the order applied
-  std::string action;                  ///< "apply" | "revert"
+  std::string action;                  ///< "apply" | "revert" | "identify" (no model change)
   std::string calibration_id;          ///< applied, or whose application was reverted
   std::chrono::system_clock::time_point at;
   model::CoilSystem previous;          ///< the model before the change, exactly
   model::CoilSystem next;              ///< the model after it
+  nlohmann::json details;              ///< what an "identify" measured; null otherwise
 };
 
 /// The coil system as JSON: scales, the axes (merayo2000 angles, rad, and U), background.
@@ -55,9 +56,10 @@ class CoilCalibrations {
   /// The calibration, from memory or its file; Reason::invalid_argument if there is none.
   Outcome<const CoilCalibration*> find(const std::string& id);
 
-  /// Records a switch of the running model (memory and history file).
+  /// Records a switch of the running model (memory and history file), or with `details` a
+  /// measurement of it that changes nothing (coil.identify: previous == next).
   const CoilChange& record(std::string action, std::string calibration_id, const model::CoilSystem& previous,
-                           const model::CoilSystem& next);
+                           const model::CoilSystem& next, nlohmann::json details = nullptr);
   /// The model in effect before `calibration_id` was last applied: what coil.revert restores.
   Outcome<model::CoilSystem> before(const std::string& calibration_id) const;
   /// The changes, oldest first (this run's; earlier runs' are in the history file).
