@@ -31,8 +31,12 @@ std::string compact_utc(std::chrono::system_clock::time_point t) {
 }
 
 json change_json(const CoilChange& c) {
-  json j{{"version", c.version},   {"action", c.action}, {"calibration_id", c.calibration_id},
-         {"at", iso_time(c.at)},   {"previous", to_json(c.previous)}, {"coil", to_json(c.next)}};
+  json j{{"version", c.version},
+         {"action", c.action},
+         {"calibration_id", c.calibration_id},
+         {"at", iso_time(c.at)},
+         {"previous", to_json(c.previous)},
+         {"coil", to_json(c.next)}};
   if (!c.details.is_null()) j["details"] = c.details;
   return j;
 }
@@ -108,10 +112,15 @@ Outcome<const CoilCalibration*> CoilCalibrations::find(const std::string& id) {
 }
 
 const CoilChange& CoilCalibrations::record(std::string action, std::string calibration_id,
-                                           const model::CoilSystem& previous, const model::CoilSystem& next,
-                                           nlohmann::json details) {
-  CoilChange change{changes_.size() + 1, std::move(action), std::move(calibration_id), std::chrono::system_clock::now(),
-                    previous, next, std::move(details)};
+                                           const model::CoilSystem& previous,
+                                           const model::CoilSystem& next, nlohmann::json details) {
+  CoilChange change{changes_.size() + 1,
+                    std::move(action),
+                    std::move(calibration_id),
+                    std::chrono::system_clock::now(),
+                    previous,
+                    next,
+                    std::move(details)};
   std::error_code ec;
   std::filesystem::create_directories(history_file_.parent_path(), ec);
   std::ofstream out(history_file_, std::ios::app);

@@ -123,8 +123,8 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
     last_sample_ = arrived;
     within_since_.reset();
     status_.settled = false;
-    // A ramp is slow beside the coil's lag: the field is expected where the ramp has it.
-    expected_nT_ = target;
+    // The field is the coil lag's state: when the ramp ends it goes on from where it is.
+    expected_nT_ = field_nT;
     expected_for_ = target;
     return;
   }
@@ -139,13 +139,17 @@ void FieldLoop::on_sample(const drivers::Sample& sample, const std::optional<Vec
     within_since_.reset();
     status_.settled = false;
   }
-  // The PI's error: from the field the feed-forward is expected to make by now, which follows a
-  // new target with the coil's lag (assumed to start half a sample before it was seen).
+  // The PI's error: from the field the feed-forward is expected to make by now. The field is
+  // the state of the coil's first-order lag, so after a new target (or a ramp, or closing) it
+  // goes from where it is to the target as e^(−t/τ), whenever the currents went out.
   Vec3 e = status_.error_nT;
   if (settings_.plant_tau_s > 0.0 && target && field_nT) {
-    if (!expected_nT_) expected_nT_ = *target;
-    const double lag = expected_for_ == target ? dt : dt / 2.0;
-    *expected_nT_ = *target + (*expected_nT_ - *target) * std::exp(-lag / settings_.plant_tau_s);
+    if (!expected_nT_ || expected_for_ != target) {
+      expected_nT_ = *field_nT;
+    } else {
+      *expected_nT_ =
+          *target + (*expected_nT_ - *target) * std::exp(-dt / settings_.plant_tau_s);
+    }
     expected_for_ = target;
     e = *expected_nT_ - *field_nT;
   } else {
@@ -192,10 +196,11 @@ void FieldLoop::note_clamp(drivers::Clock::time_point now) {
   status_.clamped_s = std::chrono::duration<double>(now - *clamped_since_).count();
   if (!clamp_warned_ && status_.clamped_s > kClampWarning_s) {
     clamp_warned_ = true;
-    spdlog::warn("loop: the correction has been clamped by the {} limit for {:.3g} s: the field "
-                 "is not the target (error [{:.4g}, {:.4g}, {:.4g}] nT)",
-                 status_.limit, status_.clamped_s, status_.error_nT[0], status_.error_nT[1],
-                 status_.error_nT[2]);
+    spdlog::warn(
+        "loop: the correction has been clamped by the {} limit for {:.3g} s: the field "
+        "is not the target (error [{:.4g}, {:.4g}, {:.4g}] nT)",
+        status_.limit, status_.clamped_s, status_.error_nT[0], status_.error_nT[1],
+        status_.error_nT[2]);
     changed();
   }
 }

@@ -1,17 +1,17 @@
 // SweepManager: thin-shell sweeps point by point: set, settle, check stability, average.
 #include "coil/daemon/sweep.hpp"
 
-#include <cmath>
-#include <fstream>
-#include <span>
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include <boost/asio/as_tuple.hpp>
 #include <boost/asio/bind_cancellation_slot.hpp>
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/this_coro.hpp>
 #include <boost/asio/use_awaitable.hpp>
-#include <fmt/format.h>
-#include <spdlog/spdlog.h>
+#include <cmath>
+#include <fstream>
+#include <span>
 
 #include "coil/daemon/json.hpp"
 #include "coil/daemon/readings.hpp"
@@ -296,14 +296,15 @@ asio::awaitable<Outcome<>> SweepManager::measure(Run& run, SweepPoint& point) {
   }
   if (point.unstable) {
     const Vec3& s = point.spread_EU;
-    spdlog::warn("sweep {}: {}", run.id,
-                 at_point(point, make_error(Reason::device_fault,
-                                            fmt::format("{}: not stable after {} windows of {} "
-                                                        "samples, halves differ by [{:.4g}, {:.4g}, "
-                                                        "{:.4g}] EU; kept, flagged unstable",
-                                                        mag->name(), tries, run.request.samples,
-                                                        s[0], s[1], s[2])))
-                     .message);
+    spdlog::warn(
+        "sweep {}: {}", run.id,
+        at_point(point,
+                 make_error(Reason::device_fault,
+                            fmt::format("{}: not stable after {} windows of {} "
+                                        "samples, halves differ by [{:.4g}, {:.4g}, "
+                                        "{:.4g}] EU; kept, flagged unstable",
+                                        mag->name(), tries, run.request.samples, s[0], s[1], s[2])))
+            .message);
   }
   const Status st = controller_.status();
   for (int i = 0; i < 3; ++i) point.commanded_A[i] = st.axes[i].commanded_A;

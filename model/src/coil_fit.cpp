@@ -80,8 +80,8 @@ DriftTime drift_time(std::span<const Point> points, int order, std::string_view 
   }
   if (!(hi > lo)) {
     throw FitRefused(std::string(fit) + " fit: a drift model of order " + std::to_string(order) +
-                     " needs points measured at different times (every t_s is " +
-                     detail::str(lo) + " s)");
+                     " needs points measured at different times (every t_s is " + detail::str(lo) +
+                     " s)");
   }
   dt.ref_s = (lo + hi) / 2.0;
   dt.half_s = (hi - lo) / 2.0;
@@ -161,11 +161,10 @@ std::optional<ChiSquareTest> chi_square_test(std::optional<double> chi_square, E
 std::optional<std::string> chi_square_warning(const std::optional<ChiSquareTest>& test,
                                               double residual_rms, double sigma_rms) {
   if (!test || test->probability >= kMinChiSquareProbability) return std::nullopt;
-  return "residual RMS " + detail::str(residual_rms) +
-         " nT is not the points' own noise (RMS 1σ " + detail::str(sigma_rms) + " nT): χ² " +
-         detail::str(test->chi_square) + " for " + std::to_string(test->dof) +
-         " degrees of freedom, probability " + detail::str(test->probability) + " < " +
-         detail::str(kMinChiSquareProbability) +
+  return "residual RMS " + detail::str(residual_rms) + " nT is not the points' own noise (RMS 1σ " +
+         detail::str(sigma_rms) + " nT): χ² " + detail::str(test->chi_square) + " for " +
+         std::to_string(test->dof) + " degrees of freedom, probability " +
+         detail::str(test->probability) + " < " + detail::str(kMinChiSquareProbability) +
          "; the model misses something (background drift or disturbances it does not fit, a "
          "coil time constant longer than the settling, outliers), so the 1σ understate the "
          "errors";
@@ -470,8 +469,8 @@ CoilScalarFit fit_coil_scalar(std::span<const CoilScalarPoint> points, const Coi
     for (int k = j + 1; k < 3; ++k) v += 15.0 * b[k] * b[k];
     floor[6 + j] = std::sqrt(v) * noise_per_point;
   }
-  const std::vector<std::string> units{"nT/A", "nT/A", "nT/A", "rad", "rad", "rad",
-                                       "nT",   "nT",   "nT"};
+  const std::vector<std::string> units{"nT/A", "nT/A", "nT/A", "rad", "rad",
+                                       "rad",  "nT",   "nT",   "nT"};
   if (auto warn = floor_warning("coil-scalar", names, sigma.head<9>(), floor, units))
     out.warnings.push_back(*warn);
   return out;

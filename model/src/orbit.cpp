@@ -2,12 +2,11 @@
 #include "coil/model/orbit.hpp"
 
 #include <Eigen/Geometry>
+#include <GeographicLib/Geocentric.hpp>
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <numbers>
-
-#include <GeographicLib/Geocentric.hpp>
 #include <vector>
 
 #include "checks.hpp"

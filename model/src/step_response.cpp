@@ -77,9 +77,9 @@ StepResponse fit_step_response(std::span<const StepSample> samples) {
       break;
     }
   }
-  const double period = post.size() > 1 ? (post.back().t_s - post.front().t_s) /
-                                              static_cast<double>(post.size() - 1)
-                                        : 1.0;
+  const double period =
+      post.size() > 1 ? (post.back().t_s - post.front().t_s) / static_cast<double>(post.size() - 1)
+                      : 1.0;
   Vec4 th(base, amplitude, std::max(t63, period), 0.0);
 
   // Levenberg–Marquardt on the sum of squares.
@@ -121,8 +121,9 @@ StepResponse fit_step_response(std::span<const StepSample> samples) {
   const double s2 = cost / (n - 4.0);
   const Eigen::Matrix4d cov = s2 * jtj.inverse();
   if (!cov.allFinite() || !(cov(2, 2) > 0.0)) {
-    throw FitRefused("step response: τ and the dead time are not determined (the transient "
-                     "falls between two samples)");
+    throw FitRefused(
+        "step response: τ and the dead time are not determined (the transient "
+        "falls between two samples)");
   }
   out.base_nT = th[0];
   out.amplitude_nT = th[1];

@@ -1,19 +1,17 @@
 // FieldLoop in virtual time against the simulated facility: a coil whose truth differs from the
 // configured one (0.1 % scale, 300" axis), drifting background and a 0.05 Hz sine, a reference
 // magnetometer with 0.1 nT noise at 100 Hz. The truth is the noiseless field at the centre.
-#include "coil/daemon/field_loop.hpp"
-#include "coil/daemon/profile.hpp"
-
 #include <gtest/gtest.h>
 
 #include <Eigen/Cholesky>
-
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <memory>
 #include <numbers>
-#include <cstdio>
 
+#include "coil/daemon/field_loop.hpp"
+#include "coil/daemon/profile.hpp"
 #include "coil/model/loop_tuning.hpp"
 #include "daemon_test_support.hpp"
 
@@ -407,9 +405,16 @@ class TunedLoopTest : public ::testing::Test, protected ControllerRig {
     }
   }
 
-  void start(double disturbance_hz, double plant_tau_s = 0.025) {
+  // The measured current lags the command by the coil's τ: verify the read-back as a facility
+  // would, within 1 mA and 2 s.
+  void configure_controller(ControllerSettings& s) override {
+    s.readback_tolerance_A = Vec3::Constant(1e-3);
+    s.readback_timeout_s = 2.0;
+  }
+
+  void start(double disturbance_hz, double plant_tau_s = 0.025, double slew_A_per_s = 0.0) {
     disturbance_hz_ = disturbance_hz;
-    build(Policy::hold, 0.0, 0.025, 0.0);
+    build(Policy::hold, slew_A_per_s, 0.025, 50.0);
     tuning_ = model::tune_loop({0.025, 0.0, 0.01});
     LoopSettings s;
     s.kp = tuning_.kp;
@@ -490,6 +495,34 @@ TEST_F(TunedLoopTest, A100nTStepOvershootsByLessThan10Percent) {
   std::printf("tuned loop: 100 nT step overshoots by %.1f %%\n", 100.0 * overshoot);
   EXPECT_LE(overshoot, 0.10);
   EXPECT_NEAR(facility_->field_at_centre_noise_free()[0] - target_[0], 100.0, 0.1);
+}
+
+TEST_F(TunedLoopTest, ARampedStepOf1000nTNeitherOvershootsNorSuspendsTheLoop) {
+  // config/sim.json's 2 A/s: 1000 nT (0.1 A) is a 50 ms ramp, which the field ends 2 A/s × τ ×
+  // s = 500 nT behind. From there the loop expects the lag's own decay, not the target at once
+  // (which winds the correction past max_correction_nT, 1000 nT, and suspends the loop: below).
+  start(0.0, 0.025, 2.0);
+  ASSERT_TRUE(controller_->set_field(target_ + Vec3(1000.0, 0.0, 0.0)).ok());
+  double peak = -1e9, largest_correction = 0.0;
+  for (int i = 0; i < 200; ++i) {
+    sample();
+    peak = std::max(peak, facility_->field_at_centre_noise_free()[0] - target_[0]);
+    largest_correction = std::max(largest_correction, loop_->status().correction_nT.norm());
+  }
+  std::printf("tuned loop, 1000 nT ramped step: overshoot %.2f %%, largest correction %.2f nT\n",
+              100.0 * (peak - 1000.0) / 1000.0, largest_correction);
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+  EXPECT_LE((peak - 1000.0) / 1000.0, 0.10);
+  EXPECT_LT(largest_correction, 200.0);
+  EXPECT_NEAR(facility_->field_at_centre_noise_free()[0] - target_[0], 1000.0, 0.2);
+}
+
+TEST_F(TunedLoopTest, WithoutThePlantTauARampedStepSuspendsTheLoop) {
+  start(0.0, 0.0, 2.0);
+  ASSERT_TRUE(controller_->set_field(target_ + Vec3(1000.0, 0.0, 0.0)).ok());
+  for (int i = 0; i < 200; ++i) sample();
+  EXPECT_EQ(loop_->status().state, LoopState::suspended);
+  EXPECT_EQ(loop_->status().reason, "correction_limit");
 }
 
 TEST_F(TunedLoopTest, WithoutThePlantTauTheSameGainsWindUpOnTheFeedForwardsLag) {

@@ -3,10 +3,10 @@
 // Each scene has a hidden coil truth drawn per seed, as on the simulated facility.
 #include <gtest/gtest.h>
 
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <Eigen/Geometry>
 #include <numbers>
 #include <random>
 #include <string>
@@ -23,11 +23,11 @@ namespace coil::model::coil_drift_test {
 namespace {
 
 constexpr double kAs = 1.0 / testing::kArcsecPerRad;
-constexpr double kF = 50000.0;     // total field on the shell, nT
-constexpr double kSigma = 0.05;    // noise of one point's mean, nT
-constexpr int kN = 400;            // shell points
-constexpr int kZeroEvery = 20;     // a zero-field point after every 20 shell points
-constexpr double kPointS = 1.0;    // one point every second
+constexpr double kF = 50000.0;   // total field on the shell, nT
+constexpr double kSigma = 0.05;  // noise of one point's mean, nT
+constexpr int kN = 400;          // shell points
+constexpr int kZeroEvery = 20;   // a zero-field point after every 20 shell points
+constexpr double kPointS = 1.0;  // one point every second
 
 // The coil-scalar floors of MATH.md §7.8 for N points, σ, F: relative scale √(6/N)·σ/F (exact
 // on a sphere; calibration.md §6.1's √(5/N) is its 10 % approximation), angles √(15/N)·σ/F
@@ -162,8 +162,8 @@ TEST(CoilScalarDriftTest, DriftModelAndZeroPointsKeepEveryParameterWithinThreeFl
       const auto r = floor_ratios(f, truth);
       for (int j = 0; j < 9; ++j) {
         worst[j] = std::max(worst[j], r[j]);
-        EXPECT_LE(r[j], 3.0) << kCoilScalarParameters[static_cast<std::size_t>(j)] << ", "
-                             << rate << " nT/s, seed " << seed;
+        EXPECT_LE(r[j], 3.0) << kCoilScalarParameters[static_cast<std::size_t>(j)] << ", " << rate
+                             << " nT/s, seed " << seed;
       }
       ASSERT_EQ(f.drift.coefficients.size(), 1u);
       const Vec3 drift_error = f.drift.coefficients[0] - truth.drift_nT_per_s;
@@ -207,8 +207,10 @@ TEST(CoilScalarDriftTest, WithoutTheDriftModelTheFitIsRefusedOrFailsTheChiSquare
       ASSERT_TRUE(f.chi_square);
       EXPECT_LT(f.chi_square->probability, 1e-6);
     }
-    std::printf("coil-scalar without a drift model, %.2f nT/s: %d of 5 refused, the others' "
-                "worst |error|/floor %.0f\n", rate, refused, worst);
+    std::printf(
+        "coil-scalar without a drift model, %.2f nT/s: %d of 5 refused, the others' "
+        "worst |error|/floor %.0f\n",
+        rate, refused, worst);
     if (refused < 5) {
       EXPECT_GT(worst, 10.0);
     }
@@ -284,8 +286,7 @@ TEST(CoilScalarDriftTest, RefusesADriftModelWithoutTimesAndAnOrderOutOfRange) {
   auto points = scalar_sweep(truth, plan(sphere(100), 2, false), 1);
   for (auto& p : points) p.t_s = 3.0;
   EXPECT_THROW(fit_coil_scalar(points, configured_coil(), {}, 1), FitRefused);
-  EXPECT_THROW(fit_coil_scalar(points, configured_coil(), {}, kMaxCoilDriftOrder + 1),
-               ModelError);
+  EXPECT_THROW(fit_coil_scalar(points, configured_coil(), {}, kMaxCoilDriftOrder + 1), ModelError);
   EXPECT_THROW(fit_coil_scalar(points, configured_coil(), {}, -1), ModelError);
 }
 
@@ -317,9 +318,7 @@ TEST(InterleavedOrderTest, EveryPassCoversTheShellAndTimeNoLongerFollowsTheColat
 // ---- coil-vector -----------------------------------------------------------------------------
 
 // The reference magnetometer's frame is the coil frame turned by 200″, −150″, 300″.
-Mat3 reference_rotation() {
-  return rotation_from_vector(Vec3(200.0, -150.0, 300.0) * kAs);
-}
+Mat3 reference_rotation() { return rotation_from_vector(Vec3(200.0, -150.0, 300.0) * kAs); }
 
 std::vector<CoilVectorPoint> vector_sweep(const Truth& truth, const std::vector<Planned>& p,
                                           std::uint64_t seed) {
@@ -359,8 +358,8 @@ TEST(CoilVectorDriftTest, DriftModelAndZeroPointsKeepTheMatrixWithinThreeFloors)
         const double rb = std::abs(f.background_nT[k] - bg[k]) / floor.background_sigma_nT[k];
         worst_bg = std::max(worst_bg, rb);
         EXPECT_LE(rb, 3.0) << "background " << k << ", " << rate << " nT/s, seed " << seed;
-        EXPECT_LE(std::abs(f.drift.coefficients[0][k] - reference_rotation().row(k).dot(
-                                                            truth.drift_nT_per_s)),
+        EXPECT_LE(std::abs(f.drift.coefficients[0][k] -
+                           reference_rotation().row(k).dot(truth.drift_nT_per_s)),
                   3.0 * f.drift.coefficients_sigma[0][k]);
       }
       EXPECT_TRUE(f.warnings.empty()) << joined(f.warnings);
@@ -368,14 +367,17 @@ TEST(CoilVectorDriftTest, DriftModelAndZeroPointsKeepTheMatrixWithinThreeFloors)
       const CoilVectorFit plain = fit_coil_vector(points, {}, configured_coil().scale_nT_per_A());
       ASSERT_FALSE(plain.warnings.empty());
       EXPECT_NE(plain.warnings.front().find("χ²"), std::string::npos);
-      worst_m_plain = std::max(
-          worst_m_plain, ((plain.field_per_current - m_true).cwiseQuotient(
-                              floor.field_per_current_sigma)).cwiseAbs().maxCoeff());
+      worst_m_plain =
+          std::max(worst_m_plain,
+                   ((plain.field_per_current - m_true).cwiseQuotient(floor.field_per_current_sigma))
+                       .cwiseAbs()
+                       .maxCoeff());
     }
   }
-  std::printf("coil-vector, drift 0.05 and 0.5 nT/s, 5 hidden truths each: worst |error|/floor "
-              "M %.2f, background %.2f; without a drift model M %.0f\n",
-              worst_m, worst_bg, worst_m_plain);
+  std::printf(
+      "coil-vector, drift 0.05 and 0.5 nT/s, 5 hidden truths each: worst |error|/floor "
+      "M %.2f, background %.2f; without a drift model M %.0f\n",
+      worst_m, worst_bg, worst_m_plain);
   EXPECT_GT(worst_m_plain, 10.0);
 }
 

@@ -23,10 +23,11 @@ TEST(LoopTuningTest, TheConfiguredGainsReject1HzBy11dBAsTheFacilityMeasured) {
 TEST(LoopTuningTest, SixtyDegreesOfPhaseMarginRejectByTwentyAndFortyDecibels) {
   const LoopTuning t = tune_loop(kSim);
   const LoopPerformance& p = t.performance;
-  std::printf("tuned: kp %.3f, ki %.1f/s; PM %.1f°, GM %.1f dB, crossover %.1f Hz, "
-              "rejection %.1f dB at 0.1 Hz, %.1f dB at 1 Hz, overshoot %.1f %%\n",
-              t.kp, t.ki, p.phase_margin_deg, p.gain_margin_dB, p.crossover_hz,
-              p.rejection_0_1hz_dB, p.rejection_1hz_dB, 100 * p.step_overshoot);
+  std::printf(
+      "tuned: kp %.3f, ki %.1f/s; PM %.1f°, GM %.1f dB, crossover %.1f Hz, "
+      "rejection %.1f dB at 0.1 Hz, %.1f dB at 1 Hz, overshoot %.1f %%\n",
+      t.kp, t.ki, p.phase_margin_deg, p.gain_margin_dB, p.crossover_hz, p.rejection_0_1hz_dB,
+      p.rejection_1hz_dB, 100 * p.step_overshoot);
   EXPECT_GE(p.phase_margin_deg, 60.0);
   EXPECT_LT(p.phase_margin_deg, 61.0);  // the margin asked for, not a lot more
   EXPECT_GE(p.gain_margin_dB, 6.0);

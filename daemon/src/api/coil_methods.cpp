@@ -1,7 +1,8 @@
 // calibration.fit {method: coil-scalar | coil-vector}, coil.apply, coil.revert, coil.history.
-#include <boost/asio/use_awaitable.hpp>
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
+
+#include <boost/asio/use_awaitable.hpp>
 
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/json.hpp"
@@ -107,9 +108,12 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int d
   const model::CoilSystem& configured = facility_.controller.coil();
   std::size_t unstable = 0;
   for (const auto& p : sweep.points) unstable += p.unstable && !include_unstable ? 1 : 0;
-  json out{{"method", method},         {"sweep_id", sweep_id},
-           {"magnetometer", entry.device.name}, {"coil_before", to_json(configured)},
-           {"drift_order", drift_order}, {"unstable_left_out", unstable}};
+  json out{{"method", method},
+           {"sweep_id", sweep_id},
+           {"magnetometer", entry.device.name},
+           {"coil_before", to_json(configured)},
+           {"drift_order", drift_order},
+           {"unstable_left_out", unstable}};
   std::optional<model::CoilSystem> fitted;
   if (method_id == model::CoilFitMethod::coil_scalar) {
     if (entry.kind != config::MagnetometerKind::scalar) {
@@ -118,8 +122,8 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int d
                       sweep_id, entry.device.name),
           "/params/method");
     }
-    auto [points, index] =
-        sweep_points(sweep, false, include_unstable, [](const SweepPoint& p, const Vec3& currents, double t_s) {
+    auto [points, index] = sweep_points(
+        sweep, false, include_unstable, [](const SweepPoint& p, const Vec3& currents, double t_s) {
           return model::CoilScalarPoint{currents, p.eu_mean[0], t_s, mean_sigma(p)[0]};
         });
     try {
@@ -159,12 +163,14 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int d
           "/params/method");
     }
     const model::SensorResponse& cal = *entry.calibration;
-    auto [points, index] =
-        sweep_points(sweep, true, include_unstable, [&cal](const SweepPoint& p, const Vec3& currents, double t_s) {
+    auto [points, index] = sweep_points(
+        sweep, true, include_unstable,
+        [&cal](const SweepPoint& p, const Vec3& currents, double t_s) {
           // Each field component's 1σ: the outputs' through the calibration's response.
           const Vec3 eu_sigma = mean_sigma(p);
           Vec3 sigma;
-          for (int i = 0; i < 3; ++i) sigma[i] = cal.matrix.row(i).cwiseProduct(eu_sigma.transpose()).norm();
+          for (int i = 0; i < 3; ++i)
+            sigma[i] = cal.matrix.row(i).cwiseProduct(eu_sigma.transpose()).norm();
           return model::CoilVectorPoint{currents, cal.field_from_output(p.eu_mean), t_s, sigma};
         });
     try {
@@ -216,72 +222,95 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int d
 void Api::add_coil_methods(protocol::Dispatcher& d) {
   // coil.identify: per axis a small current step from the present currents, the reference's
   // response fitted for τ and the dead time (MATH.md §9), the currents restored.
-  d.add_async("coil.identify", [this](SessionContext& session, const json& params) -> asio::awaitable<json> {
-    Params p(params);
-    const double step_nT = p.optional_number("step_nT", 10.0, 10000.0).value_or(100.0);
-    const auto after = static_cast<std::size_t>(p.optional_int("samples", 10, 10000).value_or(40));
-    p.finish();
-    if (!facility_.config.control.loop) {
-      throw RpcError(ErrorCode::invalid_state, "coil.identify needs the loop's reference magnetometer (control.loop)");
-    }
-    if (facility_.loop && facility_.loop->status().mode == LoopMode::closed) {
-      throw RpcError(ErrorCode::invalid_state, "open the loop first (loop.set {\"mode\": \"open\"}): it would fight the steps");
-    }
-    require_control(session);
-    const std::string ref = facility_.config.control.loop->magnetometer;
-    const auto& entry = magnetometer_entry(ref, "/params");
-    if (!entry.calibration) throw RpcError(ErrorCode::invalid_state, "the reference has no calibration");
-    const Status st = facility_.controller.status();
-    Vec3 start;
-    for (int a = 0; a < 3; ++a) start[a] = st.axes[a].commanded_A;
-    const model::CoilSystem coil = facility_.controller.coil();
-    json axes = json::array();
-    double tau_max = 0.0, delay_of_max = 0.0;
-    const double timeout_s = 10.0 + 0.1 * static_cast<double>(after);
-    for (int a = 0; a < 3; ++a) {
-      std::vector<drivers::Sample> before = co_await collect(ref, 10, timeout_s);
-      Vec3 stepped = start;
-      stepped[a] += step_nT / std::abs(coil.scale_nT_per_A()[a]);
-      unwrap(facility_.controller.set_currents(stepped));
-      const auto t0 = facility_.clock.now();
-      std::vector<drivers::Sample> samples = co_await collect(ref, after, timeout_s);
-      unwrap(facility_.controller.set_currents(start));
-      // The component along the field the step made (its direction from the data itself).
-      auto field = [&](const drivers::Sample& s) {
-        return entry.calibration->field_from_output(Vec3(s.eu[0], s.eu[1], s.eu[2]));
-      };
-      Vec3 base = Vec3::Zero(), last = Vec3::Zero();
-      for (const auto& s : before) base += field(s) / static_cast<double>(before.size());
-      const std::size_t q = std::max<std::size_t>(1, samples.size() / 4);
-      for (std::size_t i = samples.size() - q; i < samples.size(); ++i) last += field(samples[i]) / static_cast<double>(q);
-      const Vec3 dir = (last - base).normalized();
-      std::vector<model::StepSample> points;
-      for (const auto& s : before) points.push_back({std::chrono::duration<double>(s.monotonic - t0).count(), dir.dot(field(s))});
-      for (const auto& s : samples) points.push_back({std::chrono::duration<double>(s.monotonic - t0).count(), dir.dot(field(s))});
-      model::StepResponse r;
-      try {
-        r = model::fit_step_response(points);
-      } catch (const model::ModelError& e) {
-        throw RpcError(ErrorCode::invalid_state, fmt::format("coil.identify, axis {}: {}", kAxisNames[a], e.what()));
-      }
-      if (r.tau_s > tau_max) {
-        tau_max = r.tau_s;
-        delay_of_max = r.delay_s;
-      }
-      axes.push_back({{"axis", kAxisNames[a]}, {"step_A", stepped[a] - start[a]}, {"tau_s", r.tau_s},
-                      {"tau_sigma_s", r.tau_sigma_s}, {"delay_s", r.delay_s}, {"delay_sigma_s", r.delay_sigma_s},
-                      {"amplitude_nT", r.amplitude_nT}, {"amplitude_sigma_nT", r.amplitude_sigma_nT},
-                      {"residual_rms_nT", r.residual_rms_nT}, {"samples", r.samples}});
-      co_await collect(ref, 10, timeout_s);  // the way back, before the next axis
-    }
-    identified_tau_delay_s_ = std::pair{tau_max, delay_of_max};
-    const std::string id = fmt::format("identify-{}", facility_.coil_calibrations.changes().size() + 1);
-    json details{{"axes", axes}, {"tau_s", tau_max}, {"delay_s", delay_of_max}, {"magnetometer", ref}};
-    const CoilChange& change = facility_.coil_calibrations.record("identify", id, coil, coil, details);
-    spdlog::warn("coil.identify {}: tau {:.4g} s, delay {:.3g} s (slowest axis)", id, tau_max, delay_of_max);
-    co_return json{{"identify_id", id}, {"version", change.version}, {"axes", axes},
-                   {"tau_s", tau_max}, {"delay_s", delay_of_max}, {"magnetometer", ref}};
-  });
+  d.add_async(
+      "coil.identify",
+      [this](SessionContext& session, const json& params) -> asio::awaitable<json> {
+        Params p(params);
+        const double step_nT = p.optional_number("step_nT", 10.0, 10000.0).value_or(100.0);
+        const auto after =
+            static_cast<std::size_t>(p.optional_int("samples", 10, 10000).value_or(40));
+        p.finish();
+        if (!facility_.config.control.loop) {
+          throw RpcError(ErrorCode::invalid_state,
+                         "coil.identify needs the loop's reference magnetometer (control.loop)");
+        }
+        if (facility_.loop && facility_.loop->status().mode == LoopMode::closed) {
+          throw RpcError(
+              ErrorCode::invalid_state,
+              "open the loop first (loop.set {\"mode\": \"open\"}): it would fight the steps");
+        }
+        require_control(session);
+        const std::string ref = facility_.config.control.loop->magnetometer;
+        const auto& entry = magnetometer_entry(ref, "/params");
+        if (!entry.calibration)
+          throw RpcError(ErrorCode::invalid_state, "the reference has no calibration");
+        const Status st = facility_.controller.status();
+        Vec3 start;
+        for (int a = 0; a < 3; ++a) start[a] = st.axes[a].commanded_A;
+        const model::CoilSystem coil = facility_.controller.coil();
+        json axes = json::array();
+        double tau_max = 0.0, delay_of_max = 0.0;
+        const double timeout_s = 10.0 + 0.1 * static_cast<double>(after);
+        for (int a = 0; a < 3; ++a) {
+          std::vector<drivers::Sample> before = co_await collect(ref, 10, timeout_s);
+          Vec3 stepped = start;
+          stepped[a] += step_nT / std::abs(coil.scale_nT_per_A()[a]);
+          unwrap(facility_.controller.set_currents(stepped));
+          const auto t0 = facility_.clock.now();
+          std::vector<drivers::Sample> samples = co_await collect(ref, after, timeout_s);
+          unwrap(facility_.controller.set_currents(start));
+          // The component along the field the step made (its direction from the data itself).
+          auto field = [&](const drivers::Sample& s) {
+            return entry.calibration->field_from_output(Vec3(s.eu[0], s.eu[1], s.eu[2]));
+          };
+          Vec3 base = Vec3::Zero(), last = Vec3::Zero();
+          for (const auto& s : before) base += field(s) / static_cast<double>(before.size());
+          const std::size_t q = std::max<std::size_t>(1, samples.size() / 4);
+          for (std::size_t i = samples.size() - q; i < samples.size(); ++i)
+            last += field(samples[i]) / static_cast<double>(q);
+          const Vec3 dir = (last - base).normalized();
+          std::vector<model::StepSample> points;
+          for (const auto& s : before)
+            points.push_back(
+                {std::chrono::duration<double>(s.monotonic - t0).count(), dir.dot(field(s))});
+          for (const auto& s : samples)
+            points.push_back(
+                {std::chrono::duration<double>(s.monotonic - t0).count(), dir.dot(field(s))});
+          model::StepResponse r;
+          try {
+            r = model::fit_step_response(points);
+          } catch (const model::ModelError& e) {
+            throw RpcError(ErrorCode::invalid_state,
+                           fmt::format("coil.identify, axis {}: {}", kAxisNames[a], e.what()));
+          }
+          if (r.tau_s > tau_max) {
+            tau_max = r.tau_s;
+            delay_of_max = r.delay_s;
+          }
+          axes.push_back({{"axis", kAxisNames[a]},
+                          {"step_A", stepped[a] - start[a]},
+                          {"tau_s", r.tau_s},
+                          {"tau_sigma_s", r.tau_sigma_s},
+                          {"delay_s", r.delay_s},
+                          {"delay_sigma_s", r.delay_sigma_s},
+                          {"amplitude_nT", r.amplitude_nT},
+                          {"amplitude_sigma_nT", r.amplitude_sigma_nT},
+                          {"residual_rms_nT", r.residual_rms_nT},
+                          {"samples", r.samples}});
+          co_await collect(ref, 10, timeout_s);  // the way back, before the next axis
+        }
+        identified_tau_delay_s_ = std::pair{tau_max, delay_of_max};
+        const std::string id =
+            fmt::format("identify-{}", facility_.coil_calibrations.changes().size() + 1);
+        json details{
+            {"axes", axes}, {"tau_s", tau_max}, {"delay_s", delay_of_max}, {"magnetometer", ref}};
+        const CoilChange& change =
+            facility_.coil_calibrations.record("identify", id, coil, coil, details);
+        spdlog::warn("coil.identify {}: tau {:.4g} s, delay {:.3g} s (slowest axis)", id, tau_max,
+                     delay_of_max);
+        co_return json{{"identify_id", id}, {"version", change.version}, {"axes", axes},
+                       {"tau_s", tau_max},  {"delay_s", delay_of_max},   {"magnetometer", ref}};
+      });
 
   d.add("coil.apply", [this](SessionContext& session, const json& params) {
     Params p(params);

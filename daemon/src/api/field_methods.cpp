@@ -1,8 +1,8 @@
 // field.set, field.zero, currents.set, field.get, background.set, background.measure, coil.describe.
-#include <algorithm>
-
-#include <boost/asio/use_awaitable.hpp>
 #include <fmt/format.h>
+
+#include <algorithm>
+#include <boost/asio/use_awaitable.hpp>
 
 #include "api/errors.hpp"
 #include "coil/config/load.hpp"
@@ -77,7 +77,8 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     const double margin = p.optional_number("phase_margin_deg", 10.0, 89.0).value_or(60.0);
     p.finish();
     if (!facility_.loop) {
-      throw RpcError(protocol::ErrorCode::invalid_state, "no closed loop is configured (control.loop)");
+      throw RpcError(protocol::ErrorCode::invalid_state,
+                     "no closed loop is configured (control.loop)");
     }
     require_control(session);
     const auto& limits = facility_.config.coil.limits;
@@ -87,9 +88,10 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
         tau = std::max(tau, limits.inductance_H[a] / limits.resistance_ohm[a]);
     }
     if (!(tau > 0.0) && !identified_tau_delay_s_) {
-      throw RpcError(protocol::ErrorCode::invalid_state,
-                     "no coil time constant: run coil.identify, or configure coil.limits.inductance_H "
-                     "and resistance_ohm");
+      throw RpcError(
+          protocol::ErrorCode::invalid_state,
+          "no coil time constant: run coil.identify, or configure coil.limits.inductance_H "
+          "and resistance_ohm");
     }
     const LoopStatus before = facility_.loop->status();
     if (!before.sample_period_s) {
@@ -112,9 +114,11 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
     return json{{"kp", t.kp},
                 {"ki", t.ki},
                 {"previous", {{"kp", before.kp}, {"ki", before.ki}}},
-                {"plant", {{"tau_s", plant.tau_s}, {"delay_s", plant.delay_s},
-                           {"sample_s", plant.sample_s},
-                           {"tau_from", identified ? "coil.identify" : "coil.limits (L/R)"}}},
+                {"plant",
+                 {{"tau_s", plant.tau_s},
+                  {"delay_s", plant.delay_s},
+                  {"sample_s", plant.sample_s},
+                  {"tau_from", identified ? "coil.identify" : "coil.limits (L/R)"}}},
                 {"phase_margin_deg", q.phase_margin_deg},
                 {"gain_margin_dB", q.gain_margin_dB},
                 {"crossover_hz", q.crossover_hz},

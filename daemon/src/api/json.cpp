@@ -128,25 +128,26 @@ json to_json(const SetResult& r, bool settled) {
 
 json to_json(const LoopStatus& s, const LoopLatency& latency) {
   auto vec = [](const Vec3& v) { return json::array({v[0], v[1], v[2]}); };
-  return json{{"mode", to_string(s.mode)},
-              {"state", to_string(s.state)},
-              {"reason", s.reason.empty() ? json(nullptr) : json(s.reason)},
-              {"error_nT", vec(s.error_nT)},
-              {"correction_nT", vec(s.correction_nT)},
-              {"limit", s.limit.empty() ? json(nullptr) : json(s.limit)},
-              {"clamped_s", s.clamped_s},
-              {"kp", s.kp},
-              {"ki", s.ki},
-              {"sample_period_s", s.sample_period_s ? json(*s.sample_period_s) : json(nullptr)},
-              {"samples", s.samples},
-              {"last_sample_age_s", s.last_sample_age_s ? json(*s.last_sample_age_s) : json(nullptr)},
-              {"settled", s.settled},
-              {"latency_s", s.last_latency_s ? json(*s.last_latency_s) : json(nullptr)},
-              {"latency", latency.count ? json{{"samples", latency.count},
-                                               {"p50_s", latency.p50_s},
-                                               {"p99_s", latency.p99_s},
-                                               {"max_s", latency.max_s}}
-                                        : json(nullptr)}};
+  return json{
+      {"mode", to_string(s.mode)},
+      {"state", to_string(s.state)},
+      {"reason", s.reason.empty() ? json(nullptr) : json(s.reason)},
+      {"error_nT", vec(s.error_nT)},
+      {"correction_nT", vec(s.correction_nT)},
+      {"limit", s.limit.empty() ? json(nullptr) : json(s.limit)},
+      {"clamped_s", s.clamped_s},
+      {"kp", s.kp},
+      {"ki", s.ki},
+      {"sample_period_s", s.sample_period_s ? json(*s.sample_period_s) : json(nullptr)},
+      {"samples", s.samples},
+      {"last_sample_age_s", s.last_sample_age_s ? json(*s.last_sample_age_s) : json(nullptr)},
+      {"settled", s.settled},
+      {"latency_s", s.last_latency_s ? json(*s.last_latency_s) : json(nullptr)},
+      {"latency", latency.count ? json{{"samples", latency.count},
+                                       {"p50_s", latency.p50_s},
+                                       {"p99_s", latency.p99_s},
+                                       {"max_s", latency.max_s}}
+                                : json(nullptr)}};
 }
 
 json to_json(const drivers::IoStats& s) {
@@ -180,8 +181,8 @@ json to_json(const SweepPoint& p) {
 }
 
 json to_json(const SweepProgress& s) {
-  json j{{"sweep_id", s.id}, {"state", to_string(s.state)}, {"point", s.point},
-         {"total", s.total}, {"eta_s", s.eta_s}, {"unstable", s.unstable}};
+  json j{{"sweep_id", s.id}, {"state", to_string(s.state)}, {"point", s.point}, {"total", s.total},
+         {"eta_s", s.eta_s}, {"unstable", s.unstable}};
   if (!s.error.empty()) j["error"] = s.error;
   return j;
 }

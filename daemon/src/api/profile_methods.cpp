@@ -159,7 +159,9 @@ std::vector<model::ProfilePoint> generate_orbit(Params& p, double duration, doub
   o.j2 = p.optional_bool("j2").value_or(false);
   const std::string frame = p.optional_string("frame", 16).value_or("ned");
   auto f = model::parse_field_frame(frame);
-  if (!f) throw RpcError::invalid_params("unknown frame; allowed: ned, ned-geodetic, lvlh, eci", p.path("frame"));
+  if (!f)
+    throw RpcError::invalid_params("unknown frame; allowed: ned, ned-geodetic, lvlh, eci",
+                                   p.path("frame"));
   o.frame = *f;
   o.scale = p.optional_number("scale", -10.0, 10.0).value_or(1.0);
   o.duration_s = duration;

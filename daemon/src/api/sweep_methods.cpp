@@ -215,7 +215,8 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     SweepRequest r;
     r.shells_nT = read_shells(p);
     r.directions = read_directions(p, r.directions_spec);
-    r.settle_s = p.optional_number("settle_s", 0.0, 3600.0).value_or(default_settle_s(facility_.config));
+    r.settle_s =
+        p.optional_number("settle_s", 0.0, 3600.0).value_or(default_settle_s(facility_.config));
     r.samples = static_cast<std::size_t>(p.optional_int("samples", 1, 100000).value_or(10));
     r.magnetometer = p.require_string("magnetometer", 64);
     if (auto z = p.optional_int("zero_every", 1, kMaxSweepPoints)) r.zero_every = static_cast<std::size_t>(*z);
@@ -227,7 +228,8 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     }
     require_control(session);
     std::uint64_t id = unwrap(sweeps.start(std::move(r)));
-    return json{{"sweep_id", id}, {"total", unwrap(sweeps.progress(id)).total}, {"settle_s", settle_s}};
+    return json{
+        {"sweep_id", id}, {"total", unwrap(sweeps.progress(id)).total}, {"settle_s", settle_s}};
   });
   d.add("sweep.status", [&sweeps](SessionContext&, const json& params) {
     Params p(params);

@@ -58,8 +58,9 @@ class CoilCalibrations {
 
   /// Records a switch of the running model (memory and history file), or with `details` a
   /// measurement of it that changes nothing (coil.identify: previous == next).
-  const CoilChange& record(std::string action, std::string calibration_id, const model::CoilSystem& previous,
-                           const model::CoilSystem& next, nlohmann::json details = nullptr);
+  const CoilChange& record(std::string action, std::string calibration_id,
+                           const model::CoilSystem& previous, const model::CoilSystem& next,
+                           nlohmann::json details = nullptr);
   /// The model in effect before `calibration_id` was last applied: what coil.revert restores.
   Outcome<model::CoilSystem> before(const std::string& calibration_id) const;
   /// The changes, oldest first (this run's; earlier runs' are in the history file).

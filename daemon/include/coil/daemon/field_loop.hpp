@@ -133,7 +133,7 @@ class FieldLoop {
   std::optional<drivers::Clock::time_point> last_arrival_;  ///< of any sample, for the period
   std::optional<drivers::Clock::time_point> first_arrival_;
   std::uint64_t arrivals_ = 0;
-  std::optional<Vec3> expected_nT_;  ///< the field the feed-forward makes now (plant_tau_s)
+  std::optional<Vec3> expected_nT_;   ///< the field the feed-forward makes now (plant_tau_s)
   std::optional<Vec3> expected_for_;  ///< the target expected_nT_ is heading to
   std::optional<drivers::Clock::time_point> within_since_;
   std::optional<drivers::Clock::time_point> clamped_since_;
