@@ -931,6 +931,14 @@ class LoopTuneTest(unittest.TestCase):
                 self.assertEqual(t["plant"]["tau_from"], "coil.identify")
                 self.assertAlmostEqual(t["plant"]["tau_s"], r["tau_s"])
                 self.assertGreaterEqual(t["phase_margin_deg"], 60.0)
+                # A sweep's default settle is now 8 of the measured tau, not of L/R (0.2 s).
+                started = c.sweep_start([30000.0], {"kind": "fibonacci", "count": 1}, "dut",
+                                        samples=2)
+                self.assertAlmostEqual(started.raw["settle_s"], 8 * r["tau_s"])
+                deadline = time.monotonic() + 30
+                while c.sweep_status(started.sweep_id).state == "running":
+                    self.assertLess(time.monotonic(), deadline, "the sweep did not finish")
+                    time.sleep(0.1)
         finally:
             self.assertEqual(d.stop(), 0, d.log())
 

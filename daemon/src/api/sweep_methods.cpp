@@ -215,8 +215,11 @@ void Api::add_sweep_methods(protocol::Dispatcher& d) {
     SweepRequest r;
     r.shells_nT = read_shells(p);
     r.directions = read_directions(p, r.directions_spec);
-    r.settle_s =
-        p.optional_number("settle_s", 0.0, 3600.0).value_or(default_settle_s(facility_.config));
+    // 8 τ of the coil: the one coil.identify measured, else L/R from the config.
+    const double default_settle = identified_tau_delay_s_
+                                      ? std::min(8.0 * identified_tau_delay_s_->first, 3600.0)
+                                      : default_settle_s(facility_.config);
+    r.settle_s = p.optional_number("settle_s", 0.0, 3600.0).value_or(default_settle);
     r.samples = static_cast<std::size_t>(p.optional_int("samples", 1, 100000).value_or(10));
     r.magnetometer = p.require_string("magnetometer", 64);
     if (auto z = p.optional_int("zero_every", 1, kMaxSweepPoints)) r.zero_every = static_cast<std::size_t>(*z);
