@@ -1,16 +1,17 @@
 // SweepManager: thin-shell sweeps point by point: set, settle, check stability, average.
 #include "coil/daemon/sweep.hpp"
 
-#include <cmath>
-#include <fstream>
+#include <fmt/format.h>
+#include <spdlog/spdlog.h>
 
 #include <boost/asio/as_tuple.hpp>
 #include <boost/asio/bind_cancellation_slot.hpp>
 #include <boost/asio/co_spawn.hpp>
 #include <boost/asio/this_coro.hpp>
 #include <boost/asio/use_awaitable.hpp>
-#include <fmt/format.h>
-#include <spdlog/spdlog.h>
+#include <cmath>
+#include <fstream>
+#include <span>
 
 #include "coil/daemon/json.hpp"
 #include "coil/daemon/readings.hpp"
@@ -113,7 +114,9 @@ Outcome<std::uint64_t> SweepManager::start(SweepRequest request) {
   for (double shell : request.shells_nT) {
     std::vector<Vec3> points;
     for (const auto& d : request.directions) points.push_back(shell * d);
-    for (std::size_t k : model::serpentine_order(points)) {
+    // Two passes per shell: a background drift linear in time then does not follow the
+    // direction, so the coil fits separate it from the coil (MATH.md §7.6, §7.10).
+    for (std::size_t k : model::interleaved_order(points, 2)) {
       const Vec3& b = points[k];
       SweepPoint p;
       p.shell_nT = shell;
@@ -173,6 +176,7 @@ Outcome<SweepManager::Run*> SweepManager::find(std::optional<std::uint64_t> id) 
 
 SweepProgress SweepManager::progress_of(const Run& r) const {
   SweepProgress p{r.id, r.state, r.done, r.plan.size(), 0.0, r.error, r.stopped_by};
+  for (std::size_t i = 0; i < r.done; ++i) p.unstable += r.plan[i].unstable ? 1 : 0;
   if (r.done > 0 && r.state == SweepState::running) {
     double elapsed = std::chrono::duration<double>(clock_.now() - r.started).count();
     p.eta_s = elapsed / static_cast<double>(r.done) * static_cast<double>(r.plan.size() - r.done);
@@ -270,6 +274,7 @@ asio::awaitable<Outcome<>> SweepManager::measure(Run& run, SweepPoint& point) {
   // within their noise (a coil or sensor filter still settling shows up as a drift).
   const auto collect_limit = std::chrono::seconds(30) + std::chrono::milliseconds(20 * run.request.samples);
   Average a;
+  int tries = 0;
   for (int attempt = 0;; ++attempt) {
     auto got = co_await mag->async_collect(run.request.samples, collect_limit, asio::use_awaitable);
     if (!got) co_return at_point(point, got.error());
@@ -281,7 +286,28 @@ asio::awaitable<Outcome<>> SweepManager::measure(Run& run, SweepPoint& point) {
                                                        a.count, samples.size())));
     }
     const auto eu = valid_outputs(samples);
-    if (eu.size() < 4 || attempt + 1 >= kMaxStabilityTries || model::halves_agree(eu, 1e-3)) break;
+    tries = attempt + 1;
+    if (eu.size() < 4) break;  // too few to judge
+    const std::span<const Vec3> all(eu);
+    point.spread_EU = model::mean_std(all.subspan(eu.size() / 2)).mean -
+                      model::mean_std(all.first(eu.size() / 2)).mean;
+    if (model::halves_agree(eu, 1e-3)) break;
+    if (tries >= kMaxStabilityTries) {
+      point.unstable = true;
+      break;
+    }
+  }
+  if (point.unstable) {
+    const Vec3& s = point.spread_EU;
+    spdlog::warn(
+        "sweep {}: {}", run.id,
+        at_point(point,
+                 make_error(Reason::device_fault,
+                            fmt::format("{}: not stable after {} windows of {} "
+                                        "samples, halves differ by [{:.4g}, {:.4g}, "
+                                        "{:.4g}] EU; kept, flagged unstable",
+                                        mag->name(), tries, run.request.samples, s[0], s[1], s[2])))
+            .message);
   }
   const Status st = controller_.status();
   for (int i = 0; i < 3; ++i) point.commanded_A[i] = st.axes[i].commanded_A;

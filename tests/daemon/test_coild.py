@@ -850,6 +850,140 @@ class CoilCalibrationTest(unittest.TestCase):
             self.assertEqual(d.stop(), 0, d.log())
 
 
+    def test_scalar_fit_under_background_drift_fits_it_and_says_when_it_does_not(self):
+        """Issue 28: the background drifts 0.05 nT/s during the sweep. The default fit (a linear
+        drift model, the sweep's two passes) keeps scales and angles within 3x their floors and
+        finds the rate; without the drift model the chi-square test warns."""
+        cfg = coil_calibration_config()
+        rate = [0.03, -0.02, 0.034]  # nT/s, |rate| 0.05
+        cfg["simulation"]["background_drift_nT_per_s"] = rate
+        d = start_coild(COILD, cfg)
+        try:
+            with Client(port=d.port, owner="coil-cal", timeout=300) as c, c.control():
+                started = c.sweep_start([50000.0], {"kind": "fibonacci", "count": 400}, "scalar",
+                                        samples=4, zero_every=20)
+                # 8 tau of the configured L/R (1 ms): the default settle.
+                self.assertAlmostEqual(started.raw["settle_s"], 0.008)
+                sid = started.sweep_id
+                deadline = time.monotonic() + 240
+                while c.sweep_status(sid).state == "running":
+                    self.assertLess(time.monotonic(), deadline, "the sweep did not finish")
+                    time.sleep(0.5)
+                self.assertEqual(c.sweep_status(sid).state, "done")
+                self.assertEqual(c.sweep_status(sid).raw["unstable"], 0)
+                fit = c.call("calibration.fit", {"sweep_id": sid, "method": "coil-scalar"})
+                n, sigma, f = 400, 0.05, 50000.0
+                truth = cfg["simulation"]["coil"]
+                arcsec = 180 / math.pi * 3600
+                for i in range(3):
+                    self.assertLess(abs(fit["scale_nT_per_A"][i] / truth["scale_nT_per_A"][i] - 1),
+                                    3 * math.sqrt(6 / n) * sigma / f, fit["scale_nT_per_A"])
+                    fitted_rate = fit["drift"]["coefficients"][0][i]
+                    self.assertLess(abs(fitted_rate - rate[i]),
+                                    3 * fit["drift"]["coefficients_sigma"][0][i], fit["drift"])
+                for name in ("gamma1", "xi1", "xi2"):
+                    self.assertAlmostEqual(fit["axes"][name], truth["axes"][name],
+                                           delta=3 * math.sqrt(15 / n) * sigma / f * arcsec)
+                self.assertEqual(fit["drift"]["order"], 1)
+                self.assertEqual(fit["warnings"], [])
+                self.assertGreater(fit["chi_square"]["probability"], 1e-3)
+
+                plain = c.call("calibration.fit",
+                               {"sweep_id": sid, "method": "coil-scalar", "drift_order": 0})
+                self.assertEqual(len(plain["warnings"]), 1, plain["warnings"])
+                self.assertIn("χ²", plain["warnings"][0])
+                with self.assertRaises(InvalidParamsError):
+                    c.call("calibration.fit", {"sweep_id": sid, "method": "vector",
+                                               "drift_order": 1})
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+        self.assertIn("is not the points' own noise", d.log())
+
+
+class LoopTuneTest(unittest.TestCase):
+    """loop.tune on the built-in simulated facility (coil tau 25 ms from L/R, reference at
+    100 Hz): the gains of MATH.md section 9, kept by the loop, which then holds the field."""
+
+    def test_tune_sets_gains_for_60_degrees_and_reports_the_rejection(self):
+        d = start_coild(COILD, load_config(SIM_JSON))
+        try:
+            with Client(port=d.port, owner="tuner", timeout=60) as c, c.control():
+                deadline = time.monotonic() + 10
+                while c.loop_status().raw["sample_period_s"] is None:
+                    self.assertLess(time.monotonic(), deadline, "no reference samples")
+                    time.sleep(0.05)
+                before = c.loop_status().raw
+                self.assertEqual((before["kp"], before["ki"]), (0.5, 20.0))
+                t = c.loop_tune()
+                self.assertAlmostEqual(t["plant"]["tau_s"], 0.025)
+                self.assertAlmostEqual(t["plant"]["sample_s"], 0.01, delta=0.001)
+                self.assertGreaterEqual(t["phase_margin_deg"], 60.0)
+                self.assertLess(t["phase_margin_deg"], 61.0)
+                self.assertLessEqual(t["rejection_dB"]["1Hz"], -20.0)
+                self.assertLessEqual(t["rejection_dB"]["0.1Hz"], -40.0)
+                self.assertLessEqual(t["step_overshoot"], 0.10)
+                self.assertEqual(t["previous"], {"kp": 0.5, "ki": 20.0})
+                after = c.loop_status().raw
+                self.assertEqual((after["kp"], after["ki"]), (t["kp"], t["ki"]))
+                # The tuned loop holds a field, and a 1000 nT step settles.
+                c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
+                c.loop_set("closed")
+                c.field_set([20000.0, -10000.0, 39000.0], wait=True, timeout_s=30)
+                st = c.loop_status()
+                self.assertEqual((st.state, st.reason), ("running", None))
+                self.assertTrue(st.settled, st)
+                with self.assertRaises(InvalidParamsError):
+                    c.call("loop.tune", {"phase_margin_deg": 95})
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+        self.assertIn("loop: gains set to kp 1.7", d.log())
+
+    def test_identify_measures_the_coils_time_constant_and_tune_uses_it(self):
+        """coil.identify on a simulated coil whose tau (40 ms) is not the configured L/R
+        (25 ms): it measures 40 ms, keeps it in the coil history, and loop.tune takes it."""
+        cfg = load_config(SIM_JSON)
+        cfg["simulation"]["coil_time_constant_s"] = 0.04
+        d = start_coild(COILD, cfg)
+        try:
+            with Client(port=d.port, owner="tuner", timeout=60) as c, c.control():
+                c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
+                before = c.facility_status().commanded_A
+                r = c.coil_identify()
+                self.assertEqual([a["axis"] for a in r["axes"]], ["x", "y", "z"])
+                for a in r["axes"]:
+                    self.assertLess(abs(a["tau_s"] - 0.04), max(3 * a["tau_sigma_s"], 0.004), a)
+                    self.assertLess(a["tau_sigma_s"], 0.004, a)
+                    self.assertAlmostEqual(a["amplitude_nT"], 100.0, delta=5.0)
+                self.assertAlmostEqual(r["tau_s"], 0.04, delta=0.004)
+                print("\ncoil.identify on a 40 ms coil: " + ", ".join(
+                    f"{a['axis']} tau {a['tau_s'] * 1e3:.2f} +- {a['tau_sigma_s'] * 1e3:.2f} ms, "
+                    f"delay {a['delay_s'] * 1e3:.2f} +- {a['delay_sigma_s'] * 1e3:.2f} ms"
+                    for a in r["axes"]))
+                after = c.facility_status().commanded_A
+                self.assertLess(max(abs(x - y) for x, y in zip(after, before)), 1e-9)
+                history = c.call("coil.history")["changes"]
+                self.assertEqual(history[-1]["action"], "identify")
+                self.assertEqual(history[-1]["details"]["tau_s"], r["tau_s"])
+                deadline = time.monotonic() + 10
+                while c.loop_status().raw["sample_period_s"] is None:
+                    self.assertLess(time.monotonic(), deadline, "no reference samples")
+                    time.sleep(0.05)
+                t = c.loop_tune()
+                self.assertEqual(t["plant"]["tau_from"], "coil.identify")
+                self.assertAlmostEqual(t["plant"]["tau_s"], r["tau_s"])
+                self.assertGreaterEqual(t["phase_margin_deg"], 60.0)
+                # A sweep's default settle is now 8 of the measured tau, not of L/R (0.2 s).
+                started = c.sweep_start([30000.0], {"kind": "fibonacci", "count": 1}, "dut",
+                                        samples=2)
+                self.assertAlmostEqual(started.raw["settle_s"], 8 * r["tau_s"])
+                deadline = time.monotonic() + 30
+                while c.sweep_status(started.sweep_id).state == "running":
+                    self.assertLess(time.monotonic(), deadline, "the sweep did not finish")
+                    time.sleep(0.1)
+        finally:
+            self.assertEqual(d.stop(), 0, d.log())
+
+
 class CoilVectorCalibrationTest(unittest.TestCase):
     """calibration.fit coil-vector on a sweep of a calibrated vector magnetometer, and
     coil.load_applied bringing the applied model back after a restart."""
@@ -1085,6 +1219,14 @@ class ReferenceLossTest(CoilSimFacility):
         self.assertLess(max(abs(h - b) for h, b in zip(held, before)), 1e-4)
         time.sleep(1.0)
         self.assertEqual(c.facility_status().commanded_A, held)
+        # field.set {wait} while the loop is selected but suspended: the read-back settles, but
+        # nothing holds the field on the target, so it is not called settled (issue 28).
+        with self.assertRaises(InvalidStateError) as e:
+            c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
+        self.assertEqual(e.exception.code, -32012)
+        self.assertIn("suspended (reference_stale)", str(e.exception))
+        self.assertEqual(e.exception.data["loop_reason"], "reference_stale")
+        held = c.facility_status().commanded_A
         # The reference comes back: the loop stays suspended until it is closed again.
         backdoor(self.backdoor_port, {"clear": True})
         self.wait_for(lambda: next(d for d in c.facility_status().devices

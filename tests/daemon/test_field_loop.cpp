@@ -1,17 +1,18 @@
 // FieldLoop in virtual time against the simulated facility: a coil whose truth differs from the
 // configured one (0.1 % scale, 300" axis), drifting background and a 0.05 Hz sine, a reference
 // magnetometer with 0.1 nT noise at 100 Hz. The truth is the noiseless field at the centre.
-#include "coil/daemon/field_loop.hpp"
-#include "coil/daemon/profile.hpp"
-
 #include <gtest/gtest.h>
 
 #include <Eigen/Cholesky>
-
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <memory>
+#include <numbers>
 
+#include "coil/daemon/field_loop.hpp"
+#include "coil/daemon/profile.hpp"
+#include "coil/model/loop_tuning.hpp"
 #include "daemon_test_support.hpp"
 
 namespace coil::daemon {
@@ -191,10 +192,17 @@ TEST_F(LimitedFieldLoopTest, ALimitStopsTheIntegratorAndNothingOvershootsWhenItC
   // The loop sees 5000 nT too little on x and can give only the 500 nT the current limit leaves.
   // For 2 s it clamps there. A winding integrator (40/s × 4500 nT a second) would pass
   // max_correction_nT (10⁵ nT) and suspend the loop.
+  int changes = 0;
+  loop_->on_change([&changes] { ++changes; });
   for (int i = 0; i < 200; ++i) sample(Vec3(-5000.0, 0.0, 0.0));
   EXPECT_NEAR(commanded()[0], x_limit_A_, 1e-9);
   EXPECT_EQ(loop_->status().limit, "current_A");
   EXPECT_EQ(loop_->status().state, LoopState::running);
+  // Clamped for all but the first samples of those 2 s: past kClampWarning_s it is a warning
+  // (a log line and a status notification, through on_change).
+  EXPECT_GT(loop_->status().clamped_s, 1.9);
+  EXPECT_LT(loop_->status().clamped_s, 2.0);
+  EXPECT_EQ(changes, 1);
   const double pushed = -true_error()[0];
   EXPECT_GT(pushed, 300.0);  // the field did follow the loop up to the limit
   // The limit clears with the error: the field comes back within tolerance in 1 s, and from
@@ -216,6 +224,7 @@ TEST_F(LimitedFieldLoopTest, ALimitStopsTheIntegratorAndNothingOvershootsWhenItC
   EXPECT_LE(overshoot, 2 * tolerance);
   EXPECT_TRUE(loop_->status().settled);
   EXPECT_EQ(loop_->status().limit, "");
+  EXPECT_EQ(loop_->status().clamped_s, 0.0);
   RecordProperty("pushed_nT", std::to_string(pushed));
   RecordProperty("samples_to_tolerance", std::to_string(*within_at));
 }
@@ -375,6 +384,158 @@ TEST_F(FieldLoopTest, TheClosedLoopTracksAPlayingProfile) {
   EXPECT_EQ(loop_->status().state, LoopState::running);
   RecordProperty("open_rms_nT", std::to_string(open_rms));
   RecordProperty("closed_rms_nT", std::to_string(closed_rms));
+}
+
+// The facility of issue 28: coil τ 25 ms, the reference at 100 Hz with 0.02 nT noise, and a
+// 10 nT disturbance on x at disturbance_hz_ (none at 0). The loop runs with the gains
+// loop.tune computes for this plant (model::tune_loop, 60° of phase margin).
+class TunedLoopTest : public ::testing::Test, protected ControllerRig {
+ protected:
+  void configure(drivers::sim::SimulationSettings& sim) override {
+    drivers::sim::SimMagnetometerSettings ref;
+    ref.rate_hz = 100;
+    ref.range_nT = 200000;
+    ref.noise_nT = 0.02;
+    sim.magnetometers["ref"] = ref;
+    if (disturbance_hz_ > 0.0) {
+      drivers::sim::BackgroundDisturbance sine;
+      sine.amplitude_nT = Vec3(10.0, 0.0, 0.0);
+      sine.period_s = 1.0 / disturbance_hz_;
+      sim.background_disturbances = {sine};
+    }
+  }
+
+  // The measured current lags the command by the coil's τ: verify the read-back as a facility
+  // would, within 1 mA and 2 s.
+  void configure_controller(ControllerSettings& s) override {
+    s.readback_tolerance_A = Vec3::Constant(1e-3);
+    s.readback_timeout_s = 2.0;
+  }
+
+  void start(double disturbance_hz, double plant_tau_s = 0.025, double slew_A_per_s = 0.0) {
+    disturbance_hz_ = disturbance_hz;
+    build(Policy::hold, slew_A_per_s, 0.025, 50.0);
+    tuning_ = model::tune_loop({0.025, 0.0, 0.01});
+    LoopSettings s;
+    s.kp = tuning_.kp;
+    s.ki = tuning_.ki;
+    s.plant_tau_s = plant_tau_s;  // loop.tune sets the τ it tuned for
+    loop_ = std::make_unique<FieldLoop>(*controller_, *clock_, io_.get_executor(), s);
+    ASSERT_TRUE(wait_settled(controller_->set_field(target_).value().generation).ok());
+    for (int i = 0; i < 20; ++i) sample();
+    ASSERT_TRUE(loop_->set_mode(LoopMode::closed).ok());
+    for (int i = 0; i < 300; ++i) sample();  // 3 s: the closing transient is long gone
+  }
+
+  void sample() {
+    advance(kSample);
+    const auto m = facility_->sample_magnetometer("ref");
+    drivers::Sample s;
+    s.eu = m.eu;
+    s.quality = drivers::SampleQuality::valid;
+    loop_->on_sample(s, Vec3(m.eu[0], m.eu[1], m.eu[2]));
+    run();
+  }
+
+  /// The amplitude of the true field's x error at disturbance_hz_ over `periods` periods
+  /// (least squares on sine and cosine).
+  double error_amplitude(int periods) {
+    const int n = static_cast<int>(std::lround(periods / disturbance_hz_ / 0.01));
+    Eigen::MatrixXd x(n, 3);
+    Eigen::VectorXd y(n);
+    for (int i = 0; i < n; ++i) {
+      sample();
+      const double t = std::chrono::duration<double>(clock_->now().time_since_epoch()).count();
+      const double w = 2.0 * std::numbers::pi * disturbance_hz_ * t;
+      x.row(i) << std::sin(w), std::cos(w), 1.0;
+      y[i] = (facility_->field_at_centre_noise_free() - target_)[0];
+    }
+    const Eigen::Vector3d c = (x.transpose() * x).ldlt().solve(x.transpose() * y);
+    return std::hypot(c[0], c[1]);
+  }
+
+  double disturbance_hz_ = 0.0;
+  model::LoopTuning tuning_;
+  const Vec3 target_{20000.0, -10000.0, 40000.0};
+  std::unique_ptr<FieldLoop> loop_;
+};
+
+TEST_F(TunedLoopTest, RejectsA1HzDisturbanceByMoreThan20dB) {
+  start(1.0);
+  const double rejection = 20.0 * std::log10(error_amplitude(5) / 10.0);
+  RecordProperty("rejection_1hz_dB", std::to_string(rejection));
+  std::printf("tuned loop (kp %.3f, ki %.1f/s): 1 Hz rejected by %.1f dB (predicted %.1f)\n",
+              tuning_.kp, tuning_.ki, rejection, tuning_.performance.rejection_1hz_dB);
+  EXPECT_LE(rejection, -20.0);
+  EXPECT_NEAR(rejection, tuning_.performance.rejection_1hz_dB, 1.0);
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+}
+
+TEST_F(TunedLoopTest, RejectsA0_1HzDisturbanceByMoreThan40dB) {
+  start(0.1);
+  const double rejection = 20.0 * std::log10(error_amplitude(2) / 10.0);
+  RecordProperty("rejection_0_1hz_dB", std::to_string(rejection));
+  std::printf("tuned loop: 0.1 Hz rejected by %.1f dB (predicted %.1f)\n", rejection,
+              tuning_.performance.rejection_0_1hz_dB);
+  EXPECT_LE(rejection, -40.0);
+  EXPECT_NEAR(rejection, tuning_.performance.rejection_0_1hz_dB, 1.5);
+}
+
+TEST_F(TunedLoopTest, A100nTStepOvershootsByLessThan10Percent) {
+  start(0.0);
+  const Vec3 next = target_ + Vec3(100.0, 0.0, 0.0);
+  ASSERT_TRUE(controller_->set_field(next).ok());
+  double peak = -1e9;
+  for (int i = 0; i < 200; ++i) {
+    sample();
+    peak = std::max(peak, facility_->field_at_centre_noise_free()[0] - target_[0]);
+  }
+  const double overshoot = (peak - 100.0) / 100.0;
+  RecordProperty("step_overshoot", std::to_string(overshoot));
+  std::printf("tuned loop: 100 nT step overshoots by %.1f %%\n", 100.0 * overshoot);
+  EXPECT_LE(overshoot, 0.10);
+  EXPECT_NEAR(facility_->field_at_centre_noise_free()[0] - target_[0], 100.0, 0.1);
+}
+
+TEST_F(TunedLoopTest, ARampedStepOf1000nTNeitherOvershootsNorSuspendsTheLoop) {
+  // config/sim.json's 2 A/s: 1000 nT (0.1 A) is a 50 ms ramp, which the field ends 2 A/s × τ ×
+  // s = 500 nT behind. From there the loop expects the lag's own decay, not the target at once
+  // (which winds the correction past max_correction_nT, 1000 nT, and suspends the loop: below).
+  start(0.0, 0.025, 2.0);
+  ASSERT_TRUE(controller_->set_field(target_ + Vec3(1000.0, 0.0, 0.0)).ok());
+  double peak = -1e9, largest_correction = 0.0;
+  for (int i = 0; i < 200; ++i) {
+    sample();
+    peak = std::max(peak, facility_->field_at_centre_noise_free()[0] - target_[0]);
+    largest_correction = std::max(largest_correction, loop_->status().correction_nT.norm());
+  }
+  std::printf("tuned loop, 1000 nT ramped step: overshoot %.2f %%, largest correction %.2f nT\n",
+              100.0 * (peak - 1000.0) / 1000.0, largest_correction);
+  EXPECT_EQ(loop_->status().state, LoopState::running);
+  EXPECT_LE((peak - 1000.0) / 1000.0, 0.10);
+  EXPECT_LT(largest_correction, 200.0);
+  EXPECT_NEAR(facility_->field_at_centre_noise_free()[0] - target_[0], 1000.0, 0.2);
+}
+
+TEST_F(TunedLoopTest, WithoutThePlantTauARampedStepSuspendsTheLoop) {
+  start(0.0, 0.0, 2.0);
+  ASSERT_TRUE(controller_->set_field(target_ + Vec3(1000.0, 0.0, 0.0)).ok());
+  for (int i = 0; i < 200; ++i) sample();
+  EXPECT_EQ(loop_->status().state, LoopState::suspended);
+  EXPECT_EQ(loop_->status().reason, "correction_limit");
+}
+
+TEST_F(TunedLoopTest, WithoutThePlantTauTheSameGainsWindUpOnTheFeedForwardsLag) {
+  // Why loop.tune gives the loop τ: acting on the target itself, the PI integrates the coil's
+  // lag behind the feed-forward's step and overshoots by about 29 %.
+  start(0.0, 0.0);
+  ASSERT_TRUE(controller_->set_field(target_ + Vec3(100.0, 0.0, 0.0)).ok());
+  double peak = -1e9;
+  for (int i = 0; i < 200; ++i) {
+    sample();
+    peak = std::max(peak, facility_->field_at_centre_noise_free()[0] - target_[0]);
+  }
+  EXPECT_GT((peak - 100.0) / 100.0, 0.2);
 }
 
 }  // namespace

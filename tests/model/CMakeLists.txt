@@ -1,5 +1,6 @@
 # Tests and benchmark of coil_model.
 add_executable(test_model
+  test_coil_drift.cpp
   test_coil_fit.cpp
   test_coil_system.cpp
   test_conventions.cpp
@@ -7,10 +8,12 @@ add_executable(test_model
   test_drift.cpp
   test_fit.cpp
   test_igrf.cpp
+  test_loop_tuning.cpp
   test_orbit.cpp
   test_paper.cpp
   test_profile_generators.cpp
   test_sensor.cpp
+  test_step_response.cpp
   test_triad.cpp
   test_types.cpp
 )

@@ -2,15 +2,19 @@
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <boost/asio/use_awaitable.hpp>
+
 #include "coil/daemon/api.hpp"
 #include "coil/daemon/json.hpp"
 #include "coil/model/coil_fit.hpp"
+#include "coil/model/step_response.hpp"
 #include "coil/protocol/errors.hpp"
 #include "coil/protocol/params.hpp"
 #include "errors.hpp"
 
 namespace coil::daemon {
 
+namespace asio = boost::asio;
 using nlohmann::json;
 using protocol::ErrorCode;
 using protocol::Params;
@@ -47,18 +51,47 @@ json axes_json(const model::CoilAxes& axes) {
               {"deviations_sigma_arcsec", vec_json(axes.deviations_sigma_rad * arcsec)}};
 }
 
-/// Points measured on a shell (zero-field points track the background, not the coils), with
-/// the currents the coils carried: read back where every axis was read, else as commanded.
+/// The measured points of a sweep with the currents the coils carried (read back where every
+/// axis was read, else as commanded) and the point's time, the midpoint of its averaging
+/// window in s since the sweep started (MATH.md §7.9, §7.10). Zero-field points only with
+/// `zeros`: they measure the background drift for a vector reference, but sit on the cone
+/// point of |B| for a scalar one (MATH.md §7.10).
 template <class Make>
-auto shell_points(const std::vector<SweepPoint>& sweep, Make make) {
-  std::vector<decltype(make(sweep.front(), Vec3()))> points;
+auto sweep_points(const SweepResult& sweep, bool zeros, bool unstable, Make make) {
+  using Point = decltype(make(sweep.points.front(), Vec3(), 0.0));
+  std::vector<Point> points;
   std::vector<std::size_t> index;
-  for (const auto& p : sweep) {
-    if (p.zero || p.count == 0) continue;
-    points.push_back(make(p, p.readback_A.value_or(p.commanded_A)));
+  for (const auto& p : sweep.points) {
+    if ((p.zero && !zeros) || (p.unstable && !unstable) || p.count == 0) continue;
+    const auto mid = p.t_start + (p.t_end - p.t_start) / 2;
+    const double t_s = std::chrono::duration<double>(mid - sweep.started).count();
+    points.push_back(make(p, p.readback_A.value_or(p.commanded_A), t_s));
     index.push_back(p.index);
   }
   return std::pair{std::move(points), std::move(index)};
+}
+
+json drift_json(const model::CoilDrift& d) {
+  json c = json::array(), s = json::array();
+  for (std::size_t k = 0; k < d.coefficients.size(); ++k) {
+    c.push_back(vec_json(d.coefficients[k]));
+    s.push_back(vec_json(d.coefficients_sigma[k]));
+  }
+  return json{{"order", d.order},
+              {"reference_t_s", d.reference_t_s},
+              {"coefficients", c},
+              {"coefficients_sigma", s},
+              {"unit", "nT/s^k, k = 1..order"}};
+}
+
+json chi_square_json(const std::optional<model::ChiSquareTest>& t) {
+  if (!t) return nullptr;
+  return json{{"chi_square", t->chi_square}, {"dof", t->dof}, {"probability", t->probability}};
+}
+
+/// The 1σ of a point's mean from its own scatter, EU: eu_std/√count.
+Vec3 mean_sigma(const SweepPoint& p) {
+  return p.eu_std / std::sqrt(static_cast<double>(std::max<std::size_t>(p.count, 1)));
 }
 
 [[noreturn]] void refuse_fit(const std::exception& e, std::size_t points) {
@@ -67,13 +100,20 @@ auto shell_points(const std::vector<SweepPoint>& sweep, Make make) {
 
 }  // namespace
 
-json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
+json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int drift_order,
+                   bool include_unstable) {
   const std::string method(model::to_string(method_id));
   const SweepResult sweep = unwrap(facility_.sweeps.result(sweep_id));
   const auto& entry = magnetometer_entry(sweep.request.magnetometer, "/params/sweep_id");
   const model::CoilSystem& configured = facility_.controller.coil();
-  json out{{"method", method}, {"sweep_id", sweep_id}, {"magnetometer", entry.device.name},
-           {"coil_before", to_json(configured)}};
+  std::size_t unstable = 0;
+  for (const auto& p : sweep.points) unstable += p.unstable && !include_unstable ? 1 : 0;
+  json out{{"method", method},
+           {"sweep_id", sweep_id},
+           {"magnetometer", entry.device.name},
+           {"coil_before", to_json(configured)},
+           {"drift_order", drift_order},
+           {"unstable_left_out", unstable}};
   std::optional<model::CoilSystem> fitted;
   if (method_id == model::CoilFitMethod::coil_scalar) {
     if (entry.kind != config::MagnetometerKind::scalar) {
@@ -82,11 +122,12 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
                       sweep_id, entry.device.name),
           "/params/method");
     }
-    auto [points, index] = shell_points(sweep.points, [](const SweepPoint& p, const Vec3& currents) {
-      return model::CoilScalarPoint{currents, p.eu_mean[0]};
-    });
+    auto [points, index] = sweep_points(
+        sweep, false, include_unstable, [](const SweepPoint& p, const Vec3& currents, double t_s) {
+          return model::CoilScalarPoint{currents, p.eu_mean[0], t_s, mean_sigma(p)[0]};
+        });
     try {
-      const auto fit = model::fit_coil_scalar(points, configured);
+      const auto fit = model::fit_coil_scalar(points, configured, {}, drift_order);
       fitted = fit.system();
       json residuals = json::array();
       for (std::size_t i = 0; i < fit.residuals_nT.size(); ++i) {
@@ -107,6 +148,9 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
                   {"downweighted_points", fit.downweighted.size()},
                   {"residuals", residuals},
                   {"weights", fit.weights},
+                  {"drift", drift_json(fit.drift)},
+                  {"chi_square", chi_square_json(fit.chi_square)},
+                  {"warnings", fit.warnings},
                   {"values", named_values(model::report_values(fit))}});
     } catch (const model::ModelError& e) {
       refuse_fit(e, points.size());
@@ -119,15 +163,31 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
           "/params/method");
     }
     const model::SensorResponse& cal = *entry.calibration;
-    auto [points, index] = shell_points(sweep.points, [&cal](const SweepPoint& p, const Vec3& currents) {
-      return model::CoilVectorPoint{currents, cal.field_from_output(p.eu_mean)};
-    });
+    auto [points, index] = sweep_points(
+        sweep, true, include_unstable,
+        [&cal](const SweepPoint& p, const Vec3& currents, double t_s) {
+          // Each field component's 1σ: the outputs' through the calibration's response.
+          const Vec3 eu_sigma = mean_sigma(p);
+          Vec3 sigma;
+          for (int i = 0; i < 3; ++i)
+            sigma[i] = cal.matrix.row(i).cwiseProduct(eu_sigma.transpose()).norm();
+          return model::CoilVectorPoint{currents, cal.field_from_output(p.eu_mean), t_s, sigma};
+        });
     try {
-      const auto fit = model::fit_coil_vector(points, {}, configured.scale_nT_per_A());
+      const auto fit = model::fit_coil_vector(points, {}, configured.scale_nT_per_A(), drift_order);
       if (!fit.decomposition) {
         throw model::FitRefused("the coil matrix does not factor into axes and scales: " + fit.decomposition_note);
       }
       fitted = fit.decomposition->system();
+      // Per point (by sweep index, zero-field points included): [index, r_x, r_y, r_z] (nT)
+      // and its smallest component weight, as the sensor fits give them; and every weight.
+      json residuals = json::array(), weights = json::array(), component_weights = json::array();
+      for (std::size_t i = 0; i < fit.residuals_nT.size(); ++i) {
+        const Vec3& r = fit.residuals_nT[i];
+        residuals.push_back(json::array({index[i], r[0], r[1], r[2]}));
+        weights.push_back(fit.weights[i].minCoeff());
+        component_weights.push_back(vec_json(fit.weights[i]));
+      }
       out.update({{"points", fit.points},
                   {"field_per_current_nT_per_A", matrix_json(fit.field_per_current)},
                   {"field_per_current_sigma_nT_per_A", matrix_json(fit.field_per_current_sigma)},
@@ -140,17 +200,118 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id) {
                   {"covariance", matrix_json(fit.covariance)},
                   {"residual_rms_nT", vec_json(fit.residual_rms_nT)},
                   {"downweighted_points", fit.downweighted.size()},
+                  {"residuals", residuals},
+                  {"weights", weights},
+                  {"component_weights", component_weights},
+                  {"drift", drift_json(fit.drift)},
+                  {"chi_square", chi_square_json(fit.chi_square)},
+                  {"warnings", fit.warnings},
                   {"values", named_values(model::report_values(fit))}});
     } catch (const model::ModelError& e) {
       refuse_fit(e, points.size());
     }
   }
   out["coil"] = to_json(*fitted);
+  for (const json& w : out["warnings"]) {
+    spdlog::warn("calibration.fit {} of sweep {}: {}", method, sweep_id, w.get<std::string>());
+  }
   const CoilCalibration& stored = facility_.coil_calibrations.add(method, sweep_id, *fitted, out);
   return stored.result;
 }
 
 void Api::add_coil_methods(protocol::Dispatcher& d) {
+  // coil.identify: per axis a small current step from the present currents, the reference's
+  // response fitted for τ and the dead time (MATH.md §9), the currents restored.
+  d.add_async(
+      "coil.identify",
+      [this](SessionContext& session, const json& params) -> asio::awaitable<json> {
+        Params p(params);
+        const double step_nT = p.optional_number("step_nT", 10.0, 10000.0).value_or(100.0);
+        const auto after =
+            static_cast<std::size_t>(p.optional_int("samples", 10, 10000).value_or(40));
+        p.finish();
+        if (!facility_.config.control.loop) {
+          throw RpcError(ErrorCode::invalid_state,
+                         "coil.identify needs the loop's reference magnetometer (control.loop)");
+        }
+        if (facility_.loop && facility_.loop->status().mode == LoopMode::closed) {
+          throw RpcError(
+              ErrorCode::invalid_state,
+              "open the loop first (loop.set {\"mode\": \"open\"}): it would fight the steps");
+        }
+        require_control(session);
+        const std::string ref = facility_.config.control.loop->magnetometer;
+        const auto& entry = magnetometer_entry(ref, "/params");
+        if (!entry.calibration)
+          throw RpcError(ErrorCode::invalid_state, "the reference has no calibration");
+        const Status st = facility_.controller.status();
+        Vec3 start;
+        for (int a = 0; a < 3; ++a) start[a] = st.axes[a].commanded_A;
+        const model::CoilSystem coil = facility_.controller.coil();
+        json axes = json::array();
+        double tau_max = 0.0, delay_of_max = 0.0;
+        const double timeout_s = 10.0 + 0.1 * static_cast<double>(after);
+        for (int a = 0; a < 3; ++a) {
+          std::vector<drivers::Sample> before = co_await collect(ref, 10, timeout_s);
+          Vec3 stepped = start;
+          stepped[a] += step_nT / std::abs(coil.scale_nT_per_A()[a]);
+          unwrap(facility_.controller.set_currents(stepped));
+          const auto t0 = facility_.clock.now();
+          std::vector<drivers::Sample> samples = co_await collect(ref, after, timeout_s);
+          unwrap(facility_.controller.set_currents(start));
+          // The component along the field the step made (its direction from the data itself).
+          auto field = [&](const drivers::Sample& s) {
+            return entry.calibration->field_from_output(Vec3(s.eu[0], s.eu[1], s.eu[2]));
+          };
+          Vec3 base = Vec3::Zero(), last = Vec3::Zero();
+          for (const auto& s : before) base += field(s) / static_cast<double>(before.size());
+          const std::size_t q = std::max<std::size_t>(1, samples.size() / 4);
+          for (std::size_t i = samples.size() - q; i < samples.size(); ++i)
+            last += field(samples[i]) / static_cast<double>(q);
+          const Vec3 dir = (last - base).normalized();
+          std::vector<model::StepSample> points;
+          for (const auto& s : before)
+            points.push_back(
+                {std::chrono::duration<double>(s.monotonic - t0).count(), dir.dot(field(s))});
+          for (const auto& s : samples)
+            points.push_back(
+                {std::chrono::duration<double>(s.monotonic - t0).count(), dir.dot(field(s))});
+          model::StepResponse r;
+          try {
+            r = model::fit_step_response(points);
+          } catch (const model::ModelError& e) {
+            throw RpcError(ErrorCode::invalid_state,
+                           fmt::format("coil.identify, axis {}: {}", kAxisNames[a], e.what()));
+          }
+          if (r.tau_s > tau_max) {
+            tau_max = r.tau_s;
+            delay_of_max = r.delay_s;
+          }
+          axes.push_back({{"axis", kAxisNames[a]},
+                          {"step_A", stepped[a] - start[a]},
+                          {"tau_s", r.tau_s},
+                          {"tau_sigma_s", r.tau_sigma_s},
+                          {"delay_s", r.delay_s},
+                          {"delay_sigma_s", r.delay_sigma_s},
+                          {"amplitude_nT", r.amplitude_nT},
+                          {"amplitude_sigma_nT", r.amplitude_sigma_nT},
+                          {"residual_rms_nT", r.residual_rms_nT},
+                          {"samples", r.samples}});
+          co_await collect(ref, 10, timeout_s);  // the way back, before the next axis
+        }
+        identified_tau_delay_s_ = std::pair{tau_max, delay_of_max};
+        const std::string id =
+            fmt::format("identify-{}", facility_.coil_calibrations.changes().size() + 1);
+        json details{
+            {"axes", axes}, {"tau_s", tau_max}, {"delay_s", delay_of_max}, {"magnetometer", ref}};
+        const CoilChange& change =
+            facility_.coil_calibrations.record("identify", id, coil, coil, details);
+        spdlog::warn("coil.identify {}: tau {:.4g} s, delay {:.3g} s (slowest axis)", id, tau_max,
+                     delay_of_max);
+        co_return json{{"identify_id", id}, {"version", change.version}, {"axes", axes},
+                       {"tau_s", tau_max},  {"delay_s", delay_of_max},   {"magnetometer", ref}};
+      });
+
   d.add("coil.apply", [this](SessionContext& session, const json& params) {
     Params p(params);
     const std::string id = p.require_string("calibration_id", 64);
@@ -177,6 +338,7 @@ void Api::add_coil_methods(protocol::Dispatcher& d) {
     for (const auto& c : facility_.coil_calibrations.changes()) {
       changes.push_back({{"version", c.version}, {"action", c.action}, {"calibration_id", c.calibration_id},
                          {"at", iso_time(c.at)}, {"previous", to_json(c.previous)}, {"coil", to_json(c.next)}});
+      if (!c.details.is_null()) changes.back()["details"] = c.details;
     }
     return json{{"changes", changes},
                 {"coil", to_json(facility_.controller.coil())},

@@ -86,7 +86,8 @@ class Api {
   void add_coil_methods(protocol::Dispatcher& d);
   void add_event_methods(protocol::Dispatcher& d);
   /// calibration.fit of the coils themselves from sweep `sweep_id`; kept with a calibration_id.
-  nlohmann::json fit_coil(model::CoilFitMethod method, std::uint64_t sweep_id);
+  nlohmann::json fit_coil(model::CoilFitMethod method, std::uint64_t sweep_id, int drift_order,
+                          bool include_unstable);
   /// Switches the running coil model (no current step), records and audits it.
   nlohmann::json switch_coil(const std::string& action, const std::string& id, const model::CoilSystem& next);
 
@@ -109,6 +110,8 @@ class Api {
   boost::asio::awaitable<nlohmann::json> respond(const SetResult& r, bool wait, double timeout_s);
 
   Facility facility_;
+  /// The slowest axis's τ and dead time coil.identify measured (loop.tune prefers them).
+  std::optional<std::pair<double, double>> identified_tau_delay_s_;
   ControlLease lease_;
 };
 

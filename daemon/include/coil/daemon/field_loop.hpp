@@ -21,6 +21,9 @@
 
 namespace coil::daemon {
 
+/// A correction clamped by a limit this long without a break is a warning (issue 28).
+inline constexpr double kClampWarning_s = 1.0;
+
 struct LoopSettings {
   double kp = 0.5;                 ///< proportional gain, 0..1
   double ki = 2.0;                 ///< integral gain, 1/s
@@ -28,6 +31,10 @@ struct LoopSettings {
   double tolerance_nT = 0.5;       ///< per axis, for "settled"
   double settle_time_s = 0.5;      ///< within tolerance this long is settled
   double stale_after_s = 0.5;      ///< no reference sample this long suspends the loop
+  /// The coil time constant the feed-forward is expected to lag by (loop.tune sets it), s: the
+  /// PI acts on the field expected from a new target's feed-forward, not on the target, so a
+  /// step does not wind the integrator up with the lag it will outlive. 0: on the target.
+  double plant_tau_s = 0.0;
 };
 
 enum class LoopMode { open, closed };
@@ -43,11 +50,18 @@ struct LoopStatus {
   Vec3 error_nT = Vec3::Zero();       ///< target − measured at the last sample (coil frame)
   Vec3 correction_nT = Vec3::Zero();  ///< what the loop adds to the target now
   std::string limit;  ///< the limit that clamped the last correction (AppliedCorrection::limit)
+  /// How long the correction has been clamped without a break, s (0 when not clamped); past
+  /// kClampWarning_s the loop logs a warning and sends a status notification.
+  double clamped_s = 0.0;
   std::uint64_t samples = 0;          ///< reference samples used while running
   std::optional<double> last_sample_age_s;
   bool settled = false;  ///< |error| ≤ tolerance on every axis for settle_time_s
   /// Sample arrival → write handed to the devices, of the last corrected sample, s.
   std::optional<double> last_latency_s;
+  double kp = 0.0;  ///< the gains in use (the configured ones until loop.tune)
+  double ki = 0.0;
+  /// The reference's sample period as the loop sees it (the mean interval, after 50 samples), s.
+  std::optional<double> sample_period_s;
 };
 
 /// The sample → write latency over the last kWindow corrected samples (loop.status).
@@ -92,6 +106,9 @@ class FieldLoop {
   auto async_wait_settled(drivers::Clock::duration timeout, Token&& token) {
     return settled_waiter(timeout).async_wait(std::forward<Token>(token));
   }
+  /// New PI gains and plant τ (LoopSettings::plant_tau_s) from the next sample on (loop.tune);
+  /// the integrator keeps its value.
+  void set_gains(double kp, double ki, double plant_tau_s);
   /// Called after every change of mode or state.
   void on_change(std::function<void()> listener) { on_change_ = std::move(listener); }
 
@@ -99,6 +116,8 @@ class FieldLoop {
   Pending<void> settled_waiter(drivers::Clock::duration timeout);
   void finish_waiters(Outcome<> outcome);
   void suspend(std::string reason);
+  /// Tracks how long the correction has been clamped; warns once past kClampWarning_s.
+  void note_clamp(drivers::Clock::time_point now);
   void arm_stale();
   void changed();
 
@@ -111,7 +130,14 @@ class FieldLoop {
   std::array<double, LoopLatency::kWindow> latencies_{};  ///< a ring, the newest at latency_count_ − 1
   std::size_t latency_count_ = 0;
   std::optional<drivers::Clock::time_point> last_sample_;
+  std::optional<drivers::Clock::time_point> last_arrival_;  ///< of any sample, for the period
+  std::optional<drivers::Clock::time_point> first_arrival_;
+  std::uint64_t arrivals_ = 0;
+  std::optional<Vec3> expected_nT_;   ///< the field the feed-forward makes now (plant_tau_s)
+  std::optional<Vec3> expected_for_;  ///< the target expected_nT_ is heading to
   std::optional<drivers::Clock::time_point> within_since_;
+  std::optional<drivers::Clock::time_point> clamped_since_;
+  bool clamp_warned_ = false;
   std::optional<Vec3> settled_target_;  ///< the target the settled flag is about
   std::uint64_t stale_generation_ = 0;
   std::function<void()> on_change_;
