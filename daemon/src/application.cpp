@@ -48,8 +48,12 @@ Policy to_policy(config::SafePolicy p) {
 }
 
 ControllerSettings controller_settings(const config::FacilityConfig& c) {
+  // The per-axis arrays are filled below.
   ControllerSettings s{.coil = c.coil.system(),
+                       .limits = {},
                        .field_limit_nT = c.coil.limits.field_nT,
+                       .calibration = {},
+                       .channels = {},
                        .tick_s = c.control.tick_s,
                        .readback_tolerance_A = c.control.tolerance_A(c.coil.scale_nT_per_A),
                        .readback_timeout_s = c.control.readback_timeout_s,

@@ -239,7 +239,7 @@ void Api::add_coil_methods(protocol::Dispatcher& d) {
               ErrorCode::invalid_state,
               "open the loop first (loop.set {\"mode\": \"open\"}): it would fight the steps");
         }
-        require_control(session);
+        ControlClaim claim = require_control(session);
         const std::string ref = facility_.config.control.loop->magnetometer;
         const auto& entry = magnetometer_entry(ref, "/params");
         if (!entry.calibration)
@@ -256,6 +256,7 @@ void Api::add_coil_methods(protocol::Dispatcher& d) {
           Vec3 stepped = start;
           stepped[a] += step_nT / std::abs(coil.scale_nT_per_A()[a]);
           unwrap(facility_.controller.set_currents(stepped));
+          claim.commit();  // the first step went out: the write has taken control
           const auto t0 = facility_.clock.now();
           std::vector<drivers::Sample> samples = co_await collect(ref, after, timeout_s);
           unwrap(facility_.controller.set_currents(start));

@@ -82,7 +82,7 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
       throw RpcError(protocol::ErrorCode::invalid_state,
                      "no closed loop is configured (control.loop)");
     }
-    require_control(session);
+    ControlClaim claim = require_control(session);
     const auto& limits = facility_.config.coil.limits;
     double tau = 0.0;
     for (int a = 0; a < 3; ++a) {
@@ -112,6 +112,7 @@ void Api::add_field_methods(protocol::Dispatcher& d) {
       throw RpcError(protocol::ErrorCode::invalid_state, fmt::format("loop.tune: {}", e.what()));
     }
     facility_.loop->set_gains(t.kp, t.ki, plant.tau_s);
+    claim.commit();
     const auto& q = t.performance;
     return json{{"kp", t.kp},
                 {"ki", t.ki},
