@@ -43,6 +43,17 @@ def free_port():
         return s.getsockname()[1]
 
 
+def wait_for(predicate, timeout=10.0, what="the condition"):
+    """The first truthy value of `predicate()`, asked every 50 ms, within `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"not within {timeout} s: {what}")
+
+
 class Daemon:
     """Starts coild (or coil-sim) as a child process in a scratch directory."""
 

@@ -22,7 +22,7 @@ from datetime import datetime
 # coild_test_support first: it puts python/ (the coild_client package) on sys.path.
 from coild_test_support import (PYTHON_DIR, REPO, SIM_JSON, Daemon, assert_coil_fit_within_floors,
                                 coil_calibration_config, free_port, load_config, scratch_dir,
-                                start_coild, write_config)
+                                start_coild, wait_for, write_config)
 from coild_client import (BusyError, Client, CoildError, FaultError, InvalidParamsError,  # noqa: E402
                           InvalidStateError, LimitError, LockedError, MethodNotFoundError,
                           ReadbackMismatchError, UnauthorizedError)
@@ -1114,13 +1114,7 @@ class CoilSimFacility(unittest.TestCase):
         return [axis["setpoint_A"] for axis in state["axes"]]
 
     def wait_for(self, predicate, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            value = predicate()
-            if value:
-                return value
-            time.sleep(0.05)
-        self.fail("condition not met in time")
+        return wait_for(predicate, timeout)
 
 
 class CoilSimTest(CoilSimFacility):

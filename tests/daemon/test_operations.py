@@ -12,7 +12,7 @@ import unittest
 import urllib.request
 
 from coild_test_support import (SIM_JSON, Daemon, free_port, load_config, scratch_dir,
-                                start_coild, write_config)
+                                start_coild, wait_for, write_config)
 
 from coild_client import (BusyError, Client, CoildError, InvalidParamsError,  # noqa: E402
                           InvalidStateError, LimitError)
@@ -20,15 +20,6 @@ from coild_client import (BusyError, Client, CoildError, InvalidParamsError,  # 
 COILD = os.environ.get("COILD", "coild")
 COILCTL = os.environ.get("COILCTL", "coilctl")
 
-
-def wait_for(predicate, timeout, what):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"not within {timeout} s: {what}")
 
 
 def fast_config():
