@@ -146,6 +146,9 @@ struct Application::Impl {
   drivers::Timer status_timer{*clock, io.get_executor()};
   drivers::Timer stop_timer{*clock, io.get_executor()};
   bool stopping = false;
+  /// The sweep whose unstable points have been posted as events, and how many.
+  std::uint64_t unstable_sweep = 0;
+  std::size_t unstable_posted = 0;
 
   Impl(config::FacilityConfig c, ApplicationOptions o) : config(std::move(c)), options(std::move(o)) {}
   ~Impl();
@@ -153,6 +156,7 @@ struct Application::Impl {
   void build();
   void start();
   void on_sample(const std::string& name, const drivers::Sample& sample);
+  void on_sweep_progress(const SweepProgress& p);
   History::Sample history_sample() const;
   void arm_watchdog();
   void arm_status();
@@ -214,9 +218,7 @@ void Application::Impl::build() {
         LoopSettings{l->kp, l->ki, l->max_correction_nT, l->tolerance_nT, l->settle_time_s, l->stale_after_s});
   }
   sweeps = std::make_unique<SweepManager>(io, *clock, *controller, magnetometers, loop.get(), config.data_dir,
-                                          [this](const SweepProgress& p) {
-                                            if (server) server->publish("sweep", "sweep.progress", to_json(p));
-                                          });
+                                          [this](const SweepProgress& p) { on_sweep_progress(p); });
   if (config.control.loop) {
     reference_name = config.control.loop->magnetometer;
   } else {
@@ -284,7 +286,28 @@ void Application::Impl::build() {
     publish_status();
   });
   api->on_control_change([this] { publish_status(); });
-  if (loop) loop->on_change([this] { publish_status(); });
+  if (loop) {
+    // A degraded loop is an event once per episode: suspended, or clamped at a limit for longer
+    // than the loop warns at (field_loop.cpp's kClampWarning_s, 1 s).
+    loop->on_change([this, suspended = false, clamped = false]() mutable {
+      const LoopStatus l = loop->status();
+      const bool now_suspended = l.state == LoopState::suspended;
+      if (now_suspended && !suspended) {
+        events->post(Severity::minor, "loop", "loop_suspended",
+                     fmt::format("the closed loop suspended ({}), holding the present currents",
+                                 l.reason));
+      }
+      suspended = now_suspended;
+      const bool now_clamped = l.clamped_s > 1.0;
+      if (now_clamped && !clamped) {
+        events->post(Severity::minor, "loop", "loop_clamped",
+                     fmt::format("the closed loop's correction has been clamped by {} for {:.3g} s",
+                                 l.limit, l.clamped_s));
+      }
+      clamped = now_clamped;
+      publish_status();
+    });
+  }
   controller->on_fault([this](const Fault& f) {
     events->post(Severity::major, f.device.empty() ? "controller" : f.device, "fault_latched",
                  f.message);
@@ -366,6 +389,18 @@ History::Sample Application::Impl::history_sample() const {
     out.magnetometers.push_back(v);
   }
   return out;
+}
+
+void Application::Impl::on_sweep_progress(const SweepProgress& p) {
+  // Each point whose stability check ran out is an event of its own.
+  if (p.id != unstable_sweep) unstable_sweep = p.id, unstable_posted = 0;
+  for (; unstable_posted < p.unstable; ++unstable_posted) {
+    events->post(Severity::minor, "sweep", "point_unstable",
+                 fmt::format("sweep {}: a point's stability check ran out ({} of {} measured so "
+                             "far); it is marked unstable and left out of fits",
+                             p.id, unstable_posted + 1, p.point));
+  }
+  if (server) server->publish("sweep", "sweep.progress", to_json(p));
 }
 
 void Application::Impl::on_sample(const std::string& name, const drivers::Sample& sample) {

@@ -892,6 +892,11 @@ class CoilCalibrationTest(unittest.TestCase):
                                {"sweep_id": sid, "method": "coil-scalar", "drift_order": 0})
                 self.assertEqual(len(plain["warnings"]), 1, plain["warnings"])
                 self.assertIn("χ²", plain["warnings"][0])
+                # Not degraded silently: the warning is an event of the list too.
+                fit_events = [e for e in c.event_list(limit=500) if e.get("code") == "fit_warning"]
+                self.assertEqual(len(fit_events), 1, fit_events)
+                self.assertEqual(fit_events[0]["severity"], "minor")
+                self.assertIn(plain["warnings"][0], fit_events[0]["message"])
                 with self.assertRaises(InvalidParamsError):
                     c.call("calibration.fit", {"sweep_id": sid, "method": "vector",
                                                "drift_order": 1})
@@ -1220,6 +1225,9 @@ class ReferenceLossTest(CoilSimFacility):
         self.assertEqual(e.exception.code, -32012)
         self.assertIn("suspended (reference_stale)", str(e.exception))
         self.assertEqual(e.exception.data["loop_reason"], "reference_stale")
+        suspended = [e for e in c.event_list(limit=500) if e.get("code") == "loop_suspended"]
+        self.assertEqual(len(suspended), 1, suspended)
+        self.assertIn("suspended (reference_stale)", suspended[0]["message"])
         held = c.facility_status().commanded_A
         # The reference comes back: the loop stays suspended until it is closed again.
         backdoor(self.backdoor_port, {"clear": True})

@@ -213,7 +213,10 @@ json Api::fit_coil(model::CoilFitMethod method_id, std::uint64_t sweep_id, int d
   }
   out["coil"] = to_json(*fitted);
   for (const json& w : out["warnings"]) {
-    spdlog::warn("calibration.fit {} of sweep {}: {}", method, sweep_id, w.get<std::string>());
+    const std::string what = fmt::format("calibration.fit {} of sweep {}: {}", method, sweep_id,
+                                         w.get<std::string>());
+    spdlog::warn("{}", what);
+    facility_.events.post(Severity::minor, "calibration", "fit_warning", what);
   }
   const CoilCalibration& stored = facility_.coil_calibrations.add(method, sweep_id, *fitted, out);
   return stored.result;
