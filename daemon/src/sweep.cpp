@@ -260,7 +260,15 @@ asio::awaitable<Outcome<>> SweepManager::measure(Run& run, SweepPoint& point) {
     if (e.reason == Reason::superseded) e.message = "the field was changed during the sweep";
     co_return at_point(point, e);
   }
-  if (loop_ && loop_->governs()) {
+  if (loop_ && loop_->status().mode == LoopMode::closed) {
+    // Selected but suspended, the loop holds the last currents: a point measured then would be
+    // a field nothing held on its target, recorded as if it were.
+    if (!loop_->governs()) {
+      co_return at_point(point, make_error(Reason::invalid_state,
+                                           fmt::format("the closed loop is selected but suspended "
+                                                       "({}): the field is not held on the target",
+                                                       loop_->status().reason)));
+    }
     Outcome<> field = co_await loop_->async_wait_settled(settle_limit, asio::use_awaitable);
     if (!field) co_return at_point(point, field.error());
   }

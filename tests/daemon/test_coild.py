@@ -1200,6 +1200,20 @@ class ReferenceLossTest(CoilSimFacility):
 
     with_reference = True
 
+    def test_a_sweep_with_the_loop_selected_but_suspended_fails_naming_the_reason(self):
+        c = Client(port=self.port, timeout=30.0)
+        c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
+        c.loop_set("closed")
+        self.wait_for(lambda: c.loop_status().settled, timeout=20)
+        backdoor(self.backdoor_port, {"fault": {"disconnected": True}, "magnetometer": "reference"})
+        self.wait_for(lambda: c.loop_status().state == "suspended")
+        sid = c.sweep_start([20000.0], {"kind": "fibonacci", "count": 4}, "dut", samples=2).sweep_id
+        st = self.wait_for(lambda: (s := c.sweep_status(sid)).finished and s, timeout=30)
+        # Not one point recorded as if the loop held the field.
+        self.assertEqual((st.state, st.point), ("failed", 0))
+        self.assertIn("the closed loop is selected but suspended (reference_stale)", st.error)
+        c.close()
+
     def test_a_lost_reference_suspends_the_loop_and_the_currents_hold(self):
         c = Client(port=self.port, timeout=30.0)
         c.field_set([20000.0, -10000.0, 40000.0], wait=True, timeout_s=30)
