@@ -273,11 +273,7 @@ void Application::Impl::build() {
     if (server) server->publish("events", "event", to_json(e));
   });
   controller->on_state_change([this, last = State::idle](State s) mutable {
-    // Every write passes ramping → holding (two a millisecond under a 1 kHz profile): those are
-    // no events; entering or leaving a fault, a stop, a sweep or a profile is.
-    const auto routine = [](State x) {
-      return x == State::ramping || x == State::holding || x == State::idle;
-    };
+    // Entering or leaving a fault, a stop, a sweep or a profile is an event; a write is not.
     if (!routine(last) || !routine(s)) {
       events->post(Severity::info, "controller", "state", fmt::format("state: {}", to_string(s)));
     }

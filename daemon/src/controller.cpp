@@ -41,6 +41,10 @@ Error superseded() {
 
 }  // namespace
 
+bool routine(State s) noexcept {
+  return s == State::ramping || s == State::holding || s == State::idle;
+}
+
 std::string_view to_string(State s) noexcept {
   switch (s) {
     case State::idle: return "idle";
@@ -182,9 +186,7 @@ void Controller::update_state() {
   else if ((commanded_A_.cwiseAbs().array() > settings_.readback_tolerance_A.array()).any()) next = State::holding;
   else next = State::idle;
   if (next == state_) return;
-  // Every write passes ramping → holding: at a profile's 1 kHz that would be two journal lines
-  // a millisecond. Those go to debug; leaving or entering anything else stays in the journal.
-  auto routine = [](State s) { return s == State::ramping || s == State::holding || s == State::idle; };
+  // Leaving or entering anything but a routine state stays in the journal.
   spdlog::log(routine(state_) && routine(next) ? spdlog::level::debug : spdlog::level::info, "state: {}",
               to_string(next));
   state_ = next;
@@ -217,8 +219,10 @@ void Controller::send(const Vec3& currents_A, bool every_axis) {
   for (int a = 0; a < 3; ++a) {
     if (axis_faulted(a)) continue;  // a faulted device gets no further set-points
     // Commanded is what the channel carries, so that its read-back can be held to it exactly.
-    if (!every_axis && bank_.quantised(a, currents_A[a]) == commanded_A_[a]) continue;
-    commanded_A_[a] = bank_.command_current(a, currents_A[a]);
+    const double carried = bank_.quantised(a, currents_A[a]);
+    if (!every_axis && carried == commanded_A_[a]) continue;
+    bank_.command_current(a, carried);
+    commanded_A_[a] = carried;
   }
 }
 

@@ -22,11 +22,12 @@ namespace fs = std::filesystem;
 
 namespace {
 
-std::string link_endpoint(const char* protocol, const drivers::Link& link) {
+/// `protocol host:port`, or `serial DEVICE`: a serial line carries one conversation whatever
+/// protocol speaks on it.
+std::string link_endpoint(std::string_view protocol, const drivers::Link& link) {
   if (const auto* tcp = std::get_if<drivers::TcpEndpoint>(&link)) {
     return fmt::format("{} {}:{}", protocol, tcp->host, tcp->port);
   }
-  // A serial line carries one conversation whatever protocol speaks on it.
   return "serial " + std::get<drivers::SerialLine>(link).device;
 }
 
@@ -64,8 +65,9 @@ std::vector<std::string> device_endpoints(const config::FacilityConfig& config) 
   }
   for (const auto& m : config.magnetometers) {
     const auto* line = std::get_if<drivers::LineMagnetometerSettings>(&m.device.settings);
+    // A TCP stream may have several readers; a serial line one.
     if (line && std::holds_alternative<drivers::SerialLine>(line->link)) {
-      endpoints.push_back(link_endpoint("", line->link));
+      endpoints.push_back(link_endpoint("stream", line->link));
     }
   }
   return endpoints;

@@ -137,11 +137,9 @@ double SourceBank::step_A(int axis) const {
   return workers_[ref.worker]->resolution_A(ref.channel);
 }
 
-double SourceBank::command_current(int axis, double coil_A) {
+void SourceBank::command_current(int axis, double coil_A) {
   const auto& ref = channel_of(axis);
-  const double device_A = workers_[ref.worker]->quantise(ref.channel, to_device(axis, coil_A));
-  note_sent(ref.worker, workers_[ref.worker]->command_current(ref.channel, device_A));
-  return from_device(axis, device_A);
+  note_sent(ref.worker, workers_[ref.worker]->command_current(ref.channel, to_device(axis, coil_A)));
 }
 
 void SourceBank::command_output(int axis, bool on) {

@@ -58,6 +58,9 @@ namespace coil::daemon {
 
 enum class State { idle, holding, ramping, sweeping, playing, fault, stopping };
 std::string_view to_string(State s) noexcept;
+/// Every write passes ramping → holding (two a millisecond under a 1 kHz profile): a change
+/// between two routine states is not worth a journal line or an event.
+bool routine(State s) noexcept;
 
 struct ControllerSettings {
   model::CoilSystem coil;

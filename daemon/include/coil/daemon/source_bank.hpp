@@ -83,8 +83,9 @@ class SourceBank {
   /// The coil current of one count of the axis's set-point, A (0: any value).
   double step_A(int axis) const;
   double to_device(int axis, double coil_A) const;
-  /// Sends the set-point for `coil_A` (quantised); the coil current commanded.
-  double command_current(int axis, double coil_A);
+  /// Sends the set-point for `coil_A`, a current quantised() has given (the driver's encoding
+  /// rounds to the same count).
+  void command_current(int axis, double coil_A);
   void command_output(int axis, bool on);
   /// A read-back now from every device that has nothing left to do.
   void refresh_idle();
